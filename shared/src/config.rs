@@ -1,0 +1,404 @@
+//! The simulator's configuration: one serde struct per concern, TOML on disk, validated once.
+//!
+//! Every default is the reference value of `../shared/spec/sim.md` (the Flightmare quadrotor, the
+//! paper's task). [`SimConfig::from_toml_str`] rejects unknown keys and values outside their
+//! constraints with an error naming the field; [`crate::SimModel::new`] turns a validated config
+//! into the derived quantities the hot loops use.
+
+use serde::{Deserialize, Serialize};
+
+/// Everything that defines the tracking task and its physics.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct SimConfig {
+    /// Quadrotor body, motors and body-rate controller.
+    pub quadrotor: QuadrotorConfig,
+    /// The 2D target vehicle.
+    pub target: TargetConfig,
+    /// Random spherical obstacles and the arena they fill.
+    pub obstacles: ObstacleConfig,
+    /// The body-fixed depth camera.
+    pub camera: CameraConfig,
+    /// Weights and thresholds of the paper's reward (Eq. 8-13).
+    pub reward: RewardConfig,
+    /// Episode length and spawn placement.
+    pub episode: EpisodeConfig,
+}
+
+/// Quadrotor dynamics and low-level control (Flightmare `dev/version_22`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct QuadrotorConfig {
+    /// Control period: one policy action is held for this long.
+    pub control_dt_s: f64,
+    /// Longest RK4 sub-step; the control period is split into equal sub-steps no longer than this.
+    pub max_substep_s: f64,
+    /// Gravitational acceleration, pointing down world z.
+    pub gravity_m_s2: f64,
+    /// Total mass.
+    pub mass_kg: f64,
+    /// Diagonal of the inertia tensor about the body axes (x, y, z).
+    pub inertia_kg_m2: [f64; 3],
+    /// Rotor positions (x, y) in the body frame, in motor order FR, BL, BR, FL.
+    pub rotor_xy_m: [[f64; 2]; 4],
+    /// Time constant of the first-order motor speed response.
+    pub motor_time_constant_s: f64,
+    /// Lowest motor speed.
+    pub motor_speed_min_rad_s: f64,
+    /// Highest motor speed; with the thrust coefficient it sets the largest rotor thrust.
+    pub motor_speed_max_rad_s: f64,
+    /// Thrust per squared motor speed, T = k1 w^2.
+    pub thrust_coefficient_n_s2: f64,
+    /// Yaw reaction torque per unit of rotor thrust.
+    pub yaw_torque_per_thrust_m: f64,
+    /// Largest commanded body rates about x, y, z.
+    pub body_rate_max_rad_s: [f64; 3],
+    /// Proportional gain of the body-rate controller about x, y, z.
+    pub rate_gain_per_s: [f64; 3],
+    /// Radius of the sphere used for collisions with obstacles and the ground.
+    pub collision_radius_m: f64,
+    /// Start every episode with the motors at hover speed (true) or at rest, as Flightmare does.
+    pub spawn_motors_at_hover: bool,
+}
+
+impl Default for QuadrotorConfig {
+    fn default() -> Self {
+        QuadrotorConfig {
+            control_dt_s: 0.02,
+            max_substep_s: 0.0025,
+            gravity_m_s2: 9.81,
+            mass_kg: 0.752,
+            inertia_kg_m2: [0.0025, 0.0021, 0.0043],
+            rotor_xy_m: [[0.075, -0.10], [-0.075, 0.10], [-0.075, -0.10], [0.075, 0.10]],
+            motor_time_constant_s: 0.033,
+            motor_speed_min_rad_s: 150.0,
+            motor_speed_max_rad_s: 2800.0,
+            thrust_coefficient_n_s2: 1.562522e-6,
+            yaw_torque_per_thrust_m: 0.022,
+            body_rate_max_rad_s: [6.0, 6.0, 2.0],
+            rate_gain_per_s: [20.0, 20.0, 40.0],
+            collision_radius_m: 0.2,
+            spawn_motors_at_hover: true,
+        }
+    }
+}
+
+/// The target: a 2D vehicle at a fixed altitude driven by per-axis acceleration commands.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TargetConfig {
+    /// Fixed altitude of the target's centre.
+    pub altitude_m: f64,
+    /// Largest acceleration command per horizontal axis.
+    pub accel_max_m_s2: f64,
+    /// Largest speed per horizontal axis.
+    pub speed_max_m_s: f64,
+    /// Radius of the target's sphere, for collisions, occlusion and the depth image.
+    pub radius_m: f64,
+    /// Extra distance the target keeps between its sphere and every obstacle.
+    pub clearance_m: f64,
+    /// Proportional gain of the per-axis goal controller.
+    pub position_gain_per_s2: f64,
+    /// Velocity damping gain of the per-axis goal controller.
+    pub damping_gain_per_s: f64,
+    /// Distance to the goal at which the target draws its next goal.
+    pub goal_tolerance_m: f64,
+    /// Goals drawn per attempt to find one whose whole path keeps clear of obstacles.
+    pub goal_attempts: u32,
+    /// Longest path, in control steps, that the goal planner simulates before it gives up on a goal.
+    pub max_leg_steps: u32,
+}
+
+impl Default for TargetConfig {
+    fn default() -> Self {
+        TargetConfig {
+            altitude_m: 1.0,
+            accel_max_m_s2: 2.0,
+            speed_max_m_s: 2.0,
+            radius_m: 0.3,
+            clearance_m: 0.1,
+            position_gain_per_s2: 1.0,
+            damping_gain_per_s: 2.0,
+            goal_tolerance_m: 0.5,
+            goal_attempts: 16,
+            max_leg_steps: 1500,
+        }
+    }
+}
+
+/// Random spheres filling a rectangular arena centred on the world origin.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ObstacleConfig {
+    /// Spheres per episode.
+    pub count: u32,
+    /// Smallest sphere radius.
+    pub radius_min_m: f64,
+    /// Largest sphere radius.
+    pub radius_max_m: f64,
+    /// Arena extent along world x and y; centres are uniform over it.
+    pub arena_size_m: [f64; 2],
+    /// Lowest height of a sphere's centre.
+    pub centre_height_min_m: f64,
+    /// Highest height of a sphere's centre.
+    pub centre_height_max_m: f64,
+}
+
+impl Default for ObstacleConfig {
+    fn default() -> Self {
+        ObstacleConfig {
+            count: 20,
+            radius_min_m: 0.3,
+            radius_max_m: 1.0,
+            arena_size_m: [30.0, 30.0],
+            centre_height_min_m: 0.0,
+            centre_height_max_m: 3.0,
+        }
+    }
+}
+
+/// A pinhole depth camera at the body origin, looking along body x.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CameraConfig {
+    /// Image width in pixels.
+    pub width_px: u32,
+    /// Image height in pixels.
+    pub height_px: u32,
+    /// Horizontal field of view; the vertical one follows from the aspect ratio.
+    pub hfov_deg: f64,
+    /// Nearest measurable depth; nearer surfaces read as this depth.
+    pub min_range_m: f64,
+    /// Farthest measurable depth; depths are divided by it, and no hit reads as 1.
+    pub max_range_m: f64,
+}
+
+impl Default for CameraConfig {
+    fn default() -> Self {
+        CameraConfig { width_px: 64, height_px: 48, hfov_deg: 90.0, min_range_m: 0.1, max_range_m: 10.0 }
+    }
+}
+
+/// The reward of Eq. 8-13 with the spec's choices where the paper gives no value.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RewardConfig {
+    /// Weight w of the visibility terms (Eq. 9); the paper uses 1 and, for a baseline, 0.1.
+    pub visibility_weight: f64,
+    /// Scale of the exponential visibility penalties (0.2 in Eq. 10 and 11).
+    pub visibility_scale: f64,
+    /// Lower bound d_l of the safe tracking distance.
+    pub distance_min_m: f64,
+    /// Upper bound d_u of the safe tracking distance.
+    pub distance_max_m: f64,
+    /// Penalty for leaving the safe distance band (Eq. 12); it also ends the episode.
+    pub safe_distance_penalty: f64,
+    /// Penalty for touching an obstacle or the ground (Eq. 13); it also ends the episode.
+    pub collision_penalty: f64,
+    /// Penalty for each step the line of sight is occluded; not terminal.
+    pub occlusion_penalty: f64,
+    /// Margin added to obstacle radii for the occlusion test (paper Fig. 4).
+    pub occlusion_margin_m: f64,
+}
+
+impl Default for RewardConfig {
+    fn default() -> Self {
+        RewardConfig {
+            visibility_weight: 1.0,
+            visibility_scale: 0.2,
+            distance_min_m: 1.0,
+            distance_max_m: 4.0,
+            safe_distance_penalty: 10.0,
+            collision_penalty: 10.0,
+            occlusion_penalty: 0.5,
+            occlusion_margin_m: 0.3,
+        }
+    }
+}
+
+/// Episode length and where things start.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EpisodeConfig {
+    /// Control steps before the episode is truncated (not terminated).
+    pub max_steps: u32,
+    /// Horizontal distance of the tracker's spawn from the target's.
+    pub spawn_distance_m: f64,
+    /// Height of the tracker's spawn.
+    pub tracker_spawn_height_m: f64,
+    /// Obstacles keep this clearance from the segment joining the two spawn points.
+    pub spawn_clearance_m: f64,
+    /// The target spawns this far inside the arena's edges.
+    pub target_spawn_margin_m: f64,
+}
+
+impl Default for EpisodeConfig {
+    fn default() -> Self {
+        EpisodeConfig {
+            max_steps: 500,
+            spawn_distance_m: 2.0,
+            tracker_spawn_height_m: 1.5,
+            spawn_clearance_m: 1.0,
+            target_spawn_margin_m: 5.0,
+        }
+    }
+}
+
+/// Why a configuration was refused.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// The text is not valid TOML or does not fit the schema (an unknown key, a wrong type).
+    #[error("invalid simulator config: {0}")]
+    Parse(#[from] toml::de::Error),
+    /// A value breaks a constraint; names the field, the constraint and the value.
+    #[error("invalid simulator config: `{field}` {constraint} (got {value})")]
+    Constraint {
+        /// Dotted path of the field, as written in TOML.
+        field: &'static str,
+        /// What the value must satisfy.
+        constraint: &'static str,
+        /// The offending value, formatted.
+        value: String,
+    },
+}
+
+/// Fails with [`ConfigError::Constraint`] unless `ok`.
+fn require(ok: bool, field: &'static str, constraint: &'static str, value: impl std::fmt::Debug) -> Result<(), ConfigError> {
+    if ok { Ok(()) } else { Err(ConfigError::Constraint { field, constraint, value: format!("{value:?}") }) }
+}
+
+fn positive(x: f64) -> bool {
+    x.is_finite() && x > 0.0
+}
+
+fn all_positive(xs: &[f64]) -> bool {
+    xs.iter().all(|&x| positive(x))
+}
+
+impl SimConfig {
+    /// Parses TOML and validates it; unknown keys are errors.
+    pub fn from_toml_str(text: &str) -> Result<SimConfig, ConfigError> {
+        let config: SimConfig = toml::from_str(text)?;
+        config.validate()?;
+        Ok(config)
+    }
+
+    /// Checks every constraint, reporting the first broken one.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let q = &self.quadrotor;
+        require(positive(q.control_dt_s), "quadrotor.control_dt_s", "must be > 0", q.control_dt_s)?;
+        require(
+            positive(q.max_substep_s) && q.max_substep_s <= q.control_dt_s,
+            "quadrotor.max_substep_s",
+            "must be > 0 and <= quadrotor.control_dt_s",
+            q.max_substep_s,
+        )?;
+        require(q.control_dt_s / q.max_substep_s <= 1000.0, "quadrotor.max_substep_s", "must split a control step into at most 1000 sub-steps", q.max_substep_s)?;
+        require(q.gravity_m_s2.is_finite() && q.gravity_m_s2 >= 0.0, "quadrotor.gravity_m_s2", "must be >= 0", q.gravity_m_s2)?;
+        require(positive(q.mass_kg), "quadrotor.mass_kg", "must be > 0", q.mass_kg)?;
+        require(all_positive(&q.inertia_kg_m2), "quadrotor.inertia_kg_m2", "must be > 0 on every axis", q.inertia_kg_m2)?;
+        require(q.rotor_xy_m.iter().flatten().all(|x| x.is_finite()), "quadrotor.rotor_xy_m", "must be finite", q.rotor_xy_m)?;
+        require(positive(q.motor_time_constant_s), "quadrotor.motor_time_constant_s", "must be > 0", q.motor_time_constant_s)?;
+        require(
+            q.motor_speed_min_rad_s.is_finite() && q.motor_speed_min_rad_s >= 0.0,
+            "quadrotor.motor_speed_min_rad_s",
+            "must be >= 0",
+            q.motor_speed_min_rad_s,
+        )?;
+        require(
+            positive(q.motor_speed_max_rad_s) && q.motor_speed_max_rad_s > q.motor_speed_min_rad_s,
+            "quadrotor.motor_speed_max_rad_s",
+            "must be > quadrotor.motor_speed_min_rad_s",
+            q.motor_speed_max_rad_s,
+        )?;
+        require(positive(q.thrust_coefficient_n_s2), "quadrotor.thrust_coefficient_n_s2", "must be > 0", q.thrust_coefficient_n_s2)?;
+        require(positive(q.yaw_torque_per_thrust_m), "quadrotor.yaw_torque_per_thrust_m", "must be > 0", q.yaw_torque_per_thrust_m)?;
+        require(all_positive(&q.body_rate_max_rad_s), "quadrotor.body_rate_max_rad_s", "must be > 0 on every axis", q.body_rate_max_rad_s)?;
+        require(all_positive(&q.rate_gain_per_s), "quadrotor.rate_gain_per_s", "must be > 0 on every axis", q.rate_gain_per_s)?;
+        require(positive(q.collision_radius_m), "quadrotor.collision_radius_m", "must be > 0", q.collision_radius_m)?;
+        let hover_thrust = q.mass_kg * q.gravity_m_s2 / 4.0;
+        let max_thrust = q.thrust_coefficient_n_s2 * q.motor_speed_max_rad_s.powi(2);
+        require(hover_thrust < max_thrust, "quadrotor.motor_speed_max_rad_s", "must give more rotor thrust than hover needs", q.motor_speed_max_rad_s)?;
+
+        let t = &self.target;
+        require(t.altitude_m.is_finite() && t.altitude_m > t.radius_m, "target.altitude_m", "must be > target.radius_m (the target flies above the ground)", t.altitude_m)?;
+        require(positive(t.accel_max_m_s2), "target.accel_max_m_s2", "must be > 0", t.accel_max_m_s2)?;
+        require(positive(t.speed_max_m_s), "target.speed_max_m_s", "must be > 0", t.speed_max_m_s)?;
+        require(positive(t.radius_m), "target.radius_m", "must be > 0", t.radius_m)?;
+        require(t.clearance_m.is_finite() && t.clearance_m >= 0.0, "target.clearance_m", "must be >= 0", t.clearance_m)?;
+        require(positive(t.position_gain_per_s2), "target.position_gain_per_s2", "must be > 0", t.position_gain_per_s2)?;
+        require(positive(t.damping_gain_per_s), "target.damping_gain_per_s", "must be > 0", t.damping_gain_per_s)?;
+        require(positive(t.goal_tolerance_m), "target.goal_tolerance_m", "must be > 0", t.goal_tolerance_m)?;
+        require(t.goal_attempts >= 1, "target.goal_attempts", "must be >= 1", t.goal_attempts)?;
+        require(t.max_leg_steps >= 1, "target.max_leg_steps", "must be >= 1", t.max_leg_steps)?;
+
+        let o = &self.obstacles;
+        require(o.count <= 1024, "obstacles.count", "must be <= 1024", o.count)?;
+        require(positive(o.radius_min_m), "obstacles.radius_min_m", "must be > 0", o.radius_min_m)?;
+        require(
+            o.radius_max_m.is_finite() && o.radius_max_m >= o.radius_min_m,
+            "obstacles.radius_max_m",
+            "must be >= obstacles.radius_min_m",
+            o.radius_max_m,
+        )?;
+        require(all_positive(&o.arena_size_m), "obstacles.arena_size_m", "must be > 0 on both axes", o.arena_size_m)?;
+        require(o.centre_height_min_m.is_finite(), "obstacles.centre_height_min_m", "must be finite", o.centre_height_min_m)?;
+        require(
+            o.centre_height_max_m.is_finite() && o.centre_height_max_m >= o.centre_height_min_m,
+            "obstacles.centre_height_max_m",
+            "must be >= obstacles.centre_height_min_m",
+            o.centre_height_max_m,
+        )?;
+
+        let c = &self.camera;
+        require(c.width_px >= 1 && c.width_px <= 4096, "camera.width_px", "must be in 1..=4096", c.width_px)?;
+        require(c.height_px >= 1 && c.height_px <= 4096, "camera.height_px", "must be in 1..=4096", c.height_px)?;
+        require(c.hfov_deg.is_finite() && c.hfov_deg > 0.0 && c.hfov_deg < 180.0, "camera.hfov_deg", "must be in (0, 180)", c.hfov_deg)?;
+        require(positive(c.min_range_m), "camera.min_range_m", "must be > 0", c.min_range_m)?;
+        require(
+            c.max_range_m.is_finite() && c.max_range_m > c.min_range_m,
+            "camera.max_range_m",
+            "must be > camera.min_range_m",
+            c.max_range_m,
+        )?;
+
+        let r = &self.reward;
+        for (field, value) in [
+            ("reward.visibility_weight", r.visibility_weight),
+            ("reward.visibility_scale", r.visibility_scale),
+            ("reward.safe_distance_penalty", r.safe_distance_penalty),
+            ("reward.collision_penalty", r.collision_penalty),
+            ("reward.occlusion_penalty", r.occlusion_penalty),
+            ("reward.occlusion_margin_m", r.occlusion_margin_m),
+        ] {
+            require(value.is_finite() && value >= 0.0, field, "must be >= 0", value)?;
+        }
+        require(positive(r.distance_min_m), "reward.distance_min_m", "must be > 0", r.distance_min_m)?;
+        require(
+            r.distance_max_m.is_finite() && r.distance_max_m > r.distance_min_m,
+            "reward.distance_max_m",
+            "must be > reward.distance_min_m (d_u > d_l)",
+            r.distance_max_m,
+        )?;
+
+        let e = &self.episode;
+        require(e.max_steps >= 1, "episode.max_steps", "must be >= 1", e.max_steps)?;
+        require(positive(e.spawn_distance_m), "episode.spawn_distance_m", "must be > 0", e.spawn_distance_m)?;
+        require(
+            e.tracker_spawn_height_m.is_finite() && e.tracker_spawn_height_m > q.collision_radius_m,
+            "episode.tracker_spawn_height_m",
+            "must be > quadrotor.collision_radius_m (the tracker spawns above the ground)",
+            e.tracker_spawn_height_m,
+        )?;
+        require(e.spawn_clearance_m.is_finite() && e.spawn_clearance_m >= 0.0, "episode.spawn_clearance_m", "must be >= 0", e.spawn_clearance_m)?;
+        require(
+            e.target_spawn_margin_m.is_finite()
+                && e.target_spawn_margin_m >= 0.0
+                && 2.0 * e.target_spawn_margin_m < o.arena_size_m[0].min(o.arena_size_m[1]),
+            "episode.target_spawn_margin_m",
+            "must be >= 0 and leave room inside the arena",
+            e.target_spawn_margin_m,
+        )?;
+        Ok(())
+    }
+}

@@ -1,0 +1,219 @@
+//! One tracking episode at a time: spawn, step, observe. A pure function of (model, seed, actions).
+
+use rand_pcg::Pcg64;
+
+use crate::camera::{Camera, CameraPose, view_angles};
+use crate::config::{ConfigError, SimConfig};
+use crate::math::{Real, Vec2, Vec3};
+use crate::obs::{self, OBSTACLE_SLOT_LEN, OBSTACLE_SLOTS, ProprioInputs, TEACHER_OBSTACLES, TEACHER_PROPRIO};
+use crate::obstacles::{self, Sphere};
+use crate::quadrotor::{QuadState, QuadrotorModel};
+use crate::reward::{self, RewardTerms, StepGeometry};
+use crate::target::{self, Blocker, TargetState};
+
+/// A validated config with every derived quantity computed once.
+#[derive(Debug, Clone)]
+pub struct SimModel {
+    /// The validated configuration this model was built from.
+    pub config: SimConfig,
+    /// Derived quadrotor constants.
+    pub quadrotor: QuadrotorModel,
+    /// Derived camera intrinsics and tables.
+    pub camera: Camera,
+    /// Obstacles keep this far (beyond their radius) from the segment joining the spawn points:
+    /// the configured spawn clearance, but never less than the target or tracker needs.
+    spawn_keep_out_m: Real,
+}
+
+impl SimModel {
+    /// Validates `config` and derives the model.
+    pub fn new(config: SimConfig) -> Result<SimModel, ConfigError> {
+        config.validate()?;
+        let spawn_keep_out_m = config
+            .episode
+            .spawn_clearance_m
+            .max(config.target.radius_m + config.target.clearance_m)
+            .max(config.quadrotor.collision_radius_m);
+        Ok(SimModel {
+            quadrotor: QuadrotorModel::new(&config.quadrotor),
+            camera: Camera::new(&config.camera),
+            spawn_keep_out_m,
+            config,
+        })
+    }
+
+    /// Length of one control step.
+    pub fn control_dt_s(&self) -> Real {
+        self.config.quadrotor.control_dt_s
+    }
+}
+
+/// The seed of episode `episode` of environment `env_index` in a run seeded with `run_seed`:
+/// every random draw of that episode comes from it.
+pub fn episode_rng(run_seed: u64, env_index: u32, episode: u32) -> Pcg64 {
+    const STREAM: u128 = 0x5851_f42d_4c95_7f2d_1405_7b7e_f767_814f;
+    Pcg64::new(((run_seed as u128) << 64) | ((env_index as u128) << 32) | episode as u128, STREAM)
+}
+
+/// What one control step produced besides the new state.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StepOutcome {
+    /// The reward, term by term.
+    pub terms: RewardTerms,
+    /// The episode ended in a terminal state (collision, distance band): do not bootstrap.
+    pub terminated: bool,
+    /// The episode hit its time limit without terminating: bootstrap from the final state.
+    pub truncated: bool,
+}
+
+/// One environment: the tracker, the target, the obstacles and the episode's random stream.
+#[derive(Debug, Clone)]
+pub struct Env {
+    /// The tracker quadrotor.
+    pub quad: QuadState,
+    /// The target vehicle.
+    pub target: TargetState,
+    /// This episode's obstacles.
+    pub obstacles: Vec<Sphere>,
+    blockers: Vec<Blocker>,
+    /// Control steps taken in this episode.
+    pub step_count: u32,
+    /// Index of the current episode of this environment, from 0.
+    pub episode: u32,
+    run_seed: u64,
+    env_index: u32,
+    rng: Pcg64,
+}
+
+impl Env {
+    /// Environment `env_index` of a run seeded with `run_seed`, at the start of its episode 0.
+    pub fn new(model: &SimModel, run_seed: u64, env_index: u32) -> Env {
+        let count = model.config.obstacles.count as usize;
+        let mut env = Env {
+            quad: model.quadrotor.hovering(Vec3::zeros(), 0.0, true),
+            target: TargetState { position: Vec2::zeros(), velocity: Vec2::zeros(), goal: Vec2::zeros(), replan_cooldown: 0 },
+            obstacles: Vec::with_capacity(count),
+            blockers: Vec::with_capacity(count),
+            step_count: 0,
+            episode: 0,
+            run_seed,
+            env_index,
+            rng: episode_rng(run_seed, env_index, 0),
+        };
+        env.spawn(model);
+        env
+    }
+
+    /// Ends the current episode and starts the next one of this environment.
+    pub fn reset(&mut self, model: &SimModel) {
+        self.episode = self.episode.wrapping_add(1);
+        self.spawn(model);
+    }
+
+    /// Lays out the current episode from its seed (no allocation once the vectors have grown).
+    fn spawn(&mut self, model: &SimModel) {
+        let c = &model.config;
+        self.rng = episode_rng(self.run_seed, self.env_index, self.episode);
+        let rng = &mut self.rng;
+        use rand::Rng;
+        let margin = c.episode.target_spawn_margin_m;
+        let [size_x, size_y] = c.obstacles.arena_size_m;
+        let target_xy = Vec2::new(
+            (rng.random::<Real>() - 0.5) * (size_x - 2.0 * margin),
+            (rng.random::<Real>() - 0.5) * (size_y - 2.0 * margin),
+        );
+        let bearing = rng.random::<Real>() * std::f64::consts::TAU;
+        let offset = Vec2::new(bearing.cos(), bearing.sin()) * c.episode.spawn_distance_m;
+        let tracker = Vec3::new(target_xy.x + offset.x, target_xy.y + offset.y, c.episode.tracker_spawn_height_m);
+        let target_world = Vec3::new(target_xy.x, target_xy.y, c.target.altitude_m);
+        obstacles::generate(&c.obstacles, &target_world, &tracker, model.spawn_keep_out_m, rng, &mut self.obstacles);
+        target::blockers(&c.target, &self.obstacles, &mut self.blockers);
+        self.target = TargetState { position: target_xy, velocity: Vec2::zeros(), goal: target_xy, replan_cooldown: 0 };
+        target::plan(&c.target, model.control_dt_s(), c.obstacles.arena_size_m, &self.blockers, rng, &mut self.target);
+        let yaw = (-offset.y).atan2(-offset.x);
+        self.quad = model.quadrotor.hovering(tracker, yaw, c.quadrotor.spawn_motors_at_hover);
+        self.step_count = 0;
+    }
+
+    /// Applies `action` for one control step and scores the result. Does not reset.
+    pub fn step(&mut self, model: &SimModel, action: &[f32; 4]) -> StepOutcome {
+        let c = &model.config;
+        let command = model.quadrotor.command_from_action(action);
+        model.quadrotor.step(&mut self.quad, &command);
+        if target::wants_new_goal(&c.target, &self.target) {
+            target::plan(&c.target, model.control_dt_s(), c.obstacles.arena_size_m, &self.blockers, &mut self.rng, &mut self.target);
+        }
+        target::step(&c.target, model.control_dt_s(), &mut self.target);
+        self.step_count += 1;
+        let geometry = self.geometry(model);
+        let terminated = reward::terminates(&c.reward, &geometry);
+        StepOutcome {
+            terms: reward::reward(&c.reward, model.camera.hfov_rad, model.camera.vfov_rad, &geometry),
+            terminated,
+            truncated: !terminated && self.step_count >= c.episode.max_steps,
+        }
+    }
+
+    /// The target's centre in the world frame.
+    pub fn target_position(&self, model: &SimModel) -> Vec3 {
+        Vec3::new(self.target.position.x, self.target.position.y, model.config.target.altitude_m)
+    }
+
+    /// The target's velocity in the world frame.
+    pub fn target_velocity(&self) -> Vec3 {
+        Vec3::new(self.target.velocity.x, self.target.velocity.y, 0.0)
+    }
+
+    /// The camera's pose: at the body origin, looking along body x.
+    pub fn camera_pose(&self) -> CameraPose {
+        CameraPose::from_body(self.quad.position, &self.quad.rotation())
+    }
+
+    /// The reward's inputs in the current state.
+    pub fn geometry(&self, model: &SimModel) -> StepGeometry {
+        let target = self.target_position(model);
+        let (gamma_rad, psi_rad) = view_angles(&self.camera_pose().to_camera(&target));
+        StepGeometry {
+            gamma_rad,
+            psi_rad,
+            distance_m: (target - self.quad.position).norm(),
+            occluded: obstacles::occluded(&self.quad.position, &target, &self.obstacles, model.config.reward.occlusion_margin_m),
+            collided: obstacles::collides(&self.quad.position, model.quadrotor.collision_radius_m, &self.obstacles),
+        }
+    }
+
+    /// Writes the proprioception block ([`obs::PROPRIO_LEN`] floats).
+    pub fn write_proprio(&self, model: &SimModel, out: &mut [f32]) {
+        let rotation = self.quad.rotation();
+        let inputs = ProprioInputs {
+            world_from_body: &rotation,
+            velocity: &self.quad.velocity,
+            target_offset: &(self.target_position(model) - self.quad.position),
+            target_velocity: &(self.target_velocity() - self.quad.velocity),
+        };
+        obs::write_proprio(&inputs, out);
+    }
+
+    /// Writes the teacher's state ([`obs::TEACHER_LEN`] floats).
+    pub fn write_teacher(&self, model: &SimModel, out: &mut [f32]) {
+        let rotation = self.quad.rotation();
+        let mut nearest = [(0.0, 0u32); OBSTACLE_SLOTS];
+        let filled = obstacles::nearest(&self.quad.position, &self.obstacles, &mut nearest);
+        let slots = &mut out[TEACHER_OBSTACLES];
+        for (slot, out) in slots.chunks_exact_mut(OBSTACLE_SLOT_LEN).enumerate() {
+            if slot < filled {
+                let sphere = &self.obstacles[nearest[slot].1 as usize];
+                obs::write_obstacle_slot(&rotation, &(sphere.centre - self.quad.position), sphere.radius, out);
+            } else {
+                out.fill(0.0);
+            }
+        }
+        self.write_proprio(model, &mut out[TEACHER_PROPRIO]);
+    }
+
+    /// Renders the normalised depth image ([`Camera::pixels`] floats).
+    pub fn render_depth(&self, model: &SimModel, out: &mut [f32]) {
+        let target = Sphere { centre: self.target_position(model), radius: model.config.target.radius_m };
+        model.camera.render(&self.camera_pose(), &self.obstacles, &target, out);
+    }
+}

@@ -1,0 +1,28 @@
+//! The library every quadtrack process links: the tracking simulator and its observation layouts.
+//!
+//! The simulator is a native replacement for the paper's Flightmare setup: a quadrotor with
+//! Flightmare's body-rate controller ([`quadrotor`]), a 2D target vehicle ([`target`]), random
+//! spherical obstacles ([`obstacles`]), a depth camera ([`camera`], checked against
+//! [`render_reference`]), the paper's reward ([`reward`]) and the policies' observations
+//! ([`obs`]). [`Env`] runs one episode, [`VecEnv`] a batch. Everything here is a deterministic
+//! function of the config, the seed and the actions: no clocks, no IO, no IPC.
+
+#![deny(missing_docs)]
+
+pub mod camera;
+pub mod config;
+pub mod env;
+pub mod math;
+pub mod obs;
+pub mod obstacles;
+pub mod quadrotor;
+pub mod render_reference;
+pub mod reward;
+pub mod target;
+pub mod vecenv;
+
+pub use camera::{Camera, CameraPose};
+pub use config::{ConfigError, SimConfig};
+pub use env::{Env, SimModel, StepOutcome};
+pub use reward::RewardTerms;
+pub use vecenv::{BufferError, ObsBuffers, StepBuffers, VecEnv};

@@ -1,0 +1,217 @@
+//! Quadrotor rigid body, first-order motors and Flightmare's body-rate controller and mixer.
+//!
+//! One [`QuadrotorModel::step`] is one control step: the action is mapped to a command once, then
+//! each RK4 sub-step runs the rate controller on the current body rate, the motor lag, the mixer,
+//! and integrates with the resulting wrench held constant (the order of the spec).
+
+use crate::config::QuadrotorConfig;
+use crate::math::{Mat3, Mat4, Quat, Real, Vec3, Vec4, rotation_matrix};
+
+/// Derived quadrotor constants, computed once from a validated [`QuadrotorConfig`].
+#[derive(Debug, Clone)]
+pub struct QuadrotorModel {
+    /// Sub-steps per control step.
+    pub substeps: u32,
+    /// Length of one sub-step.
+    pub substep_s: Real,
+    /// Gravitational acceleration.
+    pub gravity_m_s2: Real,
+    /// Total mass.
+    pub mass_kg: Real,
+    inertia: Vec3,
+    inertia_inv: Vec3,
+    /// Maps motor thrusts (FR, BL, BR, FL) to [collective force, torque x, y, z].
+    pub allocation: Mat4,
+    allocation_inv: Mat4,
+    motor_decay: Real,
+    motor_speed_min_rad_s: Real,
+    motor_speed_max_rad_s: Real,
+    thrust_coefficient: Real,
+    /// Largest thrust of one rotor.
+    pub rotor_thrust_max_n: Real,
+    /// Largest mass-normalised collective thrust, 4 T_max / m.
+    pub collective_max_m_s2: Real,
+    body_rate_max: Vec3,
+    rate_gain: Vec3,
+    /// Motor speed at which the four rotors together balance gravity.
+    pub hover_motor_speed_rad_s: Real,
+    /// Collision sphere radius.
+    pub collision_radius_m: Real,
+}
+
+/// The full quadrotor state.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct QuadState {
+    /// Position of the centre of mass in the world frame.
+    pub position: Vec3,
+    /// Attitude, body to world, (w, x, y, z); unit norm after every control step.
+    pub attitude: Quat,
+    /// Linear velocity in the world frame.
+    pub velocity: Vec3,
+    /// Angular velocity in the body frame.
+    pub body_rate: Vec3,
+    /// Motor speeds, FR, BL, BR, FL.
+    pub motor_speed: Vec4,
+}
+
+/// A low-level command: what the body-rate controller is asked to track.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Command {
+    /// Mass-normalised collective thrust.
+    pub collective_m_s2: Real,
+    /// Body rates about x, y, z.
+    pub body_rate_rad_s: Vec3,
+}
+
+/// Time derivative of the rigid-body part of the state.
+struct Derivative {
+    velocity: Vec3,
+    attitude: Quat,
+    acceleration: Vec3,
+    angular_acceleration: Vec3,
+}
+
+impl QuadrotorModel {
+    /// Derives the constants; `config` must have been validated.
+    pub fn new(config: &QuadrotorConfig) -> QuadrotorModel {
+        let substeps = (config.control_dt_s / config.max_substep_s - 1e-9).ceil().max(1.0) as u32;
+        let substep_s = config.control_dt_s / substeps as Real;
+        let [fr, bl, br, fl] = config.rotor_xy_m;
+        let k = config.yaw_torque_per_thrust_m;
+        #[rustfmt::skip]
+        let allocation = Mat4::new(
+            1.0, 1.0, 1.0, 1.0,
+            fr[1], bl[1], br[1], fl[1],
+            -fr[0], -bl[0], -br[0], -fl[0],
+            -k, -k, k, k,
+        );
+        // A validated config with a singular mixer (all rotors on a line) cannot fly; the pseudo
+        // inverse keeps the model defined rather than panicking.
+        let allocation_inv = allocation
+            .try_inverse()
+            .unwrap_or_else(|| allocation.pseudo_inverse(1e-12).unwrap_or(Mat4::zeros()));
+        let inertia = Vec3::from(config.inertia_kg_m2);
+        let rotor_thrust_max_n = config.thrust_coefficient_n_s2 * config.motor_speed_max_rad_s.powi(2);
+        let hover_thrust = config.mass_kg * config.gravity_m_s2 / 4.0;
+        QuadrotorModel {
+            substeps,
+            substep_s,
+            gravity_m_s2: config.gravity_m_s2,
+            mass_kg: config.mass_kg,
+            inertia,
+            inertia_inv: inertia.map(|j| 1.0 / j),
+            allocation,
+            allocation_inv,
+            motor_decay: (-substep_s / config.motor_time_constant_s).exp(),
+            motor_speed_min_rad_s: config.motor_speed_min_rad_s,
+            motor_speed_max_rad_s: config.motor_speed_max_rad_s,
+            thrust_coefficient: config.thrust_coefficient_n_s2,
+            rotor_thrust_max_n,
+            collective_max_m_s2: 4.0 * rotor_thrust_max_n / config.mass_kg,
+            body_rate_max: Vec3::from(config.body_rate_max_rad_s),
+            rate_gain: Vec3::from(config.rate_gain_per_s),
+            hover_motor_speed_rad_s: (hover_thrust / config.thrust_coefficient_n_s2).sqrt(),
+            collision_radius_m: config.collision_radius_m,
+        }
+    }
+
+    /// A state at rest at `position` with yaw `yaw_rad`, motors at hover speed or stopped.
+    pub fn hovering(&self, position: Vec3, yaw_rad: Real, motors_at_hover: bool) -> QuadState {
+        let speed = if motors_at_hover { self.hover_motor_speed_rad_s } else { 0.0 };
+        QuadState {
+            position,
+            attitude: crate::math::yaw_quaternion(yaw_rad),
+            velocity: Vec3::zeros(),
+            body_rate: Vec3::zeros(),
+            motor_speed: Vec4::repeat(speed),
+        }
+    }
+
+    /// Maps a policy action in [-1, 1]^4, (f_T, w_x, w_y, w_z), to a command.
+    ///
+    /// Components outside the box are clamped; a non-finite component counts as 0, so a diverged
+    /// policy cannot poison the physics with NaN.
+    pub fn command_from_action(&self, action: &[f32; 4]) -> Command {
+        let a = action.map(|x| if x.is_finite() { x.clamp(-1.0, 1.0) as Real } else { 0.0 });
+        Command {
+            collective_m_s2: 0.5 * (a[0] + 1.0) * self.collective_max_m_s2,
+            body_rate_rad_s: Vec3::new(a[1], a[2], a[3]).component_mul(&self.body_rate_max),
+        }
+    }
+
+    /// The action that commands `collective_m_s2` and zero body rates (the inverse map of thrust).
+    pub fn action_for_collective(&self, collective_m_s2: Real) -> f32 {
+        (2.0 * collective_m_s2 / self.collective_max_m_s2 - 1.0) as f32
+    }
+
+    /// The body-rate controller and mixer: desired per-motor thrusts for the current body rate.
+    pub fn desired_motor_thrusts(&self, body_rate: &Vec3, command: &Command) -> Vec4 {
+        let collective = command.collective_m_s2.clamp(0.0, self.collective_max_m_s2);
+        let rate_cmd = command.body_rate_rad_s.zip_map(&self.body_rate_max, |w, m| w.clamp(-m, m));
+        let j_omega = self.inertia.component_mul(body_rate);
+        let torque = self.inertia.component_mul(&self.rate_gain).component_mul(&(rate_cmd - body_rate))
+            + body_rate.cross(&j_omega);
+        let wrench = Vec4::new(self.mass_kg * collective, torque.x, torque.y, torque.z);
+        (self.allocation_inv * wrench).map(|t| t.clamp(0.0, self.rotor_thrust_max_n))
+    }
+
+    /// Advances one control step: `substeps` sub-steps, then renormalises the attitude.
+    pub fn step(&self, state: &mut QuadState, command: &Command) {
+        for _ in 0..self.substeps {
+            self.substep(state, command);
+        }
+        state.attitude = state.attitude.normalize();
+    }
+
+    /// One sub-step: controller at the current body rate, motor lag, mixer, then RK4.
+    pub fn substep(&self, state: &mut QuadState, command: &Command) {
+        let thrust_desired = self.desired_motor_thrusts(&state.body_rate, command);
+        let (c, k1) = (self.motor_decay, self.thrust_coefficient);
+        let (lo, hi) = (self.motor_speed_min_rad_s, self.motor_speed_max_rad_s);
+        state.motor_speed = state
+            .motor_speed
+            .zip_map(&thrust_desired, |speed, thrust| (c * speed + (1.0 - c) * (thrust / k1).sqrt()).clamp(lo, hi));
+        let thrust = state.motor_speed.map(|w| (k1 * w * w).clamp(0.0, self.rotor_thrust_max_n));
+        let wrench = self.allocation * thrust;
+        let force = wrench.x;
+        let torque = Vec3::new(wrench.y, wrench.z, wrench.w);
+        self.integrate_rk4(state, force, &torque);
+    }
+
+    fn derivative(&self, attitude: &Quat, velocity: &Vec3, body_rate: &Vec3, force: Real, torque: &Vec3) -> Derivative {
+        let rotation: Mat3 = rotation_matrix(attitude);
+        let acceleration = rotation.column(2) * (force / self.mass_kg) - Vec3::new(0.0, 0.0, self.gravity_m_s2);
+        let j_omega = self.inertia.component_mul(body_rate);
+        let angular_acceleration = self.inertia_inv.component_mul(&(torque - body_rate.cross(&j_omega)));
+        let omega = Quat::new(0.0, body_rate.x, body_rate.y, body_rate.z);
+        Derivative { velocity: *velocity, attitude: (attitude * omega) * 0.5, acceleration, angular_acceleration }
+    }
+
+    fn integrate_rk4(&self, s: &mut QuadState, force: Real, torque: &Vec3) {
+        let h = self.substep_s;
+        let k1 = self.derivative(&s.attitude, &s.velocity, &s.body_rate, force, torque);
+        let stage = |k: &Derivative, f: Real| {
+            (s.attitude + k.attitude * (h * f), s.velocity + k.acceleration * (h * f), s.body_rate + k.angular_acceleration * (h * f))
+        };
+        let (q2, v2, w2) = stage(&k1, 0.5);
+        let k2 = self.derivative(&q2, &v2, &w2, force, torque);
+        let (q3, v3, w3) = stage(&k2, 0.5);
+        let k3 = self.derivative(&q3, &v3, &w3, force, torque);
+        let (q4, v4, w4) = stage(&k3, 1.0);
+        let k4 = self.derivative(&q4, &v4, &w4, force, torque);
+        let sixth = h / 6.0;
+        s.position += (k1.velocity + (k2.velocity + k3.velocity) * 2.0 + k4.velocity) * sixth;
+        s.attitude += (k1.attitude + (k2.attitude + k3.attitude) * 2.0 + k4.attitude) * sixth;
+        s.velocity += (k1.acceleration + (k2.acceleration + k3.acceleration) * 2.0 + k4.acceleration) * sixth;
+        s.body_rate += (k1.angular_acceleration + (k2.angular_acceleration + k3.angular_acceleration) * 2.0
+            + k4.angular_acceleration)
+            * sixth;
+    }
+}
+
+impl QuadState {
+    /// Rotation matrix of the attitude, body to world.
+    pub fn rotation(&self) -> Mat3 {
+        rotation_matrix(&self.attitude)
+    }
+}

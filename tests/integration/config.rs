@@ -1,0 +1,40 @@
+//! Configuration: TOML round trip, and bad values refused with the field and the constraint named.
+
+use shared::SimConfig;
+
+/// Parses `toml` and expects an error whose message contains each of `needles`.
+fn check_rejected(toml: &str, needles: &[&str]) {
+    let err = SimConfig::from_toml_str(toml).expect_err(toml).to_string();
+    for needle in needles {
+        assert!(err.contains(needle), "error for {toml:?} should mention {needle:?}: {err}");
+    }
+}
+
+#[test]
+fn bad_configs_name_the_field_and_the_constraint() {
+    check_rejected("[obstacles]\nradius_min_m = -0.5", &["obstacles.radius_min_m", "must be > 0", "-0.5"]);
+    check_rejected("[camera]\nwidth_px = 0", &["camera.width_px", "1..=4096"]);
+    check_rejected("[camera]\nheight_px = 0", &["camera.height_px"]);
+    check_rejected("[reward]\ndistance_min_m = 5.0\ndistance_max_m = 4.0", &["reward.distance_max_m", "d_u > d_l"]);
+    check_rejected("[reward]\ndistance_min_m = 5.0", &["reward.distance_max_m", "must be > reward.distance_min_m"]);
+    check_rejected("[quadrotor]\nmass_kg = 0.0", &["quadrotor.mass_kg"]);
+    check_rejected("[quadrotor]\nmass_kg = 10.0", &["quadrotor.motor_speed_max_rad_s", "hover"]);
+    check_rejected("[camera]\nhfov_deg = 180.0", &["camera.hfov_deg"]);
+    check_rejected("[camera]\nmax_range_m = 0.05", &["camera.max_range_m"]);
+    check_rejected("[episode]\nmax_steps = 0", &["episode.max_steps"]);
+}
+
+#[test]
+fn unknown_keys_and_wrong_types_are_refused() {
+    check_rejected("[obstacles]\nradius_m = 1.0", &["unknown field", "radius_m"]);
+    check_rejected("colour = 3", &["unknown field", "colour"]);
+    check_rejected("[camera]\nwidth_px = \"wide\"", &["width_px"]);
+}
+
+#[test]
+fn default_config_round_trips_through_toml() {
+    let config = SimConfig::default();
+    let text = toml::to_string(&config).unwrap();
+    assert_eq!(SimConfig::from_toml_str(&text).unwrap(), config);
+    assert_eq!(SimConfig::from_toml_str("").unwrap(), config, "every field has a default");
+}
