@@ -81,10 +81,8 @@ impl Camera {
             (0..width).map(|i| ((i as Real + 0.5 - 0.5 * width as Real) / focal_px) as f32).collect();
         let row_yn: Vec<f32> =
             (0..height).map(|j| ((j as Real + 0.5 - 0.5 * height as Real) / focal_px) as f32).collect();
-        let inv_ray_norm_sq = row_yn
-            .iter()
-            .flat_map(|&y| column_xn.iter().map(move |&x| 1.0 / (x * x + y * y + 1.0)))
-            .collect();
+        let inv_ray_norm_sq =
+            row_yn.iter().flat_map(|&y| column_xn.iter().map(move |&x| 1.0 / (x * x + y * y + 1.0))).collect();
         Camera {
             width,
             height,
@@ -159,7 +157,8 @@ impl Camera {
             out.fill(0.0);
             return;
         }
-        let (columns, rows) = match (self.bounds(c.x, c.z, r, &self.column_xn), self.bounds(c.y, c.z, r, &self.row_yn)) {
+        let (columns, rows) = match (self.bounds(c.x, c.z, r, &self.column_xn), self.bounds(c.y, c.z, r, &self.row_yn))
+        {
             (Some(cols), Some(rows)) => (cols, rows),
             _ => return,
         };

@@ -263,7 +263,12 @@ pub enum ConfigError {
 }
 
 /// Fails with [`ConfigError::Constraint`] unless `ok`.
-fn require(ok: bool, field: &'static str, constraint: &'static str, value: impl std::fmt::Debug) -> Result<(), ConfigError> {
+fn require(
+    ok: bool,
+    field: &'static str,
+    constraint: &'static str,
+    value: impl std::fmt::Debug,
+) -> Result<(), ConfigError> {
     if ok { Ok(()) } else { Err(ConfigError::Constraint { field, constraint, value: format!("{value:?}") }) }
 }
 
@@ -293,12 +298,37 @@ impl SimConfig {
             "must be > 0 and <= quadrotor.control_dt_s",
             q.max_substep_s,
         )?;
-        require(q.control_dt_s / q.max_substep_s <= 1000.0, "quadrotor.max_substep_s", "must split a control step into at most 1000 sub-steps", q.max_substep_s)?;
-        require(q.gravity_m_s2.is_finite() && q.gravity_m_s2 >= 0.0, "quadrotor.gravity_m_s2", "must be >= 0", q.gravity_m_s2)?;
+        require(
+            q.control_dt_s / q.max_substep_s <= 1000.0,
+            "quadrotor.max_substep_s",
+            "must split a control step into at most 1000 sub-steps",
+            q.max_substep_s,
+        )?;
+        require(
+            q.gravity_m_s2.is_finite() && q.gravity_m_s2 >= 0.0,
+            "quadrotor.gravity_m_s2",
+            "must be >= 0",
+            q.gravity_m_s2,
+        )?;
         require(positive(q.mass_kg), "quadrotor.mass_kg", "must be > 0", q.mass_kg)?;
-        require(all_positive(&q.inertia_kg_m2), "quadrotor.inertia_kg_m2", "must be > 0 on every axis", q.inertia_kg_m2)?;
-        require(q.rotor_xy_m.iter().flatten().all(|x| x.is_finite()), "quadrotor.rotor_xy_m", "must be finite", q.rotor_xy_m)?;
-        require(positive(q.motor_time_constant_s), "quadrotor.motor_time_constant_s", "must be > 0", q.motor_time_constant_s)?;
+        require(
+            all_positive(&q.inertia_kg_m2),
+            "quadrotor.inertia_kg_m2",
+            "must be > 0 on every axis",
+            q.inertia_kg_m2,
+        )?;
+        require(
+            q.rotor_xy_m.iter().flatten().all(|x| x.is_finite()),
+            "quadrotor.rotor_xy_m",
+            "must be finite",
+            q.rotor_xy_m,
+        )?;
+        require(
+            positive(q.motor_time_constant_s),
+            "quadrotor.motor_time_constant_s",
+            "must be > 0",
+            q.motor_time_constant_s,
+        )?;
         require(
             q.motor_speed_min_rad_s.is_finite() && q.motor_speed_min_rad_s >= 0.0,
             "quadrotor.motor_speed_min_rad_s",
@@ -311,22 +341,62 @@ impl SimConfig {
             "must be > quadrotor.motor_speed_min_rad_s",
             q.motor_speed_max_rad_s,
         )?;
-        require(positive(q.thrust_coefficient_n_s2), "quadrotor.thrust_coefficient_n_s2", "must be > 0", q.thrust_coefficient_n_s2)?;
-        require(positive(q.yaw_torque_per_thrust_m), "quadrotor.yaw_torque_per_thrust_m", "must be > 0", q.yaw_torque_per_thrust_m)?;
-        require(all_positive(&q.body_rate_max_rad_s), "quadrotor.body_rate_max_rad_s", "must be > 0 on every axis", q.body_rate_max_rad_s)?;
-        require(all_positive(&q.rate_gain_per_s), "quadrotor.rate_gain_per_s", "must be > 0 on every axis", q.rate_gain_per_s)?;
+        require(
+            positive(q.thrust_coefficient_n_s2),
+            "quadrotor.thrust_coefficient_n_s2",
+            "must be > 0",
+            q.thrust_coefficient_n_s2,
+        )?;
+        require(
+            positive(q.yaw_torque_per_thrust_m),
+            "quadrotor.yaw_torque_per_thrust_m",
+            "must be > 0",
+            q.yaw_torque_per_thrust_m,
+        )?;
+        require(
+            all_positive(&q.body_rate_max_rad_s),
+            "quadrotor.body_rate_max_rad_s",
+            "must be > 0 on every axis",
+            q.body_rate_max_rad_s,
+        )?;
+        require(
+            all_positive(&q.rate_gain_per_s),
+            "quadrotor.rate_gain_per_s",
+            "must be > 0 on every axis",
+            q.rate_gain_per_s,
+        )?;
         require(positive(q.collision_radius_m), "quadrotor.collision_radius_m", "must be > 0", q.collision_radius_m)?;
         let hover_thrust = q.mass_kg * q.gravity_m_s2 / 4.0;
         let max_thrust = q.thrust_coefficient_n_s2 * q.motor_speed_max_rad_s.powi(2);
-        require(hover_thrust < max_thrust, "quadrotor.motor_speed_max_rad_s", "must give more rotor thrust than hover needs", q.motor_speed_max_rad_s)?;
+        require(
+            hover_thrust < max_thrust,
+            "quadrotor.motor_speed_max_rad_s",
+            "must give more rotor thrust than hover needs",
+            q.motor_speed_max_rad_s,
+        )?;
 
         let t = &self.target;
-        require(t.altitude_m.is_finite() && t.altitude_m > t.radius_m, "target.altitude_m", "must be > target.radius_m (the target flies above the ground)", t.altitude_m)?;
+        require(
+            t.altitude_m.is_finite() && t.altitude_m > t.radius_m,
+            "target.altitude_m",
+            "must be > target.radius_m (the target flies above the ground)",
+            t.altitude_m,
+        )?;
         require(positive(t.accel_max_m_s2), "target.accel_max_m_s2", "must be > 0", t.accel_max_m_s2)?;
         require(positive(t.speed_max_m_s), "target.speed_max_m_s", "must be > 0", t.speed_max_m_s)?;
         require(positive(t.radius_m), "target.radius_m", "must be > 0", t.radius_m)?;
-        require(t.clearance_m.is_finite() && t.clearance_m >= 0.0, "target.clearance_m", "must be >= 0", t.clearance_m)?;
-        require(positive(t.position_gain_per_s2), "target.position_gain_per_s2", "must be > 0", t.position_gain_per_s2)?;
+        require(
+            t.clearance_m.is_finite() && t.clearance_m >= 0.0,
+            "target.clearance_m",
+            "must be >= 0",
+            t.clearance_m,
+        )?;
+        require(
+            positive(t.position_gain_per_s2),
+            "target.position_gain_per_s2",
+            "must be > 0",
+            t.position_gain_per_s2,
+        )?;
         require(positive(t.damping_gain_per_s), "target.damping_gain_per_s", "must be > 0", t.damping_gain_per_s)?;
         require(positive(t.goal_tolerance_m), "target.goal_tolerance_m", "must be > 0", t.goal_tolerance_m)?;
         require(t.goal_attempts >= 1, "target.goal_attempts", "must be >= 1", t.goal_attempts)?;
@@ -342,7 +412,12 @@ impl SimConfig {
             o.radius_max_m,
         )?;
         require(all_positive(&o.arena_size_m), "obstacles.arena_size_m", "must be > 0 on both axes", o.arena_size_m)?;
-        require(o.centre_height_min_m.is_finite(), "obstacles.centre_height_min_m", "must be finite", o.centre_height_min_m)?;
+        require(
+            o.centre_height_min_m.is_finite(),
+            "obstacles.centre_height_min_m",
+            "must be finite",
+            o.centre_height_min_m,
+        )?;
         require(
             o.centre_height_max_m.is_finite() && o.centre_height_max_m >= o.centre_height_min_m,
             "obstacles.centre_height_max_m",
@@ -353,7 +428,12 @@ impl SimConfig {
         let c = &self.camera;
         require(c.width_px >= 1 && c.width_px <= 4096, "camera.width_px", "must be in 1..=4096", c.width_px)?;
         require(c.height_px >= 1 && c.height_px <= 4096, "camera.height_px", "must be in 1..=4096", c.height_px)?;
-        require(c.hfov_deg.is_finite() && c.hfov_deg > 0.0 && c.hfov_deg < 180.0, "camera.hfov_deg", "must be in (0, 180)", c.hfov_deg)?;
+        require(
+            c.hfov_deg.is_finite() && c.hfov_deg > 0.0 && c.hfov_deg < 180.0,
+            "camera.hfov_deg",
+            "must be in (0, 180)",
+            c.hfov_deg,
+        )?;
         require(positive(c.min_range_m), "camera.min_range_m", "must be > 0", c.min_range_m)?;
         require(
             c.max_range_m.is_finite() && c.max_range_m > c.min_range_m,
@@ -390,7 +470,12 @@ impl SimConfig {
             "must be > quadrotor.collision_radius_m (the tracker spawns above the ground)",
             e.tracker_spawn_height_m,
         )?;
-        require(e.spawn_clearance_m.is_finite() && e.spawn_clearance_m >= 0.0, "episode.spawn_clearance_m", "must be >= 0", e.spawn_clearance_m)?;
+        require(
+            e.spawn_clearance_m.is_finite() && e.spawn_clearance_m >= 0.0,
+            "episode.spawn_clearance_m",
+            "must be >= 0",
+            e.spawn_clearance_m,
+        )?;
         require(
             e.target_spawn_margin_m.is_finite()
                 && e.target_spawn_margin_m >= 0.0

@@ -91,7 +91,12 @@ impl Env {
         let count = model.config.obstacles.count as usize;
         let mut env = Env {
             quad: model.quadrotor.hovering(Vec3::zeros(), 0.0, true),
-            target: TargetState { position: Vec2::zeros(), velocity: Vec2::zeros(), goal: Vec2::zeros(), replan_cooldown: 0 },
+            target: TargetState {
+                position: Vec2::zeros(),
+                velocity: Vec2::zeros(),
+                goal: Vec2::zeros(),
+                replan_cooldown: 0,
+            },
             obstacles: Vec::with_capacity(count),
             blockers: Vec::with_capacity(count),
             step_count: 0,
@@ -141,7 +146,14 @@ impl Env {
         let command = model.quadrotor.command_from_action(action);
         model.quadrotor.step(&mut self.quad, &command);
         if target::wants_new_goal(&c.target, &self.target) {
-            target::plan(&c.target, model.control_dt_s(), c.obstacles.arena_size_m, &self.blockers, &mut self.rng, &mut self.target);
+            target::plan(
+                &c.target,
+                model.control_dt_s(),
+                c.obstacles.arena_size_m,
+                &self.blockers,
+                &mut self.rng,
+                &mut self.target,
+            );
         }
         target::step(&c.target, model.control_dt_s(), &mut self.target);
         self.step_count += 1;
@@ -177,7 +189,12 @@ impl Env {
             gamma_rad,
             psi_rad,
             distance_m: (target - self.quad.position).norm(),
-            occluded: obstacles::occluded(&self.quad.position, &target, &self.obstacles, model.config.reward.occlusion_margin_m),
+            occluded: obstacles::occluded(
+                &self.quad.position,
+                &target,
+                &self.obstacles,
+                model.config.reward.occlusion_margin_m,
+            ),
             collided: obstacles::collides(&self.quad.position, model.quadrotor.collision_radius_m, &self.obstacles),
         }
     }

@@ -87,9 +87,8 @@ impl QuadrotorModel {
         );
         // A validated config with a singular mixer (all rotors on a line) cannot fly; the pseudo
         // inverse keeps the model defined rather than panicking.
-        let allocation_inv = allocation
-            .try_inverse()
-            .unwrap_or_else(|| allocation.pseudo_inverse(1e-12).unwrap_or(Mat4::zeros()));
+        let allocation_inv =
+            allocation.try_inverse().unwrap_or_else(|| allocation.pseudo_inverse(1e-12).unwrap_or(Mat4::zeros()));
         let inertia = Vec3::from(config.inertia_kg_m2);
         let rotor_thrust_max_n = config.thrust_coefficient_n_s2 * config.motor_speed_max_rad_s.powi(2);
         let hover_thrust = config.mass_kg * config.gravity_m_s2 / 4.0;
@@ -191,7 +190,11 @@ impl QuadrotorModel {
         let h = self.substep_s;
         let k1 = self.derivative(&s.attitude, &s.velocity, &s.body_rate, force, torque);
         let stage = |k: &Derivative, f: Real| {
-            (s.attitude + k.attitude * (h * f), s.velocity + k.acceleration * (h * f), s.body_rate + k.angular_acceleration * (h * f))
+            (
+                s.attitude + k.attitude * (h * f),
+                s.velocity + k.acceleration * (h * f),
+                s.body_rate + k.angular_acceleration * (h * f),
+            )
         };
         let (q2, v2, w2) = stage(&k1, 0.5);
         let k2 = self.derivative(&q2, &v2, &w2, force, torque);
@@ -203,7 +206,8 @@ impl QuadrotorModel {
         s.position += (k1.velocity + (k2.velocity + k3.velocity) * 2.0 + k4.velocity) * sixth;
         s.attitude += (k1.attitude + (k2.attitude + k3.attitude) * 2.0 + k4.attitude) * sixth;
         s.velocity += (k1.acceleration + (k2.acceleration + k3.acceleration) * 2.0 + k4.acceleration) * sixth;
-        s.body_rate += (k1.angular_acceleration + (k2.angular_acceleration + k3.angular_acceleration) * 2.0
+        s.body_rate += (k1.angular_acceleration
+            + (k2.angular_acceleration + k3.angular_acceleration) * 2.0
             + k4.angular_acceleration)
             * sixth;
     }

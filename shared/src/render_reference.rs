@@ -22,7 +22,12 @@ pub fn render_parry(camera: &Camera, pose: &CameraPose, obstacles: &[Sphere], ex
             let mut depth = ground.cast_ray(&Isometry::identity(), &ray, max_toi, true).unwrap_or(f64::INFINITY);
             for sphere in obstacles.iter().chain(std::iter::once(extra)) {
                 let ball = Ball::new(sphere.radius);
-                if let Some(toi) = ball.cast_ray(&Isometry::translation(sphere.centre.x, sphere.centre.y, sphere.centre.z), &ray, max_toi, true) {
+                if let Some(toi) = ball.cast_ray(
+                    &Isometry::translation(sphere.centre.x, sphere.centre.y, sphere.centre.z),
+                    &ray,
+                    max_toi,
+                    true,
+                ) {
                     depth = depth.min(toi);
                 }
             }

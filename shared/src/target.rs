@@ -60,7 +60,8 @@ pub fn is_clear(position: &Vec2, blockers: &[Blocker]) -> bool {
 pub fn step(config: &TargetConfig, dt_s: Real, state: &mut TargetState) {
     let (a_max, v_max) = (config.accel_max_m_s2, config.speed_max_m_s);
     let error = state.goal - state.position;
-    let accel = (error * config.position_gain_per_s2 - state.velocity * config.damping_gain_per_s).map(|a| a.clamp(-a_max, a_max));
+    let accel = (error * config.position_gain_per_s2 - state.velocity * config.damping_gain_per_s)
+        .map(|a| a.clamp(-a_max, a_max));
     state.velocity = (state.velocity + accel * dt_s).map(|v| v.clamp(-v_max, v_max));
     state.position += state.velocity * dt_s;
     state.replan_cooldown = state.replan_cooldown.saturating_sub(1);
@@ -92,10 +93,8 @@ pub fn plan(
     state: &mut TargetState,
 ) {
     for _ in 0..config.goal_attempts {
-        let goal = Vec2::new(
-            (rng.random::<Real>() - 0.5) * arena_size_m[0],
-            (rng.random::<Real>() - 0.5) * arena_size_m[1],
-        );
+        let goal =
+            Vec2::new((rng.random::<Real>() - 0.5) * arena_size_m[0], (rng.random::<Real>() - 0.5) * arena_size_m[1]);
         if leg_is_clear(config, dt_s, state, goal, blockers) {
             state.goal = goal;
             return;

@@ -206,9 +206,15 @@ fn step_all(model: &SimModel, envs: &mut [Env], actions: &[f32], out: StepBuffer
     let final_obs = per_env_seq(out.final_obs.teacher, TEACHER_LEN, n)
         .zip(per_env_seq(out.final_obs.proprio, PROPRIO_LEN, n))
         .zip(per_env_seq(out.final_obs.depth, depth_len, n));
-    let scalars = out.reward.iter_mut().zip(out.reward_terms.iter_mut()).zip(out.terminated.iter_mut().zip(out.truncated.iter_mut()));
-    for ((((env, action), ((teacher, proprio), depth)), ((f_teacher, f_proprio), f_depth)), ((reward, terms), (terminated, truncated))) in
-        envs.iter_mut().zip(actions.chunks_exact(ACTION_LEN)).zip(obs).zip(final_obs).zip(scalars)
+    let scalars = out
+        .reward
+        .iter_mut()
+        .zip(out.reward_terms.iter_mut())
+        .zip(out.terminated.iter_mut().zip(out.truncated.iter_mut()));
+    for (
+        (((env, action), ((teacher, proprio), depth)), ((f_teacher, f_proprio), f_depth)),
+        ((reward, terms), (terminated, truncated)),
+    ) in envs.iter_mut().zip(actions.chunks_exact(ACTION_LEN)).zip(obs).zip(final_obs).zip(scalars)
     {
         let obs = EnvObs { teacher, proprio, depth };
         let final_obs = EnvObs { teacher: f_teacher, proprio: f_proprio, depth: f_depth };
@@ -226,22 +232,35 @@ fn step_all(model: &SimModel, envs: &mut [Env], actions: &[f32], out: StepBuffer
     }
     let n = envs.len();
     let depth_len = model.camera.pixels();
-    let obs = (per_env(out.obs.teacher, TEACHER_LEN, n), per_env(out.obs.proprio, PROPRIO_LEN, n), per_env(out.obs.depth, depth_len, n));
+    let obs = (
+        per_env(out.obs.teacher, TEACHER_LEN, n),
+        per_env(out.obs.proprio, PROPRIO_LEN, n),
+        per_env(out.obs.depth, depth_len, n),
+    );
     let final_obs = (
         per_env(out.final_obs.teacher, TEACHER_LEN, n),
         per_env(out.final_obs.proprio, PROPRIO_LEN, n),
         per_env(out.final_obs.depth, depth_len, n),
     );
-    let scalars = (out.reward.par_iter_mut(), out.reward_terms.par_iter_mut(), out.terminated.par_iter_mut(), out.truncated.par_iter_mut());
+    let scalars = (
+        out.reward.par_iter_mut(),
+        out.reward_terms.par_iter_mut(),
+        out.terminated.par_iter_mut(),
+        out.truncated.par_iter_mut(),
+    );
     (envs.par_iter_mut(), actions.par_chunks_exact(ACTION_LEN))
         .into_par_iter()
         .zip(obs.into_par_iter())
         .zip(final_obs.into_par_iter())
         .zip(scalars.into_par_iter())
-        .with_min_len(2)
-        .for_each(|((((env, action), (teacher, proprio, depth)), (f_teacher, f_proprio, f_depth)), (reward, terms, terminated, truncated))| {
-            let obs = EnvObs { teacher, proprio, depth };
-            let final_obs = EnvObs { teacher: f_teacher, proprio: f_proprio, depth: f_depth };
-            step_one(model, env, action, obs, final_obs, reward, terms, terminated, truncated);
-        });
+        .for_each(
+            |(
+                (((env, action), (teacher, proprio, depth)), (f_teacher, f_proprio, f_depth)),
+                (reward, terms, terminated, truncated),
+            )| {
+                let obs = EnvObs { teacher, proprio, depth };
+                let final_obs = EnvObs { teacher: f_teacher, proprio: f_proprio, depth: f_depth };
+                step_one(model, env, action, obs, final_obs, reward, terms, terminated, truncated);
+            },
+        );
 }

@@ -16,7 +16,11 @@ fn occlusion_cases() {
     let camera = Vec3::zeros();
     let target = Vec3::new(4.0, 0.0, 0.0);
     let check = |obstacle: Sphere, margin: f64, expected: bool| {
-        assert_eq!(obstacles::occluded(&camera, &target, &[obstacle], margin), expected, "{obstacle:?} margin {margin}");
+        assert_eq!(
+            obstacles::occluded(&camera, &target, &[obstacle], margin),
+            expected,
+            "{obstacle:?} margin {margin}"
+        );
     };
     check(sphere(2.0, 0.0, 0.0, 0.5), 0.3, true); // on the line of sight
     check(sphere(2.0, 0.7, 0.0, 0.5), 0.3, true); // clear of the line, but not of the inflated radius
@@ -55,7 +59,10 @@ fn obstacles_respect_the_config_and_keep_spawns_clear() {
             assert!(s.centre.x.abs() <= 15.0 && s.centre.y.abs() <= 15.0, "{s:?}");
             assert!((0.0..=3.0).contains(&s.centre.z));
             let d = obstacles::point_segment_distance_sq(&s.centre, &target, &tracker).sqrt();
-            assert!(d >= s.radius + c.episode.spawn_clearance_m, "seed {episode_seed}: {s:?} at {d} m from the spawn segment");
+            assert!(
+                d >= s.radius + c.episode.spawn_clearance_m,
+                "seed {episode_seed}: {s:?} at {d} m from the spawn segment"
+            );
         }
         let g = env.geometry(&model);
         assert!(!g.collided && !g.occluded, "seed {episode_seed}: spawn {g:?}");

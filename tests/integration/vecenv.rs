@@ -58,7 +58,15 @@ impl Buffers {
 
     /// Folds the bits of every output into `hash` (FNV-1a over 32-bit words).
     fn digest(&self, hash: &mut u64) {
-        let floats = [&self.teacher, &self.proprio, &self.depth, &self.final_teacher, &self.final_proprio, &self.final_depth, &self.reward];
+        let floats = [
+            &self.teacher,
+            &self.proprio,
+            &self.depth,
+            &self.final_teacher,
+            &self.final_proprio,
+            &self.final_depth,
+            &self.reward,
+        ];
         let words = floats.iter().flat_map(|v| v.iter().map(|x| x.to_bits()));
         let flags = self.terminated.iter().chain(&self.truncated).map(|&b| b as u32);
         for word in words.chain(flags) {
@@ -143,9 +151,9 @@ fn leaving_the_distance_band_terminates_with_the_penalty() {
     let mut ended = [false; 2];
     for _ in 0..200 {
         buffers.step(&mut envs, &actions).unwrap();
-        for i in 0..n {
-            if buffers.terminated[i] == 1 && !ended[i] {
-                ended[i] = true;
+        for (i, ended) in ended.iter_mut().enumerate() {
+            if buffers.terminated[i] == 1 && !*ended {
+                *ended = true;
                 assert_eq!(buffers.terms[i].safe_distance, -10.0);
                 assert!(buffers.reward[i] <= -10.0);
                 assert_eq!(buffers.truncated[i], 0);
@@ -186,6 +194,7 @@ fn teacher_obstacle_slots_are_nearest_first_and_padded() {
     assert!(slots[3..].iter().all(|s| s.iter().all(|&x| x == 0.0)), "empty slots are zeros");
     // Body-frame offsets preserve distances: the nearest slot matches the world geometry.
     let env = &envs.envs()[0];
-    let nearest = env.obstacles.iter().map(|s| (s.centre - env.quad.position).norm() - s.radius).fold(f64::INFINITY, f64::min);
+    let nearest =
+        env.obstacles.iter().map(|s| (s.centre - env.quad.position).norm() - s.radius).fold(f64::INFINITY, f64::min);
     assert!((surface(slots[0]) as f64 - nearest).abs() < 1e-4);
 }

@@ -1,0 +1,4 @@
+//! Benchmarks: each prints the machine, its baseline and ratios, and can write JSON.
+
+/// The simulator benchmark.
+pub mod sim;

@@ -1,0 +1,303 @@
+//! `quadtrack bench sim`: simulator throughput, with the parry ray-cast renderer and one thread as
+//! the baselines measured in the same run.
+//!
+//! Every "per second" figure but the speedups runs on one thread (a rayon pool of one), so it is
+//! per core. Each figure is the best of several timed repetitions.
+
+use std::hint::black_box;
+use std::time::{Duration, Instant};
+
+use serde::Serialize;
+use shared::camera::CameraPose;
+use shared::math::Vec3;
+use shared::obs::{PROPRIO_LEN, TEACHER_LEN};
+use shared::obstacles::Sphere;
+use shared::quadrotor::Command;
+use shared::render_reference::render_parry;
+use shared::{Env, ObsBuffers, RewardTerms, SimConfig, SimModel, StepBuffers, VecEnv};
+
+use crate::machine::Machine;
+
+/// Timed repetitions per figure; the best counts.
+const REPETITIONS: usize = 3;
+
+/// The figures `quadtrack bench sim` reports.
+#[derive(Debug, Clone, Serialize)]
+pub struct SimReport {
+    /// Where it ran.
+    pub machine: Machine,
+    /// Environments per batch in the environment-step figures.
+    pub batch_envs: usize,
+    /// RK4 physics sub-steps (controller, motors, mixer, integration) per second, one core.
+    pub physics_substeps_per_s: f64,
+    /// Environment steps per second with the teacher's state observation, one core.
+    pub env_steps_per_s_teacher: f64,
+    /// Environment steps per second with the student's depth image and proprioception, one core.
+    pub env_steps_per_s_student: f64,
+    /// Depth images per second from the fast renderer, one core.
+    pub depth_images_per_s: f64,
+    /// Depth images per second from the parry3d ray-cast reference renderer, one core.
+    pub depth_images_per_s_parry: f64,
+    /// Microseconds per depth image from the fast renderer.
+    pub depth_image_us: f64,
+    /// How many times faster the fast renderer is than the parry reference.
+    pub depth_speedup_vs_parry: f64,
+    /// Teacher-observation batch throughput on two threads over one thread.
+    pub vecenv_speedup_2_threads: f64,
+    /// Student-observation batch throughput on two threads over one thread.
+    pub vecenv_speedup_2_threads_student: f64,
+}
+
+/// Runs every measurement; `quick` shortens them for smoke tests.
+pub fn run(config: SimConfig, batch: usize, quick: bool) -> Result<SimReport, shared::ConfigError> {
+    let model = SimModel::new(config)?;
+    let budget = if quick { Duration::from_millis(40) } else { Duration::from_millis(400) };
+    let one = pool(1);
+    let two = pool(2);
+
+    let physics_substeps_per_s = one.install(|| best_rate(budget, || physics_substeps(&model, 20_000)));
+    let env_rate = |threads: &rayon::ThreadPool, student: bool, steps: usize| {
+        let mut bench = EnvBench::new(&model, batch, student);
+        threads.install(|| best_rate(budget, || bench.run(steps)))
+    };
+    let teacher = |threads: &rayon::ThreadPool| env_rate(threads, false, (3200 / batch).max(1));
+    let student = |threads: &rayon::ThreadPool| env_rate(threads, true, (640 / batch).max(1));
+    let env_steps_per_s_teacher = teacher(&one);
+    let env_steps_per_s_student = student(&one);
+    let vecenv_speedup_2_threads = teacher(&two) / env_steps_per_s_teacher;
+    let vecenv_speedup_2_threads_student = student(&two) / env_steps_per_s_student;
+
+    let scenes = spawn_scenes(&model, 64);
+    let mut image = vec![0.0f32; model.camera.pixels()];
+    let depth_images_per_s = best_rate(budget, || {
+        for (pose, obstacles, target) in &scenes {
+            model.camera.render(pose, obstacles, target, &mut image);
+            black_box(&image);
+        }
+        scenes.len() as u64
+    });
+    let depth_images_per_s_parry = best_rate(budget, || {
+        for (pose, obstacles, target) in scenes.iter().take(4) {
+            render_parry(&model.camera, pose, obstacles, target, &mut image);
+            black_box(&image);
+        }
+        4
+    });
+    Ok(SimReport {
+        machine: Machine::current(),
+        batch_envs: batch,
+        physics_substeps_per_s,
+        env_steps_per_s_teacher,
+        env_steps_per_s_student,
+        depth_images_per_s,
+        depth_images_per_s_parry,
+        depth_image_us: 1e6 / depth_images_per_s,
+        depth_speedup_vs_parry: depth_images_per_s / depth_images_per_s_parry,
+        vecenv_speedup_2_threads,
+        vecenv_speedup_2_threads_student,
+    })
+}
+
+fn pool(threads: usize) -> rayon::ThreadPool {
+    rayon::ThreadPoolBuilder::new().num_threads(threads).build().expect("a rayon pool of 1 or 2 threads")
+}
+
+/// Repeats `work` (which returns how many items it did) for `budget` per repetition and returns
+/// the best items-per-second over [`REPETITIONS`] repetitions.
+fn best_rate(budget: Duration, mut work: impl FnMut() -> u64) -> f64 {
+    work(); // warm-up: caches, page faults, lazy pools
+    (0..REPETITIONS)
+        .map(|_| {
+            let start = Instant::now();
+            let mut items = 0;
+            while start.elapsed() < budget {
+                items += work();
+            }
+            items as f64 / start.elapsed().as_secs_f64()
+        })
+        .fold(0.0, f64::max)
+}
+
+fn physics_substeps(model: &SimModel, substeps: u64) -> u64 {
+    let q = &model.quadrotor;
+    let mut state = q.hovering(Vec3::new(0.0, 0.0, 2.0), 0.0, true);
+    let command = Command { collective_m_s2: q.gravity_m_s2, body_rate_rad_s: Vec3::new(0.3, -0.2, 0.1) };
+    for _ in 0..substeps {
+        q.substep(&mut state, black_box(&command));
+    }
+    black_box(&state);
+    substeps
+}
+
+/// A batch of environments with its buffers and seeded actions around hover.
+struct EnvBench {
+    batch: usize,
+    envs: VecEnv,
+    actions: Vec<f32>,
+    buffers: BenchBuffers,
+}
+
+/// Batch steps the seeded action table covers before it repeats.
+const ACTION_STEPS: usize = 64;
+
+impl EnvBench {
+    fn new(model: &SimModel, batch: usize, student: bool) -> EnvBench {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_pcg::Pcg64::seed_from_u64(1);
+        let hover = model.quadrotor.action_for_collective(model.quadrotor.gravity_m_s2);
+        let mut action = || {
+            [
+                hover + rng.random_range(-0.1..0.1),
+                rng.random_range(-0.2..0.2),
+                rng.random_range(-0.2..0.2),
+                rng.random_range(-0.3..0.3),
+            ]
+        };
+        let actions = (0..batch * ACTION_STEPS).flat_map(|_| action()).collect();
+        EnvBench {
+            batch,
+            envs: VecEnv::new(model.clone(), batch, 1),
+            actions,
+            buffers: BenchBuffers::new(model, batch, student),
+        }
+    }
+
+    /// Runs `steps` batch steps; returns the environment steps done.
+    fn run(&mut self, steps: usize) -> u64 {
+        for step in 0..steps {
+            let offset = (step % ACTION_STEPS) * self.batch * 4;
+            self.buffers.step(&mut self.envs, &self.actions[offset..offset + self.batch * 4]);
+        }
+        (steps * self.batch) as u64
+    }
+}
+
+struct BenchBuffers {
+    teacher: Vec<f32>,
+    proprio: Vec<f32>,
+    depth: Vec<f32>,
+    final_teacher: Vec<f32>,
+    final_proprio: Vec<f32>,
+    final_depth: Vec<f32>,
+    reward: Vec<f32>,
+    terms: Vec<RewardTerms>,
+    terminated: Vec<u8>,
+    truncated: Vec<u8>,
+}
+
+impl BenchBuffers {
+    /// A teacher run observes the state only; a student run the proprioception and depth only.
+    fn new(model: &SimModel, batch: usize, student: bool) -> BenchBuffers {
+        let (teacher, proprio, depth) =
+            if student { (0, batch * PROPRIO_LEN, batch * model.camera.pixels()) } else { (batch * TEACHER_LEN, 0, 0) };
+        BenchBuffers {
+            teacher: vec![0.0; teacher],
+            proprio: vec![0.0; proprio],
+            depth: vec![0.0; depth],
+            final_teacher: vec![0.0; teacher],
+            final_proprio: vec![0.0; proprio],
+            final_depth: vec![0.0; depth],
+            reward: vec![0.0; batch],
+            terms: vec![RewardTerms::default(); batch],
+            terminated: vec![0; batch],
+            truncated: vec![0; batch],
+        }
+    }
+
+    fn step(&mut self, envs: &mut VecEnv, actions: &[f32]) {
+        let buffers = StepBuffers {
+            obs: ObsBuffers { teacher: &mut self.teacher, proprio: &mut self.proprio, depth: &mut self.depth },
+            final_obs: ObsBuffers {
+                teacher: &mut self.final_teacher,
+                proprio: &mut self.final_proprio,
+                depth: &mut self.final_depth,
+            },
+            reward: &mut self.reward,
+            reward_terms: &mut self.terms,
+            terminated: &mut self.terminated,
+            truncated: &mut self.truncated,
+        };
+        envs.step(actions, buffers).expect("benchmark buffers are sized for the batch");
+    }
+}
+
+/// The first frames of `count` episodes: the tracker facing the target, 20 spheres, the ground.
+fn spawn_scenes(model: &SimModel, count: u32) -> Vec<(CameraPose, Vec<Sphere>, Sphere)> {
+    (0..count)
+        .map(|seed| {
+            let env = Env::new(model, seed as u64, 0);
+            let target = Sphere { centre: env.target_position(model), radius: model.config.target.radius_m };
+            (env.camera_pose(), env.obstacles.clone(), target)
+        })
+        .collect()
+}
+
+impl SimReport {
+    /// The report as a table, with the goals beside the figures.
+    pub fn table(&self) -> String {
+        let rows = [
+            (
+                "physics_substeps_per_s",
+                fmt_rate(self.physics_substeps_per_s),
+                ">= 2,000,000 (10x Flightmare's 200 kHz)",
+                self.physics_substeps_per_s >= 2e6,
+            ),
+            ("env_steps_per_s_teacher", fmt_rate(self.env_steps_per_s_teacher), "", true),
+            ("env_steps_per_s_student", fmt_rate(self.env_steps_per_s_student), "", true),
+            (
+                "depth_images_per_s",
+                fmt_rate(self.depth_images_per_s),
+                ">= 100,000 (<= 10 us)",
+                self.depth_images_per_s >= 1e5,
+            ),
+            ("depth_image_us", format!("{:.2}", self.depth_image_us), "<= 10", self.depth_image_us <= 10.0),
+            ("depth_images_per_s_parry", fmt_rate(self.depth_images_per_s_parry), "baseline", true),
+            (
+                "depth_speedup_vs_parry",
+                format!("{:.0}x", self.depth_speedup_vs_parry),
+                ">= 100x",
+                self.depth_speedup_vs_parry >= 100.0,
+            ),
+            (
+                "vecenv_speedup_2_threads",
+                format!("{:.2}x", self.vecenv_speedup_2_threads),
+                ">= 1.8x",
+                self.vecenv_speedup_2_threads >= 1.8,
+            ),
+            (
+                "vecenv_speedup_2_threads_student",
+                format!("{:.2}x", self.vecenv_speedup_2_threads_student),
+                ">= 1.8x",
+                self.vecenv_speedup_2_threads_student >= 1.8,
+            ),
+        ];
+        let mut out = format!(
+            "quadtrack bench sim on {}\nbatch of {} envs; rates per core unless a speedup\n\n",
+            self.machine, self.batch_envs
+        );
+        out += &format!("{:<34} {:>14}  {}\n", "figure", "value", "goal");
+        for (name, value, goal, met) in rows {
+            let mark = if goal.is_empty() || goal == "baseline" {
+                ""
+            } else if met {
+                "  met"
+            } else {
+                "  MISSED"
+            };
+            out += &format!("{name:<34} {value:>14}  {goal}{mark}\n");
+        }
+        out
+    }
+}
+
+fn fmt_rate(x: f64) -> String {
+    let digits = format!("{:.0}", x);
+    let mut grouped = String::new();
+    for (i, c) in digits.chars().enumerate() {
+        if i > 0 && (digits.len() - i) % 3 == 0 {
+            grouped.push(',');
+        }
+        grouped.push(c);
+    }
+    grouped
+}

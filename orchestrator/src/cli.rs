@@ -1,0 +1,80 @@
+//! Command-line parsing and dispatch.
+
+use std::path::PathBuf;
+
+use anyhow::Context;
+use clap::{Parser, Subcommand};
+
+/// Trains quadrotors to track a moving target through clutter, and measures how fast.
+#[derive(Debug, Parser)]
+#[command(name = "quadtrack", version)]
+pub struct Cli {
+    /// What to do.
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+/// The subcommands.
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Runs a benchmark and prints its table (and JSON with --json).
+    Bench {
+        /// Which benchmark.
+        #[command(subcommand)]
+        which: BenchCommand,
+    },
+}
+
+/// The benchmarks.
+#[derive(Debug, Subcommand)]
+pub enum BenchCommand {
+    /// Simulator throughput: physics, environment steps, depth rendering, thread scaling.
+    Sim {
+        /// Also write the figures to this JSON file.
+        #[arg(long)]
+        json: Option<PathBuf>,
+        /// Run each measurement for a fraction of the time (noisier; for smoke tests).
+        #[arg(long)]
+        quick: bool,
+        /// Environments per batch in the environment-step figures.
+        #[arg(long, default_value_t = 256, value_parser = clap::value_parser!(u32).range(1..=65536))]
+        envs: u32,
+        /// Simulator config (TOML); the defaults when absent.
+        #[arg(long)]
+        config: Option<PathBuf>,
+    },
+}
+
+/// Runs a parsed command line.
+pub fn run(cli: Cli) -> anyhow::Result<()> {
+    match cli.command {
+        Command::Bench { which: BenchCommand::Sim { json, quick, envs, config } } => {
+            let config = match config {
+                Some(path) => load_sim_config(&path)?,
+                None => shared::SimConfig::default(),
+            };
+            let report = crate::bench::sim::run(config, envs as usize, quick)?;
+            print!("{}", report.table());
+            if let Some(path) = json {
+                write_json(&path, &report)?;
+            }
+            Ok(())
+        }
+    }
+}
+
+/// Reads and validates a simulator config file.
+pub fn load_sim_config(path: &std::path::Path) -> anyhow::Result<shared::SimConfig> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("cannot read config {}", path.display()))?;
+    shared::SimConfig::from_toml_str(&text).with_context(|| format!("config {}", path.display()))
+}
+
+/// Writes `value` as pretty JSON, through a temporary file so a failed write loses nothing.
+pub fn write_json(path: &std::path::Path, value: &impl serde::Serialize) -> anyhow::Result<()> {
+    let text = serde_json::to_string_pretty(value)?;
+    let tmp = path.with_extension("json.tmp");
+    std::fs::write(&tmp, text + "\n").with_context(|| format!("cannot write {}", tmp.display()))?;
+    std::fs::rename(&tmp, path).with_context(|| format!("cannot write {}", path.display()))?;
+    eprintln!("wrote {}", path.display());
+    Ok(())
+}
