@@ -1,11 +1,9 @@
-//! The learner process: PPO and the paper's variant PPO over the actors' rollouts.
-//!
-//! Not built yet: learning is issue 3 and the multi-process runtime issue 4. Until then this
-//! binary says so and fails, rather than pretending to run.
+//! The learner process. Today it trains the teacher in one process (the reference trainer);
+//! the iceoryx2 runtime of issue 4 will feed it rollouts from actor processes.
 
 use std::process::ExitCode;
 
 fn main() -> ExitCode {
-    eprintln!("quadtrack-learner: learning is not implemented yet (issues 3 and 4)");
+    eprintln!("quadtrack-learner: the multi-process learner is not implemented yet (issue 4); use `quadtrack train`");
     ExitCode::from(2)
 }

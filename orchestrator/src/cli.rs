@@ -17,6 +17,8 @@ pub struct Cli {
 /// The subcommands.
 #[derive(Debug, Subcommand)]
 pub enum Command {
+    /// Trains the teacher with PPO in one process (the reference trainer) and saves a checkpoint.
+    Train(crate::train::TrainArgs),
     /// Runs a benchmark and prints its table (and JSON with --json).
     Bench {
         /// Which benchmark.
@@ -48,6 +50,7 @@ pub enum BenchCommand {
 /// Runs a parsed command line.
 pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
+        Command::Train(args) => crate::train::run(args),
         Command::Bench { which: BenchCommand::Sim { json, quick, envs, config } } => {
             let config = match config {
                 Some(path) => load_sim_config(&path)?,

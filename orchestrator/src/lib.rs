@@ -5,3 +5,4 @@
 pub mod bench;
 pub mod cli;
 pub mod machine;
+pub mod train;

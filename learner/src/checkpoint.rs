@@ -1,0 +1,139 @@
+//! Checkpoints: a directory holding the config (`config.toml`), the weights (`model.bpk`, a burn
+//! `ModuleRecord`), Adam's state (`optimizer.bpk`) and the rest (`state.json`: observation and
+//! reward statistics, counters). Every file is written beside its final name and renamed into
+//! place, so an interrupted save never damages the previous checkpoint.
+
+use std::path::{Path, PathBuf};
+
+use burn::module::Module;
+use burn::store::ModuleRecord;
+use burn::tensor::Device;
+use serde::{Deserialize, Serialize};
+use shared::obs::TEACHER_LEN;
+
+use crate::config::TrainConfig;
+use crate::normalize::{RewardScaler, RunningMeanStd};
+use crate::train::{TeacherState, adam};
+
+/// Layout version of `state.json`; a reader refuses versions it does not know.
+pub const CHECKPOINT_VERSION: u32 = 1;
+
+/// Why a checkpoint could not be written or read.
+#[derive(Debug, thiserror::Error)]
+pub enum CheckpointError {
+    /// A file could not be read or written.
+    #[error("checkpoint file {path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// What the OS said.
+        source: std::io::Error,
+    },
+    /// A file is there but its content is not what it should be.
+    #[error("checkpoint file {path} is not valid: {reason}")]
+    Corrupt {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong.
+        reason: String,
+    },
+    /// The checkpoint is of another kind or version, or does not fit its own config.
+    #[error("checkpoint {path} does not match: {reason}")]
+    Mismatch {
+        /// The checkpoint directory.
+        path: PathBuf,
+        /// What differs.
+        reason: String,
+    },
+}
+
+/// The non-tensor part of a checkpoint.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+struct StateFile {
+    version: u32,
+    kind: String,
+    global_step: u64,
+    updates_done: usize,
+    obs_rms: RunningMeanStd,
+    reward_scaler: RewardScaler,
+}
+
+fn io(path: &Path) -> impl FnOnce(std::io::Error) -> CheckpointError + '_ {
+    move |source| CheckpointError::Io { path: path.to_path_buf(), source }
+}
+
+fn corrupt(path: &Path, reason: impl ToString) -> CheckpointError {
+    CheckpointError::Corrupt { path: path.to_path_buf(), reason: reason.to_string() }
+}
+
+/// Writes through a temporary sibling and renames it into place.
+fn write_atomically(path: &Path, write: impl FnOnce(&Path) -> Result<(), CheckpointError>) -> Result<(), CheckpointError> {
+    let tmp = path.with_extension("partial");
+    write(&tmp)?;
+    std::fs::rename(&tmp, path).map_err(io(path))
+}
+
+/// Saves a teacher run's state and config into `dir` (created if needed).
+pub fn save_teacher(dir: &Path, config: &TrainConfig, state: &TeacherState) -> Result<(), CheckpointError> {
+    std::fs::create_dir_all(dir).map_err(io(dir))?;
+    let config_path = dir.join("config.toml");
+    let text = toml::to_string(config).map_err(|e| corrupt(&config_path, e))?;
+    write_atomically(&config_path, |tmp| std::fs::write(tmp, text).map_err(io(tmp)))?;
+    let model_path = dir.join("model.bpk");
+    write_atomically(&model_path, |tmp| {
+        state.model.valid().into_record().save(tmp).map_err(|e| corrupt(tmp, e))
+    })?;
+    let optimizer_path = dir.join("optimizer.bpk");
+    write_atomically(&optimizer_path, |tmp| state.optimizer.save(tmp).map_err(|e| corrupt(tmp, e)))?;
+    let state_path = dir.join("state.json");
+    let file = StateFile {
+        version: CHECKPOINT_VERSION,
+        kind: "teacher".into(),
+        global_step: state.global_step,
+        updates_done: state.updates_done,
+        obs_rms: state.obs_rms.clone(),
+        reward_scaler: state.reward_scaler.clone(),
+    };
+    let json = serde_json::to_string_pretty(&file).map_err(|e| corrupt(&state_path, e))?;
+    write_atomically(&state_path, |tmp| std::fs::write(tmp, json).map_err(io(tmp)))
+}
+
+/// Reads the config saved in a checkpoint directory.
+pub fn load_config(dir: &Path) -> Result<TrainConfig, CheckpointError> {
+    let path = dir.join("config.toml");
+    let text = std::fs::read_to_string(&path).map_err(io(&path))?;
+    TrainConfig::from_toml_str(&text).map_err(|e| corrupt(&path, e))
+}
+
+/// Loads a teacher checkpoint onto `device` (which should have autodiff to train further).
+pub fn load_teacher(dir: &Path, device: &Device) -> Result<(TrainConfig, TeacherState), CheckpointError> {
+    let config = load_config(dir)?;
+    let state_path = dir.join("state.json");
+    let text = std::fs::read_to_string(&state_path).map_err(io(&state_path))?;
+    let file: StateFile = serde_json::from_str(&text).map_err(|e| corrupt(&state_path, e))?;
+    let mismatch = |reason: String| CheckpointError::Mismatch { path: dir.to_path_buf(), reason };
+    if file.version != CHECKPOINT_VERSION {
+        return Err(mismatch(format!("layout version {} (this build reads {CHECKPOINT_VERSION})", file.version)));
+    }
+    if file.kind != "teacher" {
+        return Err(mismatch(format!("it holds a {} policy, not a teacher", file.kind)));
+    }
+    if file.obs_rms.features() != TEACHER_LEN || file.reward_scaler.returns.len() != config.ppo.num_envs {
+        return Err(mismatch("its statistics do not fit its config".into()));
+    }
+    let model_path = dir.join("model.bpk");
+    let record = ModuleRecord::load(&model_path).map_err(|e| corrupt(&model_path, e))?;
+    let model = config.model.teacher.init(TEACHER_LEN, device).map_err(|e| mismatch(e.to_string()))?;
+    let model = model.try_load_record(record).map_err(|e| corrupt(&model_path, format!("weights do not fit the config's network: {e}")))?;
+    let optimizer_path = dir.join("optimizer.bpk");
+    let optimizer = adam(&config).load(&optimizer_path).map_err(|e| corrupt(&optimizer_path, e))?;
+    let state = TeacherState {
+        model,
+        optimizer,
+        obs_rms: file.obs_rms,
+        reward_scaler: file.reward_scaler,
+        global_step: file.global_step,
+        updates_done: file.updates_done,
+    };
+    Ok((config, state))
+}

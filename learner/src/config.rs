@@ -1,0 +1,190 @@
+//! The learner's configuration: one struct per concern, TOML, saved beside every checkpoint.
+
+use serde::{Deserialize, Serialize};
+use shared::SimConfig;
+use shared::nets::{CnnConfig, MlpConfig};
+
+/// PPO hyperparameters, CleanRL's block (`ppo_continuous_action.py`), for many vectorised envs.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PpoConfig {
+    /// Environments stepped together.
+    pub num_envs: usize,
+    /// Steps per environment per rollout; a rollout holds `num_envs * num_steps` samples.
+    pub num_steps: usize,
+    /// Environment steps to train for, over all environments.
+    pub total_timesteps: u64,
+    /// Adam learning rate (at the start, when annealed).
+    pub learning_rate: f64,
+    /// Anneal the learning rate linearly to 0 over the run.
+    pub anneal_lr: bool,
+    /// Discount factor γ.
+    pub gamma: f64,
+    /// GAE λ.
+    pub gae_lambda: f64,
+    /// Minibatches per epoch.
+    pub num_minibatches: usize,
+    /// Epochs over each rollout.
+    pub update_epochs: usize,
+    /// Normalise advantages within each minibatch.
+    pub norm_adv: bool,
+    /// Surrogate clipping coefficient ε.
+    pub clip_coef: f64,
+    /// Clip the value loss around the old values, with the same coefficient.
+    pub clip_vloss: bool,
+    /// Entropy bonus coefficient.
+    pub ent_coef: f64,
+    /// Value loss coefficient.
+    pub vf_coef: f64,
+    /// Global gradient-norm clip.
+    pub max_grad_norm: f64,
+    /// Normalise observations with running statistics (saved with the model).
+    pub normalize_obs: bool,
+    /// Divide rewards by the running standard deviation of the discounted return.
+    pub scale_rewards: bool,
+    /// Adam's epsilon.
+    pub adam_epsilon: f64,
+}
+
+impl Default for PpoConfig {
+    fn default() -> Self {
+        PpoConfig {
+            num_envs: 64,
+            num_steps: 64,
+            total_timesteps: 2_000_000,
+            learning_rate: 3e-4,
+            anneal_lr: true,
+            gamma: 0.99,
+            gae_lambda: 0.95,
+            num_minibatches: 4,
+            update_epochs: 5,
+            norm_adv: true,
+            clip_coef: 0.2,
+            clip_vloss: true,
+            ent_coef: 0.0,
+            vf_coef: 0.5,
+            max_grad_norm: 0.5,
+            normalize_obs: true,
+            scale_rewards: true,
+            adam_epsilon: 1e-5,
+        }
+    }
+}
+
+/// Which network a run trains.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct ModelConfig {
+    /// The teacher's MLP on the state observation.
+    pub teacher: MlpConfig,
+    /// The student's CNN on the depth image and proprioception.
+    pub student: CnnConfig,
+}
+
+/// Bookkeeping of a run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RunConfig {
+    /// Seed of the environments, the initial weights and the action noise.
+    pub seed: u64,
+    /// Print a log line every this many updates.
+    pub log_every: usize,
+    /// Save a checkpoint every this many updates (and at the end); 0 saves only at the end.
+    pub checkpoint_every: usize,
+}
+
+impl Default for RunConfig {
+    fn default() -> Self {
+        RunConfig { seed: 1, log_every: 1, checkpoint_every: 0 }
+    }
+}
+
+/// A whole training run: what is simulated, what learns, how.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrainConfig {
+    /// The simulator.
+    pub sim: SimConfig,
+    /// The networks.
+    pub model: ModelConfig,
+    /// PPO.
+    pub ppo: PpoConfig,
+    /// Bookkeeping.
+    pub run: RunConfig,
+}
+
+/// Why a training config was refused.
+#[derive(Debug, thiserror::Error)]
+pub enum TrainConfigError {
+    /// Not TOML, or not this schema (an unknown key, a wrong type).
+    #[error("invalid training config: {0}")]
+    Parse(#[from] toml::de::Error),
+    /// The simulator part is invalid.
+    #[error(transparent)]
+    Sim(#[from] shared::ConfigError),
+    /// A learner value breaks a constraint.
+    #[error("invalid training config: `{field}` {constraint} (got {value})")]
+    Constraint {
+        /// Dotted path of the field.
+        field: &'static str,
+        /// What it must satisfy.
+        constraint: &'static str,
+        /// The offending value.
+        value: String,
+    },
+}
+
+fn require(ok: bool, field: &'static str, constraint: &'static str, value: impl std::fmt::Debug) -> Result<(), TrainConfigError> {
+    if ok { Ok(()) } else { Err(TrainConfigError::Constraint { field, constraint, value: format!("{value:?}") }) }
+}
+
+impl TrainConfig {
+    /// Parses and validates TOML; unknown keys are errors.
+    pub fn from_toml_str(text: &str) -> Result<TrainConfig, TrainConfigError> {
+        let config: TrainConfig = toml::from_str(text)?;
+        config.validate()?;
+        Ok(config)
+    }
+
+    /// Checks every constraint, reporting the first broken one.
+    pub fn validate(&self) -> Result<(), TrainConfigError> {
+        self.sim.validate()?;
+        let p = &self.ppo;
+        require(p.num_envs >= 1, "ppo.num_envs", "must be >= 1", p.num_envs)?;
+        require(p.num_steps >= 1, "ppo.num_steps", "must be >= 1", p.num_steps)?;
+        require(p.num_minibatches >= 1, "ppo.num_minibatches", "must be >= 1", p.num_minibatches)?;
+        require(
+            p.num_envs * p.num_steps >= p.num_minibatches,
+            "ppo.num_minibatches",
+            "must be <= ppo.num_envs * ppo.num_steps",
+            p.num_minibatches,
+        )?;
+        require(p.update_epochs >= 1, "ppo.update_epochs", "must be >= 1", p.update_epochs)?;
+        require(p.learning_rate.is_finite() && p.learning_rate > 0.0, "ppo.learning_rate", "must be > 0", p.learning_rate)?;
+        require((0.0..=1.0).contains(&p.gamma), "ppo.gamma", "must be in [0, 1]", p.gamma)?;
+        require((0.0..=1.0).contains(&p.gae_lambda), "ppo.gae_lambda", "must be in [0, 1]", p.gae_lambda)?;
+        require(p.clip_coef.is_finite() && p.clip_coef > 0.0, "ppo.clip_coef", "must be > 0", p.clip_coef)?;
+        for (field, value) in [("ppo.ent_coef", p.ent_coef), ("ppo.vf_coef", p.vf_coef)] {
+            require(value.is_finite() && value >= 0.0, field, "must be >= 0", value)?;
+        }
+        require(p.max_grad_norm.is_finite() && p.max_grad_norm > 0.0, "ppo.max_grad_norm", "must be > 0", p.max_grad_norm)?;
+        require(p.adam_epsilon.is_finite() && p.adam_epsilon > 0.0, "ppo.adam_epsilon", "must be > 0", p.adam_epsilon)?;
+        require(self.run.log_every >= 1, "run.log_every", "must be >= 1", self.run.log_every)?;
+        Ok(())
+    }
+
+    /// Samples per rollout.
+    pub fn batch_size(&self) -> usize {
+        self.ppo.num_envs * self.ppo.num_steps
+    }
+
+    /// Samples per minibatch.
+    pub fn minibatch_size(&self) -> usize {
+        self.batch_size() / self.ppo.num_minibatches
+    }
+
+    /// Rollout-and-update iterations the run takes.
+    pub fn num_updates(&self) -> usize {
+        (self.ppo.total_timesteps as usize / self.batch_size()).max(1)
+    }
+}

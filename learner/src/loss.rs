@@ -1,0 +1,79 @@
+//! The PPO objective and its variant with importance weights (paper Eq. 6), on burn tensors.
+
+use burn::tensor::Tensor;
+
+/// Coefficients of the loss.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LossCoefficients {
+    /// Surrogate clipping ε.
+    pub clip_coef: f64,
+    /// Clip the value loss around the old values.
+    pub clip_vloss: bool,
+    /// Entropy bonus coefficient.
+    pub ent_coef: f64,
+    /// Value loss coefficient.
+    pub vf_coef: f64,
+}
+
+/// One minibatch's inputs, each `[batch]` unless noted.
+#[derive(Debug, Clone)]
+pub struct LossInputs {
+    /// log π_θ(a|s) under the parameters being optimised.
+    pub logp: Tensor<1>,
+    /// log π_θk(a|s), the log-probability under the parameters that collected the rollout.
+    pub logp_behavior: Tensor<1>,
+    /// Advantage estimates (already normalised if wanted).
+    pub advantages: Tensor<1>,
+    /// V_φ(s) under the parameters being optimised.
+    pub values: Tensor<1>,
+    /// V(s) at collection time, for value clipping.
+    pub values_old: Tensor<1>,
+    /// Value targets.
+    pub returns: Tensor<1>,
+    /// Policy entropy, `[1]`.
+    pub entropy: Tensor<1>,
+    /// Importance weights π_θk / π_ξ of Eq. 6, held constant; `None` for plain PPO.
+    pub is_weight: Option<Tensor<1>>,
+}
+
+/// The loss and what is logged about it.
+#[derive(Debug, Clone)]
+pub struct LossTerms {
+    /// What is minimised: policy loss - ent_coef * entropy + vf_coef * value loss, `[1]`.
+    pub total: Tensor<1>,
+    /// The (weighted) clipped surrogate, negated, `[1]`.
+    pub policy: Tensor<1>,
+    /// The value loss, `[1]`.
+    pub value: Tensor<1>,
+    /// Approximate KL(π_θk || π_θ), `((ratio - 1) - log ratio).mean()`, `[1]`.
+    pub approx_kl: Tensor<1>,
+    /// Fraction of samples whose ratio was clipped, `[1]`.
+    pub clipfrac: Tensor<1>,
+}
+
+/// The clipped surrogate L of Eq. 2 per sample (to be maximised), times the importance weight.
+///
+/// `ratio = π_θ / π_θk`; `L = min(ratio A, clip(ratio, 1 - ε, 1 + ε) A)`.
+pub fn ppo_loss(c: &LossCoefficients, x: LossInputs) -> LossTerms {
+    let log_ratio = x.logp - x.logp_behavior;
+    let ratio = log_ratio.clone().exp();
+    let unclipped = ratio.clone() * x.advantages.clone();
+    let clipped = ratio.clone().clamp(1.0 - c.clip_coef, 1.0 + c.clip_coef) * x.advantages;
+    let mut surrogate = unclipped.min_pair(clipped);
+    if let Some(w) = x.is_weight {
+        surrogate = surrogate * w.detach();
+    }
+    let policy = -surrogate.mean();
+    let value = if c.clip_vloss {
+        let unclipped = (x.values.clone() - x.returns.clone()).powf_scalar(2.0);
+        let v_clipped = x.values_old.clone() + (x.values - x.values_old).clamp(-c.clip_coef, c.clip_coef);
+        let clipped = (v_clipped - x.returns).powf_scalar(2.0);
+        unclipped.max_pair(clipped).mean() * 0.5
+    } else {
+        (x.values - x.returns).powf_scalar(2.0).mean() * 0.5
+    };
+    let total = policy.clone() - x.entropy * c.ent_coef + value.clone() * c.vf_coef;
+    let approx_kl = ((ratio.clone() - 1.0) - log_ratio).mean().detach();
+    let clipfrac = (ratio - 1.0).abs().greater_elem(c.clip_coef).float().mean().detach();
+    LossTerms { total, policy, value, approx_kl, clipfrac }
+}

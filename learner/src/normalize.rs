@@ -1,0 +1,101 @@
+//! Running statistics for observation normalisation and reward scaling, saved with the model.
+
+use serde::{Deserialize, Serialize};
+
+/// Per-feature running mean and variance (Chan et al.'s parallel update, as CleanRL's wrappers).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunningMeanStd {
+    /// Mean of each feature.
+    pub mean: Vec<f64>,
+    /// Variance of each feature.
+    pub var: Vec<f64>,
+    /// Samples seen (starts at a small epsilon, as gymnasium's wrapper).
+    pub count: f64,
+}
+
+/// Normalised features are clipped to ±this.
+pub const OBS_CLIP: f32 = 10.0;
+
+impl RunningMeanStd {
+    /// Statistics for `features` features, mean 0 and variance 1.
+    pub fn new(features: usize) -> RunningMeanStd {
+        RunningMeanStd { mean: vec![0.0; features], var: vec![1.0; features], count: 1e-4 }
+    }
+
+    /// Features per sample.
+    pub fn features(&self) -> usize {
+        self.mean.len()
+    }
+
+    /// Folds in a batch of samples, row-major `[n, features]`.
+    pub fn update(&mut self, batch: &[f32]) {
+        let d = self.features();
+        let n = batch.len() / d;
+        if n == 0 {
+            return;
+        }
+        for j in 0..d {
+            let column = batch.iter().skip(j).step_by(d).map(|&x| x as f64);
+            let batch_mean = column.clone().sum::<f64>() / n as f64;
+            let batch_var = column.map(|x| (x - batch_mean).powi(2)).sum::<f64>() / n as f64;
+            let total = self.count + n as f64;
+            let delta = batch_mean - self.mean[j];
+            let m2 = self.var[j] * self.count + batch_var * n as f64 + delta * delta * self.count * n as f64 / total;
+            self.mean[j] += delta * n as f64 / total;
+            self.var[j] = m2 / total;
+        }
+        self.count += n as f64;
+    }
+
+    /// Writes `(x - mean) / sqrt(var + 1e-8)`, clipped to ±[`OBS_CLIP`], over rows of `features`.
+    pub fn normalise(&self, raw: &[f32], out: &mut [f32]) {
+        let d = self.features();
+        let scale: Vec<f32> = self.var.iter().map(|v| (1.0 / (v + 1e-8).sqrt()) as f32).collect();
+        let mean: Vec<f32> = self.mean.iter().map(|&m| m as f32).collect();
+        for (row_in, row_out) in raw.chunks_exact(d).zip(out.chunks_exact_mut(d)) {
+            for j in 0..d {
+                row_out[j] = ((row_in[j] - mean[j]) * scale[j]).clamp(-OBS_CLIP, OBS_CLIP);
+            }
+        }
+    }
+}
+
+/// Reward scaling: rewards divided by the running standard deviation of the discounted return
+/// (gymnasium's `NormalizeReward`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RewardScaler {
+    /// Running statistics of the discounted return.
+    pub stats: RunningMeanStd,
+    /// The discounted return of each environment's current episode.
+    pub returns: Vec<f64>,
+    /// Discount used for the return.
+    pub gamma: f64,
+}
+
+impl RewardScaler {
+    /// A scaler for `envs` environments.
+    pub fn new(envs: usize, gamma: f64) -> RewardScaler {
+        RewardScaler { stats: RunningMeanStd::new(1), returns: vec![0.0; envs], gamma }
+    }
+
+    /// Scales one step's rewards in place; `dones` resets the returns of ended episodes.
+    pub fn scale(&mut self, rewards: &mut [f32], dones: &[u8]) {
+        let returns: Vec<f32> = self
+            .returns
+            .iter_mut()
+            .zip(rewards.iter())
+            .map(|(g, &r)| {
+                *g = *g * self.gamma + r as f64;
+                *g as f32
+            })
+            .collect();
+        self.stats.update(&returns);
+        let std = (self.stats.var[0] + 1e-8).sqrt() as f32;
+        for ((r, g), &done) in rewards.iter_mut().zip(self.returns.iter_mut()).zip(dones) {
+            *r /= std;
+            if done == 1 {
+                *g = 0.0;
+            }
+        }
+    }
+}

@@ -1,0 +1,328 @@
+//! The synchronous single-process PPO trainer for the teacher: the reference path for the tests
+//! and for the multi-process runtime. One update reads top to bottom as CleanRL's loop: anneal,
+//! rollout, bootstrap truncations, GAE, epochs x minibatches, log.
+
+use std::ops::ControlFlow;
+
+use burn::module::Module;
+use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::tensor::{Device, Tensor, TensorData};
+use rand::SeedableRng;
+use rand::seq::SliceRandom;
+use rand_pcg::Pcg64;
+use shared::nets::{ACTION_DIM, MlpActorCritic, NetConfigError, gaussian_entropy, gaussian_log_prob};
+use shared::obs::TEACHER_LEN;
+use shared::{ObsBuffers, RewardTerms, SimModel, StepBuffers, VecEnv};
+
+use crate::config::TrainConfig;
+use crate::gae::gae;
+use crate::loss::{LossCoefficients, LossInputs, ppo_loss};
+use crate::normalize::{RewardScaler, RunningMeanStd};
+use crate::policy::{clip_grad_norm, sample};
+
+/// Everything a teacher run carries from update to update, and what a checkpoint holds.
+pub struct TeacherState {
+    /// The network, on the training (autodiff) device.
+    pub model: MlpActorCritic,
+    /// Adam's state.
+    pub optimizer: ModuleOptimizer,
+    /// Observation statistics.
+    pub obs_rms: RunningMeanStd,
+    /// Reward scaling statistics.
+    pub reward_scaler: RewardScaler,
+    /// Environment steps taken so far, over all environments.
+    pub global_step: u64,
+    /// Updates done so far.
+    pub updates_done: usize,
+}
+
+/// What one update reports.
+#[derive(Debug, Clone, Default, serde::Serialize)]
+pub struct UpdateLog {
+    /// Updates done, this one included.
+    pub update: usize,
+    /// Environment steps so far.
+    pub global_step: u64,
+    /// Mean undiscounted, unscaled return of the episodes that ended in this rollout.
+    pub mean_return: Option<f64>,
+    /// Mean length of those episodes, in control steps.
+    pub mean_length: Option<f64>,
+    /// How many episodes ended in this rollout.
+    pub episodes: usize,
+    /// Learning rate used.
+    pub learning_rate: f64,
+    /// Mean policy loss over the minibatches of the last epoch.
+    pub policy_loss: f64,
+    /// Mean value loss over the minibatches of the last epoch.
+    pub value_loss: f64,
+    /// Policy entropy.
+    pub entropy: f64,
+    /// Mean approximate KL over the last epoch.
+    pub approx_kl: f64,
+    /// Mean clip fraction over the last epoch.
+    pub clipfrac: f64,
+    /// Mean global gradient norm before clipping.
+    pub grad_norm: f64,
+    /// Per-step means of the reward terms over the rollout: visibility, safe distance, occlusion, collision.
+    pub reward_terms: [f64; 4],
+}
+
+/// Why training could not start.
+#[derive(Debug, thiserror::Error)]
+pub enum TrainError {
+    /// The network config does not fit the observations.
+    #[error(transparent)]
+    Net(#[from] NetConfigError),
+    /// The simulator config is invalid.
+    #[error(transparent)]
+    Sim(#[from] shared::ConfigError),
+    /// A buffer did not fit the batch (a bug, reported rather than panicking).
+    #[error(transparent)]
+    Buffer(#[from] shared::BufferError),
+}
+
+/// A fresh teacher: initial weights from the run seed, empty statistics.
+pub fn init_teacher(config: &TrainConfig, device: &Device) -> Result<TeacherState, TrainError> {
+    device.seed(config.run.seed);
+    let model = config.model.teacher.init(TEACHER_LEN, device)?;
+    Ok(TeacherState {
+        model,
+        optimizer: adam(config),
+        obs_rms: RunningMeanStd::new(TEACHER_LEN),
+        reward_scaler: RewardScaler::new(config.ppo.num_envs, config.ppo.gamma),
+        global_step: 0,
+        updates_done: 0,
+    })
+}
+
+/// Adam as the config asks.
+pub fn adam(config: &TrainConfig) -> ModuleOptimizer {
+    AdamConfig::new().with_epsilon(config.ppo.adam_epsilon as f32).init()
+}
+
+fn tensor1(data: Vec<f32>, device: &Device) -> Tensor<1> {
+    let n = data.len();
+    Tensor::from_data(TensorData::new(data, [n]), device)
+}
+
+fn tensor2(data: Vec<f32>, cols: usize, device: &Device) -> Tensor<2> {
+    let rows = data.len() / cols;
+    Tensor::from_data(TensorData::new(data, [rows, cols]), device)
+}
+
+fn to_vec<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+    t.into_data().try_into_vec::<f32>().expect("float tensors hold f32")
+}
+
+/// Host-side rollout storage, step-major `[num_steps, num_envs, ...]`.
+struct Rollout {
+    obs: Vec<f32>,
+    actions: Vec<f32>,
+    logp: Vec<f32>,
+    values: Vec<f32>,
+    rewards: Vec<f32>,
+    dones: Vec<u8>,
+}
+
+/// Trains `state` until `config.ppo.total_timesteps`, calling `on_update` after every update;
+/// it may stop the run early by returning `ControlFlow::Break`. `device` must have autodiff.
+pub fn train_teacher(
+    config: &TrainConfig,
+    mut state: TeacherState,
+    device: &Device,
+    mut on_update: impl FnMut(&UpdateLog, &TeacherState) -> ControlFlow<()>,
+) -> Result<TeacherState, TrainError> {
+    let p = &config.ppo;
+    let (n, steps) = (p.num_envs, p.num_steps);
+    let model_sim = SimModel::new(config.sim.clone())?;
+    let mut envs = VecEnv::new(model_sim, n, config.run.seed);
+    let mut rng = Pcg64::seed_from_u64(config.run.seed ^ 0x9e37_79b9_7f4a_7c15 ^ state.updates_done as u64);
+    let coefficients =
+        LossCoefficients { clip_coef: p.clip_coef, clip_vloss: p.clip_vloss, ent_coef: p.ent_coef, vf_coef: p.vf_coef };
+
+    let mut raw_obs = vec![0.0f32; n * TEACHER_LEN];
+    let mut final_obs = vec![0.0f32; n * TEACHER_LEN];
+    let mut norm_obs = vec![0.0f32; n * TEACHER_LEN];
+    let (mut reward, mut terms) = (vec![0.0f32; n], vec![RewardTerms::default(); n]);
+    let (mut terminated, mut truncated) = (vec![0u8; n], vec![0u8; n]);
+    let mut actions = vec![0.0f32; n * ACTION_DIM];
+    let mut logp = vec![0.0f32; n];
+    let mut episode_return = vec![0.0f64; n];
+    let mut episode_length = vec![0u32; n];
+    envs.observe(ObsBuffers { teacher: &mut raw_obs, proprio: &mut [], depth: &mut [] })?;
+    let mut rollout = Rollout {
+        obs: vec![0.0; steps * n * TEACHER_LEN],
+        actions: vec![0.0; steps * n * ACTION_DIM],
+        logp: vec![0.0; steps * n],
+        values: vec![0.0; steps * n],
+        rewards: vec![0.0; steps * n],
+        dones: vec![0; steps * n],
+    };
+    let plain = Device::flex();
+
+    for update in state.updates_done..config.num_updates() {
+        // Anneal.
+        let frac = 1.0 - update as f64 / config.num_updates() as f64;
+        let learning_rate = if p.anneal_lr { p.learning_rate * frac } else { p.learning_rate };
+
+        // Rollout with the current weights, on a device without autodiff.
+        let policy = state.model.valid();
+        let log_std = to_vec(policy.log_std.val());
+        let normalise = |rms: &RunningMeanStd, raw: &[f32], out: &mut [f32]| {
+            if p.normalize_obs { rms.normalise(raw, out) } else { out.copy_from_slice(raw) }
+        };
+        let (mut returns_done, mut lengths_done) = (Vec::new(), Vec::new());
+        let mut term_sums = [0.0f64; 4];
+        for step in 0..steps {
+            if p.normalize_obs {
+                state.obs_rms.update(&raw_obs);
+            }
+            normalise(&state.obs_rms, &raw_obs, &mut norm_obs);
+            let out = policy.forward(tensor2(norm_obs.clone(), TEACHER_LEN, &plain));
+            let (means, values) = (to_vec(out.mean), to_vec(out.value));
+            sample(&means, &log_std, &mut rng, &mut actions, &mut logp);
+            envs.step(
+                &actions,
+                StepBuffers {
+                    obs: ObsBuffers { teacher: &mut raw_obs, proprio: &mut [], depth: &mut [] },
+                    final_obs: ObsBuffers { teacher: &mut final_obs, proprio: &mut [], depth: &mut [] },
+                    reward: &mut reward,
+                    reward_terms: &mut terms,
+                    terminated: &mut terminated,
+                    truncated: &mut truncated,
+                },
+            )?;
+            let at = step * n;
+            rollout.obs[at * TEACHER_LEN..(at + n) * TEACHER_LEN].copy_from_slice(&norm_obs);
+            rollout.actions[at * ACTION_DIM..(at + n) * ACTION_DIM].copy_from_slice(&actions);
+            rollout.logp[at..at + n].copy_from_slice(&logp);
+            rollout.values[at..at + n].copy_from_slice(&values);
+            let mut step_rewards = reward.clone();
+            for e in 0..n {
+                let t = &terms[e];
+                for (sum, x) in term_sums.iter_mut().zip([t.visibility, t.safe_distance, t.occlusion, t.collision]) {
+                    *sum += x as f64;
+                }
+                episode_return[e] += reward[e] as f64;
+                episode_length[e] += 1;
+                let done = terminated[e] | truncated[e];
+                rollout.dones[at + e] = done;
+                if done == 1 {
+                    returns_done.push(episode_return[e]);
+                    lengths_done.push(episode_length[e] as f64);
+                    episode_return[e] = 0.0;
+                    episode_length[e] = 0;
+                }
+            }
+            if p.scale_rewards {
+                state.reward_scaler.scale(&mut step_rewards, &rollout.dones[at..at + n]);
+            }
+            // Bootstrap truncated episodes from the value of their final observation.
+            let truncated_envs: Vec<usize> = (0..n).filter(|&e| truncated[e] == 1).collect();
+            if !truncated_envs.is_empty() {
+                let mut rows = vec![0.0f32; truncated_envs.len() * TEACHER_LEN];
+                for (row, &e) in rows.chunks_exact_mut(TEACHER_LEN).zip(&truncated_envs) {
+                    normalise(&state.obs_rms, &final_obs[e * TEACHER_LEN..(e + 1) * TEACHER_LEN], row);
+                }
+                let final_values = to_vec(policy.forward(tensor2(rows, TEACHER_LEN, &plain)).value);
+                for (&e, v) in truncated_envs.iter().zip(final_values) {
+                    step_rewards[e] += p.gamma as f32 * v;
+                }
+            }
+            rollout.rewards[at..at + n].copy_from_slice(&step_rewards);
+            state.global_step += n as u64;
+        }
+        normalise(&state.obs_rms, &raw_obs, &mut norm_obs);
+        let next_values = to_vec(policy.forward(tensor2(norm_obs.clone(), TEACHER_LEN, &plain)).value);
+
+        // Advantages.
+        let mut advantages = vec![0.0f32; steps * n];
+        let mut returns = vec![0.0f32; steps * n];
+        gae(&rollout.rewards, &rollout.values, &rollout.dones, &next_values, p.gamma as f32, p.gae_lambda as f32, &mut advantages, &mut returns);
+
+        // Epochs x minibatches.
+        let batch = config.batch_size();
+        let minibatch = config.minibatch_size();
+        let mut indices: Vec<usize> = (0..batch).collect();
+        let mut sums = [0.0f64; 5];
+        let mut count = 0usize;
+        for _epoch in 0..p.update_epochs {
+            indices.shuffle(&mut rng);
+            sums = [0.0; 5];
+            count = 0;
+            for mb in indices.chunks_exact(minibatch) {
+                let gather = |src: &[f32], width: usize| -> Vec<f32> {
+                    mb.iter().flat_map(|&i| src[i * width..(i + 1) * width].iter().copied()).collect()
+                };
+                let mut mb_adv = gather(&advantages, 1);
+                if p.norm_adv {
+                    normalise_in_place(&mut mb_adv);
+                }
+                let out = state.model.forward(tensor2(gather(&rollout.obs, TEACHER_LEN), TEACHER_LEN, device));
+                let log_std = state.model.log_std.val();
+                let new_logp = gaussian_log_prob(out.mean, log_std.clone(), tensor2(gather(&rollout.actions, ACTION_DIM), ACTION_DIM, device));
+                let terms = ppo_loss(
+                    &coefficients,
+                    LossInputs {
+                        logp: new_logp,
+                        logp_behavior: tensor1(gather(&rollout.logp, 1), device),
+                        advantages: tensor1(mb_adv, device),
+                        values: out.value,
+                        values_old: tensor1(gather(&rollout.values, 1), device),
+                        returns: tensor1(gather(&returns, 1), device),
+                        entropy: gaussian_entropy(log_std),
+                        is_weight: None,
+                    },
+                );
+                let mut grads = GradientsParams::from_grads(terms.total.backward(), &state.model);
+                let norm = clip_grad_norm(&state.model, &mut grads, p.max_grad_norm);
+                state.model = state.optimizer.step(learning_rate, state.model, grads);
+                for (sum, x) in sums.iter_mut().zip([
+                    terms.policy.into_scalar::<f32>() as f64,
+                    terms.value.into_scalar::<f32>() as f64,
+                    terms.approx_kl.into_scalar::<f32>() as f64,
+                    terms.clipfrac.into_scalar::<f32>() as f64,
+                    norm,
+                ]) {
+                    *sum += x;
+                }
+                count += 1;
+            }
+        }
+
+        // Log.
+        state.updates_done = update + 1;
+        let mean = |xs: &[f64]| (!xs.is_empty()).then(|| xs.iter().sum::<f64>() / xs.len() as f64);
+        let per_step = (steps * n) as f64;
+        let log = UpdateLog {
+            update: state.updates_done,
+            global_step: state.global_step,
+            mean_return: mean(&returns_done),
+            mean_length: mean(&lengths_done),
+            episodes: returns_done.len(),
+            learning_rate,
+            policy_loss: sums[0] / count as f64,
+            value_loss: sums[1] / count as f64,
+            entropy: gaussian_entropy(state.model.log_std.val()).into_scalar::<f32>() as f64,
+            approx_kl: sums[2] / count as f64,
+            clipfrac: sums[3] / count as f64,
+            grad_norm: sums[4] / count as f64,
+            reward_terms: term_sums.map(|s| s / per_step),
+        };
+        if on_update(&log, &state).is_break() {
+            break;
+        }
+    }
+    Ok(state)
+}
+
+/// Subtracts the mean and divides by the standard deviation (plus 1e-8).
+pub fn normalise_in_place(x: &mut [f32]) {
+    let n = x.len() as f64;
+    let mean = x.iter().map(|&v| v as f64).sum::<f64>() / n;
+    let var = x.iter().map(|&v| (v as f64 - mean).powi(2)).sum::<f64>() / (n - 1.0).max(1.0);
+    let std = var.sqrt() + 1e-8;
+    for v in x.iter_mut() {
+        *v = ((*v as f64 - mean) / std) as f32;
+    }
+}

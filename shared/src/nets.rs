@@ -1,0 +1,250 @@
+//! The policies' networks in burn: the teacher's MLP actor-critic and the student's CNN of the
+//! paper's Fig. 5, each a Gaussian policy with a state-independent log-std and a value head.
+//!
+//! They live here, not in `learner`, because actors run them too. Sampling and log-probabilities
+//! are about the *unsquashed* Gaussian: the environment clamps actions to [-1, 1] as part of its
+//! dynamics, so the density the learner corrects with is the density the sample was drawn from.
+
+use burn::module::{Module, Param};
+use burn::nn::conv::{Conv2d, Conv2dConfig};
+use burn::nn::{Initializer, Linear, LinearConfig};
+use burn::tensor::activation::{relu, tanh};
+use burn::tensor::{Device, Tensor};
+use serde::{Deserialize, Serialize};
+
+/// Actions per step: (f_T, w_x, w_y, w_z).
+pub const ACTION_DIM: usize = 4;
+
+/// Hidden-layer nonlinearity.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Activation {
+    /// tanh, CleanRL's default for continuous control.
+    Tanh,
+    /// max(0, x).
+    Relu,
+}
+
+impl Activation {
+    fn apply<const D: usize>(self, x: Tensor<D>) -> Tensor<D> {
+        match self {
+            Activation::Tanh => tanh(x),
+            Activation::Relu => relu(x),
+        }
+    }
+}
+
+/// The teacher's network: a shared MLP trunk on the state, a policy-mean head and a value head.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MlpConfig {
+    /// Widths of the hidden layers of the shared trunk.
+    pub hidden: Vec<usize>,
+    /// Nonlinearity after each hidden layer.
+    pub activation: Activation,
+    /// Initial log standard deviation of every action dimension.
+    pub initial_log_std: f64,
+}
+
+impl Default for MlpConfig {
+    fn default() -> Self {
+        MlpConfig { hidden: vec![256, 256], activation: Activation::Tanh, initial_log_std: -0.5 }
+    }
+}
+
+/// The student's network (paper Fig. 5): a CNN from the depth image to a latent vector,
+/// concatenated with the proprioception, then fully connected layers to the policy and value heads.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CnnConfig {
+    /// Convolutions as (output channels, kernel, stride), valid padding, ReLU after each.
+    pub conv: Vec<[usize; 3]>,
+    /// Width of the latent vector the image is reduced to (a linear layer after the convolutions).
+    pub latent: usize,
+    /// Widths of the fully connected layers after the concatenation.
+    pub hidden: Vec<usize>,
+    /// Nonlinearity of the fully connected layers.
+    pub activation: Activation,
+    /// Initial log standard deviation of every action dimension.
+    pub initial_log_std: f64,
+}
+
+impl Default for CnnConfig {
+    fn default() -> Self {
+        CnnConfig {
+            conv: vec![[32, 8, 4], [64, 4, 2], [64, 3, 1]],
+            latent: 256,
+            hidden: vec![256],
+            activation: Activation::Relu,
+            initial_log_std: -0.5,
+        }
+    }
+}
+
+/// Why a network config does not fit its input.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum NetConfigError {
+    /// The convolutions shrink the image to nothing.
+    #[error("the convolutions {conv:?} do not fit a {height} x {width} image")]
+    ImageTooSmall {
+        /// Image height.
+        height: usize,
+        /// Image width.
+        width: usize,
+        /// The convolutions.
+        conv: Vec<[usize; 3]>,
+    },
+    /// A width, channel count, kernel or stride is zero.
+    #[error("network config `{0}` has a zero size")]
+    ZeroSize(&'static str),
+}
+
+/// Orthogonal init with `gain` and a zero bias, as CleanRL's `layer_init`.
+fn linear(d_in: usize, d_out: usize, gain: f64, device: &Device) -> Linear {
+    let mut layer = LinearConfig::new(d_in, d_out).with_initializer(Initializer::Orthogonal { gain }).init(device);
+    layer.bias = Some(Param::from_tensor(Tensor::zeros([d_out], device)));
+    layer
+}
+
+/// The output of a forward pass.
+#[derive(Debug, Clone)]
+pub struct PolicyOutput {
+    /// Gaussian means, `[batch, ACTION_DIM]`.
+    pub mean: Tensor<2>,
+    /// Value estimates, `[batch]`.
+    pub value: Tensor<1>,
+}
+
+/// The teacher's actor-critic.
+#[derive(Module, Debug)]
+pub struct MlpActorCritic {
+    trunk: Vec<Linear>,
+    policy_head: Linear,
+    value_head: Linear,
+    /// State-independent log standard deviation, `[ACTION_DIM]`.
+    pub log_std: Param<Tensor<1>>,
+    #[module(skip)]
+    activation: Activation,
+}
+
+impl MlpConfig {
+    /// Builds the network for `input` features on `device`.
+    pub fn init(&self, input: usize, device: &Device) -> Result<MlpActorCritic, NetConfigError> {
+        if input == 0 || self.hidden.contains(&0) {
+            return Err(NetConfigError::ZeroSize("mlp.hidden"));
+        }
+        let sqrt2 = std::f64::consts::SQRT_2;
+        let mut widths = vec![input];
+        widths.extend(&self.hidden);
+        let trunk = widths.windows(2).map(|w| linear(w[0], w[1], sqrt2, device)).collect();
+        let last = *widths.last().expect("input width");
+        Ok(MlpActorCritic {
+            trunk,
+            policy_head: linear(last, ACTION_DIM, 0.01, device),
+            value_head: linear(last, 1, 1.0, device),
+            log_std: Param::from_tensor(Tensor::full([ACTION_DIM], self.initial_log_std, device)),
+            activation: self.activation,
+        })
+    }
+}
+
+impl MlpActorCritic {
+    /// # Shapes
+    /// - `obs`: `[batch, input]`
+    pub fn forward(&self, obs: Tensor<2>) -> PolicyOutput {
+        let mut h = obs;
+        for layer in &self.trunk {
+            h = self.activation.apply(layer.forward(h));
+        }
+        PolicyOutput { mean: self.policy_head.forward(h.clone()), value: self.value_head.forward(h).squeeze_dim(1) }
+    }
+}
+
+/// The student's actor-critic.
+#[derive(Module, Debug)]
+pub struct CnnActorCritic {
+    conv: Vec<Conv2d>,
+    latent: Linear,
+    hidden: Vec<Linear>,
+    policy_head: Linear,
+    value_head: Linear,
+    /// State-independent log standard deviation, `[ACTION_DIM]`.
+    pub log_std: Param<Tensor<1>>,
+    #[module(skip)]
+    activation: Activation,
+}
+
+impl CnnConfig {
+    /// Builds the network for `[height, width]` depth images and `proprio` extra features.
+    pub fn init(&self, height: usize, width: usize, proprio: usize, device: &Device) -> Result<CnnActorCritic, NetConfigError> {
+        if self.latent == 0 || self.hidden.contains(&0) || self.conv.iter().flatten().any(|&x| x == 0) {
+            return Err(NetConfigError::ZeroSize("cnn"));
+        }
+        let sqrt2 = std::f64::consts::SQRT_2;
+        let (mut h, mut w, mut channels) = (height, width, 1);
+        let mut conv = Vec::new();
+        for &[out, kernel, stride] in &self.conv {
+            if h < kernel || w < kernel {
+                return Err(NetConfigError::ImageTooSmall { height, width, conv: self.conv.clone() });
+            }
+            let mut layer = Conv2dConfig::new([channels, out], [kernel, kernel])
+                .with_stride([stride, stride])
+                .with_initializer(Initializer::Orthogonal { gain: sqrt2 })
+                .init(device);
+            layer.bias = Some(Param::from_tensor(Tensor::zeros([out], device)));
+            conv.push(layer);
+            (h, w, channels) = ((h - kernel) / stride + 1, (w - kernel) / stride + 1, out);
+        }
+        let flat = h * w * channels;
+        let mut widths = vec![self.latent + proprio];
+        widths.extend(&self.hidden);
+        let last = *widths.last().expect("latent width");
+        Ok(CnnActorCritic {
+            conv,
+            latent: linear(flat, self.latent, sqrt2, device),
+            hidden: widths.windows(2).map(|w| linear(w[0], w[1], sqrt2, device)).collect(),
+            policy_head: linear(last, ACTION_DIM, 0.01, device),
+            value_head: linear(last, 1, 1.0, device),
+            log_std: Param::from_tensor(Tensor::full([ACTION_DIM], self.initial_log_std, device)),
+            activation: self.activation,
+        })
+    }
+}
+
+impl CnnActorCritic {
+    /// # Shapes
+    /// - `depth`: `[batch, 1, height, width]`
+    /// - `proprio`: `[batch, proprio]` (may have zero columns)
+    pub fn forward(&self, depth: Tensor<4>, proprio: Tensor<2>) -> PolicyOutput {
+        let mut x = depth;
+        for layer in &self.conv {
+            x = relu(layer.forward(x));
+        }
+        let latent = relu(self.latent.forward(x.flatten(1, 3)));
+        let mut h = if proprio.dims()[1] == 0 { latent } else { Tensor::cat(vec![latent, proprio], 1) };
+        for layer in &self.hidden {
+            h = self.activation.apply(layer.forward(h));
+        }
+        PolicyOutput { mean: self.policy_head.forward(h.clone()), value: self.value_head.forward(h).squeeze_dim(1) }
+    }
+}
+
+/// ln(2π).
+const LN_2PI: f64 = 1.837_877_066_409_345_5;
+
+/// Log-density of `actions` under N(mean, exp(log_std)^2), summed over action dimensions.
+///
+/// # Shapes
+/// - `mean`, `actions`: `[batch, ACTION_DIM]`; `log_std`: `[ACTION_DIM]`; result `[batch]`
+pub fn gaussian_log_prob(mean: Tensor<2>, log_std: Tensor<1>, actions: Tensor<2>) -> Tensor<1> {
+    let dims = mean.dims()[1];
+    let log_std = log_std.unsqueeze_dim::<2>(0);
+    let z = (actions - mean) / log_std.clone().exp();
+    (z.powf_scalar(2.0) * -0.5 - log_std).sum_dim(1).squeeze_dim(1) - 0.5 * LN_2PI * dims as f64
+}
+
+/// Entropy of the diagonal Gaussian with `log_std` (the same for every sample).
+pub fn gaussian_entropy(log_std: Tensor<1>) -> Tensor<1> {
+    let dims = log_std.dims()[0];
+    log_std.sum() + 0.5 * (1.0 + LN_2PI) * dims as f64
+}
