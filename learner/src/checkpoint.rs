@@ -9,11 +9,12 @@ use burn::module::Module;
 use burn::store::ModuleRecord;
 use burn::tensor::Device;
 use serde::{Deserialize, Serialize};
-use shared::obs::TEACHER_LEN;
+use shared::obs::{PROPRIO_LEN, TEACHER_LEN};
 
 use crate::config::TrainConfig;
 use crate::normalize::{RewardScaler, RunningMeanStd};
-use crate::train::{TeacherState, adam};
+use crate::student::StudentState;
+use crate::train::{RunState, TeacherState, adam, hover_action};
 
 /// Layout version of `state.json`; a reader refuses versions it does not know.
 pub const CHECKPOINT_VERSION: u32 = 1;
@@ -67,7 +68,10 @@ fn corrupt(path: &Path, reason: impl ToString) -> CheckpointError {
 }
 
 /// Writes through a temporary sibling and renames it into place.
-fn write_atomically(path: &Path, write: impl FnOnce(&Path) -> Result<(), CheckpointError>) -> Result<(), CheckpointError> {
+fn write_atomically(
+    path: &Path,
+    write: impl FnOnce(&Path) -> Result<(), CheckpointError>,
+) -> Result<(), CheckpointError> {
     let tmp = path.with_extension("partial");
     write(&tmp)?;
     std::fs::rename(&tmp, path).map_err(io(path))
@@ -75,20 +79,27 @@ fn write_atomically(path: &Path, write: impl FnOnce(&Path) -> Result<(), Checkpo
 
 /// Saves a teacher run's state and config into `dir` (created if needed).
 pub fn save_teacher(dir: &Path, config: &TrainConfig, state: &TeacherState) -> Result<(), CheckpointError> {
+    save(dir, config, "teacher", state)
+}
+
+/// Saves a student run's state and config into `dir` (created if needed).
+pub fn save_student(dir: &Path, config: &TrainConfig, state: &StudentState) -> Result<(), CheckpointError> {
+    save(dir, config, "student", state)
+}
+
+fn save<M: Module>(dir: &Path, config: &TrainConfig, kind: &str, state: &RunState<M>) -> Result<(), CheckpointError> {
     std::fs::create_dir_all(dir).map_err(io(dir))?;
     let config_path = dir.join("config.toml");
     let text = toml::to_string(config).map_err(|e| corrupt(&config_path, e))?;
     write_atomically(&config_path, |tmp| std::fs::write(tmp, text).map_err(io(tmp)))?;
     let model_path = dir.join("model.bpk");
-    write_atomically(&model_path, |tmp| {
-        state.model.valid().into_record().save(tmp).map_err(|e| corrupt(tmp, e))
-    })?;
+    write_atomically(&model_path, |tmp| state.model.valid().into_record().save(tmp).map_err(|e| corrupt(tmp, e)))?;
     let optimizer_path = dir.join("optimizer.bpk");
     write_atomically(&optimizer_path, |tmp| state.optimizer.save(tmp).map_err(|e| corrupt(tmp, e)))?;
     let state_path = dir.join("state.json");
     let file = StateFile {
         version: CHECKPOINT_VERSION,
-        kind: "teacher".into(),
+        kind: kind.into(),
         global_step: state.global_step,
         updates_done: state.updates_done,
         obs_rms: state.obs_rms.clone(),
@@ -107,6 +118,23 @@ pub fn load_config(dir: &Path) -> Result<TrainConfig, CheckpointError> {
 
 /// Loads a teacher checkpoint onto `device` (which should have autodiff to train further).
 pub fn load_teacher(dir: &Path, device: &Device) -> Result<(TrainConfig, TeacherState), CheckpointError> {
+    load(dir, "teacher", TEACHER_LEN, |config| {
+        let bias = hover_action(config).map_err(|e| e.to_string())?;
+        config.model.teacher.init(TEACHER_LEN, &bias, device).map_err(|e| e.to_string())
+    })
+}
+
+/// Loads a student checkpoint onto `device` (which should have autodiff to train further).
+pub fn load_student(dir: &Path, device: &Device) -> Result<(TrainConfig, StudentState), CheckpointError> {
+    load(dir, "student", PROPRIO_LEN, |config| crate::student::init_network(config, device).map_err(|e| e.to_string()))
+}
+
+fn load<M: Module>(
+    dir: &Path,
+    kind: &str,
+    obs_features: usize,
+    init: impl FnOnce(&TrainConfig) -> Result<M, String>,
+) -> Result<(TrainConfig, RunState<M>), CheckpointError> {
     let config = load_config(dir)?;
     let state_path = dir.join("state.json");
     let text = std::fs::read_to_string(&state_path).map_err(io(&state_path))?;
@@ -115,19 +143,21 @@ pub fn load_teacher(dir: &Path, device: &Device) -> Result<(TrainConfig, Teacher
     if file.version != CHECKPOINT_VERSION {
         return Err(mismatch(format!("layout version {} (this build reads {CHECKPOINT_VERSION})", file.version)));
     }
-    if file.kind != "teacher" {
-        return Err(mismatch(format!("it holds a {} policy, not a teacher", file.kind)));
+    if file.kind != kind {
+        return Err(mismatch(format!("it holds a {} policy, not a {kind}", file.kind)));
     }
-    if file.obs_rms.features() != TEACHER_LEN || file.reward_scaler.returns.len() != config.ppo.num_envs {
+    if file.obs_rms.features() != obs_features || file.reward_scaler.returns.len() != config.ppo.num_envs {
         return Err(mismatch("its statistics do not fit its config".into()));
     }
     let model_path = dir.join("model.bpk");
     let record = ModuleRecord::load(&model_path).map_err(|e| corrupt(&model_path, e))?;
-    let model = config.model.teacher.init(TEACHER_LEN, device).map_err(|e| mismatch(e.to_string()))?;
-    let model = model.try_load_record(record).map_err(|e| corrupt(&model_path, format!("weights do not fit the config's network: {e}")))?;
+    let model = init(&config).map_err(mismatch)?;
+    let model = model
+        .try_load_record(record)
+        .map_err(|e| corrupt(&model_path, format!("weights do not fit the config's network: {e}")))?;
     let optimizer_path = dir.join("optimizer.bpk");
     let optimizer = adam(&config).load(&optimizer_path).map_err(|e| corrupt(&optimizer_path, e))?;
-    let state = TeacherState {
+    let state = RunState {
         model,
         optimizer,
         obs_rms: file.obs_rms,

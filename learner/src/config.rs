@@ -51,7 +51,7 @@ impl Default for PpoConfig {
         PpoConfig {
             num_envs: 64,
             num_steps: 64,
-            total_timesteps: 2_000_000,
+            total_timesteps: 20_000_000,
             learning_rate: 3e-4,
             anneal_lr: true,
             gamma: 0.99,
@@ -67,6 +67,57 @@ impl Default for PpoConfig {
             normalize_obs: true,
             scale_rewards: true,
             adam_epsilon: 1e-5,
+        }
+    }
+}
+
+/// How the student stage learns (paper Algorithm 1, and the baselines it is compared with).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StudentAlgorithm {
+    /// The paper's variant PPO: teacher actions with probability ε, advantages from the
+    /// teacher's value function, importance-weighted clipped surrogate (Eq. 6).
+    VariantPpo,
+    /// Standard PPO on the student's observations without a teacher (the paper's
+    /// vision-standard baselines; set `sim.reward.visibility_weight` to 1 or 0.1).
+    Ppo,
+}
+
+/// The denominator of the importance weight.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum BehaviorDensity {
+    /// π_ξ, as the paper treats every sample as the teacher's (Eq. 4-6).
+    Teacher,
+    /// ε π_ξ + (1 - ε) π_θk, the true density of the mixed behaviour (beyond the paper).
+    Mixture,
+}
+
+/// The student stage.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct StudentConfig {
+    /// The objective.
+    pub algorithm: StudentAlgorithm,
+    /// Probability ε of executing the teacher's action, at the start of the run.
+    pub eps_start: f64,
+    /// ε at the end of the run, reached linearly; equal to `eps_start` for a constant ε.
+    pub eps_end: f64,
+    /// Importance weights are clipped to at most this. The paper gives no value; without a clip
+    /// one sample the teacher would rarely take can dominate a minibatch.
+    pub is_weight_max: f64,
+    /// The weight's denominator.
+    pub behavior_density: BehaviorDensity,
+}
+
+impl Default for StudentConfig {
+    fn default() -> Self {
+        StudentConfig {
+            algorithm: StudentAlgorithm::VariantPpo,
+            eps_start: 0.5,
+            eps_end: 0.5,
+            is_weight_max: 5.0,
+            behavior_density: BehaviorDensity::Teacher,
         }
     }
 }
@@ -109,6 +160,8 @@ pub struct TrainConfig {
     pub model: ModelConfig,
     /// PPO.
     pub ppo: PpoConfig,
+    /// The student stage (unused by a teacher run).
+    pub student: StudentConfig,
     /// Bookkeeping.
     pub run: RunConfig,
 }
@@ -134,7 +187,12 @@ pub enum TrainConfigError {
     },
 }
 
-fn require(ok: bool, field: &'static str, constraint: &'static str, value: impl std::fmt::Debug) -> Result<(), TrainConfigError> {
+fn require(
+    ok: bool,
+    field: &'static str,
+    constraint: &'static str,
+    value: impl std::fmt::Debug,
+) -> Result<(), TrainConfigError> {
     if ok { Ok(()) } else { Err(TrainConfigError::Constraint { field, constraint, value: format!("{value:?}") }) }
 }
 
@@ -160,15 +218,34 @@ impl TrainConfig {
             p.num_minibatches,
         )?;
         require(p.update_epochs >= 1, "ppo.update_epochs", "must be >= 1", p.update_epochs)?;
-        require(p.learning_rate.is_finite() && p.learning_rate > 0.0, "ppo.learning_rate", "must be > 0", p.learning_rate)?;
+        require(
+            p.learning_rate.is_finite() && p.learning_rate > 0.0,
+            "ppo.learning_rate",
+            "must be > 0",
+            p.learning_rate,
+        )?;
         require((0.0..=1.0).contains(&p.gamma), "ppo.gamma", "must be in [0, 1]", p.gamma)?;
         require((0.0..=1.0).contains(&p.gae_lambda), "ppo.gae_lambda", "must be in [0, 1]", p.gae_lambda)?;
         require(p.clip_coef.is_finite() && p.clip_coef > 0.0, "ppo.clip_coef", "must be > 0", p.clip_coef)?;
         for (field, value) in [("ppo.ent_coef", p.ent_coef), ("ppo.vf_coef", p.vf_coef)] {
             require(value.is_finite() && value >= 0.0, field, "must be >= 0", value)?;
         }
-        require(p.max_grad_norm.is_finite() && p.max_grad_norm > 0.0, "ppo.max_grad_norm", "must be > 0", p.max_grad_norm)?;
+        require(
+            p.max_grad_norm.is_finite() && p.max_grad_norm > 0.0,
+            "ppo.max_grad_norm",
+            "must be > 0",
+            p.max_grad_norm,
+        )?;
         require(p.adam_epsilon.is_finite() && p.adam_epsilon > 0.0, "ppo.adam_epsilon", "must be > 0", p.adam_epsilon)?;
+        let st = &self.student;
+        require((0.0..=1.0).contains(&st.eps_start), "student.eps_start", "must be in [0, 1]", st.eps_start)?;
+        require((0.0..=1.0).contains(&st.eps_end), "student.eps_end", "must be in [0, 1]", st.eps_end)?;
+        require(
+            st.is_weight_max.is_finite() && st.is_weight_max > 0.0,
+            "student.is_weight_max",
+            "must be > 0",
+            st.is_weight_max,
+        )?;
         require(self.run.log_every >= 1, "run.log_every", "must be >= 1", self.run.log_every)?;
         Ok(())
     }
@@ -181,6 +258,12 @@ impl TrainConfig {
     /// Samples per minibatch.
     pub fn minibatch_size(&self) -> usize {
         self.batch_size() / self.ppo.num_minibatches
+    }
+
+    /// ε at update `update` of the run: linear from `eps_start` to `eps_end`.
+    pub fn eps_at(&self, update: usize) -> f64 {
+        let frac = update as f64 / (self.num_updates().max(2) - 1) as f64;
+        self.student.eps_start + (self.student.eps_end - self.student.eps_start) * frac.min(1.0)
     }
 
     /// Rollout-and-update iterations the run takes.

@@ -1,5 +1,5 @@
-//! The learner: PPO for the teacher (and, to come, the paper's variant PPO for the student), the
-//! single-process reference trainer, and checkpoints.
+//! The learner: PPO for the teacher, the paper's variant PPO for the student (and standard PPO
+//! as its baseline), the single-process reference trainers, and checkpoints.
 
 #![deny(missing_docs)]
 
@@ -9,4 +9,5 @@ pub mod gae;
 pub mod loss;
 pub mod normalize;
 pub mod policy;
+pub mod student;
 pub mod train;

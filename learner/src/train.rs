@@ -20,13 +20,14 @@ use crate::loss::{LossCoefficients, LossInputs, ppo_loss};
 use crate::normalize::{RewardScaler, RunningMeanStd};
 use crate::policy::{clip_grad_norm, sample};
 
-/// Everything a teacher run carries from update to update, and what a checkpoint holds.
-pub struct TeacherState {
+/// Everything a run carries from update to update, and what a checkpoint holds.
+pub struct RunState<M> {
     /// The network, on the training (autodiff) device.
-    pub model: MlpActorCritic,
+    pub model: M,
     /// Adam's state.
     pub optimizer: ModuleOptimizer,
-    /// Observation statistics.
+    /// Statistics of the normalised observation features: the whole state for the teacher, the
+    /// proprioception for the student (the depth image is already in [0, 1]).
     pub obs_rms: RunningMeanStd,
     /// Reward scaling statistics.
     pub reward_scaler: RewardScaler,
@@ -35,6 +36,9 @@ pub struct TeacherState {
     /// Updates done so far.
     pub updates_done: usize,
 }
+
+/// A teacher run's state.
+pub type TeacherState = RunState<MlpActorCritic>;
 
 /// What one update reports.
 #[derive(Debug, Clone, Default, serde::Serialize)]
@@ -79,12 +83,15 @@ pub enum TrainError {
     /// A buffer did not fit the batch (a bug, reported rather than panicking).
     #[error(transparent)]
     Buffer(#[from] shared::BufferError),
+    /// The variant PPO student stage was started without a teacher.
+    #[error("the variant PPO student stage needs a teacher checkpoint")]
+    NoTeacher,
 }
 
 /// A fresh teacher: initial weights from the run seed, empty statistics.
 pub fn init_teacher(config: &TrainConfig, device: &Device) -> Result<TeacherState, TrainError> {
     device.seed(config.run.seed);
-    let model = config.model.teacher.init(TEACHER_LEN, device)?;
+    let model = config.model.teacher.init(TEACHER_LEN, &hover_action(config)?, device)?;
     Ok(TeacherState {
         model,
         optimizer: adam(config),
@@ -95,22 +102,28 @@ pub fn init_teacher(config: &TrainConfig, device: &Device) -> Result<TeacherStat
     })
 }
 
+/// The action that hovers: the initial policy mean, so early episodes last long enough to learn from.
+pub fn hover_action(config: &TrainConfig) -> Result<[f32; ACTION_DIM], TrainError> {
+    let sim = SimModel::new(config.sim.clone())?;
+    Ok([sim.quadrotor.action_for_collective(sim.quadrotor.gravity_m_s2), 0.0, 0.0, 0.0])
+}
+
 /// Adam as the config asks.
 pub fn adam(config: &TrainConfig) -> ModuleOptimizer {
     AdamConfig::new().with_epsilon(config.ppo.adam_epsilon as f32).init()
 }
 
-fn tensor1(data: Vec<f32>, device: &Device) -> Tensor<1> {
+pub(crate) fn tensor1(data: Vec<f32>, device: &Device) -> Tensor<1> {
     let n = data.len();
     Tensor::from_data(TensorData::new(data, [n]), device)
 }
 
-fn tensor2(data: Vec<f32>, cols: usize, device: &Device) -> Tensor<2> {
+pub(crate) fn tensor2(data: Vec<f32>, cols: usize, device: &Device) -> Tensor<2> {
     let rows = data.len() / cols;
     Tensor::from_data(TensorData::new(data, [rows, cols]), device)
 }
 
-fn to_vec<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+pub(crate) fn to_vec<const D: usize>(t: Tensor<D>) -> Vec<f32> {
     t.into_data().try_into_vec::<f32>().expect("float tensors hold f32")
 }
 
@@ -238,7 +251,16 @@ pub fn train_teacher(
         // Advantages.
         let mut advantages = vec![0.0f32; steps * n];
         let mut returns = vec![0.0f32; steps * n];
-        gae(&rollout.rewards, &rollout.values, &rollout.dones, &next_values, p.gamma as f32, p.gae_lambda as f32, &mut advantages, &mut returns);
+        gae(
+            &rollout.rewards,
+            &rollout.values,
+            &rollout.dones,
+            &next_values,
+            p.gamma as f32,
+            p.gae_lambda as f32,
+            &mut advantages,
+            &mut returns,
+        );
 
         // Epochs x minibatches.
         let batch = config.batch_size();
@@ -260,7 +282,11 @@ pub fn train_teacher(
                 }
                 let out = state.model.forward(tensor2(gather(&rollout.obs, TEACHER_LEN), TEACHER_LEN, device));
                 let log_std = state.model.log_std.val();
-                let new_logp = gaussian_log_prob(out.mean, log_std.clone(), tensor2(gather(&rollout.actions, ACTION_DIM), ACTION_DIM, device));
+                let new_logp = gaussian_log_prob(
+                    out.mean,
+                    log_std.clone(),
+                    tensor2(gather(&rollout.actions, ACTION_DIM), ACTION_DIM, device),
+                );
                 let terms = ppo_loss(
                     &coefficients,
                     LossInputs {

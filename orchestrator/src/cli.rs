@@ -30,6 +30,21 @@ pub enum Command {
 /// The benchmarks.
 #[derive(Debug, Subcommand)]
 pub enum BenchCommand {
+    /// Learner throughput: training steps and inference of both networks, optionally against PyTorch.
+    Learner {
+        /// Also write the figures to this JSON file.
+        #[arg(long)]
+        json: Option<PathBuf>,
+        /// Run each measurement for a fraction of the time (noisier; for smoke tests).
+        #[arg(long)]
+        quick: bool,
+        /// Also run the PyTorch peer (needs python3 with torch) and print the ratios.
+        #[arg(long)]
+        vs_pytorch: bool,
+        /// The PyTorch peer script.
+        #[arg(long, default_value = "../shared/bench/pytorch_peer.py")]
+        peer: PathBuf,
+    },
     /// Simulator throughput: physics, environment steps, depth rendering, thread scaling.
     Sim {
         /// Also write the figures to this JSON file.
@@ -51,6 +66,17 @@ pub enum BenchCommand {
 pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Train(args) => crate::train::run(args),
+        Command::Bench { which: BenchCommand::Learner { json, quick, vs_pytorch, peer } } => {
+            if vs_pytorch && !peer.is_file() {
+                anyhow::bail!("--vs-pytorch: no peer script at {} (pass --peer)", peer.display());
+            }
+            let report = crate::bench::learner::run(quick, vs_pytorch.then_some(peer.as_path()))?;
+            print!("{}", report.table());
+            if let Some(path) = json {
+                write_json(&path, &report)?;
+            }
+            Ok(())
+        }
         Command::Bench { which: BenchCommand::Sim { json, quick, envs, config } } => {
             let config = match config {
                 Some(path) => load_sim_config(&path)?,

@@ -48,7 +48,7 @@ pub struct MlpConfig {
 
 impl Default for MlpConfig {
     fn default() -> Self {
-        MlpConfig { hidden: vec![256, 256], activation: Activation::Tanh, initial_log_std: -0.5 }
+        MlpConfig { hidden: vec![256, 256], activation: Activation::Relu, initial_log_std: -1.0 }
     }
 }
 
@@ -76,7 +76,7 @@ impl Default for CnnConfig {
             latent: 256,
             hidden: vec![256],
             activation: Activation::Relu,
-            initial_log_std: -0.5,
+            initial_log_std: -1.0,
         }
     }
 }
@@ -97,6 +97,14 @@ pub enum NetConfigError {
     /// A width, channel count, kernel or stride is zero.
     #[error("network config `{0}` has a zero size")]
     ZeroSize(&'static str),
+}
+
+/// The policy-mean head: orthogonal init with a small gain, and `bias` as its bias so the initial
+/// policy is centred on a chosen action (the hover thrust, rather than three times gravity).
+fn policy_head(d_in: usize, bias: &[f32; ACTION_DIM], device: &Device) -> Linear {
+    let mut layer = linear(d_in, ACTION_DIM, 0.01, device);
+    layer.bias = Some(Param::from_tensor(Tensor::from_floats(*bias, device)));
+    layer
 }
 
 /// Orthogonal init with `gain` and a zero bias, as CleanRL's `layer_init`.
@@ -128,8 +136,13 @@ pub struct MlpActorCritic {
 }
 
 impl MlpConfig {
-    /// Builds the network for `input` features on `device`.
-    pub fn init(&self, input: usize, device: &Device) -> Result<MlpActorCritic, NetConfigError> {
+    /// Builds the network for `input` features on `device`, its initial mean action `mean_bias`.
+    pub fn init(
+        &self,
+        input: usize,
+        mean_bias: &[f32; ACTION_DIM],
+        device: &Device,
+    ) -> Result<MlpActorCritic, NetConfigError> {
         if input == 0 || self.hidden.contains(&0) {
             return Err(NetConfigError::ZeroSize("mlp.hidden"));
         }
@@ -140,7 +153,7 @@ impl MlpConfig {
         let last = *widths.last().expect("input width");
         Ok(MlpActorCritic {
             trunk,
-            policy_head: linear(last, ACTION_DIM, 0.01, device),
+            policy_head: policy_head(last, mean_bias, device),
             value_head: linear(last, 1, 1.0, device),
             log_std: Param::from_tensor(Tensor::full([ACTION_DIM], self.initial_log_std, device)),
             activation: self.activation,
@@ -175,8 +188,16 @@ pub struct CnnActorCritic {
 }
 
 impl CnnConfig {
-    /// Builds the network for `[height, width]` depth images and `proprio` extra features.
-    pub fn init(&self, height: usize, width: usize, proprio: usize, device: &Device) -> Result<CnnActorCritic, NetConfigError> {
+    /// Builds the network for `[height, width]` depth images and `proprio` extra features, its
+    /// initial mean action `mean_bias`.
+    pub fn init(
+        &self,
+        height: usize,
+        width: usize,
+        proprio: usize,
+        mean_bias: &[f32; ACTION_DIM],
+        device: &Device,
+    ) -> Result<CnnActorCritic, NetConfigError> {
         if self.latent == 0 || self.hidden.contains(&0) || self.conv.iter().flatten().any(|&x| x == 0) {
             return Err(NetConfigError::ZeroSize("cnn"));
         }
@@ -203,7 +224,7 @@ impl CnnConfig {
             conv,
             latent: linear(flat, self.latent, sqrt2, device),
             hidden: widths.windows(2).map(|w| linear(w[0], w[1], sqrt2, device)).collect(),
-            policy_head: linear(last, ACTION_DIM, 0.01, device),
+            policy_head: policy_head(last, mean_bias, device),
             value_head: linear(last, 1, 1.0, device),
             log_std: Param::from_tensor(Tensor::full([ACTION_DIM], self.initial_log_std, device)),
             activation: self.activation,

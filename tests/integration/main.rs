@@ -4,6 +4,7 @@ mod config;
 mod depth;
 mod determinism;
 mod geometry;
+mod learning;
 mod physics;
 mod reward;
 mod vecenv;

@@ -1,4 +1,6 @@
 //! Benchmarks: each prints the machine, its baseline and ratios, and can write JSON.
 
+/// The learner benchmark.
+pub mod learner;
 /// The simulator benchmark.
 pub mod sim;

@@ -1,0 +1,367 @@
+//! The student stage: the depth-based CNN policy trained with the paper's variant PPO
+//! (Algorithm 1) under a frozen teacher, or with standard PPO as the paper's baseline.
+//!
+//! Per step, each environment executes the teacher's action with probability ε, else the
+//! student's. Stored per sample: the student's behaviour log-probability `logp_behavior`
+//! (π_θk(a|s)), the teacher's `logp_teacher` (π_ξ(a|s)) and the teacher's value V_ξ(s).
+//! Advantages come from V_ξ (line 10); the policy maximises the importance-weighted clipped
+//! surrogate of Eq. 6 with `is_weight` = π_θk / π_ξ held constant and clipped; V_φ is fitted to
+//! the returns (Eq. 7).
+
+use std::ops::ControlFlow;
+
+use burn::module::Module;
+use burn::optim::GradientsParams;
+use burn::tensor::{Device, Tensor, TensorData};
+use rand::seq::SliceRandom;
+use rand::{Rng, SeedableRng};
+use rand_pcg::Pcg64;
+use shared::nets::{ACTION_DIM, CnnActorCritic, MlpActorCritic, gaussian_entropy, gaussian_log_prob};
+use shared::obs::{PROPRIO_LEN, TEACHER_LEN};
+use shared::{ObsBuffers, RewardTerms, SimModel, StepBuffers, VecEnv};
+
+use crate::config::{BehaviorDensity, StudentAlgorithm, TrainConfig};
+use crate::gae::gae;
+use crate::loss::{LossCoefficients, LossInputs, ppo_loss};
+use crate::normalize::{RewardScaler, RunningMeanStd};
+use crate::policy::{clip_grad_norm, log_prob, sample};
+use crate::train::{RunState, TrainError, UpdateLog, adam, hover_action, normalise_in_place, tensor1, tensor2, to_vec};
+
+/// A student run's state.
+pub type StudentState = RunState<CnnActorCritic>;
+
+/// The frozen teacher: its network (without autodiff) and the observation statistics it was
+/// trained with.
+pub struct Teacher {
+    /// The teacher's network.
+    pub model: MlpActorCritic,
+    /// The teacher's observation statistics, frozen.
+    pub obs_rms: RunningMeanStd,
+    /// Whether the teacher normalised its observations.
+    pub normalize_obs: bool,
+}
+
+/// The student's network for `config`'s camera.
+pub fn init_network(config: &TrainConfig, device: &Device) -> Result<CnnActorCritic, TrainError> {
+    let camera = &config.sim.camera;
+    let bias = hover_action(config)?;
+    Ok(config.model.student.init(camera.height_px as usize, camera.width_px as usize, PROPRIO_LEN, &bias, device)?)
+}
+
+/// A fresh student: initial weights from the run seed, empty statistics.
+pub fn init_student(config: &TrainConfig, device: &Device) -> Result<StudentState, TrainError> {
+    device.seed(config.run.seed);
+    Ok(RunState {
+        model: init_network(config, device)?,
+        optimizer: adam(config),
+        obs_rms: RunningMeanStd::new(PROPRIO_LEN),
+        reward_scaler: RewardScaler::new(config.ppo.num_envs, config.ppo.gamma),
+        global_step: 0,
+        updates_done: 0,
+    })
+}
+
+/// Host-side rollout storage, step-major.
+struct Rollout {
+    depth: Vec<f32>,
+    proprio: Vec<f32>,
+    actions: Vec<f32>,
+    logp_behavior: Vec<f32>,
+    logp_teacher: Vec<f32>,
+    from_teacher: Vec<u8>,
+    values: Vec<f32>,
+    values_student: Vec<f32>,
+    rewards: Vec<f32>,
+    dones: Vec<u8>,
+}
+
+/// Trains the student; `teacher` is required for [`StudentAlgorithm::VariantPpo`].
+pub fn train_student(
+    config: &TrainConfig,
+    mut state: StudentState,
+    teacher: Option<&Teacher>,
+    device: &Device,
+    mut on_update: impl FnMut(&UpdateLog, &StudentState) -> ControlFlow<()>,
+) -> Result<StudentState, TrainError> {
+    let p = &config.ppo;
+    let s = &config.student;
+    let variant = s.algorithm == StudentAlgorithm::VariantPpo;
+    let teacher = if variant { Some(teacher.ok_or(TrainError::NoTeacher)?) } else { None };
+    let (n, steps) = (p.num_envs, p.num_steps);
+    let sim = SimModel::new(config.sim.clone())?;
+    let pixels = sim.camera.pixels();
+    let (height, width) = (sim.camera.height, sim.camera.width);
+    let mut envs = VecEnv::new(sim, n, config.run.seed);
+    let mut rng = Pcg64::seed_from_u64(config.run.seed ^ 0x5bd1_e995 ^ state.updates_done as u64);
+    let coefficients =
+        LossCoefficients { clip_coef: p.clip_coef, clip_vloss: p.clip_vloss, ent_coef: p.ent_coef, vf_coef: p.vf_coef };
+    let plain = Device::flex();
+
+    let teacher_len = if variant { n * TEACHER_LEN } else { 0 };
+    let (mut teacher_obs, mut final_teacher) = (vec![0.0f32; teacher_len], vec![0.0f32; teacher_len]);
+    let (mut proprio, mut final_proprio) = (vec![0.0f32; n * PROPRIO_LEN], vec![0.0f32; n * PROPRIO_LEN]);
+    let (mut depth, mut final_depth) = (vec![0.0f32; n * pixels], vec![0.0f32; n * pixels]);
+    let mut teacher_norm = vec![0.0f32; teacher_len];
+    let mut proprio_norm = vec![0.0f32; n * PROPRIO_LEN];
+    let (mut reward, mut terms) = (vec![0.0f32; n], vec![RewardTerms::default(); n]);
+    let (mut terminated, mut truncated) = (vec![0u8; n], vec![0u8; n]);
+    let (mut actions, mut logp_s) = (vec![0.0f32; n * ACTION_DIM], vec![0.0f32; n]);
+    let (mut teacher_actions, mut logp_scratch) = (vec![0.0f32; n * ACTION_DIM], vec![0.0f32; n]);
+    let mut episode_return = vec![0.0f64; n];
+    let mut episode_length = vec![0u32; n];
+    envs.observe(ObsBuffers { teacher: &mut teacher_obs, proprio: &mut proprio, depth: &mut depth })?;
+    let mut r = Rollout {
+        depth: vec![0.0; steps * n * pixels],
+        proprio: vec![0.0; steps * n * PROPRIO_LEN],
+        actions: vec![0.0; steps * n * ACTION_DIM],
+        logp_behavior: vec![0.0; steps * n],
+        logp_teacher: vec![0.0; steps * n],
+        from_teacher: vec![0; steps * n],
+        values: vec![0.0; steps * n],
+        values_student: vec![0.0; steps * n],
+        rewards: vec![0.0; steps * n],
+        dones: vec![0; steps * n],
+    };
+    let teacher_log_std = teacher.map(|t| to_vec(t.model.log_std.val())).unwrap_or_default();
+    let normalise_teacher = |raw: &[f32], out: &mut [f32]| {
+        if let Some(t) = teacher {
+            if t.normalize_obs { t.obs_rms.normalise(raw, out) } else { out.copy_from_slice(raw) }
+        }
+    };
+    // The value used for advantages and truncation bootstraps: V_ξ in the variant, V_φ otherwise.
+    let student_forward = |model: &CnnActorCritic, depth: &[f32], proprio: &[f32], rows: usize, device: &Device| {
+        model.forward(
+            Tensor::from_data(TensorData::new(depth.to_vec(), [rows, 1, height, width]), device),
+            tensor2(proprio.to_vec(), PROPRIO_LEN, device),
+        )
+    };
+
+    for update in state.updates_done..config.num_updates() {
+        let frac = 1.0 - update as f64 / config.num_updates() as f64;
+        let learning_rate = if p.anneal_lr { p.learning_rate * frac } else { p.learning_rate };
+        let eps = if variant { config.eps_at(update) } else { 0.0 };
+
+        let policy = state.model.valid();
+        let log_std = to_vec(policy.log_std.val());
+        let (mut returns_done, mut lengths_done) = (Vec::new(), Vec::new());
+        let mut term_sums = [0.0f64; 4];
+        for step in 0..steps {
+            if p.normalize_obs {
+                state.obs_rms.update(&proprio);
+                state.obs_rms.normalise(&proprio, &mut proprio_norm);
+            } else {
+                proprio_norm.copy_from_slice(&proprio);
+            }
+            let out = student_forward(&policy, &depth, &proprio_norm, n, &plain);
+            let (means, values_s) = (to_vec(out.mean), to_vec(out.value));
+            sample(&means, &log_std, &mut rng, &mut actions, &mut logp_s);
+            let at = step * n;
+            if let Some(t) = teacher {
+                normalise_teacher(&teacher_obs, &mut teacher_norm);
+                let out = t.model.forward(tensor2(teacher_norm.clone(), TEACHER_LEN, &plain));
+                let (t_means, t_values) = (to_vec(out.mean), to_vec(out.value));
+                sample(&t_means, &teacher_log_std, &mut rng, &mut teacher_actions, &mut logp_scratch);
+                for e in 0..n {
+                    let use_teacher = rng.random::<f64>() < eps;
+                    let a = e * ACTION_DIM..(e + 1) * ACTION_DIM;
+                    if use_teacher {
+                        actions[a.clone()].copy_from_slice(&teacher_actions[a.clone()]);
+                    }
+                    r.from_teacher[at + e] = use_teacher as u8;
+                    r.logp_behavior[at + e] = log_prob(&means[a.clone()], &log_std, &actions[a.clone()]);
+                    r.logp_teacher[at + e] = log_prob(&t_means[a.clone()], &teacher_log_std, &actions[a]);
+                }
+                r.values[at..at + n].copy_from_slice(&t_values);
+            } else {
+                r.logp_behavior[at..at + n].copy_from_slice(&logp_s);
+                r.values[at..at + n].copy_from_slice(&values_s);
+            }
+            r.values_student[at..at + n].copy_from_slice(&values_s);
+            r.depth[at * pixels..(at + n) * pixels].copy_from_slice(&depth);
+            r.proprio[at * PROPRIO_LEN..(at + n) * PROPRIO_LEN].copy_from_slice(&proprio_norm);
+            r.actions[at * ACTION_DIM..(at + n) * ACTION_DIM].copy_from_slice(&actions);
+            envs.step(
+                &actions,
+                StepBuffers {
+                    obs: ObsBuffers { teacher: &mut teacher_obs, proprio: &mut proprio, depth: &mut depth },
+                    final_obs: ObsBuffers {
+                        teacher: &mut final_teacher,
+                        proprio: &mut final_proprio,
+                        depth: &mut final_depth,
+                    },
+                    reward: &mut reward,
+                    reward_terms: &mut terms,
+                    terminated: &mut terminated,
+                    truncated: &mut truncated,
+                },
+            )?;
+            let mut step_rewards = reward.clone();
+            for e in 0..n {
+                let t = &terms[e];
+                for (sum, x) in term_sums.iter_mut().zip([t.visibility, t.safe_distance, t.occlusion, t.collision]) {
+                    *sum += x as f64;
+                }
+                episode_return[e] += reward[e] as f64;
+                episode_length[e] += 1;
+                let done = terminated[e] | truncated[e];
+                r.dones[at + e] = done;
+                if done == 1 {
+                    returns_done.push(episode_return[e]);
+                    lengths_done.push(episode_length[e] as f64);
+                    episode_return[e] = 0.0;
+                    episode_length[e] = 0;
+                }
+            }
+            if p.scale_rewards {
+                state.reward_scaler.scale(&mut step_rewards, &r.dones[at..at + n]);
+            }
+            let cut: Vec<usize> = (0..n).filter(|&e| truncated[e] == 1).collect();
+            if !cut.is_empty() {
+                let final_values = match teacher {
+                    Some(t) => {
+                        let mut rows = vec![0.0f32; cut.len() * TEACHER_LEN];
+                        for (row, &e) in rows.chunks_exact_mut(TEACHER_LEN).zip(&cut) {
+                            normalise_teacher(&final_teacher[e * TEACHER_LEN..(e + 1) * TEACHER_LEN], row);
+                        }
+                        to_vec(t.model.forward(tensor2(rows, TEACHER_LEN, &plain)).value)
+                    }
+                    None => {
+                        let mut d = Vec::with_capacity(cut.len() * pixels);
+                        let mut q = vec![0.0f32; cut.len() * PROPRIO_LEN];
+                        for (row, &e) in q.chunks_exact_mut(PROPRIO_LEN).zip(&cut) {
+                            d.extend_from_slice(&final_depth[e * pixels..(e + 1) * pixels]);
+                            state.obs_rms.normalise(&final_proprio[e * PROPRIO_LEN..(e + 1) * PROPRIO_LEN], row);
+                        }
+                        to_vec(student_forward(&policy, &d, &q, cut.len(), &plain).value)
+                    }
+                };
+                for (&e, v) in cut.iter().zip(final_values) {
+                    step_rewards[e] += p.gamma as f32 * v;
+                }
+            }
+            r.rewards[at..at + n].copy_from_slice(&step_rewards);
+            state.global_step += n as u64;
+        }
+        let next_values = match teacher {
+            Some(t) => {
+                normalise_teacher(&teacher_obs, &mut teacher_norm);
+                to_vec(t.model.forward(tensor2(teacher_norm.clone(), TEACHER_LEN, &plain)).value)
+            }
+            None => {
+                state.obs_rms.normalise(&proprio, &mut proprio_norm);
+                to_vec(student_forward(&policy, &depth, &proprio_norm, n, &plain).value)
+            }
+        };
+
+        // Advantages from the value function of the stage (line 10), importance weights.
+        let mut advantages = vec![0.0f32; steps * n];
+        let mut returns = vec![0.0f32; steps * n];
+        gae(
+            &r.rewards,
+            &r.values,
+            &r.dones,
+            &next_values,
+            p.gamma as f32,
+            p.gae_lambda as f32,
+            &mut advantages,
+            &mut returns,
+        );
+        let is_weight: Vec<f32> = r
+            .logp_behavior
+            .iter()
+            .zip(&r.logp_teacher)
+            .map(|(&lb, &lt)| {
+                if !variant {
+                    return 1.0;
+                }
+                let w = match s.behavior_density {
+                    BehaviorDensity::Teacher => ((lb - lt) as f64).exp(),
+                    BehaviorDensity::Mixture => {
+                        let (pb, pt) = ((lb as f64).exp(), (lt as f64).exp());
+                        pb / (eps * pt + (1.0 - eps) * pb).max(f64::MIN_POSITIVE)
+                    }
+                };
+                w.min(s.is_weight_max) as f32
+            })
+            .collect();
+
+        // Epochs x minibatches.
+        let minibatch = config.minibatch_size();
+        let mut indices: Vec<usize> = (0..config.batch_size()).collect();
+        let (mut sums, mut count) = ([0.0f64; 5], 0usize);
+        for _epoch in 0..p.update_epochs {
+            indices.shuffle(&mut rng);
+            (sums, count) = ([0.0; 5], 0);
+            for mb in indices.chunks_exact(minibatch) {
+                let gather = |src: &[f32], width: usize| -> Vec<f32> {
+                    mb.iter().flat_map(|&i| src[i * width..(i + 1) * width].iter().copied()).collect()
+                };
+                let mut mb_adv = gather(&advantages, 1);
+                if p.norm_adv {
+                    normalise_in_place(&mut mb_adv);
+                }
+                let out = student_forward(
+                    &state.model,
+                    &gather(&r.depth, pixels),
+                    &gather(&r.proprio, PROPRIO_LEN),
+                    mb.len(),
+                    device,
+                );
+                let log_std = state.model.log_std.val();
+                let new_logp = gaussian_log_prob(
+                    out.mean,
+                    log_std.clone(),
+                    tensor2(gather(&r.actions, ACTION_DIM), ACTION_DIM, device),
+                );
+                let terms = ppo_loss(
+                    &coefficients,
+                    LossInputs {
+                        logp: new_logp,
+                        logp_behavior: tensor1(gather(&r.logp_behavior, 1), device),
+                        advantages: tensor1(mb_adv, device),
+                        values: out.value,
+                        values_old: tensor1(gather(&r.values_student, 1), device),
+                        returns: tensor1(gather(&returns, 1), device),
+                        entropy: gaussian_entropy(log_std),
+                        is_weight: variant.then(|| tensor1(gather(&is_weight, 1), device)),
+                    },
+                );
+                let mut grads = GradientsParams::from_grads(terms.total.backward(), &state.model);
+                let norm = clip_grad_norm(&state.model, &mut grads, p.max_grad_norm);
+                state.model = state.optimizer.step(learning_rate, state.model, grads);
+                for (sum, x) in sums.iter_mut().zip([
+                    terms.policy.into_scalar::<f32>() as f64,
+                    terms.value.into_scalar::<f32>() as f64,
+                    terms.approx_kl.into_scalar::<f32>() as f64,
+                    terms.clipfrac.into_scalar::<f32>() as f64,
+                    norm,
+                ]) {
+                    *sum += x;
+                }
+                count += 1;
+            }
+        }
+
+        state.updates_done = update + 1;
+        let mean = |xs: &[f64]| (!xs.is_empty()).then(|| xs.iter().sum::<f64>() / xs.len() as f64);
+        let log = UpdateLog {
+            update: state.updates_done,
+            global_step: state.global_step,
+            mean_return: mean(&returns_done),
+            mean_length: mean(&lengths_done),
+            episodes: returns_done.len(),
+            learning_rate,
+            policy_loss: sums[0] / count as f64,
+            value_loss: sums[1] / count as f64,
+            entropy: gaussian_entropy(state.model.log_std.val()).into_scalar::<f32>() as f64,
+            approx_kl: sums[2] / count as f64,
+            clipfrac: sums[3] / count as f64,
+            grad_norm: sums[4] / count as f64,
+            reward_terms: term_sums.map(|x| x / (steps * n) as f64),
+        };
+        if on_update(&log, &state).is_break() {
+            break;
+        }
+    }
+    Ok(state)
+}

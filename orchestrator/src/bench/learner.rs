@@ -1,0 +1,323 @@
+//! `quadtrack bench learner`: burn's training and inference throughput for both networks, at the
+//! issue's reference shapes (the same as `../shared/bench/pytorch_peer.py`) and at the project's
+//! defaults, on one and two threads; with `--vs-pytorch`, the PyTorch peer in the same run.
+
+use std::hint::black_box;
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+use burn::module::Module;
+use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::tensor::{Device, Tensor, TensorData};
+use learner::loss::{LossCoefficients, LossInputs, ppo_loss};
+use learner::policy::{clip_grad_norm, sample};
+use serde::Serialize;
+use shared::nets::{
+    ACTION_DIM, Activation, CnnActorCritic, CnnConfig, MlpActorCritic, MlpConfig, PolicyOutput, gaussian_entropy,
+    gaussian_log_prob,
+};
+use shared::obs::{PROPRIO_LEN, TEACHER_LEN};
+
+use crate::machine::Machine;
+
+/// One measured figure: what, on how many threads, how fast.
+#[derive(Debug, Clone, Serialize)]
+pub struct Figure {
+    /// What was measured, as the PyTorch peer names it where it has the same shape.
+    pub name: String,
+    /// Threads burn ran on.
+    pub threads: usize,
+    /// Samples per second.
+    pub samples_per_s: f64,
+    /// The PyTorch peer's figure for the same shape and thread count, when it was run.
+    pub pytorch_samples_per_s: Option<f64>,
+}
+
+/// The figures `quadtrack bench learner` reports.
+#[derive(Debug, Clone, Serialize)]
+pub struct LearnerReport {
+    /// Where it ran.
+    pub machine: Machine,
+    /// Training samples per second of the default teacher (PPO step on minibatches of 4096), 1 thread.
+    pub teacher_train_samples_per_s: f64,
+    /// Training samples per second of the default student (minibatches of 256), 1 thread.
+    pub student_train_samples_per_s: f64,
+    /// Batch-1 inference of the default teacher, with sampling, per second, 1 thread.
+    pub teacher_infer_per_s_batch1: f64,
+    /// Batch-1 inference of the default student, with sampling, per second, 1 thread.
+    pub student_infer_per_s_batch1: f64,
+    /// Every figure, reference shapes included.
+    pub figures: Vec<Figure>,
+}
+
+/// A network the benchmark can drive either way.
+enum Net {
+    Mlp(MlpActorCritic),
+    Cnn(CnnActorCritic),
+}
+
+/// Input shapes of one benchmark case.
+#[derive(Clone, Copy)]
+struct Shape {
+    /// Features of an MLP input, or 0 for a CNN.
+    features: usize,
+    /// Image height and width of a CNN input.
+    image: [usize; 2],
+    /// Proprioceptive features beside a CNN's image.
+    proprio: usize,
+}
+
+impl Shape {
+    fn per_sample(&self) -> usize {
+        self.features + self.image[0] * self.image[1] + self.proprio
+    }
+}
+
+impl Net {
+    fn forward(&self, x: &[f32], rows: usize, shape: Shape, device: &Device) -> PolicyOutput {
+        match self {
+            Net::Mlp(m) => m.forward(Tensor::from_data(TensorData::new(x.to_vec(), [rows, shape.features]), device)),
+            Net::Cnn(m) => {
+                let [h, w] = shape.image;
+                let (image, proprio) = split_cnn_input(x, rows, h * w, shape.proprio);
+                let depth = Tensor::from_data(TensorData::new(image, [rows, 1, h, w]), device);
+                let proprio = Tensor::from_data(TensorData::new(proprio, [rows, shape.proprio]), device);
+                m.forward(depth, proprio)
+            }
+        }
+    }
+
+    fn log_std(&self) -> Tensor<1> {
+        match self {
+            Net::Mlp(m) => m.log_std.val(),
+            Net::Cnn(m) => m.log_std.val(),
+        }
+    }
+
+    fn valid(&self) -> Net {
+        match self {
+            Net::Mlp(m) => Net::Mlp(m.valid()),
+            Net::Cnn(m) => Net::Cnn(m.valid()),
+        }
+    }
+
+    fn step(self, optimizer: &mut ModuleOptimizer, grads: burn::tensor::Gradients) -> Net {
+        match self {
+            Net::Mlp(m) => {
+                let mut g = GradientsParams::from_grads(grads, &m);
+                clip_grad_norm(&m, &mut g, 0.5);
+                Net::Mlp(optimizer.step(3e-4, m, g))
+            }
+            Net::Cnn(m) => {
+                let mut g = GradientsParams::from_grads(grads, &m);
+                clip_grad_norm(&m, &mut g, 0.5);
+                Net::Cnn(optimizer.step(3e-4, m, g))
+            }
+        }
+    }
+}
+
+fn split_cnn_input(x: &[f32], rows: usize, pixels: usize, proprio: usize) -> (Vec<f32>, Vec<f32>) {
+    let mut image = Vec::with_capacity(rows * pixels);
+    let mut extra = Vec::with_capacity(rows * proprio);
+    for row in x.chunks_exact(pixels + proprio) {
+        image.extend_from_slice(&row[..pixels]);
+        extra.extend_from_slice(&row[pixels..]);
+    }
+    (image, extra)
+}
+
+/// Deterministic pseudo-random inputs in [-1, 1] (the peer's `rv`).
+fn uniform(n: usize, seed: u64) -> Vec<f32> {
+    use rand::{Rng, SeedableRng};
+    let mut rng = rand_pcg::Pcg64::seed_from_u64(seed);
+    (0..n).map(|_| rng.random_range(-1.0..1.0)).collect()
+}
+
+fn tensor1(v: Vec<f32>, device: &Device) -> Tensor<1> {
+    let n = v.len();
+    Tensor::from_data(TensorData::new(v, [n]), device)
+}
+
+/// Training samples per second: forward, PPO loss, backward, global clip, Adam, on `minibatch`.
+fn train_rate(make: &dyn Fn(&Device) -> Net, shape: Shape, minibatch: usize, budget: Duration) -> f64 {
+    let device = Device::flex().autodiff();
+    let mut net = Some(make(&device));
+    let mut optimizer = AdamConfig::new().with_epsilon(1e-5).init();
+    let x = uniform(minibatch * shape.per_sample(), 1);
+    let actions = uniform(minibatch * ACTION_DIM, 2);
+    let old_logp: Vec<f32> = uniform(minibatch, 3).iter().map(|v| v - 4.0).collect();
+    let (adv, ret) = (uniform(minibatch, 4), uniform(minibatch, 5));
+    let coefficients = LossCoefficients { clip_coef: 0.2, clip_vloss: false, ent_coef: 0.0, vf_coef: 0.5 };
+    best_rate(budget, minibatch as u64, || {
+        let current = net.take().expect("the network is put back after every step");
+        let out = current.forward(&x, minibatch, shape, &device);
+        let log_std = current.log_std();
+        let a = Tensor::from_data(TensorData::new(actions.clone(), [minibatch, ACTION_DIM]), &device);
+        let terms = ppo_loss(
+            &coefficients,
+            LossInputs {
+                logp: gaussian_log_prob(out.mean, log_std.clone(), a),
+                logp_behavior: tensor1(old_logp.clone(), &device),
+                advantages: tensor1(adv.clone(), &device),
+                values: out.value.clone(),
+                values_old: out.value.detach(),
+                returns: tensor1(ret.clone(), &device),
+                entropy: gaussian_entropy(log_std),
+                is_weight: None,
+            },
+        );
+        let grads = terms.total.backward();
+        black_box(terms.policy.into_scalar::<f32>());
+        net = Some(current.step(&mut optimizer, grads));
+    })
+}
+
+/// Inference per second at `batch`, with host-side sampling as an actor does it.
+fn infer_rate(make: &dyn Fn(&Device) -> Net, shape: Shape, batch: usize, budget: Duration) -> f64 {
+    use rand::SeedableRng;
+    let device = Device::flex();
+    let net = make(&device.clone().autodiff()).valid();
+    let x = uniform(batch * shape.per_sample(), 6);
+    let mut rng = rand_pcg::Pcg64::seed_from_u64(7);
+    let log_std = net.log_std().into_data().try_to_vec::<f32>().expect("f32");
+    let (mut actions, mut logp) = (vec![0.0; batch * ACTION_DIM], vec![0.0; batch]);
+    best_rate(budget, batch as u64, || {
+        let out = net.forward(&x, batch, shape, &device);
+        let means = out.mean.into_data().try_to_vec::<f32>().expect("f32");
+        let values = out.value.into_data().try_to_vec::<f32>().expect("f32");
+        sample(&means, &log_std, &mut rng, &mut actions, &mut logp);
+        black_box((&actions, &logp, values));
+    })
+}
+
+fn best_rate(budget: Duration, items: u64, mut work: impl FnMut()) -> f64 {
+    work();
+    (0..3)
+        .map(|_| {
+            let start = Instant::now();
+            let mut done = 0;
+            while start.elapsed() < budget || done == 0 {
+                work();
+                done += items;
+            }
+            done as f64 / start.elapsed().as_secs_f64()
+        })
+        .fold(0.0, f64::max)
+}
+
+fn mlp(config: MlpConfig, input: usize) -> impl Fn(&Device) -> Net {
+    move |device| Net::Mlp(config.init(input, &[0.0; ACTION_DIM], device).expect("benchmark MLP fits"))
+}
+
+fn cnn(config: CnnConfig, image: [usize; 2], proprio: usize) -> impl Fn(&Device) -> Net {
+    move |device| {
+        Net::Cnn(config.init(image[0], image[1], proprio, &[0.0; ACTION_DIM], device).expect("benchmark CNN fits"))
+    }
+}
+
+/// Runs every measurement; `quick` shortens them; `peer` is the PyTorch script to compare with.
+pub fn run(quick: bool, peer: Option<&Path>) -> anyhow::Result<LearnerReport> {
+    let budget = if quick { Duration::from_millis(50) } else { Duration::from_millis(700) };
+    let reference_mlp =
+        mlp(MlpConfig { hidden: vec![256, 256], activation: Activation::Tanh, initial_log_std: 0.0 }, 64);
+    let reference_cnn = cnn(CnnConfig { hidden: vec![], initial_log_std: 0.0, ..CnnConfig::default() }, [64, 64], 0);
+    let default_mlp = mlp(MlpConfig::default(), TEACHER_LEN);
+    let default_cnn = cnn(CnnConfig::default(), [48, 64], PROPRIO_LEN);
+    let mlp_shape = |features| Shape { features, image: [0, 0], proprio: 0 };
+    let cnn_shape = |image, proprio| Shape { features: 0, image, proprio };
+
+    let mut figures = Vec::new();
+    let mut defaults = [0.0f64; 4];
+    for threads in [1, 2] {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build()?;
+        pool.install(|| {
+            let mut push = |name: &str, rate: f64| {
+                figures.push(Figure { name: name.into(), threads, samples_per_s: rate, pytorch_samples_per_s: None })
+            };
+            push("mlp train mb4096", train_rate(&reference_mlp, mlp_shape(64), 4096, budget));
+            push("mlp infer bs64", infer_rate(&reference_mlp, mlp_shape(64), 64, budget));
+            push("mlp infer bs1", infer_rate(&reference_mlp, mlp_shape(64), 1, budget));
+            push("cnn train mb256", train_rate(&reference_cnn, cnn_shape([64, 64], 0), 256, budget));
+            push("cnn infer bs1", infer_rate(&reference_cnn, cnn_shape([64, 64], 0), 1, budget));
+            push("cnn infer bs16", infer_rate(&reference_cnn, cnn_shape([64, 64], 0), 16, budget));
+            if threads == 1 {
+                defaults = [
+                    train_rate(&default_mlp, mlp_shape(TEACHER_LEN), 4096, budget),
+                    train_rate(&default_cnn, cnn_shape([48, 64], PROPRIO_LEN), 256, budget),
+                    infer_rate(&default_mlp, mlp_shape(TEACHER_LEN), 1, budget),
+                    infer_rate(&default_cnn, cnn_shape([48, 64], PROPRIO_LEN), 1, budget),
+                ];
+                push("teacher (default) train mb4096", defaults[0]);
+                push("student (default) train mb256", defaults[1]);
+                push("teacher (default) infer bs1", defaults[2]);
+                push("student (default) infer bs1", defaults[3]);
+            }
+        });
+    }
+    if let Some(script) = peer {
+        for which in ["mlp", "cnn"] {
+            for threads in [1, 2] {
+                for (name, rate) in run_peer(script, which, threads, quick)? {
+                    if let Some(f) = figures.iter_mut().find(|f| f.name == name && f.threads == threads) {
+                        f.pytorch_samples_per_s = Some(rate);
+                    }
+                }
+            }
+        }
+    }
+    Ok(LearnerReport {
+        machine: Machine::current(),
+        teacher_train_samples_per_s: defaults[0],
+        student_train_samples_per_s: defaults[1],
+        teacher_infer_per_s_batch1: defaults[2],
+        student_infer_per_s_batch1: defaults[3],
+        figures,
+    })
+}
+
+/// Runs the PyTorch peer and parses its `RESULT <name> <ms> ms/iter <rate> samples/s` lines.
+fn run_peer(script: &Path, which: &str, threads: usize, quick: bool) -> anyhow::Result<Vec<(String, f64)>> {
+    let iters = if quick { "3" } else { "20" };
+    let output = std::process::Command::new("python3")
+        .arg(script)
+        .args([which, &threads.to_string(), iters])
+        .output()
+        .map_err(|e| anyhow::anyhow!("cannot run python3 {}: {e}", script.display()))?;
+    if !output.status.success() {
+        anyhow::bail!(
+            "the PyTorch peer failed (is torch installed for python3?): {}",
+            String::from_utf8_lossy(&output.stderr).lines().last().unwrap_or("")
+        );
+    }
+    let text = String::from_utf8_lossy(&output.stdout);
+    Ok(text
+        .lines()
+        .filter_map(|line| {
+            let rest = line.strip_prefix("RESULT ")?;
+            let (name, numbers) = rest.split_once("  ").map(|(n, r)| (n.trim(), r)).unwrap_or((rest, ""));
+            let fields: Vec<&str> = numbers.split_whitespace().collect();
+            let rate = fields.iter().position(|f| *f == "samples/s").and_then(|i| fields.get(i - 1))?.parse().ok()?;
+            Some((name.to_string(), rate))
+        })
+        .collect())
+}
+
+impl LearnerReport {
+    /// The report as a table with burn, PyTorch and their ratio side by side.
+    pub fn table(&self) -> String {
+        let mut out = format!(
+            "quadtrack bench learner on {}\nsamples/s, best of 3; ratio = burn / PyTorch at the same thread count\n\n",
+            self.machine
+        );
+        out += &format!("{:<32} {:>7} {:>12} {:>12} {:>7}\n", "figure", "threads", "burn", "pytorch", "ratio");
+        for f in &self.figures {
+            let (torch, ratio) = match f.pytorch_samples_per_s {
+                Some(t) => (format!("{t:.0}"), format!("{:.2}", f.samples_per_s / t)),
+                None => ("-".into(), "-".into()),
+            };
+            out += &format!("{:<32} {:>7} {:>12.0} {:>12} {:>7}\n", f.name, f.threads, f.samples_per_s, torch, ratio);
+        }
+        out
+    }
+}

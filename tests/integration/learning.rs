@@ -1,0 +1,199 @@
+//! PPO's pieces on hand-computed values, a tiny teacher run that learns, and checkpoints.
+
+use std::ops::ControlFlow;
+
+use burn::tensor::{Device, Tensor, TensorData};
+use learner::checkpoint::{load_teacher, save_teacher};
+use learner::config::TrainConfig;
+use learner::gae::gae;
+use learner::loss::{LossCoefficients, LossInputs, ppo_loss};
+use learner::train::{init_teacher, train_teacher};
+use shared::nets::{gaussian_entropy, gaussian_log_prob};
+
+fn t1(values: &[f32]) -> Tensor<1> {
+    Tensor::from_data(TensorData::new(values.to_vec(), [values.len()]), &Device::flex())
+}
+
+fn scalar(t: Tensor<1>) -> f64 {
+    t.into_scalar::<f32>() as f64
+}
+
+fn close(got: f64, want: f64, what: &str) {
+    assert!((got - want).abs() < 1e-5, "{what}: {got} != {want}");
+}
+
+fn coefficients(clip_vloss: bool) -> LossCoefficients {
+    LossCoefficients { clip_coef: 0.2, clip_vloss, ent_coef: 0.01, vf_coef: 0.5 }
+}
+
+/// Two samples: ratio e^0.5 = 1.6487 with A = +1 (clipped to 1.2), ratio e^-0.5 = 0.6065 with
+/// A = -2 (clipped to 0.8, and min(-1.2131, -1.6) = -1.6).
+fn inputs(is_weight: Option<&[f32]>) -> LossInputs {
+    LossInputs {
+        logp: t1(&[-1.0, -2.0]),
+        logp_behavior: t1(&[-1.5, -1.5]),
+        advantages: t1(&[1.0, -2.0]),
+        values: t1(&[1.0, 0.0]),
+        values_old: t1(&[0.5, 0.5]),
+        returns: t1(&[2.0, 0.0]),
+        entropy: t1(&[3.0]),
+        is_weight: is_weight.map(t1),
+    }
+}
+
+#[test]
+fn clipped_surrogate_value_loss_and_entropy_by_hand() {
+    let terms = ppo_loss(&coefficients(false), inputs(None));
+    // Surrogate per sample: min(1.6487, 1.2) = 1.2 and min(-1.2131, -1.6) = -1.6; loss = -mean.
+    close(scalar(terms.policy.clone()), -(1.2 - 1.6) / 2.0, "policy loss");
+    // 0.5 * mean((1 - 2)^2, (0 - 0)^2) = 0.25.
+    close(scalar(terms.value.clone()), 0.25, "value loss");
+    close(scalar(terms.total), 0.2 - 0.01 * 3.0 + 0.5 * 0.25, "total");
+    close(scalar(terms.clipfrac), 1.0, "both ratios are outside [0.8, 1.2]");
+    let kl = ((0.5f64.exp() - 1.0 - 0.5) + ((-0.5f64).exp() - 1.0 + 0.5)) / 2.0;
+    close(scalar(terms.approx_kl), kl, "approx kl");
+}
+
+#[test]
+fn clipped_value_loss_takes_the_worse_of_both() {
+    // Sample 1: v = 1 moved 0.5 from v_old = 0.5, clipped to 0.7: max((1-2)^2, (0.7-2)^2) = 1.69.
+    // Sample 2: v = 0 moved -0.5, clipped to 0.3: max(0, 0.09) = 0.09.
+    let terms = ppo_loss(&coefficients(true), inputs(None));
+    close(scalar(terms.value), 0.5 * (1.69 + 0.09) / 2.0, "clipped value loss");
+}
+
+#[test]
+fn importance_weights_scale_each_sample_of_the_surrogate() {
+    let terms = ppo_loss(&coefficients(false), inputs(Some(&[2.0, 0.5])));
+    close(scalar(terms.policy), -(2.0 * 1.2 + 0.5 * -1.6) / 2.0, "weighted policy loss");
+}
+
+#[test]
+fn gaussian_log_prob_and_entropy_match_the_closed_form() {
+    let device = Device::flex();
+    let mean = Tensor::<2>::from_data(TensorData::new(vec![0.0f32, 1.0, -1.0, 0.5], [1, 4]), &device);
+    let action = Tensor::<2>::from_data(TensorData::new(vec![0.5f32, 1.0, 0.0, 0.0], [1, 4]), &device);
+    let log_std = t1(&[0.0, -1.0, 0.5, -0.5]);
+    let ln_2pi = (2.0 * std::f64::consts::PI).ln();
+    let mut want = 0.0;
+    for ((m, a), s) in [0.0, 1.0, -1.0, 0.5].iter().zip([0.5, 1.0, 0.0, 0.0]).zip([0.0f64, -1.0, 0.5, -0.5]) {
+        let z = (a - m) / s.exp();
+        want += -0.5 * z * z - s - 0.5 * ln_2pi;
+    }
+    close(scalar(gaussian_log_prob(mean, log_std.clone(), action)), want, "log prob");
+    let host = learner::policy::log_prob(&[0.0, 1.0, -1.0, 0.5], &[0.0, -1.0, 0.5, -0.5], &[0.5, 1.0, 0.0, 0.0]);
+    close(host as f64, want, "host log prob");
+    close(scalar(gaussian_entropy(log_std)), -1.0 + 2.0 * (1.0 + ln_2pi), "entropy");
+}
+
+#[test]
+fn gae_stops_at_episode_ends() {
+    // One env, three steps, γ = 0.5, λ = 0.5. The episode ends at step 1 (done), so step 1 does
+    // not see step 2, and step 2 bootstraps from next_value.
+    let rewards = [1.0, 2.0, 3.0];
+    let values = [0.5, 1.0, 1.5];
+    let dones = [0, 1, 0];
+    let (mut adv, mut ret) = ([0.0f32; 3], [0.0f32; 3]);
+    gae(&rewards, &values, &dones, &[2.0], 0.5, 0.5, &mut adv, &mut ret);
+    let d2 = 3.0 + 0.5 * 2.0 - 1.5; // 2.5
+    let d1 = 2.0 - 1.0; // 1.0, no bootstrap across the end
+    let d0 = 1.0 + 0.5 * 1.0 - 0.5; // 1.0
+    let want = [d0 + 0.25 * d1, d1, d2];
+    for i in 0..3 {
+        close(adv[i] as f64, want[i], &format!("advantage {i}"));
+        close(ret[i] as f64, (want[i] + values[i] as f64), &format!("return {i}"));
+    }
+}
+
+/// A small task a test can learn: no obstacles, a slow target, short episodes.
+fn tiny_config() -> TrainConfig {
+    let mut config = TrainConfig::default();
+    config.sim.obstacles.count = 0;
+    config.sim.target.speed_max_m_s = 0.5;
+    config.sim.episode.max_steps = 100;
+    config.model.teacher.hidden = vec![64, 64];
+    config.ppo.num_envs = 32;
+    config.ppo.num_steps = 32;
+    config.ppo.total_timesteps = 60_000;
+    config.ppo.learning_rate = 1e-3;
+    config.run.seed = 3;
+    config
+}
+
+#[test]
+fn tiny_teacher_run_improves_its_return() {
+    let config = tiny_config();
+    let device = Device::flex().autodiff();
+    let state = init_teacher(&config, &device).unwrap();
+    let mut returns = Vec::new();
+    train_teacher(&config, state, &device, |log, _| {
+        if let Some(r) = log.mean_return {
+            returns.push(r);
+        }
+        ControlFlow::Continue(())
+    })
+    .unwrap();
+    let k = 8;
+    let first = returns[..k].iter().sum::<f64>() / k as f64;
+    let last = returns[returns.len() - k..].iter().sum::<f64>() / k as f64;
+    assert!(last > first + 2.0, "mean return should improve clearly: first {first:.2}, last {last:.2}");
+}
+
+#[test]
+fn checkpoints_round_trip_and_bad_ones_are_named() {
+    let mut config = tiny_config();
+    config.ppo.total_timesteps = 2048;
+    let device = Device::flex().autodiff();
+    let state =
+        train_teacher(&config, init_teacher(&config, &device).unwrap(), &device, |_, _| ControlFlow::Continue(()))
+            .unwrap();
+    let dir = std::env::temp_dir().join(format!("quadtrack-ckpt-{}", std::process::id()));
+    save_teacher(&dir, &config, &state).unwrap();
+    let (loaded_config, loaded) = load_teacher(&dir, &device).unwrap();
+    assert_eq!(loaded_config, config);
+    assert_eq!(loaded.global_step, state.global_step);
+    let probe = Tensor::<2>::ones([1, shared::obs::TEACHER_LEN], &device);
+    let a = state.model.forward(probe.clone()).mean.into_data().try_to_vec::<f32>().unwrap();
+    let b = loaded.model.forward(probe).mean.into_data().try_to_vec::<f32>().unwrap();
+    assert_eq!(a, b, "the loaded policy acts as the saved one");
+
+    // A network of another size than the weights.
+    let text = std::fs::read_to_string(dir.join("config.toml")).unwrap();
+    std::fs::write(dir.join("config.toml"), text.replace("hidden = [64, 64]", "hidden = [32, 64]")).unwrap();
+    let err = load_teacher(&dir, &device).err().expect("mismatched weights").to_string();
+    assert!(err.contains("model.bpk") && err.contains("do not fit"), "{err}");
+    std::fs::write(dir.join("config.toml"), text).unwrap();
+
+    // Truncated weights.
+    let weights = std::fs::read(dir.join("model.bpk")).unwrap();
+    std::fs::write(dir.join("model.bpk"), &weights[..weights.len() / 2]).unwrap();
+    let err = load_teacher(&dir, &device).err().expect("truncated weights").to_string();
+    assert!(err.contains("model.bpk"), "{err}");
+    std::fs::write(dir.join("model.bpk"), &weights).unwrap();
+
+    // An unknown layout version.
+    let json = std::fs::read_to_string(dir.join("state.json")).unwrap();
+    std::fs::write(dir.join("state.json"), json.replace("\"version\": 1", "\"version\": 99")).unwrap();
+    let err = load_teacher(&dir, &device).err().expect("future version").to_string();
+    assert!(err.contains("layout version 99"), "{err}");
+
+    // A missing file.
+    std::fs::remove_file(dir.join("optimizer.bpk")).unwrap();
+    std::fs::write(dir.join("state.json"), json).unwrap();
+    let err = load_teacher(&dir, &device).err().expect("missing optimizer").to_string();
+    assert!(err.contains("optimizer.bpk"), "{err}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn bad_training_configs_name_the_field() {
+    let check = |toml: &str, needle: &str| {
+        let err = TrainConfig::from_toml_str(toml).expect_err(toml).to_string();
+        assert!(err.contains(needle), "{toml}: {err}");
+    };
+    check("[ppo]\nnum_envs = 0", "ppo.num_envs");
+    check("[ppo]\ngamma = 1.5", "ppo.gamma");
+    check("[ppo]\nlearning_rate = -1.0", "ppo.learning_rate");
+    check("[ppo]\nlearnin_rate = 1.0", "unknown field");
+    check("[sim.camera]\nwidth_px = 0", "camera.width_px");
+}
