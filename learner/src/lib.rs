@@ -5,6 +5,7 @@
 
 pub mod checkpoint;
 pub mod config;
+pub mod eval;
 pub mod gae;
 pub mod loss;
 pub mod normalize;

@@ -19,6 +19,26 @@ pub struct Cli {
 pub enum Command {
     /// Trains the teacher with PPO in one process (the reference trainer) and saves a checkpoint.
     Train(crate::train::TrainArgs),
+    /// Evaluates a teacher checkpoint on fresh episodes and prints how they went.
+    Eval {
+        /// The checkpoint directory.
+        #[arg(long)]
+        checkpoint: PathBuf,
+        /// Episodes to run.
+        #[arg(long, default_value_t = 256, value_parser = clap::value_parser!(u32).range(1..))]
+        episodes: u32,
+        /// Sample actions from the policy instead of taking its mean.
+        #[arg(long)]
+        stochastic: bool,
+        /// Seed of the evaluation episodes (different from training's by default).
+        #[arg(long, default_value_t = 1_000_003)]
+        seed: u64,
+        /// Also write the report to this JSON file.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
+    /// Plots learning curves (`curve.csv` of `quadtrack train`) into a PNG.
+    Plot(crate::plot::PlotArgs),
     /// Runs a benchmark and prints its table (and JSON with --json).
     Bench {
         /// Which benchmark.
@@ -66,6 +86,38 @@ pub enum BenchCommand {
 pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Train(args) => crate::train::run(args),
+        Command::Plot(args) => crate::plot::run(args),
+        Command::Eval { checkpoint, episodes, stochastic, seed, json } => {
+            let device = burn::tensor::Device::flex().autodiff();
+            let (config, state) = learner::checkpoint::load_teacher(&checkpoint, &device)
+                .with_context(|| format!("cannot load {}", checkpoint.display()))?;
+            let rms = config.ppo.normalize_obs.then_some(&state.obs_rms);
+            let report = learner::eval::evaluate_teacher(
+                &config.sim,
+                &state.model,
+                rms,
+                episodes as usize,
+                64,
+                !stochastic,
+                seed,
+            )?;
+            println!(
+                "{} episodes ({} actions, seed {seed}): return {:.2} ± {:.2}, length {:.0}, truncated {:.0}%, collisions {:.0}%, left the distance band {:.0}%, occluded steps {:.1}%",
+                report.episodes,
+                if stochastic { "sampled" } else { "mean" },
+                report.mean_return,
+                report.std_return,
+                report.mean_length,
+                100.0 * report.truncated_fraction,
+                100.0 * report.collision_fraction,
+                100.0 * report.distance_fraction,
+                100.0 * report.occluded_step_fraction
+            );
+            if let Some(path) = json {
+                write_json(&path, &report)?;
+            }
+            Ok(())
+        }
         Command::Bench { which: BenchCommand::Learner { json, quick, vs_pytorch, peer } } => {
             if vs_pytorch && !peer.is_file() {
                 anyhow::bail!("--vs-pytorch: no peer script at {} (pass --peer)", peer.display());

@@ -5,4 +5,5 @@
 pub mod bench;
 pub mod cli;
 pub mod machine;
+pub mod plot;
 pub mod train;

@@ -101,7 +101,7 @@ fn gae_stops_at_episode_ends() {
     let want = [d0 + 0.25 * d1, d1, d2];
     for i in 0..3 {
         close(adv[i] as f64, want[i], &format!("advantage {i}"));
-        close(ret[i] as f64, (want[i] + values[i] as f64), &format!("return {i}"));
+        close(ret[i] as f64, want[i] + values[i] as f64, &format!("return {i}"));
     }
 }
 
@@ -136,6 +136,7 @@ fn tiny_teacher_run_improves_its_return() {
     let k = 8;
     let first = returns[..k].iter().sum::<f64>() / k as f64;
     let last = returns[returns.len() - k..].iter().sum::<f64>() / k as f64;
+    eprintln!("teacher first {first:.2} last {last:.2}");
     assert!(last > first + 2.0, "mean return should improve clearly: first {first:.2}, last {last:.2}");
 }
 
@@ -196,4 +197,68 @@ fn bad_training_configs_name_the_field() {
     check("[ppo]\nlearning_rate = -1.0", "ppo.learning_rate");
     check("[ppo]\nlearnin_rate = 1.0", "unknown field");
     check("[sim.camera]\nwidth_px = 0", "camera.width_px");
+}
+
+/// The tiny task with a tiny camera and CNN, for student runs.
+fn tiny_student_config() -> TrainConfig {
+    let mut config = tiny_config();
+    config.sim.camera.width_px = 16;
+    config.sim.camera.height_px = 12;
+    config.model.student.conv = vec![[8, 4, 2], [8, 3, 1]];
+    config.model.student.latent = 32;
+    config.model.student.hidden = vec![32];
+    config.ppo.num_envs = 16;
+    config.ppo.total_timesteps = 80_000;
+    config.ppo.update_epochs = 3;
+    config.student.eps_start = 0.3;
+    config.student.eps_end = 0.3;
+    config
+}
+
+#[test]
+fn tiny_student_run_with_a_teacher_improves_its_return() {
+    use learner::student::{Teacher, init_student, train_student};
+    let device = Device::flex().autodiff();
+    let teacher_config = tiny_config();
+    let teacher = train_teacher(&teacher_config, init_teacher(&teacher_config, &device).unwrap(), &device, |_, _| {
+        ControlFlow::Continue(())
+    })
+    .unwrap();
+    let teacher =
+        Teacher { model: burn::module::Module::valid(&teacher.model), obs_rms: teacher.obs_rms, normalize_obs: true };
+    let config = tiny_student_config();
+    let mut returns = Vec::new();
+    let mut weights_seen = false;
+    train_student(&config, init_student(&config, &device).unwrap(), Some(&teacher), &device, |log, _| {
+        if let Some(r) = log.mean_return {
+            returns.push(r);
+        }
+        weights_seen |= log.clipfrac.is_finite();
+        ControlFlow::Continue(())
+    })
+    .unwrap();
+    assert!(weights_seen);
+    let k = 6;
+    let first = returns[..k].iter().sum::<f64>() / k as f64;
+    let last = returns[returns.len() - k..].iter().sum::<f64>() / k as f64;
+    eprintln!("student first {first:.2} last {last:.2}");
+    assert!(last > first + 2.0, "the student's return should improve clearly: first {first:.2}, last {last:.2}");
+}
+
+#[test]
+fn variant_ppo_without_a_teacher_is_refused() {
+    use learner::student::{init_student, train_student};
+    let device = Device::flex().autodiff();
+    let config = tiny_student_config();
+    let err =
+        train_student(
+            &config,
+            init_student(&config, &device).unwrap(),
+            None,
+            &device,
+            |_, _| ControlFlow::Continue(()),
+        )
+        .err()
+        .expect("no teacher");
+    assert!(err.to_string().contains("needs a teacher"), "{err}");
 }
