@@ -6,6 +6,7 @@
 pub mod checkpoint;
 pub mod config;
 pub mod eval;
+pub mod export;
 pub mod gae;
 pub mod loss;
 pub mod normalize;

@@ -37,6 +37,15 @@ pub enum Command {
         #[arg(long)]
         json: Option<PathBuf>,
     },
+    /// Exports a checkpoint's policy as safetensors for PyTorch users.
+    Export {
+        /// The checkpoint directory (teacher or student).
+        #[arg(long)]
+        checkpoint: PathBuf,
+        /// The .safetensors file to write.
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Plots learning curves (`curve.csv` of `quadtrack train`) into a PNG.
     Plot(crate::plot::PlotArgs),
     /// Runs a benchmark and prints its table (and JSON with --json).
@@ -87,6 +96,30 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Train(args) => crate::train::run(args),
         Command::Plot(args) => crate::plot::run(args),
+        Command::Export { checkpoint, out } => {
+            let device = burn::tensor::Device::flex().autodiff();
+            let config = learner::checkpoint::load_config(&checkpoint)?;
+            let mut metadata = std::collections::HashMap::new();
+            metadata.insert("config".to_string(), toml::to_string(&config)?);
+            let bytes = match learner::checkpoint::load_teacher(&checkpoint, &device) {
+                Ok((_, state)) => {
+                    metadata.insert("policy".into(), "teacher".into());
+                    learner::export::to_safetensors(&state.model, &state.obs_rms, metadata)?
+                }
+                Err(learner::checkpoint::CheckpointError::Mismatch { .. }) => {
+                    let (_, state) = learner::checkpoint::load_student(&checkpoint, &device)
+                        .with_context(|| format!("cannot load {}", checkpoint.display()))?;
+                    metadata.insert("policy".into(), "student".into());
+                    learner::export::to_safetensors(&state.model, &state.obs_rms, metadata)?
+                }
+                Err(e) => return Err(anyhow::Error::from(e).context(format!("cannot load {}", checkpoint.display()))),
+            };
+            let tmp = out.with_extension("safetensors.partial");
+            std::fs::write(&tmp, bytes).with_context(|| format!("cannot write {}", tmp.display()))?;
+            std::fs::rename(&tmp, &out).with_context(|| format!("cannot write {}", out.display()))?;
+            eprintln!("wrote {}", out.display());
+            Ok(())
+        }
         Command::Eval { checkpoint, episodes, stochastic, seed, json } => {
             let device = burn::tensor::Device::flex().autodiff();
             let (config, state) = learner::checkpoint::load_teacher(&checkpoint, &device)

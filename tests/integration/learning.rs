@@ -262,3 +262,23 @@ fn variant_ppo_without_a_teacher_is_refused() {
         .expect("no teacher");
     assert!(err.to_string().contains("needs a teacher"), "{err}");
 }
+
+#[test]
+fn safetensors_export_holds_every_parameter_in_pytorch_layout() {
+    let config = tiny_config();
+    let device = Device::flex().autodiff();
+    let state = init_teacher(&config, &device).unwrap();
+    let bytes = learner::export::to_safetensors(&state.model, &state.obs_rms, Default::default()).unwrap();
+    let file = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+    let shape = |name: &str| file.tensor(name).unwrap_or_else(|e| panic!("{name}: {e}")).shape().to_vec();
+    // Hidden 64 x 64 on the 50-float state: nn.Linear weights are [out, in].
+    assert_eq!(shape("trunk.0.weight"), vec![64, shared::obs::TEACHER_LEN]);
+    assert_eq!(shape("trunk.1.weight"), vec![64, 64]);
+    assert_eq!(shape("policy_head.weight"), vec![4, 64]);
+    assert_eq!(shape("value_head.bias"), vec![1]);
+    assert_eq!(shape("log_std"), vec![4]);
+    assert_eq!(shape("obs_mean"), vec![shared::obs::TEACHER_LEN]);
+    let bias = file.tensor("policy_head.bias").unwrap();
+    let first = f32::from_le_bytes(bias.data()[..4].try_into().unwrap());
+    assert!((first - (-0.699)).abs() < 0.01, "the thrust bias starts at hover: {first}");
+}
