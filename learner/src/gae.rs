@@ -1,6 +1,6 @@
 //! Generalised advantage estimation over a `[steps, envs]` rollout, step-major.
 
-/// Advantages and returns (advantages + values) for a rollout.
+/// Advantages and returns (advantages + values) for a rollout, step-major like the inputs.
 ///
 /// `dones[t * envs + e]` marks that the episode of env `e` ended at step `t` (terminated or
 /// truncated): nothing flows back across it. Truncation is bootstrapped by the caller, who adds
@@ -13,9 +13,9 @@ pub fn gae(
     next_values: &[f32],
     gamma: f32,
     lambda: f32,
-    advantages: &mut [f32],
-    returns: &mut [f32],
-) {
+) -> (Vec<f32>, Vec<f32>) {
+    let mut advantages = vec![0.0f32; rewards.len()];
+    let mut returns = vec![0.0f32; rewards.len()];
     let envs = next_values.len();
     let steps = rewards.len() / envs.max(1);
     let mut last = vec![0.0f32; envs];
@@ -30,4 +30,5 @@ pub fn gae(
             returns[i] = last[e] + values[i];
         }
     }
+    (advantages, returns)
 }

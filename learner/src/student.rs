@@ -11,7 +11,6 @@
 use std::ops::ControlFlow;
 
 use burn::module::Module;
-use burn::optim::GradientsParams;
 use burn::tensor::{Device, Tensor, TensorData};
 use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
@@ -24,8 +23,11 @@ use crate::config::{BehaviorDensity, StudentAlgorithm, TrainConfig};
 use crate::gae::gae;
 use crate::loss::{LossCoefficients, LossInputs, ppo_loss};
 use crate::normalize::{RewardScaler, RunningMeanStd};
-use crate::policy::{clip_grad_norm, log_prob, sample};
-use crate::train::{RunState, TrainError, UpdateLog, adam, hover_action, normalise_in_place, tensor1, tensor2, to_vec};
+use crate::policy::{log_prob, sample};
+use crate::train::{
+    Episodes, EpochStats, RunState, TrainError, UpdateLog, adam, gather, hover_action, normalise_in_place, optimise,
+    tensor1, tensor2, to_vec, update_log,
+};
 
 /// A student run's state.
 pub type StudentState = RunState<CnnActorCritic>;
@@ -107,8 +109,7 @@ pub fn train_student(
     let (mut terminated, mut truncated) = (vec![0u8; n], vec![0u8; n]);
     let (mut actions, mut logp_s) = (vec![0.0f32; n * ACTION_DIM], vec![0.0f32; n]);
     let (mut teacher_actions, mut logp_scratch) = (vec![0.0f32; n * ACTION_DIM], vec![0.0f32; n]);
-    let mut episode_return = vec![0.0f64; n];
-    let mut episode_length = vec![0u32; n];
+    let mut episodes = Episodes::new(n);
     envs.observe(ObsBuffers { teacher: &mut teacher_obs, proprio: &mut proprio, depth: &mut depth })?;
     let mut r = Rollout {
         depth: vec![0.0; steps * n * pixels],
@@ -143,8 +144,7 @@ pub fn train_student(
 
         let policy = state.model.valid();
         let log_std = to_vec(policy.log_std.val());
-        let (mut returns_done, mut lengths_done) = (Vec::new(), Vec::new());
-        let mut term_sums = [0.0f64; 4];
+        episodes.start_rollout();
         for step in 0..steps {
             if p.normalize_obs {
                 state.obs_rms.update(&proprio);
@@ -196,22 +196,7 @@ pub fn train_student(
                 },
             )?;
             let mut step_rewards = reward.clone();
-            for e in 0..n {
-                let t = &terms[e];
-                for (sum, x) in term_sums.iter_mut().zip([t.visibility, t.safe_distance, t.occlusion, t.collision]) {
-                    *sum += x as f64;
-                }
-                episode_return[e] += reward[e] as f64;
-                episode_length[e] += 1;
-                let done = terminated[e] | truncated[e];
-                r.dones[at + e] = done;
-                if done == 1 {
-                    returns_done.push(episode_return[e]);
-                    lengths_done.push(episode_length[e] as f64);
-                    episode_return[e] = 0.0;
-                    episode_length[e] = 0;
-                }
-            }
+            episodes.record(&reward, &terms, &terminated, &truncated, &mut r.dones[at..at + n]);
             if p.scale_rewards {
                 state.reward_scaler.scale(&mut step_rewards, &r.dones[at..at + n]);
             }
@@ -254,18 +239,8 @@ pub fn train_student(
         };
 
         // Advantages from the value function of the stage (line 10), importance weights.
-        let mut advantages = vec![0.0f32; steps * n];
-        let mut returns = vec![0.0f32; steps * n];
-        gae(
-            &r.rewards,
-            &r.values,
-            &r.dones,
-            &next_values,
-            p.gamma as f32,
-            p.gae_lambda as f32,
-            &mut advantages,
-            &mut returns,
-        );
+        let (advantages, returns) =
+            gae(&r.rewards, &r.values, &r.dones, &next_values, p.gamma as f32, p.gae_lambda as f32);
         let is_weight: Vec<f32> = r
             .logp_behavior
             .iter()
@@ -288,14 +263,12 @@ pub fn train_student(
         // Epochs x minibatches.
         let minibatch = config.minibatch_size();
         let mut indices: Vec<usize> = (0..config.batch_size()).collect();
-        let (mut sums, mut count) = ([0.0f64; 5], 0usize);
+        let mut stats = EpochStats::default();
         for _epoch in 0..p.update_epochs {
             indices.shuffle(&mut rng);
-            (sums, count) = ([0.0; 5], 0);
+            stats = EpochStats::default();
             for mb in indices.chunks_exact(minibatch) {
-                let gather = |src: &[f32], width: usize| -> Vec<f32> {
-                    mb.iter().flat_map(|&i| src[i * width..(i + 1) * width].iter().copied()).collect()
-                };
+                let gather = |src: &[f32], width: usize| gather(src, width, mb);
                 let mut mb_adv = gather(&advantages, 1);
                 if p.norm_adv {
                     normalise_in_place(&mut mb_adv);
@@ -326,39 +299,14 @@ pub fn train_student(
                         is_weight: variant.then(|| tensor1(gather(&is_weight, 1), device)),
                     },
                 );
-                let mut grads = GradientsParams::from_grads(terms.total.backward(), &state.model);
-                let norm = clip_grad_norm(&state.model, &mut grads, p.max_grad_norm);
-                state.model = state.optimizer.step(learning_rate, state.model, grads);
-                for (sum, x) in sums.iter_mut().zip([
-                    terms.policy.into_scalar::<f32>() as f64,
-                    terms.value.into_scalar::<f32>() as f64,
-                    terms.approx_kl.into_scalar::<f32>() as f64,
-                    terms.clipfrac.into_scalar::<f32>() as f64,
-                    norm,
-                ]) {
-                    *sum += x;
-                }
-                count += 1;
+                state.model =
+                    optimise(state.model, &mut state.optimizer, terms, learning_rate, p.max_grad_norm, &mut stats);
             }
         }
 
         state.updates_done = update + 1;
-        let mean = |xs: &[f64]| (!xs.is_empty()).then(|| xs.iter().sum::<f64>() / xs.len() as f64);
-        let log = UpdateLog {
-            update: state.updates_done,
-            global_step: state.global_step,
-            mean_return: mean(&returns_done),
-            mean_length: mean(&lengths_done),
-            episodes: returns_done.len(),
-            learning_rate,
-            policy_loss: sums[0] / count as f64,
-            value_loss: sums[1] / count as f64,
-            entropy: gaussian_entropy(state.model.log_std.val()).into_scalar::<f32>() as f64,
-            approx_kl: sums[2] / count as f64,
-            clipfrac: sums[3] / count as f64,
-            grad_norm: sums[4] / count as f64,
-            reward_terms: term_sums.map(|x| x / (steps * n) as f64),
-        };
+        let entropy = gaussian_entropy(state.model.log_std.val()).into_scalar::<f32>() as f64;
+        let log = update_log(&state, learning_rate, &episodes, &stats, entropy);
         if on_update(&log, &state).is_break() {
             break;
         }

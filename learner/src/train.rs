@@ -16,7 +16,7 @@ use shared::{ObsBuffers, RewardTerms, SimModel, StepBuffers, VecEnv};
 
 use crate::config::TrainConfig;
 use crate::gae::gae;
-use crate::loss::{LossCoefficients, LossInputs, ppo_loss};
+use crate::loss::{LossCoefficients, LossInputs, LossTerms, ppo_loss};
 use crate::normalize::{RewardScaler, RunningMeanStd};
 use crate::policy::{clip_grad_norm, sample};
 
@@ -160,8 +160,7 @@ pub fn train_teacher(
     let (mut terminated, mut truncated) = (vec![0u8; n], vec![0u8; n]);
     let mut actions = vec![0.0f32; n * ACTION_DIM];
     let mut logp = vec![0.0f32; n];
-    let mut episode_return = vec![0.0f64; n];
-    let mut episode_length = vec![0u32; n];
+    let mut episodes = Episodes::new(n);
     envs.observe(ObsBuffers { teacher: &mut raw_obs, proprio: &mut [], depth: &mut [] })?;
     let mut rollout = Rollout {
         obs: vec![0.0; steps * n * TEACHER_LEN],
@@ -184,8 +183,7 @@ pub fn train_teacher(
         let normalise = |rms: &RunningMeanStd, raw: &[f32], out: &mut [f32]| {
             if p.normalize_obs { rms.normalise(raw, out) } else { out.copy_from_slice(raw) }
         };
-        let (mut returns_done, mut lengths_done) = (Vec::new(), Vec::new());
-        let mut term_sums = [0.0f64; 4];
+        episodes.start_rollout();
         for step in 0..steps {
             if p.normalize_obs {
                 state.obs_rms.update(&raw_obs);
@@ -211,22 +209,7 @@ pub fn train_teacher(
             rollout.logp[at..at + n].copy_from_slice(&logp);
             rollout.values[at..at + n].copy_from_slice(&values);
             let mut step_rewards = reward.clone();
-            for e in 0..n {
-                let t = &terms[e];
-                for (sum, x) in term_sums.iter_mut().zip([t.visibility, t.safe_distance, t.occlusion, t.collision]) {
-                    *sum += x as f64;
-                }
-                episode_return[e] += reward[e] as f64;
-                episode_length[e] += 1;
-                let done = terminated[e] | truncated[e];
-                rollout.dones[at + e] = done;
-                if done == 1 {
-                    returns_done.push(episode_return[e]);
-                    lengths_done.push(episode_length[e] as f64);
-                    episode_return[e] = 0.0;
-                    episode_length[e] = 0;
-                }
-            }
+            episodes.record(&reward, &terms, &terminated, &truncated, &mut rollout.dones[at..at + n]);
             if p.scale_rewards {
                 state.reward_scaler.scale(&mut step_rewards, &rollout.dones[at..at + n]);
             }
@@ -249,33 +232,19 @@ pub fn train_teacher(
         let next_values = to_vec(policy.forward(tensor2(norm_obs.clone(), TEACHER_LEN, &plain)).value);
 
         // Advantages.
-        let mut advantages = vec![0.0f32; steps * n];
-        let mut returns = vec![0.0f32; steps * n];
-        gae(
-            &rollout.rewards,
-            &rollout.values,
-            &rollout.dones,
-            &next_values,
-            p.gamma as f32,
-            p.gae_lambda as f32,
-            &mut advantages,
-            &mut returns,
-        );
+        let (advantages, returns) =
+            gae(&rollout.rewards, &rollout.values, &rollout.dones, &next_values, p.gamma as f32, p.gae_lambda as f32);
 
         // Epochs x minibatches.
         let batch = config.batch_size();
         let minibatch = config.minibatch_size();
         let mut indices: Vec<usize> = (0..batch).collect();
-        let mut sums = [0.0f64; 5];
-        let mut count = 0usize;
+        let mut stats = EpochStats::default();
         for _epoch in 0..p.update_epochs {
             indices.shuffle(&mut rng);
-            sums = [0.0; 5];
-            count = 0;
+            stats = EpochStats::default();
             for mb in indices.chunks_exact(minibatch) {
-                let gather = |src: &[f32], width: usize| -> Vec<f32> {
-                    mb.iter().flat_map(|&i| src[i * width..(i + 1) * width].iter().copied()).collect()
-                };
+                let gather = |src: &[f32], width: usize| gather(src, width, mb);
                 let mut mb_adv = gather(&advantages, 1);
                 if p.norm_adv {
                     normalise_in_place(&mut mb_adv);
@@ -300,46 +269,152 @@ pub fn train_teacher(
                         is_weight: None,
                     },
                 );
-                let mut grads = GradientsParams::from_grads(terms.total.backward(), &state.model);
-                let norm = clip_grad_norm(&state.model, &mut grads, p.max_grad_norm);
-                state.model = state.optimizer.step(learning_rate, state.model, grads);
-                for (sum, x) in sums.iter_mut().zip([
-                    terms.policy.into_scalar::<f32>() as f64,
-                    terms.value.into_scalar::<f32>() as f64,
-                    terms.approx_kl.into_scalar::<f32>() as f64,
-                    terms.clipfrac.into_scalar::<f32>() as f64,
-                    norm,
-                ]) {
-                    *sum += x;
-                }
-                count += 1;
+                state.model =
+                    optimise(state.model, &mut state.optimizer, terms, learning_rate, p.max_grad_norm, &mut stats);
             }
         }
 
         // Log.
         state.updates_done = update + 1;
-        let mean = |xs: &[f64]| (!xs.is_empty()).then(|| xs.iter().sum::<f64>() / xs.len() as f64);
-        let per_step = (steps * n) as f64;
-        let log = UpdateLog {
-            update: state.updates_done,
-            global_step: state.global_step,
-            mean_return: mean(&returns_done),
-            mean_length: mean(&lengths_done),
-            episodes: returns_done.len(),
-            learning_rate,
-            policy_loss: sums[0] / count as f64,
-            value_loss: sums[1] / count as f64,
-            entropy: gaussian_entropy(state.model.log_std.val()).into_scalar::<f32>() as f64,
-            approx_kl: sums[2] / count as f64,
-            clipfrac: sums[3] / count as f64,
-            grad_norm: sums[4] / count as f64,
-            reward_terms: term_sums.map(|s| s / per_step),
-        };
+        let entropy = gaussian_entropy(state.model.log_std.val()).into_scalar::<f32>() as f64;
+        let log = update_log(&state, learning_rate, &episodes, &stats, entropy);
         if on_update(&log, &state).is_break() {
             break;
         }
     }
     Ok(state)
+}
+
+/// Per-environment episode bookkeeping, and what one rollout's episodes and rewards were.
+pub(crate) struct Episodes {
+    returns: Vec<f64>,
+    lengths: Vec<u32>,
+    done_returns: Vec<f64>,
+    done_lengths: Vec<f64>,
+    term_sums: [f64; 4],
+    steps: usize,
+}
+
+impl Episodes {
+    pub(crate) fn new(envs: usize) -> Episodes {
+        Episodes {
+            returns: vec![0.0; envs],
+            lengths: vec![0; envs],
+            done_returns: Vec::new(),
+            done_lengths: Vec::new(),
+            term_sums: [0.0; 4],
+            steps: 0,
+        }
+    }
+
+    /// Forgets the previous rollout's statistics (not the episodes under way).
+    pub(crate) fn start_rollout(&mut self) {
+        self.done_returns.clear();
+        self.done_lengths.clear();
+        self.term_sums = [0.0; 4];
+        self.steps = 0;
+    }
+
+    /// Records one batch step and writes 1 into `dones` where an episode ended, else 0.
+    pub(crate) fn record(
+        &mut self,
+        reward: &[f32],
+        terms: &[RewardTerms],
+        terminated: &[u8],
+        truncated: &[u8],
+        dones: &mut [u8],
+    ) {
+        for e in 0..reward.len() {
+            let t = &terms[e];
+            for (sum, x) in self.term_sums.iter_mut().zip([t.visibility, t.safe_distance, t.occlusion, t.collision]) {
+                *sum += x as f64;
+            }
+            self.returns[e] += reward[e] as f64;
+            self.lengths[e] += 1;
+            self.steps += 1;
+            dones[e] = terminated[e] | truncated[e];
+            if dones[e] == 1 {
+                self.done_returns.push(self.returns[e]);
+                self.done_lengths.push(self.lengths[e] as f64);
+                (self.returns[e], self.lengths[e]) = (0.0, 0);
+            }
+        }
+    }
+}
+
+/// Loss statistics summed over the minibatches of an epoch.
+#[derive(Default)]
+pub(crate) struct EpochStats {
+    sums: [f64; 5],
+    count: usize,
+}
+
+impl EpochStats {
+    fn add(&mut self, terms: LossTerms, grad_norm: f64) {
+        let values = [
+            terms.policy.into_scalar::<f32>() as f64,
+            terms.value.into_scalar::<f32>() as f64,
+            terms.approx_kl.into_scalar::<f32>() as f64,
+            terms.clipfrac.into_scalar::<f32>() as f64,
+            grad_norm,
+        ];
+        for (sum, x) in self.sums.iter_mut().zip(values) {
+            *sum += x;
+        }
+        self.count += 1;
+    }
+
+    fn mean(&self, i: usize) -> f64 {
+        self.sums[i] / self.count.max(1) as f64
+    }
+}
+
+/// One optimiser step on `terms.total`: backward, global gradient-norm clip, Adam; the loss
+/// statistics go into `stats`.
+pub(crate) fn optimise<M: Module>(
+    model: M,
+    optimizer: &mut ModuleOptimizer,
+    terms: LossTerms,
+    learning_rate: f64,
+    max_grad_norm: f64,
+    stats: &mut EpochStats,
+) -> M {
+    let mut grads = GradientsParams::from_grads(terms.total.backward(), &model);
+    let norm = clip_grad_norm(&model, &mut grads, max_grad_norm);
+    let model = optimizer.step(learning_rate, model, grads);
+    stats.add(terms, norm);
+    model
+}
+
+/// The rows `indices` of `src`, rows of `width` floats.
+pub(crate) fn gather(src: &[f32], width: usize, indices: &[usize]) -> Vec<f32> {
+    indices.iter().flat_map(|&i| src[i * width..(i + 1) * width].iter().copied()).collect()
+}
+
+/// The log line of an update.
+pub(crate) fn update_log<M>(
+    state: &RunState<M>,
+    learning_rate: f64,
+    episodes: &Episodes,
+    stats: &EpochStats,
+    entropy: f64,
+) -> UpdateLog {
+    let mean = |xs: &[f64]| (!xs.is_empty()).then(|| xs.iter().sum::<f64>() / xs.len() as f64);
+    UpdateLog {
+        update: state.updates_done,
+        global_step: state.global_step,
+        mean_return: mean(&episodes.done_returns),
+        mean_length: mean(&episodes.done_lengths),
+        episodes: episodes.done_returns.len(),
+        learning_rate,
+        policy_loss: stats.mean(0),
+        value_loss: stats.mean(1),
+        entropy,
+        approx_kl: stats.mean(2),
+        clipfrac: stats.mean(3),
+        grad_norm: stats.mean(4),
+        reward_terms: episodes.term_sums.map(|x| x / episodes.steps.max(1) as f64),
+    }
 }
 
 /// Subtracts the mean and divides by the standard deviation (plus 1e-8).

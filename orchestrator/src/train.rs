@@ -50,7 +50,7 @@ pub struct TrainArgs {
 
 fn read_config(path: &Path) -> anyhow::Result<TrainConfig> {
     let text = std::fs::read_to_string(path).with_context(|| format!("cannot read config {}", path.display()))?;
-    Ok(TrainConfig::from_toml_str(&text).with_context(|| format!("config {}", path.display()))?)
+    TrainConfig::from_toml_str(&text).with_context(|| format!("config {}", path.display()))
 }
 
 /// Prints, appends to the curve and saves periodic checkpoints, for either stage.
@@ -99,7 +99,7 @@ impl Progress {
     fn record(&mut self, log: &UpdateLog) -> ControlFlow<()> {
         let wall = self.start.elapsed().as_secs_f64();
         let sps = (log.global_step - self.start_step) as f64 / wall.max(1e-9);
-        if log.update % self.log_every == 0 {
+        if log.update.is_multiple_of(self.log_every) {
             let ret = log.mean_return.map_or("     n/a".into(), |r| format!("{r:8.2}"));
             let len = log.mean_length.map_or("  n/a".into(), |l| format!("{l:5.0}"));
             eprintln!(

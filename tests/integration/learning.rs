@@ -93,8 +93,7 @@ fn gae_stops_at_episode_ends() {
     let rewards = [1.0, 2.0, 3.0];
     let values = [0.5, 1.0, 1.5];
     let dones = [0, 1, 0];
-    let (mut adv, mut ret) = ([0.0f32; 3], [0.0f32; 3]);
-    gae(&rewards, &values, &dones, &[2.0], 0.5, 0.5, &mut adv, &mut ret);
+    let (adv, ret) = gae(&rewards, &values, &dones, &[2.0], 0.5, 0.5);
     let d2 = 3.0 + 0.5 * 2.0 - 1.5; // 2.5
     let d1 = 2.0 - 1.0; // 1.0, no bootstrap across the end
     let d0 = 1.0 + 0.5 * 1.0 - 0.5; // 1.0
