@@ -26,4 +26,4 @@ pub use camera::{Camera, CameraPose};
 pub use config::{ConfigError, SimConfig};
 pub use env::{Env, SimModel, StepOutcome};
 pub use reward::RewardTerms;
-pub use vecenv::{BufferError, ObsBuffers, StepBuffers, VecEnv};
+pub use vecenv::{BufferError, ObsBuffers, OwnedBuffers, StepBuffers, VecEnv};

@@ -264,3 +264,66 @@ fn step_all(model: &SimModel, envs: &mut [Env], actions: &[f32], out: StepBuffer
             },
         );
 }
+
+/// Owned buffers for a whole batch, for callers that keep results in ordinary memory (tests,
+/// benchmarks, the single-process trainers) rather than in a shared-memory sample.
+#[derive(Debug, Clone)]
+pub struct OwnedBuffers {
+    /// Teacher states (empty unless asked for).
+    pub teacher: Vec<f32>,
+    /// Proprioception blocks (empty unless the student's observation is asked for).
+    pub proprio: Vec<f32>,
+    /// Depth images (empty unless the student's observation is asked for).
+    pub depth: Vec<f32>,
+    /// Final teacher states of episodes that ended.
+    pub final_teacher: Vec<f32>,
+    /// Final proprioception of episodes that ended.
+    pub final_proprio: Vec<f32>,
+    /// Final depth images of episodes that ended.
+    pub final_depth: Vec<f32>,
+    /// Rewards.
+    pub reward: Vec<f32>,
+    /// Reward terms.
+    pub reward_terms: Vec<RewardTerms>,
+    /// Termination flags.
+    pub terminated: Vec<u8>,
+    /// Truncation flags.
+    pub truncated: Vec<u8>,
+}
+
+impl OwnedBuffers {
+    /// Buffers for `envs`'s batch with the teacher's and/or the student's observations.
+    pub fn new(envs: &VecEnv, teacher: bool, student: bool) -> OwnedBuffers {
+        let n = envs.len();
+        let sized = |wanted: bool, len: usize| vec![0.0f32; if wanted { n * len } else { 0 }];
+        let pixels = envs.model().camera.pixels();
+        OwnedBuffers {
+            teacher: sized(teacher, TEACHER_LEN),
+            proprio: sized(student, PROPRIO_LEN),
+            depth: sized(student, pixels),
+            final_teacher: sized(teacher, TEACHER_LEN),
+            final_proprio: sized(student, PROPRIO_LEN),
+            final_depth: sized(student, pixels),
+            reward: vec![0.0; n],
+            reward_terms: vec![RewardTerms::default(); n],
+            terminated: vec![0; n],
+            truncated: vec![0; n],
+        }
+    }
+
+    /// Views for [`VecEnv::step`].
+    pub fn step_buffers(&mut self) -> StepBuffers<'_> {
+        StepBuffers {
+            obs: ObsBuffers { teacher: &mut self.teacher, proprio: &mut self.proprio, depth: &mut self.depth },
+            final_obs: ObsBuffers {
+                teacher: &mut self.final_teacher,
+                proprio: &mut self.final_proprio,
+                depth: &mut self.final_depth,
+            },
+            reward: &mut self.reward,
+            reward_terms: &mut self.reward_terms,
+            terminated: &mut self.terminated,
+            truncated: &mut self.truncated,
+        }
+    }
+}

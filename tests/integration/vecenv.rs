@@ -2,79 +2,24 @@
 //! the determinism tests share.
 
 use shared::obs::{PROPRIO_LEN, TEACHER_LEN, TEACHER_PROPRIO};
-use shared::{ObsBuffers, RewardTerms, SimConfig, SimModel, StepBuffers, VecEnv};
+use shared::{ObsBuffers, OwnedBuffers, SimConfig, SimModel, VecEnv};
 
 use crate::default_model;
 
-/// Owned buffers for a batch of `n`.
-pub struct Buffers {
-    pub teacher: Vec<f32>,
-    pub proprio: Vec<f32>,
-    pub depth: Vec<f32>,
-    pub final_teacher: Vec<f32>,
-    pub final_proprio: Vec<f32>,
-    pub final_depth: Vec<f32>,
-    pub reward: Vec<f32>,
-    pub terms: Vec<RewardTerms>,
-    pub terminated: Vec<u8>,
-    pub truncated: Vec<u8>,
+/// Steps `envs` with `actions` into `buffers`.
+fn step_into(buffers: &mut OwnedBuffers, envs: &mut VecEnv, actions: &[f32]) -> Result<(), shared::BufferError> {
+    envs.step(actions, buffers.step_buffers())
 }
 
-impl Buffers {
-    pub fn new(model: &SimModel, n: usize, student: bool) -> Buffers {
-        let depth = if student { n * model.camera.pixels() } else { 0 };
-        let proprio = if student { n * PROPRIO_LEN } else { 0 };
-        Buffers {
-            teacher: vec![0.0; n * TEACHER_LEN],
-            proprio: vec![0.0; proprio],
-            depth: vec![0.0; depth],
-            final_teacher: vec![0.0; n * TEACHER_LEN],
-            final_proprio: vec![0.0; proprio],
-            final_depth: vec![0.0; depth],
-            reward: vec![0.0; n],
-            terms: vec![RewardTerms::default(); n],
-            terminated: vec![0; n],
-            truncated: vec![0; n],
-        }
-    }
-
-    pub fn step(&mut self, envs: &mut VecEnv, actions: &[f32]) -> Result<(), shared::BufferError> {
-        envs.step(
-            actions,
-            StepBuffers {
-                obs: ObsBuffers { teacher: &mut self.teacher, proprio: &mut self.proprio, depth: &mut self.depth },
-                final_obs: ObsBuffers {
-                    teacher: &mut self.final_teacher,
-                    proprio: &mut self.final_proprio,
-                    depth: &mut self.final_depth,
-                },
-                reward: &mut self.reward,
-                reward_terms: &mut self.terms,
-                terminated: &mut self.terminated,
-                truncated: &mut self.truncated,
-            },
-        )
-    }
-
-    /// Folds the bits of every output into `hash` (FNV-1a over 32-bit words).
-    fn digest(&self, hash: &mut u64) {
-        let floats = [
-            &self.teacher,
-            &self.proprio,
-            &self.depth,
-            &self.final_teacher,
-            &self.final_proprio,
-            &self.final_depth,
-            &self.reward,
-        ];
-        let words = floats.iter().flat_map(|v| v.iter().map(|x| x.to_bits()));
-        let flags = self.terminated.iter().chain(&self.truncated).map(|&b| b as u32);
-        for word in words.chain(flags) {
-            *hash = (*hash ^ word as u64).wrapping_mul(0x100_0000_01b3);
-        }
+/// Folds the bits of every output into `hash` (FNV-1a over 32-bit words).
+fn digest(b: &OwnedBuffers, hash: &mut u64) {
+    let floats = [&b.teacher, &b.proprio, &b.depth, &b.final_teacher, &b.final_proprio, &b.final_depth, &b.reward];
+    let words = floats.iter().flat_map(|v| v.iter().map(|x| x.to_bits()));
+    let flags = b.terminated.iter().chain(&b.truncated).map(|&f| f as u32);
+    for word in words.chain(flags) {
+        *hash = (*hash ^ word as u64).wrapping_mul(0x100_0000_01b3);
     }
 }
-
 /// What a seeded random run produced, reduced to per-step digests.
 #[derive(Debug, PartialEq)]
 pub struct Batch {
@@ -93,8 +38,8 @@ pub fn run_random(n: usize, steps: usize, seed: u64, student: bool) -> Batch {
     use rand::{Rng, SeedableRng};
     let model = default_model();
     let hover = model.quadrotor.action_for_collective(model.quadrotor.gravity_m_s2);
-    let mut buffers = Buffers::new(&model, n, student);
     let mut envs = VecEnv::new(model, n, seed);
+    let mut buffers = OwnedBuffers::new(&envs, true, student);
     let mut rng = rand_pcg::Pcg64::seed_from_u64(seed);
     let mut actions = vec![0.0f32; n * 4];
     let (mut digests, mut episodes_ended) = (Vec::new(), 0);
@@ -105,9 +50,9 @@ pub fn run_random(n: usize, steps: usize, seed: u64, student: bool) -> Batch {
                 *r = rng.random_range(-0.3..0.3);
             }
         }
-        buffers.step(&mut envs, &actions).unwrap();
+        step_into(&mut buffers, &mut envs, &actions).unwrap();
         let mut hash = 0xcbf2_9ce4_8422_2325;
-        buffers.digest(&mut hash);
+        digest(&buffers, &mut hash);
         digests.push(hash);
         episodes_ended += buffers.terminated.iter().chain(&buffers.truncated).filter(|&&f| f == 1).count();
     }
@@ -121,11 +66,11 @@ fn truncation_at_the_time_limit_resets_and_keeps_the_final_observation() {
     let model = SimModel::new(config).unwrap();
     let hover = model.quadrotor.action_for_collective(model.quadrotor.gravity_m_s2);
     let n = 3;
-    let mut buffers = Buffers::new(&model, n, true);
     let mut envs = VecEnv::new(model, n, 1);
+    let mut buffers = OwnedBuffers::new(&envs, true, true);
     let actions: Vec<f32> = (0..n).flat_map(|_| [hover, 0.0, 0.0, 0.0]).collect();
     for step in 1..=5 {
-        buffers.step(&mut envs, &actions).unwrap();
+        step_into(&mut buffers, &mut envs, &actions).unwrap();
         assert_eq!(buffers.terminated, vec![0; n], "step {step}: hovering near the target ends nothing");
         assert_eq!(buffers.truncated, vec![(step == 5) as u8; n], "step {step}");
     }
@@ -144,17 +89,17 @@ fn truncation_at_the_time_limit_resets_and_keeps_the_final_observation() {
 fn leaving_the_distance_band_terminates_with_the_penalty() {
     let model = default_model();
     let n = 2;
-    let mut buffers = Buffers::new(&model, n, false);
     let mut envs = VecEnv::new(model, n, 3);
+    let mut buffers = OwnedBuffers::new(&envs, true, false);
     // Full thrust, no rotation: the tracker climbs away from the target until it is 4 m off.
     let actions = vec![1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0];
     let mut ended = [false; 2];
     for _ in 0..200 {
-        buffers.step(&mut envs, &actions).unwrap();
+        step_into(&mut buffers, &mut envs, &actions).unwrap();
         for (i, ended) in ended.iter_mut().enumerate() {
             if buffers.terminated[i] == 1 && !*ended {
                 *ended = true;
-                assert_eq!(buffers.terms[i].safe_distance, -10.0);
+                assert_eq!(buffers.reward_terms[i].safe_distance, -10.0);
                 assert!(buffers.reward[i] <= -10.0);
                 assert_eq!(buffers.truncated[i], 0);
             }
@@ -166,16 +111,16 @@ fn leaving_the_distance_band_terminates_with_the_penalty() {
 #[test]
 fn wrong_buffer_sizes_are_named() {
     let model = default_model();
-    let mut buffers = Buffers::new(&model, 2, false);
     let mut envs = VecEnv::new(model, 2, 0);
-    let err = buffers.step(&mut envs, &[0.0; 7]).unwrap_err();
+    let mut buffers = OwnedBuffers::new(&envs, true, false);
+    let err = step_into(&mut buffers, &mut envs, &[0.0; 7]).unwrap_err();
     assert_eq!(err.to_string(), "buffer `actions` holds 7 elements; expected 8");
     buffers.reward.pop();
-    let err = buffers.step(&mut envs, &[0.0; 8]).unwrap_err();
+    let err = step_into(&mut buffers, &mut envs, &[0.0; 8]).unwrap_err();
     assert_eq!(err.buffer, "reward");
     buffers.reward.push(0.0);
     buffers.depth = vec![0.0; 5];
-    let err = buffers.step(&mut envs, &[0.0; 8]).unwrap_err();
+    let err = step_into(&mut buffers, &mut envs, &[0.0; 8]).unwrap_err();
     assert_eq!(err.to_string(), format!("buffer `obs.depth` holds 5 elements; expected 0 or {}", 2 * 64 * 48));
 }
 

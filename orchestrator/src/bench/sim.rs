@@ -10,11 +10,10 @@ use std::time::{Duration, Instant};
 use serde::Serialize;
 use shared::camera::CameraPose;
 use shared::math::Vec3;
-use shared::obs::{PROPRIO_LEN, TEACHER_LEN};
 use shared::obstacles::Sphere;
 use shared::quadrotor::Command;
 use shared::render_reference::render_parry;
-use shared::{Env, ObsBuffers, RewardTerms, SimConfig, SimModel, StepBuffers, VecEnv};
+use shared::{Env, OwnedBuffers, SimConfig, SimModel, VecEnv};
 
 use crate::machine::Machine;
 
@@ -134,7 +133,7 @@ struct EnvBench {
     batch: usize,
     envs: VecEnv,
     actions: Vec<f32>,
-    buffers: BenchBuffers,
+    buffers: OwnedBuffers,
 }
 
 /// Batch steps the seeded action table covers before it repeats.
@@ -154,70 +153,20 @@ impl EnvBench {
             ]
         };
         let actions = (0..batch * ACTION_STEPS).flat_map(|_| action()).collect();
-        EnvBench {
-            batch,
-            envs: VecEnv::new(model.clone(), batch, 1),
-            actions,
-            buffers: BenchBuffers::new(model, batch, student),
-        }
+        let envs = VecEnv::new(model.clone(), batch, 1);
+        // A teacher run observes the state only; a student run the proprioception and depth only.
+        let buffers = OwnedBuffers::new(&envs, !student, student);
+        EnvBench { batch, envs, actions, buffers }
     }
 
     /// Runs `steps` batch steps; returns the environment steps done.
     fn run(&mut self, steps: usize) -> u64 {
         for step in 0..steps {
             let offset = (step % ACTION_STEPS) * self.batch * 4;
-            self.buffers.step(&mut self.envs, &self.actions[offset..offset + self.batch * 4]);
+            let actions = &self.actions[offset..offset + self.batch * 4];
+            self.envs.step(actions, self.buffers.step_buffers()).expect("benchmark buffers are sized for the batch");
         }
         (steps * self.batch) as u64
-    }
-}
-
-struct BenchBuffers {
-    teacher: Vec<f32>,
-    proprio: Vec<f32>,
-    depth: Vec<f32>,
-    final_teacher: Vec<f32>,
-    final_proprio: Vec<f32>,
-    final_depth: Vec<f32>,
-    reward: Vec<f32>,
-    terms: Vec<RewardTerms>,
-    terminated: Vec<u8>,
-    truncated: Vec<u8>,
-}
-
-impl BenchBuffers {
-    /// A teacher run observes the state only; a student run the proprioception and depth only.
-    fn new(model: &SimModel, batch: usize, student: bool) -> BenchBuffers {
-        let (teacher, proprio, depth) =
-            if student { (0, batch * PROPRIO_LEN, batch * model.camera.pixels()) } else { (batch * TEACHER_LEN, 0, 0) };
-        BenchBuffers {
-            teacher: vec![0.0; teacher],
-            proprio: vec![0.0; proprio],
-            depth: vec![0.0; depth],
-            final_teacher: vec![0.0; teacher],
-            final_proprio: vec![0.0; proprio],
-            final_depth: vec![0.0; depth],
-            reward: vec![0.0; batch],
-            terms: vec![RewardTerms::default(); batch],
-            terminated: vec![0; batch],
-            truncated: vec![0; batch],
-        }
-    }
-
-    fn step(&mut self, envs: &mut VecEnv, actions: &[f32]) {
-        let buffers = StepBuffers {
-            obs: ObsBuffers { teacher: &mut self.teacher, proprio: &mut self.proprio, depth: &mut self.depth },
-            final_obs: ObsBuffers {
-                teacher: &mut self.final_teacher,
-                proprio: &mut self.final_proprio,
-                depth: &mut self.final_depth,
-            },
-            reward: &mut self.reward,
-            reward_terms: &mut self.terms,
-            terminated: &mut self.terminated,
-            truncated: &mut self.truncated,
-        };
-        envs.step(actions, buffers).expect("benchmark buffers are sized for the batch");
     }
 }
 
