@@ -23,12 +23,12 @@ pub const CHECKPOINT_VERSION: u32 = 1;
 #[derive(Debug, thiserror::Error)]
 pub enum CheckpointError {
     /// A file could not be read or written.
-    #[error("checkpoint file {path}: {source}")]
+    #[error("checkpoint file {path}: {error}")]
     Io {
         /// The file.
         path: PathBuf,
-        /// What the OS said.
-        source: std::io::Error,
+        /// What the OS said (shown in the message, so not also chained as a source).
+        error: std::io::Error,
     },
     /// A file is there but its content is not what it should be.
     #[error("checkpoint file {path} is not valid: {reason}")]
@@ -60,7 +60,7 @@ struct StateFile {
 }
 
 fn io(path: &Path) -> impl FnOnce(std::io::Error) -> CheckpointError + '_ {
-    move |source| CheckpointError::Io { path: path.to_path_buf(), source }
+    move |error| CheckpointError::Io { path: path.to_path_buf(), error }
 }
 
 fn corrupt(path: &Path, reason: impl ToString) -> CheckpointError {

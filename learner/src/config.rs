@@ -171,7 +171,7 @@ pub struct TrainConfig {
 pub enum TrainConfigError {
     /// Not TOML, or not this schema (an unknown key, a wrong type).
     #[error("invalid training config: {0}")]
-    Parse(#[from] toml::de::Error),
+    Parse(toml::de::Error),
     /// The simulator part is invalid.
     #[error(transparent)]
     Sim(#[from] shared::ConfigError),
@@ -185,6 +185,14 @@ pub enum TrainConfigError {
         /// The offending value.
         value: String,
     },
+}
+
+// The TOML error is shown in the message, so it is not also chained as a source (which would
+// print it twice under anyhow's `{:#}`).
+impl From<toml::de::Error> for TrainConfigError {
+    fn from(error: toml::de::Error) -> Self {
+        TrainConfigError::Parse(error)
+    }
 }
 
 fn require(

@@ -249,7 +249,7 @@ impl Default for EpisodeConfig {
 pub enum ConfigError {
     /// The text is not valid TOML or does not fit the schema (an unknown key, a wrong type).
     #[error("invalid simulator config: {0}")]
-    Parse(#[from] toml::de::Error),
+    Parse(toml::de::Error),
     /// A value breaks a constraint; names the field, the constraint and the value.
     #[error("invalid simulator config: `{field}` {constraint} (got {value})")]
     Constraint {
@@ -263,6 +263,14 @@ pub enum ConfigError {
 }
 
 /// Fails with [`ConfigError::Constraint`] unless `ok`.
+// The TOML error is shown in the message, so it is not also chained as a source (which would
+// print it twice under anyhow's `{:#}`).
+impl From<toml::de::Error> for ConfigError {
+    fn from(error: toml::de::Error) -> Self {
+        ConfigError::Parse(error)
+    }
+}
+
 fn require(
     ok: bool,
     field: &'static str,
