@@ -129,7 +129,9 @@ pub fn train_student(
             if t.normalize_obs { t.obs_rms.normalise(raw, out) } else { out.copy_from_slice(raw) }
         }
     };
-    // The value used for advantages and truncation bootstraps: V_ξ in the variant, V_φ otherwise.
+    let normalise_proprio = |rms: &RunningMeanStd, raw: &[f32], out: &mut [f32]| {
+        if p.normalize_obs { rms.normalise(raw, out) } else { out.copy_from_slice(raw) }
+    };
     let student_forward = |model: &CnnActorCritic, depth: &[f32], proprio: &[f32], rows: usize, device: &Device| {
         model.forward(
             Tensor::from_data(TensorData::new(depth.to_vec(), [rows, 1, height, width]), device),
@@ -148,10 +150,8 @@ pub fn train_student(
         for step in 0..steps {
             if p.normalize_obs {
                 state.obs_rms.update(&proprio);
-                state.obs_rms.normalise(&proprio, &mut proprio_norm);
-            } else {
-                proprio_norm.copy_from_slice(&proprio);
             }
+            normalise_proprio(&state.obs_rms, &proprio, &mut proprio_norm);
             let out = student_forward(&policy, &depth, &proprio_norm, n, &plain);
             let (means, values_s) = (to_vec(out.mean), to_vec(out.value));
             sample(&means, &log_std, &mut rng, &mut actions, &mut logp_s);
@@ -215,7 +215,7 @@ pub fn train_student(
                         let mut q = vec![0.0f32; cut.len() * PROPRIO_LEN];
                         for (row, &e) in q.chunks_exact_mut(PROPRIO_LEN).zip(&cut) {
                             d.extend_from_slice(&final_depth[e * pixels..(e + 1) * pixels]);
-                            state.obs_rms.normalise(&final_proprio[e * PROPRIO_LEN..(e + 1) * PROPRIO_LEN], row);
+                            normalise_proprio(&state.obs_rms, &final_proprio[e * PROPRIO_LEN..(e + 1) * PROPRIO_LEN], row);
                         }
                         to_vec(student_forward(&policy, &d, &q, cut.len(), &plain).value)
                     }
@@ -233,7 +233,7 @@ pub fn train_student(
                 to_vec(t.model.forward(tensor2(teacher_norm.clone(), TEACHER_LEN, &plain)).value)
             }
             None => {
-                state.obs_rms.normalise(&proprio, &mut proprio_norm);
+                normalise_proprio(&state.obs_rms, &proprio, &mut proprio_norm);
                 to_vec(student_forward(&policy, &depth, &proprio_norm, n, &plain).value)
             }
         };
