@@ -1,13 +1,14 @@
-//! Evaluation of a trained teacher: complete episodes on fresh seeds, with the mean action or
-//! sampled ones, and how they ended.
+//! Evaluation of a trained policy, teacher or student: complete episodes on fresh seeds, with
+//! the mean action or sampled ones, and how they ended.
 
 use burn::module::Module;
 use burn::tensor::Device;
+use burn::tensor::{Tensor, TensorData};
 use rand::SeedableRng;
 use rand_pcg::Pcg64;
-use shared::nets::{ACTION_DIM, MlpActorCritic};
-use shared::obs::TEACHER_LEN;
-use shared::{ObsBuffers, RewardTerms, SimConfig, SimModel, StepBuffers, VecEnv};
+use shared::nets::{ACTION_DIM, CnnActorCritic, MlpActorCritic};
+use shared::obs::{PROPRIO_LEN, TEACHER_LEN};
+use shared::{ObsBuffers, OwnedBuffers, SimConfig, SimModel, VecEnv};
 
 use crate::normalize::RunningMeanStd;
 use crate::policy::sample;
@@ -46,39 +47,71 @@ pub fn evaluate_teacher(
 ) -> Result<EvalReport, TrainError> {
     let policy = model.valid();
     let plain = Device::flex();
-    let log_std = to_vec(policy.log_std.val());
+    let mut norm = vec![0.0f32; envs * TEACHER_LEN];
+    let means = |obs: &OwnedBuffers| {
+        match obs_rms {
+            Some(rms) => rms.normalise(&obs.teacher, &mut norm),
+            None => norm.copy_from_slice(&obs.teacher),
+        }
+        to_vec(policy.forward(tensor2(norm.clone(), TEACHER_LEN, &plain)).mean)
+    };
+    evaluate(sim, (true, false), to_vec(policy.log_std.val()), means, episodes, envs, deterministic, seed)
+}
+
+/// Runs `episodes` episodes of the student (depth image and proprioception) likewise.
+pub fn evaluate_student(
+    sim: &SimConfig,
+    model: &CnnActorCritic,
+    proprio_rms: Option<&RunningMeanStd>,
+    episodes: usize,
+    envs: usize,
+    deterministic: bool,
+    seed: u64,
+) -> Result<EvalReport, TrainError> {
+    let policy = model.valid();
+    let plain = Device::flex();
+    let (height, width) = (sim.camera.height_px as usize, sim.camera.width_px as usize);
+    let mut norm = vec![0.0f32; envs * PROPRIO_LEN];
+    let means = |obs: &OwnedBuffers| {
+        match proprio_rms {
+            Some(rms) => rms.normalise(&obs.proprio, &mut norm),
+            None => norm.copy_from_slice(&obs.proprio),
+        }
+        let depth = Tensor::from_data(TensorData::new(obs.depth.clone(), [envs, 1, height, width]), &plain);
+        to_vec(policy.forward(depth, tensor2(norm.clone(), PROPRIO_LEN, &plain)).mean)
+    };
+    evaluate(sim, (false, true), to_vec(policy.log_std.val()), means, episodes, envs, deterministic, seed)
+}
+
+/// The evaluation loop; `means` maps the batch's observations to the policy's mean actions.
+#[allow(clippy::too_many_arguments)] // private, called from the two entry points above only
+fn evaluate(
+    sim: &SimConfig,
+    (teacher, student): (bool, bool),
+    log_std: Vec<f32>,
+    mut means: impl FnMut(&OwnedBuffers) -> Vec<f32>,
+    episodes: usize,
+    envs: usize,
+    deterministic: bool,
+    seed: u64,
+) -> Result<EvalReport, TrainError> {
     let mut batch = VecEnv::new(SimModel::new(sim.clone())?, envs, seed);
     let mut rng = Pcg64::seed_from_u64(seed);
-    let (mut raw, mut norm) = (vec![0.0f32; envs * TEACHER_LEN], vec![0.0f32; envs * TEACHER_LEN]);
-    let (mut reward, mut terms) = (vec![0.0f32; envs], vec![RewardTerms::default(); envs]);
-    let (mut terminated, mut truncated) = (vec![0u8; envs], vec![0u8; envs]);
+    let mut out = OwnedBuffers::new(&batch, teacher, student);
     let (mut actions, mut logp) = (vec![0.0f32; envs * ACTION_DIM], vec![0.0f32; envs]);
     let (mut returns, mut lengths) = (vec![0.0f64; envs], vec![0usize; envs]);
     let mut done: Vec<(f64, usize)> = Vec::new();
     let (mut truncations, mut collisions, mut distance, mut occluded, mut steps) = (0, 0, 0, 0usize, 0usize);
-    batch.observe(ObsBuffers { teacher: &mut raw, proprio: &mut [], depth: &mut [] })?;
+    batch.observe(ObsBuffers { teacher: &mut out.teacher, proprio: &mut out.proprio, depth: &mut out.depth })?;
     while done.len() < episodes {
-        match obs_rms {
-            Some(rms) => rms.normalise(&raw, &mut norm),
-            None => norm.copy_from_slice(&raw),
-        }
-        let means = to_vec(policy.forward(tensor2(norm.clone(), TEACHER_LEN, &plain)).mean);
+        let means = means(&out);
         if deterministic {
             actions.copy_from_slice(&means);
         } else {
             sample(&means, &log_std, &mut rng, &mut actions, &mut logp);
         }
-        batch.step(
-            &actions,
-            StepBuffers {
-                obs: ObsBuffers { teacher: &mut raw, proprio: &mut [], depth: &mut [] },
-                final_obs: ObsBuffers { teacher: &mut [], proprio: &mut [], depth: &mut [] },
-                reward: &mut reward,
-                reward_terms: &mut terms,
-                terminated: &mut terminated,
-                truncated: &mut truncated,
-            },
-        )?;
+        batch.step(&actions, out.step_buffers())?;
+        let (reward, terms, terminated, truncated) = (&out.reward, &out.reward_terms, &out.terminated, &out.truncated);
         for e in 0..envs {
             returns[e] += reward[e] as f64;
             lengths[e] += 1;

@@ -215,7 +215,11 @@ pub fn train_student(
                         let mut q = vec![0.0f32; cut.len() * PROPRIO_LEN];
                         for (row, &e) in q.chunks_exact_mut(PROPRIO_LEN).zip(&cut) {
                             d.extend_from_slice(&final_depth[e * pixels..(e + 1) * pixels]);
-                            normalise_proprio(&state.obs_rms, &final_proprio[e * PROPRIO_LEN..(e + 1) * PROPRIO_LEN], row);
+                            normalise_proprio(
+                                &state.obs_rms,
+                                &final_proprio[e * PROPRIO_LEN..(e + 1) * PROPRIO_LEN],
+                                row,
+                            );
                         }
                         to_vec(student_forward(&policy, &d, &q, cut.len(), &plain).value)
                     }

@@ -19,7 +19,7 @@ pub struct Cli {
 pub enum Command {
     /// Trains the teacher with PPO in one process (the reference trainer) and saves a checkpoint.
     Train(crate::train::TrainArgs),
-    /// Evaluates a teacher checkpoint on fresh episodes and prints how they went.
+    /// Evaluates a checkpoint (teacher or student) on fresh episodes and prints how they went.
     Eval {
         /// The checkpoint directory.
         #[arg(long)]

@@ -281,3 +281,23 @@ fn safetensors_export_holds_every_parameter_in_pytorch_layout() {
     let first = f32::from_le_bytes(bias.data()[..4].try_into().unwrap());
     assert!((first - (-0.699)).abs() < 0.01, "the thrust bias starts at hover: {first}");
 }
+
+#[test]
+fn evaluation_counts_whole_episodes_and_how_they_ended() {
+    let device = Device::flex().autodiff();
+    let config = tiny_student_config();
+    let teacher = init_teacher(&config, &device).unwrap();
+    let student = learner::student::init_student(&config, &device).unwrap();
+    let reports = [
+        learner::eval::evaluate_teacher(&config.sim, &teacher.model, None, 10, 4, true, 5).unwrap(),
+        learner::eval::evaluate_student(&config.sim, &student.model, None, 10, 4, false, 5).unwrap(),
+    ];
+    for report in reports {
+        assert_eq!(report.episodes, 10);
+        assert!(report.mean_length > 0.0 && report.mean_length <= 100.0, "{report:?}");
+        // Every episode ends by the time limit, a collision or leaving the band (or both of the last two).
+        let ends = report.truncated_fraction + report.collision_fraction + report.distance_fraction;
+        assert!(ends >= 1.0 - 1e-9, "{report:?}");
+        assert!(report.mean_return <= 0.0, "every reward term is a penalty: {report:?}");
+    }
+}
