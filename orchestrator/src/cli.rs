@@ -122,18 +122,20 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         }
         Command::Eval { checkpoint, episodes, stochastic, seed, json } => {
             let device = burn::tensor::Device::flex().autodiff();
-            let (config, state) = learner::checkpoint::load_teacher(&checkpoint, &device)
-                .with_context(|| format!("cannot load {}", checkpoint.display()))?;
-            let rms = config.ppo.normalize_obs.then_some(&state.obs_rms);
-            let report = learner::eval::evaluate_teacher(
-                &config.sim,
-                &state.model,
-                rms,
-                episodes as usize,
-                64,
-                !stochastic,
-                seed,
-            )?;
+            let episodes = episodes as usize;
+            let report = match learner::checkpoint::load_teacher(&checkpoint, &device) {
+                Ok((config, state)) => {
+                    let rms = config.ppo.normalize_obs.then_some(&state.obs_rms);
+                    learner::eval::evaluate_teacher(&config.sim, &state.model, rms, episodes, 64, !stochastic, seed)?
+                }
+                Err(learner::checkpoint::CheckpointError::Mismatch { .. }) => {
+                    let (config, state) = learner::checkpoint::load_student(&checkpoint, &device)
+                        .with_context(|| format!("cannot load {}", checkpoint.display()))?;
+                    let rms = config.ppo.normalize_obs.then_some(&state.obs_rms);
+                    learner::eval::evaluate_student(&config.sim, &state.model, rms, episodes, 32, !stochastic, seed)?
+                }
+                Err(e) => return Err(anyhow::Error::from(e).context(format!("cannot load {}", checkpoint.display()))),
+            };
             println!(
                 "{} episodes ({} actions, seed {seed}): return {:.2} ± {:.2}, length {:.0}, truncated {:.0}%, collisions {:.0}%, left the distance band {:.0}%, occluded steps {:.1}%",
                 report.episodes,
