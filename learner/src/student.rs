@@ -70,7 +70,6 @@ struct Rollout {
     actions: Vec<f32>,
     logp_behavior: Vec<f32>,
     logp_teacher: Vec<f32>,
-    from_teacher: Vec<u8>,
     values: Vec<f32>,
     values_student: Vec<f32>,
     rewards: Vec<f32>,
@@ -117,7 +116,6 @@ pub fn train_student(
         actions: vec![0.0; steps * n * ACTION_DIM],
         logp_behavior: vec![0.0; steps * n],
         logp_teacher: vec![0.0; steps * n],
-        from_teacher: vec![0; steps * n],
         values: vec![0.0; steps * n],
         values_student: vec![0.0; steps * n],
         rewards: vec![0.0; steps * n],
@@ -167,7 +165,6 @@ pub fn train_student(
                     if use_teacher {
                         actions[a.clone()].copy_from_slice(&teacher_actions[a.clone()]);
                     }
-                    r.from_teacher[at + e] = use_teacher as u8;
                     r.logp_behavior[at + e] = log_prob(&means[a.clone()], &log_std, &actions[a.clone()]);
                     r.logp_teacher[at + e] = log_prob(&t_means[a.clone()], &teacher_log_std, &actions[a]);
                 }
