@@ -1,11 +1,30 @@
 //! The actor process: runs simulated tracking episodes and publishes rollouts over iceoryx2.
-//!
-//! Not built yet: the multi-process runtime is issue 4. Until then this binary says so and fails,
-//! rather than pretending to run.
+//! A thin shell over the `actor` library; `quadtrack train` starts it as `quadtrack actor`.
 
 use std::process::ExitCode;
 
+use clap::Parser;
+
+#[derive(Parser)]
+#[command(name = "actor", about = "A quadtrack actor process: simulates episodes and publishes rollouts")]
+struct Cli {
+    #[command(flatten)]
+    args: actor::ActorArgs,
+}
+
 fn main() -> ExitCode {
-    eprintln!("quadtrack-actor: the multi-process runtime is not implemented yet (issue 4)");
-    ExitCode::from(2)
+    let cli = Cli::parse();
+    match actor::run_process(&cli.args) {
+        Ok(summary) => {
+            eprintln!(
+                "actor {}: {} steps in {} chunks",
+                cli.args.id, summary.metrics.env_steps, summary.metrics.chunks_sent
+            );
+            ExitCode::SUCCESS
+        }
+        Err(err) => {
+            eprintln!("actor {}: {err}", cli.args.id);
+            ExitCode::FAILURE
+        }
+    }
 }

@@ -150,6 +150,29 @@ impl Default for RunConfig {
     }
 }
 
+/// The multi-process runtime (ignored by the single-process trainer).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RuntimeConfig {
+    /// Chunks whose oldest acting policy is more than this many updates behind the learner are
+    /// dropped (and counted) instead of trained on.
+    pub max_policy_lag: u64,
+    /// Chunks an actor may collect beyond the learner's newest policy: its chunk k waits for
+    /// policy version (first version + k - this). 1 overlaps collection with training; 0 is
+    /// synchronous, like the reference trainer.
+    pub actor_run_ahead: u64,
+    /// Restarts allowed per actor before the orchestrator gives up on it.
+    pub actor_restarts: u32,
+    /// An actor or learner silent (no heartbeat) for this many seconds is treated as hung and restarted or stopped.
+    pub heartbeat_timeout_s: f64,
+}
+
+impl Default for RuntimeConfig {
+    fn default() -> Self {
+        RuntimeConfig { max_policy_lag: 2, actor_run_ahead: 1, actor_restarts: 3, heartbeat_timeout_s: 60.0 }
+    }
+}
+
 /// A whole training run: what is simulated, what learns, how.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
 #[serde(deny_unknown_fields, default)]
@@ -164,6 +187,8 @@ pub struct TrainConfig {
     pub student: StudentConfig,
     /// Bookkeeping.
     pub run: RunConfig,
+    /// The multi-process runtime.
+    pub runtime: RuntimeConfig,
 }
 
 /// Why a training config was refused.
@@ -255,6 +280,13 @@ impl TrainConfig {
             st.is_weight_max,
         )?;
         require(self.run.log_every >= 1, "run.log_every", "must be >= 1", self.run.log_every)?;
+        let rt = &self.runtime;
+        require(
+            rt.heartbeat_timeout_s.is_finite() && rt.heartbeat_timeout_s > 0.0,
+            "runtime.heartbeat_timeout_s",
+            "must be > 0",
+            rt.heartbeat_timeout_s,
+        )?;
         Ok(())
     }
 

@@ -1,9 +1,28 @@
-//! The learner process. Today it trains the teacher in one process (the reference trainer);
-//! the iceoryx2 runtime of issue 4 will feed it rollouts from actor processes.
+//! The learner process of the multi-process runtime: trains on the actors' rollouts and
+//! broadcasts weights. A thin shell over `learner::runtime`; `quadtrack train` starts it as
+//! `quadtrack learner`.
 
 use std::process::ExitCode;
 
+use clap::Parser;
+
+#[derive(Parser)]
+#[command(name = "quadtrack-learner", about = "The quadtrack learner process: PPO on the actors' rollouts")]
+struct Cli {
+    #[command(flatten)]
+    args: learner::runtime::LearnerArgs,
+}
+
 fn main() -> ExitCode {
-    eprintln!("quadtrack-learner: the multi-process learner is not implemented yet (issue 4); use `quadtrack train`");
-    ExitCode::from(2)
+    let cli = Cli::parse();
+    match learner::runtime::run_process(&cli.args) {
+        Ok(summary) => {
+            eprintln!("learner: {} updates, {} steps", summary.metrics.updates, summary.metrics.global_step);
+            ExitCode::SUCCESS
+        }
+        Err(err) => {
+            eprintln!("learner: {err}");
+            ExitCode::FAILURE
+        }
+    }
 }

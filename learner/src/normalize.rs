@@ -22,6 +22,28 @@ impl RunningMeanStd {
         RunningMeanStd { mean: vec![0.0; features], var: vec![1.0; features], count: 1e-4 }
     }
 
+    /// Statistics of no samples at all, to accumulate a batch's moments from scratch.
+    pub fn empty(features: usize) -> RunningMeanStd {
+        RunningMeanStd { mean: vec![0.0; features], var: vec![0.0; features], count: 0.0 }
+    }
+
+    /// Folds in the statistics of another set of samples (Chan et al.'s parallel merge).
+    pub fn merge(&mut self, other: &RunningMeanStd) {
+        let total = self.count + other.count;
+        if other.count <= 0.0 || total <= 0.0 {
+            return;
+        }
+        for j in 0..self.features() {
+            let delta = other.mean[j] - self.mean[j];
+            let m2 = self.var[j] * self.count
+                + other.var[j] * other.count
+                + delta * delta * self.count * other.count / total;
+            self.mean[j] += delta * other.count / total;
+            self.var[j] = m2 / total;
+        }
+        self.count = total;
+    }
+
     /// Features per sample.
     pub fn features(&self) -> usize {
         self.mean.len()
@@ -47,11 +69,26 @@ impl RunningMeanStd {
         self.count += n as f64;
     }
 
+    /// Normalises rows of `features` in place, as [`RunningMeanStd::normalise`].
+    pub fn normalise_in_place(&self, rows: &mut [f32]) {
+        let (mean, scale) = self.shift_and_scale();
+        for row in rows.chunks_exact_mut(self.features()) {
+            for ((x, m), s) in row.iter_mut().zip(&mean).zip(&scale) {
+                *x = ((*x - m) * s).clamp(-OBS_CLIP, OBS_CLIP);
+            }
+        }
+    }
+
+    fn shift_and_scale(&self) -> (Vec<f32>, Vec<f32>) {
+        let mean = self.mean.iter().map(|&m| m as f32).collect();
+        let scale = self.var.iter().map(|v| (1.0 / (v + 1e-8).sqrt()) as f32).collect();
+        (mean, scale)
+    }
+
     /// Writes `(x - mean) / sqrt(var + 1e-8)`, clipped to ±[`OBS_CLIP`], over rows of `features`.
     pub fn normalise(&self, raw: &[f32], out: &mut [f32]) {
         let d = self.features();
-        let scale: Vec<f32> = self.var.iter().map(|v| (1.0 / (v + 1e-8).sqrt()) as f32).collect();
-        let mean: Vec<f32> = self.mean.iter().map(|&m| m as f32).collect();
+        let (mean, scale) = self.shift_and_scale();
         for (row_in, row_out) in raw.chunks_exact(d).zip(out.chunks_exact_mut(d)) {
             for j in 0..d {
                 row_out[j] = ((row_in[j] - mean[j]) * scale[j]).clamp(-OBS_CLIP, OBS_CLIP);

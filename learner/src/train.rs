@@ -150,8 +150,6 @@ pub fn train_teacher(
     let model_sim = SimModel::new(config.sim.clone())?;
     let mut envs = VecEnv::new(model_sim, n, config.run.seed);
     let mut rng = Pcg64::seed_from_u64(config.run.seed ^ 0x9e37_79b9_7f4a_7c15 ^ state.updates_done as u64);
-    let coefficients =
-        LossCoefficients { clip_coef: p.clip_coef, clip_vloss: p.clip_vloss, ent_coef: p.ent_coef, vf_coef: p.vf_coef };
 
     let mut raw_obs = vec![0.0f32; n * TEACHER_LEN];
     let mut final_obs = vec![0.0f32; n * TEACHER_LEN];
@@ -236,43 +234,16 @@ pub fn train_teacher(
             gae(&rollout.rewards, &rollout.values, &rollout.dones, &next_values, p.gamma as f32, p.gae_lambda as f32);
 
         // Epochs x minibatches.
-        let batch = config.batch_size();
-        let minibatch = config.minibatch_size();
-        let mut indices: Vec<usize> = (0..batch).collect();
-        let mut stats = EpochStats::default();
-        for _epoch in 0..p.update_epochs {
-            indices.shuffle(&mut rng);
-            stats = EpochStats::default();
-            for mb in indices.chunks_exact(minibatch) {
-                let gather = |src: &[f32], width: usize| gather(src, width, mb);
-                let mut mb_adv = gather(&advantages, 1);
-                if p.norm_adv {
-                    normalise_in_place(&mut mb_adv);
-                }
-                let out = state.model.forward(tensor2(gather(&rollout.obs, TEACHER_LEN), TEACHER_LEN, device));
-                let log_std = state.model.log_std.val();
-                let new_logp = gaussian_log_prob(
-                    out.mean,
-                    log_std.clone(),
-                    tensor2(gather(&rollout.actions, ACTION_DIM), ACTION_DIM, device),
-                );
-                let terms = ppo_loss(
-                    &coefficients,
-                    LossInputs {
-                        logp: new_logp,
-                        logp_behavior: tensor1(gather(&rollout.logp, 1), device),
-                        advantages: tensor1(mb_adv, device),
-                        values: out.value,
-                        values_old: tensor1(gather(&rollout.values, 1), device),
-                        returns: tensor1(gather(&returns, 1), device),
-                        entropy: gaussian_entropy(log_std),
-                        is_weight: None,
-                    },
-                );
-                state.model =
-                    optimise(state.model, &mut state.optimizer, terms, learning_rate, p.max_grad_norm, &mut stats);
-            }
-        }
+        let batch = TeacherBatch {
+            obs: &rollout.obs,
+            actions: &rollout.actions,
+            logp: &rollout.logp,
+            values: &rollout.values,
+            advantages: &advantages,
+            returns: &returns,
+        };
+        let stats;
+        (state, stats) = update_teacher(config, state, batch, learning_rate, &mut rng, device);
 
         // Log.
         state.updates_done = update + 1;
@@ -283,6 +254,75 @@ pub fn train_teacher(
         }
     }
     Ok(state)
+}
+
+/// One update's training samples, flat and sample-major: what PPO's epochs iterate over.
+pub struct TeacherBatch<'a> {
+    /// Normalised observations, `[samples, TEACHER_LEN]`.
+    pub obs: &'a [f32],
+    /// Executed actions, `[samples, ACTION_DIM]`.
+    pub actions: &'a [f32],
+    /// Log-probabilities of the actions under the policy that acted.
+    pub logp: &'a [f32],
+    /// Values under the policy that acted.
+    pub values: &'a [f32],
+    /// GAE advantages.
+    pub advantages: &'a [f32],
+    /// Returns (advantages + values).
+    pub returns: &'a [f32],
+}
+
+/// PPO's epochs x minibatches over one batch, on `device` (with autodiff); the minibatch size is the batch's samples divided
+/// by `ppo.num_minibatches` (a remainder is left out of each epoch's shuffle).
+pub fn update_teacher(
+    config: &TrainConfig,
+    mut state: TeacherState,
+    batch: TeacherBatch<'_>,
+    learning_rate: f64,
+    rng: &mut Pcg64,
+    device: &Device,
+) -> (TeacherState, EpochStats) {
+    let p = &config.ppo;
+    let coefficients =
+        LossCoefficients { clip_coef: p.clip_coef, clip_vloss: p.clip_vloss, ent_coef: p.ent_coef, vf_coef: p.vf_coef };
+    let samples = batch.advantages.len();
+    let minibatch = (samples / p.num_minibatches).max(1);
+    let mut indices: Vec<usize> = (0..samples).collect();
+    let mut stats = EpochStats::default();
+    for _epoch in 0..p.update_epochs {
+        indices.shuffle(rng);
+        stats = EpochStats::default();
+        for mb in indices.chunks_exact(minibatch) {
+            let gather = |src: &[f32], width: usize| gather(src, width, mb);
+            let mut mb_adv = gather(batch.advantages, 1);
+            if p.norm_adv {
+                normalise_in_place(&mut mb_adv);
+            }
+            let out = state.model.forward(tensor2(gather(batch.obs, TEACHER_LEN), TEACHER_LEN, device));
+            let log_std = state.model.log_std.val();
+            let new_logp = gaussian_log_prob(
+                out.mean,
+                log_std.clone(),
+                tensor2(gather(batch.actions, ACTION_DIM), ACTION_DIM, device),
+            );
+            let terms = ppo_loss(
+                &coefficients,
+                LossInputs {
+                    logp: new_logp,
+                    logp_behavior: tensor1(gather(batch.logp, 1), device),
+                    advantages: tensor1(mb_adv, device),
+                    values: out.value,
+                    values_old: tensor1(gather(batch.values, 1), device),
+                    returns: tensor1(gather(batch.returns, 1), device),
+                    entropy: gaussian_entropy(log_std),
+                    is_weight: None,
+                },
+            );
+            state.model =
+                optimise(state.model, &mut state.optimizer, terms, learning_rate, p.max_grad_norm, &mut stats);
+        }
+    }
+    (state, stats)
 }
 
 /// Per-environment episode bookkeeping, and what one rollout's episodes and rewards were.
@@ -315,6 +355,20 @@ impl Episodes {
         self.steps = 0;
     }
 
+    /// Records an episode that ended elsewhere (in an actor process).
+    pub(crate) fn record_finished(&mut self, episode_return: f64, length: f64) {
+        self.done_returns.push(episode_return);
+        self.done_lengths.push(length);
+    }
+
+    /// Adds per-step sums of the reward terms over `steps` steps collected elsewhere.
+    pub(crate) fn add_term_sums(&mut self, sums: [f64; 4], steps: usize) {
+        for (sum, x) in self.term_sums.iter_mut().zip(sums) {
+            *sum += x;
+        }
+        self.steps += steps;
+    }
+
     /// Records one batch step and writes 1 into `dones` where an episode ended, else 0.
     pub(crate) fn record(
         &mut self,
@@ -344,7 +398,7 @@ impl Episodes {
 
 /// Loss statistics summed over the minibatches of an epoch.
 #[derive(Default)]
-pub(crate) struct EpochStats {
+pub struct EpochStats {
     sums: [f64; 5],
     count: usize,
 }

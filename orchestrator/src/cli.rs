@@ -17,8 +17,21 @@ pub struct Cli {
 /// The subcommands.
 #[derive(Debug, Subcommand)]
 pub enum Command {
-    /// Trains the teacher with PPO in one process (the reference trainer) and saves a checkpoint.
+    /// Trains a policy: the teacher over the multi-process runtime (learner + actors), or either
+    /// stage in one process with --in-process (the reference trainer); saves a checkpoint.
     Train(crate::train::TrainArgs),
+    /// Removes the shared memory and iceoryx2 files that killed runs left behind.
+    Clean {
+        /// Only this run (by default every run with no live process).
+        #[arg(long)]
+        run: Option<String>,
+    },
+    /// An actor process of a run (started by `quadtrack train`).
+    #[command(hide = true)]
+    Actor(actor::ActorArgs),
+    /// The learner process of a run (started by `quadtrack train`).
+    #[command(hide = true)]
+    Learner(learner::runtime::LearnerArgs),
     /// Evaluates a checkpoint (teacher or student) on fresh episodes and prints how they went.
     Eval {
         /// The checkpoint directory.
@@ -95,6 +108,17 @@ pub enum BenchCommand {
 pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Train(args) => crate::train::run(args),
+        Command::Clean { run } => clean(run),
+        Command::Actor(args) => {
+            let summary = actor::run_process(&args)?;
+            eprintln!("{} steps in {} chunks", summary.metrics.env_steps, summary.metrics.chunks_sent);
+            Ok(())
+        }
+        Command::Learner(args) => {
+            let summary = learner::runtime::run_process(&args)?;
+            eprintln!("{} updates, {} env steps", summary.metrics.updates, summary.metrics.global_step);
+            Ok(())
+        }
         Command::Plot(args) => crate::plot::run(args),
         Command::Export { checkpoint, out } => {
             let device = burn::tensor::Device::flex().autodiff();
@@ -177,6 +201,28 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             Ok(())
         }
     }
+}
+
+/// `quadtrack clean`: removes what dead runs left; runs with a live process are left alone.
+fn clean(run: Option<String>) -> anyhow::Result<()> {
+    let runs = match run {
+        Some(run) => vec![run],
+        None => shared::transport::Scope::existing_runs(),
+    };
+    if runs.is_empty() {
+        eprintln!("nothing to clean");
+    }
+    for run in runs {
+        let scope = shared::transport::Scope::new(&run)?;
+        let alive = scope.alive_nodes()?;
+        if alive > 0 {
+            eprintln!("run {run}: {alive} processes are alive; left alone");
+            continue;
+        }
+        let removed = scope.clean()?;
+        eprintln!("run {run}: removed {} leftover files and its iceoryx2 root", removed.len());
+    }
+    Ok(())
 }
 
 /// Reads and validates a simulator config file.

@@ -4,6 +4,21 @@
 
 pub mod bench;
 pub mod cli;
+pub mod launch;
 pub mod machine;
 pub mod plot;
 pub mod train;
+
+/// The `quadtrack` command: parses the command line, runs it, and maps the outcome to an exit
+/// code with a one-line message.
+pub fn main_entry() -> std::process::ExitCode {
+    use clap::Parser;
+    let cli = cli::Cli::parse();
+    match cli::run(cli) {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(err) => {
+            eprintln!("quadtrack: {err:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}

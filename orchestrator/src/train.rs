@@ -1,20 +1,18 @@
-//! `quadtrack train`: the single-process reference runs (teacher with PPO, student with the
-//! paper's variant PPO or the PPO baseline), a log line per update, a CSV of the learning curve
-//! and a checkpoint at the end (and every `run.checkpoint_every` updates).
+//! `quadtrack train`: the teacher over the multi-process runtime ([`crate::launch`]), or the
+//! single-process reference runs (teacher with PPO, student with the paper's variant PPO or the
+//! PPO baseline); a log line per update, a CSV of the learning curve and a checkpoint at the end
+//! (and every `run.checkpoint_every` updates).
 
-use std::fs::File;
-use std::io::Write;
-use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
-use std::time::Instant;
 
 use anyhow::Context;
 use burn::module::Module;
 use burn::tensor::Device;
 use learner::checkpoint::{load_student, load_teacher, save_student, save_teacher};
 use learner::config::{StudentAlgorithm, TrainConfig};
+use learner::progress::Progress;
 use learner::student::{Teacher, init_student, train_student};
-use learner::train::{UpdateLog, init_teacher, train_teacher};
+use learner::train::{init_teacher, train_teacher};
 
 /// Which policy a run trains.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -46,6 +44,18 @@ pub struct TrainArgs {
     /// The teacher checkpoint the student stage learns from.
     #[arg(long)]
     pub teacher: Option<PathBuf>,
+    /// Actor processes of the multi-process runtime.
+    #[arg(long, default_value_t = 2, value_parser = clap::value_parser!(u32).range(1..=64))]
+    pub actors: u32,
+    /// Train in this process with the single-process reference trainer instead.
+    #[arg(long)]
+    pub in_process: bool,
+    /// Name of the run's iceoryx2 scope (default: from the process id and time).
+    #[arg(long)]
+    pub run: Option<String>,
+    /// Seconds between throughput lines.
+    #[arg(long, default_value_t = 5.0)]
+    pub report_every: f64,
 }
 
 fn read_config(path: &Path) -> anyhow::Result<TrainConfig> {
@@ -53,120 +63,75 @@ fn read_config(path: &Path) -> anyhow::Result<TrainConfig> {
     TrainConfig::from_toml_str(&text).with_context(|| format!("config {}", path.display()))
 }
 
-/// Prints, appends to the curve and saves periodic checkpoints, for either stage.
-struct Progress {
-    start: Instant,
-    start_step: u64,
-    log_every: usize,
-    curve: File,
-    curve_path: PathBuf,
-    error: Option<anyhow::Error>,
-}
-
-impl Progress {
-    fn new(out: &Path, config: &TrainConfig, start_step: u64, what: &str) -> anyhow::Result<Progress> {
-        std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
-        let curve_path = out.join("curve.csv");
-        let mut curve = std::fs::OpenOptions::new()
-            .create(true)
-            .append(true)
-            .open(&curve_path)
-            .with_context(|| format!("cannot open {}", curve_path.display()))?;
-        if curve.metadata().map(|m| m.len() == 0).unwrap_or(true) {
-            writeln!(
-                curve,
-                "update,global_step,wall_s,mean_return,mean_length,episodes,policy_loss,value_loss,entropy,approx_kl,clipfrac,r_visibility,r_safe_distance,r_occlusion,r_collision"
-            )?;
-        }
-        eprintln!(
-            "training the {what}: {} envs x {} steps, {} updates, {} steps; machine: {}",
-            config.ppo.num_envs,
-            config.ppo.num_steps,
-            config.num_updates(),
-            config.ppo.total_timesteps,
-            crate::machine::Machine::current()
-        );
-        Ok(Progress {
-            start: Instant::now(),
-            start_step,
-            log_every: config.run.log_every,
-            curve,
-            curve_path,
-            error: None,
-        })
-    }
-
-    fn record(&mut self, log: &UpdateLog) -> ControlFlow<()> {
-        let wall = self.start.elapsed().as_secs_f64();
-        let sps = (log.global_step - self.start_step) as f64 / wall.max(1e-9);
-        if log.update.is_multiple_of(self.log_every) {
-            let ret = log.mean_return.map_or("     n/a".into(), |r| format!("{r:8.2}"));
-            let len = log.mean_length.map_or("  n/a".into(), |l| format!("{l:5.0}"));
-            eprintln!(
-                "update {:5} step {:9} return {ret} len {len} eps {:4} pi {:+.4} v {:.4} ent {:.3} kl {:.4} clip {:.3} | {:6.0} steps/s",
-                log.update,
-                log.global_step,
-                log.episodes,
-                log.policy_loss,
-                log.value_loss,
-                log.entropy,
-                log.approx_kl,
-                log.clipfrac,
-                sps
-            );
-        }
-        let opt = |x: Option<f64>| x.map_or(String::new(), |v| v.to_string());
-        let [rv, rs, ro, rc] = log.reward_terms;
-        let line = format!(
-            "{},{},{:.3},{},{},{},{},{},{},{},{},{rv},{rs},{ro},{rc}",
-            log.update,
-            log.global_step,
-            wall,
-            opt(log.mean_return),
-            opt(log.mean_length),
-            log.episodes,
-            log.policy_loss,
-            log.value_loss,
-            log.entropy,
-            log.approx_kl,
-            log.clipfrac
-        );
-        if let Err(e) = writeln!(self.curve, "{line}") {
-            self.error =
-                Some(anyhow::Error::from(e).context(format!("cannot append to {}", self.curve_path.display())));
-            return ControlFlow::Break(());
-        }
-        ControlFlow::Continue(())
-    }
-
-    /// Saves a periodic checkpoint when one is due; stops the run if saving fails.
-    fn checkpoint(
-        &mut self,
-        due: bool,
-        save: impl FnOnce() -> Result<(), learner::checkpoint::CheckpointError>,
-    ) -> ControlFlow<()> {
-        if due && let Err(e) = save() {
-            self.error = Some(e.into());
-            return ControlFlow::Break(());
-        }
-        ControlFlow::Continue(())
-    }
-
-    fn finish(self) -> anyhow::Result<()> {
-        match self.error {
-            Some(e) => Err(e),
-            None => Ok(()),
-        }
-    }
-}
-
 /// Runs `quadtrack train`.
 pub fn run(args: TrainArgs) -> anyhow::Result<()> {
     let device = Device::flex().autodiff();
-    match args.stage {
-        Stage::Teacher => run_teacher(&args, &device),
-        Stage::Student => run_student(&args, &device),
+    match (args.stage, args.in_process) {
+        (Stage::Teacher, false) => run_multi_process(&args),
+        (Stage::Teacher, true) => run_teacher(&args, &device),
+        (Stage::Student, true) => run_student(&args, &device),
+        (Stage::Student, false) => anyhow::bail!(
+            "the student stage runs only in one process so far: add --in-process (the multi-process runtime trains the teacher)"
+        ),
     }
+}
+
+/// A default run name: unique on this machine at this time.
+fn run_name() -> String {
+    let secs = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
+    format!("r{}-{}", std::process::id(), secs % 1_000_000)
+}
+
+fn run_multi_process(args: &TrainArgs) -> anyhow::Result<()> {
+    let (out, resume) = match &args.resume {
+        Some(dir) => (dir.clone(), true),
+        None => (args.out.clone(), false),
+    };
+    let mut config = if resume {
+        learner::checkpoint::load_config(&out).with_context(|| format!("cannot resume from {}", out.display()))?
+    } else {
+        args.config.as_deref().map(read_config).transpose()?.unwrap_or_default()
+    };
+    if let Some(steps) = args.total_timesteps {
+        config.ppo.total_timesteps = steps;
+    }
+    config.validate()?;
+    anyhow::ensure!(
+        args.report_every.is_finite() && args.report_every > 0.0,
+        "--report-every must be a positive number of seconds"
+    );
+    let options = crate::launch::LaunchOptions {
+        run: args.run.clone().unwrap_or_else(run_name),
+        exe: std::env::current_exe().context("cannot find this executable to start the actors and the learner")?,
+        out: out.clone(),
+        actors: args.actors as usize,
+        resume,
+        report_every: std::time::Duration::from_secs_f64(args.report_every),
+        quiet: false,
+    };
+    eprintln!(
+        "training the teacher over {} actor processes: {} envs x {} steps per update, {} steps; machine: {}",
+        options.actors,
+        config.ppo.num_envs,
+        config.ppo.num_steps,
+        config.ppo.total_timesteps,
+        crate::machine::Machine::current()
+    );
+    let report = crate::launch::launch(&config, &options)?;
+    let learner = report.learner.unwrap_or_default();
+    eprintln!(
+        "done in {:.0} s: {} updates, {} env steps ({:.0} steps/s); chunks {} used, {} stale, {} rejected, {} missing; checkpoint in {}",
+        report.wall_s,
+        learner.updates,
+        learner.global_step,
+        report.mean_steps_per_s,
+        learner.chunks_received,
+        learner.chunks_stale,
+        learner.chunks_rejected,
+        learner.chunks_missing,
+        out.display()
+    );
+    Ok(())
 }
 
 fn run_teacher(args: &TrainArgs, device: &Device) -> anyhow::Result<()> {
@@ -182,7 +147,8 @@ fn run_teacher(args: &TrainArgs, device: &Device) -> anyhow::Result<()> {
         config.ppo.total_timesteps = steps;
     }
     config.validate()?;
-    let mut progress = Progress::new(&args.out, &config, state.global_step, "teacher")?;
+    let machine = crate::machine::Machine::current().to_string();
+    let mut progress = Progress::new(&args.out, &config, state.global_step, "teacher", &machine)?;
     let every = config.run.checkpoint_every;
     let state = train_teacher(&config, state, device, |log, state| {
         progress.record(log)?;
@@ -229,7 +195,8 @@ fn run_student(args: &TrainArgs, device: &Device) -> anyhow::Result<()> {
         obs_rms: state.obs_rms,
         normalize_obs: teacher_config.ppo.normalize_obs,
     });
-    let mut progress = Progress::new(&args.out, &config, state.global_step, "student")?;
+    let machine = crate::machine::Machine::current().to_string();
+    let mut progress = Progress::new(&args.out, &config, state.global_step, "student", &machine)?;
     let every = config.run.checkpoint_every;
     let state = train_student(&config, state, teacher.as_ref(), device, |log, state| {
         progress.record(log)?;

@@ -4,8 +4,9 @@
 //! Flightmare's body-rate controller ([`quadrotor`]), a 2D target vehicle ([`target`]), random
 //! spherical obstacles ([`obstacles`]), a depth camera ([`camera`], checked against
 //! [`render_reference`]), the paper's reward ([`reward`]) and the policies' observations
-//! ([`obs`]). [`Env`] runs one episode, [`VecEnv`] a batch. Everything here is a deterministic
-//! function of the config, the seed and the actions: no clocks, no IO, no IPC.
+//! ([`obs`]). [`Env`] runs one episode, [`VecEnv`] a batch. The simulator is a deterministic function of the config, the
+//! seed and the actions: no clocks, no IO, no IPC. The runtime's wire types ([`wire`]) and its
+//! transport ([`transport`]) live here too, apart from the simulator, so every process shares them.
 
 #![deny(missing_docs)]
 
@@ -20,7 +21,9 @@ pub mod quadrotor;
 pub mod render_reference;
 pub mod reward;
 pub mod target;
+pub mod transport;
 pub mod vecenv;
+pub mod wire;
 
 pub use camera::{Camera, CameraPose};
 pub use config::{ConfigError, SimConfig};

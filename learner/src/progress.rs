@@ -1,0 +1,141 @@
+//! Progress of a training run, for either stage and either trainer: a log line per update on
+//! stderr and a row per update in `curve.csv`, and periodic checkpoints.
+
+use std::fs::File;
+use std::io::Write;
+use std::ops::ControlFlow;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use crate::checkpoint::CheckpointError;
+use crate::config::TrainConfig;
+use crate::train::UpdateLog;
+
+/// Why progress could not be recorded.
+#[derive(Debug, thiserror::Error)]
+pub enum ProgressError {
+    /// The run directory or the curve file could not be written.
+    #[error("{path}: {error}")]
+    Io {
+        /// The file or directory.
+        path: PathBuf,
+        /// What the OS said.
+        error: std::io::Error,
+    },
+    /// A periodic checkpoint could not be saved.
+    #[error(transparent)]
+    Checkpoint(#[from] CheckpointError),
+}
+
+/// Prints, appends to the curve and saves periodic checkpoints, for either stage.
+pub struct Progress {
+    start: Instant,
+    start_step: u64,
+    log_every: usize,
+    curve: File,
+    curve_path: PathBuf,
+    error: Option<ProgressError>,
+}
+
+impl Progress {
+    /// Opens (appending) `out/curve.csv` and prints what is being trained on `machine`.
+    pub fn new(
+        out: &Path,
+        config: &TrainConfig,
+        start_step: u64,
+        what: &str,
+        machine: &str,
+    ) -> Result<Progress, ProgressError> {
+        let io = |path: &Path| {
+            let path = path.to_path_buf();
+            move |error| ProgressError::Io { path, error }
+        };
+        std::fs::create_dir_all(out).map_err(io(out))?;
+        let curve_path = out.join("curve.csv");
+        let mut curve =
+            std::fs::OpenOptions::new().create(true).append(true).open(&curve_path).map_err(io(&curve_path))?;
+        if curve.metadata().map(|m| m.len() == 0).unwrap_or(true) {
+            writeln!(
+                curve,
+                "update,global_step,wall_s,mean_return,mean_length,episodes,policy_loss,value_loss,entropy,approx_kl,clipfrac,r_visibility,r_safe_distance,r_occlusion,r_collision"
+            )
+            .map_err(io(&curve_path))?;
+        }
+        eprintln!(
+            "training the {what}: {} envs x {} steps, {} updates, {} steps; machine: {}",
+            config.ppo.num_envs,
+            config.ppo.num_steps,
+            config.num_updates(),
+            config.ppo.total_timesteps,
+            machine
+        );
+        Ok(Progress {
+            start: Instant::now(),
+            start_step,
+            log_every: config.run.log_every,
+            curve,
+            curve_path,
+            error: None,
+        })
+    }
+
+    /// Prints (every `run.log_every` updates) and appends one update; stops the run if the curve cannot be written.
+    pub fn record(&mut self, log: &UpdateLog) -> ControlFlow<()> {
+        let wall = self.start.elapsed().as_secs_f64();
+        let sps = (log.global_step - self.start_step) as f64 / wall.max(1e-9);
+        if log.update.is_multiple_of(self.log_every) {
+            let ret = log.mean_return.map_or("     n/a".into(), |r| format!("{r:8.2}"));
+            let len = log.mean_length.map_or("  n/a".into(), |l| format!("{l:5.0}"));
+            eprintln!(
+                "update {:5} step {:9} return {ret} len {len} eps {:4} pi {:+.4} v {:.4} ent {:.3} kl {:.4} clip {:.3} | {:6.0} steps/s",
+                log.update,
+                log.global_step,
+                log.episodes,
+                log.policy_loss,
+                log.value_loss,
+                log.entropy,
+                log.approx_kl,
+                log.clipfrac,
+                sps
+            );
+        }
+        let opt = |x: Option<f64>| x.map_or(String::new(), |v| v.to_string());
+        let [rv, rs, ro, rc] = log.reward_terms;
+        let line = format!(
+            "{},{},{:.3},{},{},{},{},{},{},{},{},{rv},{rs},{ro},{rc}",
+            log.update,
+            log.global_step,
+            wall,
+            opt(log.mean_return),
+            opt(log.mean_length),
+            log.episodes,
+            log.policy_loss,
+            log.value_loss,
+            log.entropy,
+            log.approx_kl,
+            log.clipfrac
+        );
+        if let Err(e) = writeln!(self.curve, "{line}") {
+            self.error = Some(ProgressError::Io { path: self.curve_path.clone(), error: e });
+            return ControlFlow::Break(());
+        }
+        ControlFlow::Continue(())
+    }
+
+    /// Saves a periodic checkpoint when one is due; stops the run if saving fails.
+    pub fn checkpoint(&mut self, due: bool, save: impl FnOnce() -> Result<(), CheckpointError>) -> ControlFlow<()> {
+        if due && let Err(e) = save() {
+            self.error = Some(e.into());
+            return ControlFlow::Break(());
+        }
+        ControlFlow::Continue(())
+    }
+
+    /// The first error met, if any.
+    pub fn finish(self) -> Result<(), ProgressError> {
+        match self.error {
+            Some(e) => Err(e),
+            None => Ok(()),
+        }
+    }
+}

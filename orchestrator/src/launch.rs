@@ -1,0 +1,430 @@
+//! The multi-process run: one learner and N actor processes in a fresh iceoryx2 scope, their
+//! logs forwarded, their throughput printed, dead actors restarted, hung ones killed, and the
+//! scope's shared memory removed at the end, whatever happened.
+
+use std::collections::HashMap;
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::time::{Duration, Instant};
+
+use anyhow::Context;
+use learner::config::TrainConfig;
+use nix::sys::signal::{Signal, kill};
+use nix::unistd::Pid;
+use serde::Serialize;
+use shared::transport::{IpcMonitor, Scope, stop_requested};
+use shared::wire::{ActorMetrics, LearnerMetrics, Role};
+
+/// What a multi-process run needs besides its config.
+#[derive(Debug, Clone)]
+pub struct LaunchOptions {
+    /// The run's name: its iceoryx2 scope.
+    pub run: String,
+    /// The executable to start as `EXE learner ...` and `EXE actor ...` (normally this one).
+    pub exe: PathBuf,
+    /// The run directory: config, checkpoints, curve, summaries.
+    pub out: PathBuf,
+    /// Actor processes.
+    pub actors: usize,
+    /// Continue from the checkpoint in `out`.
+    pub resume: bool,
+    /// How often to print throughput.
+    pub report_every: Duration,
+    /// Print no throughput lines (for benchmarks, which print their own table).
+    pub quiet: bool,
+}
+
+/// Throughput figures of one report interval.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct Throughput {
+    /// Seconds since the start.
+    pub wall_s: f64,
+    /// Environment steps per second of each actor, by actor id.
+    pub actor_steps_per_s: Vec<f64>,
+    /// Their sum.
+    pub total_steps_per_s: f64,
+    /// Samples trained per second by the learner.
+    pub learner_samples_per_s: f64,
+    /// Updates per second.
+    pub updates_per_s: f64,
+    /// Policy lag of the chunks accepted in the interval: min, mean, max.
+    pub lag: Option<(u64, f64, u64)>,
+    /// Rollout payload received by the learner, MB/s.
+    pub ipc_mb_per_s: f64,
+}
+
+/// What a finished run did: written to `out/runtime-summary.json`.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct LaunchReport {
+    /// The run's name.
+    pub run: String,
+    /// Actor processes asked for.
+    pub actors: usize,
+    /// Wall-clock seconds from launch to the end of the learner.
+    pub wall_s: f64,
+    /// The learner's final counters.
+    pub learner: Option<LearnerMetrics>,
+    /// Each actor process's final counters (restarted actors appear once per process).
+    pub actor_processes: Vec<ActorMetrics>,
+    /// Actor restarts.
+    pub restarts: u32,
+    /// Files of the scope that were still there after every process ended, before cleaning
+    /// (none when every process cleaned up after itself). iceoryx2's node counter segment
+    /// (`*.global_mgmt`), which it keeps on purpose for the life of a domain, is not listed.
+    pub leftovers_before_clean: Vec<String>,
+    /// Files of the scope after cleaning (0 unless the cleanup failed).
+    pub leftovers_after_clean: usize,
+    /// Environment steps per second over the whole run, all actors together.
+    pub mean_steps_per_s: f64,
+    /// The last throughput report.
+    pub last_throughput: Throughput,
+}
+
+/// One child process being watched.
+struct Proc {
+    label: String,
+    id: u32,
+    child: Child,
+    summary: PathBuf,
+    started: Instant,
+    restarts: u32,
+}
+
+fn forward(label: String, stream: impl std::io::Read + Send + 'static) {
+    std::thread::spawn(move || {
+        for line in BufReader::new(stream).lines().map_while(Result::ok) {
+            eprintln!("[{label}] {line}");
+        }
+    });
+}
+
+fn spawn(exe: &Path, args: &[String], label: &str) -> anyhow::Result<Child> {
+    let mut child = Command::new(exe)
+        .args(args)
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .with_context(|| format!("cannot start {label} ({})", exe.display()))?;
+    forward(label.into(), child.stdout.take().expect("piped"));
+    forward(label.into(), child.stderr.take().expect("piped"));
+    Ok(child)
+}
+
+fn signal(child: &Child, signal: Signal) {
+    // The child may have exited already; then there is nothing to signal.
+    let _ = kill(Pid::from_raw(child.id() as i32), signal);
+}
+
+/// Environments of actor `id` when `total` are split over `actors`.
+pub fn envs_of(total: usize, actors: usize, id: usize) -> usize {
+    total / actors + usize::from(id < total % actors)
+}
+
+fn actor_args(options: &LaunchOptions, config_path: &Path, id: usize, envs: usize, summary: &Path) -> Vec<String> {
+    vec![
+        "actor".into(),
+        "--run".into(),
+        options.run.clone(),
+        "--config".into(),
+        config_path.display().to_string(),
+        "--id".into(),
+        id.to_string(),
+        "--envs".into(),
+        envs.to_string(),
+        "--summary".into(),
+        summary.display().to_string(),
+    ]
+}
+
+/// Runs the learner and the actors to the end of the training (or a stop request) and cleans up.
+pub fn launch(config: &TrainConfig, options: &LaunchOptions) -> anyhow::Result<LaunchReport> {
+    anyhow::ensure!(options.actors >= 1, "--actors must be at least 1");
+    anyhow::ensure!(
+        options.actors <= shared::wire::MAX_ACTORS,
+        "--actors must be at most {} (the rollout service's publisher limit)",
+        shared::wire::MAX_ACTORS
+    );
+    anyhow::ensure!(
+        config.ppo.num_envs >= options.actors,
+        "ppo.num_envs = {} cannot be split over {} actors",
+        config.ppo.num_envs,
+        options.actors
+    );
+    let scope = Scope::new(&options.run)?;
+    anyhow::ensure!(
+        scope.alive_nodes()? == 0,
+        "run {:?} is already running on this machine (pick another --run)",
+        options.run
+    );
+    // What a killed run of the same name left is not ours to keep.
+    scope.clean()?;
+    std::fs::create_dir_all(&options.out).with_context(|| format!("cannot create {}", options.out.display()))?;
+    let summaries = options.out.join("summaries");
+    std::fs::create_dir_all(&summaries).with_context(|| format!("cannot create {}", summaries.display()))?;
+    let config_path = options.out.join("runtime-config.toml");
+    std::fs::write(&config_path, toml::to_string(config)?)
+        .with_context(|| format!("cannot write {}", config_path.display()))?;
+
+    let mut monitor = IpcMonitor::connect(&scope)?;
+    let start = Instant::now();
+    let result = supervise(config, options, &config_path, &summaries, &mut monitor, start);
+    drop(monitor);
+
+    let leftovers_before_clean: Vec<String> = scope
+        .leftovers()
+        .iter()
+        .map(|p| p.display().to_string())
+        .filter(|name| !name.ends_with(".global_mgmt"))
+        .collect();
+    if !leftovers_before_clean.is_empty() {
+        eprintln!(
+            "[quadtrack] run {} left {} files behind; removing them: {}",
+            options.run,
+            leftovers_before_clean.len(),
+            leftovers_before_clean.join(", ")
+        );
+    }
+    scope.clean()?;
+    let leftovers_after_clean = scope.leftovers().len() + usize::from(scope.root().exists());
+    let mut report = result?;
+    report.leftovers_before_clean = leftovers_before_clean;
+    report.leftovers_after_clean = leftovers_after_clean;
+    let path = options.out.join("runtime-summary.json");
+    crate::cli::write_json(&path, &report)?;
+    Ok(report)
+}
+
+fn read_summary<T: serde::de::DeserializeOwned>(path: &Path) -> Option<T> {
+    let text = std::fs::read_to_string(path).ok()?;
+    serde_json::from_str(&text).ok()
+}
+
+#[derive(serde::Deserialize)]
+struct ActorSummaryFile {
+    metrics: ActorMetrics,
+}
+
+#[derive(serde::Deserialize)]
+struct LearnerSummaryFile {
+    metrics: LearnerMetrics,
+}
+
+fn supervise(
+    config: &TrainConfig,
+    options: &LaunchOptions,
+    config_path: &Path,
+    summaries: &Path,
+    monitor: &mut IpcMonitor,
+    start: Instant,
+) -> anyhow::Result<LaunchReport> {
+    let mut report = LaunchReport { run: options.run.clone(), actors: options.actors, ..LaunchReport::default() };
+    let learner_summary = summaries.join("learner.json");
+    let mut learner_args = vec![
+        "learner".to_string(),
+        "--run".into(),
+        options.run.clone(),
+        "--config".into(),
+        config_path.display().to_string(),
+        "--out".into(),
+        options.out.display().to_string(),
+        "--summary".into(),
+        learner_summary.display().to_string(),
+    ];
+    if options.resume {
+        learner_args.push("--resume".into());
+    }
+    let mut learner = Some(Proc {
+        label: "learner".into(),
+        id: 0,
+        child: spawn(&options.exe, &learner_args, "learner")?,
+        summary: learner_summary,
+        started: Instant::now(),
+        restarts: 0,
+    });
+    let mut actors: Vec<Option<Proc>> = Vec::new();
+    for id in 0..options.actors {
+        let summary = summaries.join(format!("actor-{id}-0.json"));
+        let envs = envs_of(config.ppo.num_envs, options.actors, id);
+        let label = format!("actor {id}");
+        let child = spawn(&options.exe, &actor_args(options, config_path, id, envs, &summary), &label)?;
+        actors.push(Some(Proc { label, id: id as u32, child, summary, started: Instant::now(), restarts: 0 }));
+    }
+    eprintln!(
+        "[quadtrack] run {}: learner and {} actors ({} envs in all) started; Ctrl-C stops and saves",
+        options.run, options.actors, config.ppo.num_envs
+    );
+
+    let timeout = Duration::from_secs_f64(config.runtime.heartbeat_timeout_s);
+    let mut last_beat: HashMap<(u32, u32), Instant> = HashMap::new();
+    let mut latest_actor: HashMap<u32, ActorMetrics> = HashMap::new();
+    let mut latest_learner = LearnerMetrics::default();
+    let mut previous = (Instant::now(), HashMap::<u32, u64>::new(), LearnerMetrics::default());
+    let mut lag_window = (u64::MAX, 0u64, 0u64, 0u64);
+    let mut stopping: Option<Instant> = None;
+    let mut learner_status: Option<ExitStatus> = None;
+
+    loop {
+        std::thread::sleep(Duration::from_millis(50));
+        let poll = monitor.poll()?;
+        for beat in &poll.heartbeats {
+            last_beat.insert((beat.role, beat.id), Instant::now());
+        }
+        for m in poll.actor_metrics {
+            latest_actor.insert(m.actor_id, m);
+        }
+        for m in poll.learner_metrics {
+            if m.lag_count > 0 {
+                lag_window.0 = lag_window.0.min(m.lag_min);
+                lag_window.1 = lag_window.1.max(m.lag_max);
+                lag_window.2 += m.lag_sum;
+                lag_window.3 += m.lag_count;
+            }
+            latest_learner = m;
+        }
+
+        if stopping.is_none() && stop_requested() {
+            eprintln!("[quadtrack] stopping: the learner saves its checkpoint, actors finish");
+            stopping = Some(Instant::now());
+            for p in learner.iter().chain(actors.iter().flatten()) {
+                signal(&p.child, Signal::SIGTERM);
+            }
+        }
+
+        // The learner's end is the run's end.
+        if let Some(p) = learner.as_mut()
+            && let Some(status) = p.child.try_wait()?
+        {
+            learner_status = Some(status);
+            report.learner = read_summary::<LearnerSummaryFile>(&p.summary).map(|s| s.metrics);
+            learner = None;
+            if stopping.is_none() {
+                stopping = Some(Instant::now());
+            }
+        }
+
+        for slot in actors.iter_mut() {
+            let Some(p) = slot.as_mut() else { continue };
+            let beat = last_beat.get(&(Role::Actor as u32, p.id)).copied().unwrap_or(p.started).max(p.started);
+            if stopping.is_none() && beat.elapsed() > timeout {
+                eprintln!("[quadtrack] {} sent no heartbeat for {:.0} s; killing it", p.label, timeout.as_secs_f64());
+                signal(&p.child, Signal::SIGKILL);
+            }
+            let Some(status) = p.child.try_wait()? else { continue };
+            if let Some(s) = read_summary::<ActorSummaryFile>(&p.summary) {
+                report.actor_processes.push(s.metrics);
+            }
+            let restart = stopping.is_none() && !status.success() && p.restarts < config.runtime.actor_restarts;
+            if stopping.is_none() && !status.success() {
+                eprintln!("[quadtrack] {} exited ({status})", p.label);
+            }
+            if restart {
+                // Its iceoryx2 resources must go before a new process takes its place.
+                monitor.cleanup_dead_nodes();
+                let id = p.id as usize;
+                let restarts = p.restarts + 1;
+                let summary = summaries.join(format!("actor-{id}-{restarts}.json"));
+                let envs = envs_of(config.ppo.num_envs, options.actors, id);
+                eprintln!("[quadtrack] restarting {} ({restarts}/{})", p.label, config.runtime.actor_restarts);
+                let child = spawn(&options.exe, &actor_args(options, config_path, id, envs, &summary), &p.label)?;
+                report.restarts += 1;
+                *slot =
+                    Some(Proc { label: p.label.clone(), id: p.id, child, summary, started: Instant::now(), restarts });
+            } else {
+                *slot = None;
+            }
+        }
+        if let Some(p) = learner.as_ref() {
+            let beat = last_beat.get(&(Role::Learner as u32, 0)).copied().unwrap_or(p.started).max(p.started);
+            if stopping.is_none() && beat.elapsed() > timeout {
+                eprintln!(
+                    "[quadtrack] the learner sent no heartbeat for {:.0} s; stopping the run",
+                    timeout.as_secs_f64()
+                );
+                signal(&p.child, Signal::SIGKILL);
+            }
+        }
+
+        if previous.0.elapsed() >= options.report_every && stopping.is_none() {
+            report.last_throughput = throughput(&previous, &latest_actor, &latest_learner, lag_window, start);
+            if !options.quiet {
+                print_throughput(&report.last_throughput, &latest_learner);
+            }
+            previous =
+                (Instant::now(), latest_actor.iter().map(|(&id, m)| (id, m.env_steps)).collect(), latest_learner);
+            lag_window = (u64::MAX, 0, 0, 0);
+        }
+
+        if learner.is_none() && actors.iter().all(Option::is_none) {
+            break;
+        }
+        // Processes that do not stop in time are made to.
+        if let Some(since) = stopping {
+            let grace = Duration::from_secs(20);
+            if since.elapsed() > grace {
+                for p in learner.iter().chain(actors.iter().flatten()) {
+                    eprintln!("[quadtrack] {} did not stop in {} s; killing it", p.label, grace.as_secs());
+                    signal(&p.child, Signal::SIGKILL);
+                }
+            } else if learner.is_none() && since.elapsed() > Duration::from_secs(5) {
+                for p in actors.iter().flatten() {
+                    signal(&p.child, Signal::SIGTERM);
+                }
+            }
+        }
+    }
+    report.wall_s = start.elapsed().as_secs_f64();
+    let steps: u64 = report.actor_processes.iter().map(|m| m.env_steps).sum();
+    report.mean_steps_per_s = steps as f64 / report.wall_s.max(1e-9);
+    let status = learner_status.expect("the loop ends after the learner");
+    if !status.success() {
+        anyhow::bail!("the learner failed ({status}); its log is above");
+    }
+    Ok(report)
+}
+
+fn throughput(
+    previous: &(Instant, HashMap<u32, u64>, LearnerMetrics),
+    actors: &HashMap<u32, ActorMetrics>,
+    learner: &LearnerMetrics,
+    lag: (u64, u64, u64, u64),
+    start: Instant,
+) -> Throughput {
+    let dt = previous.0.elapsed().as_secs_f64().max(1e-9);
+    let mut ids: Vec<u32> = actors.keys().copied().collect();
+    ids.sort();
+    let actor_steps_per_s: Vec<f64> = ids
+        .iter()
+        .map(|id| actors[id].env_steps.saturating_sub(previous.1.get(id).copied().unwrap_or(0)) as f64 / dt)
+        .collect();
+    let before = &previous.2;
+    Throughput {
+        wall_s: start.elapsed().as_secs_f64(),
+        total_steps_per_s: actor_steps_per_s.iter().sum(),
+        actor_steps_per_s,
+        learner_samples_per_s: learner.samples_trained.saturating_sub(before.samples_trained) as f64 / dt,
+        updates_per_s: learner.updates.saturating_sub(before.updates) as f64 / dt,
+        lag: (lag.3 > 0).then(|| (lag.0, lag.2 as f64 / lag.3 as f64, lag.1)),
+        ipc_mb_per_s: learner.bytes_received.saturating_sub(before.bytes_received) as f64 / dt / 1e6,
+    }
+}
+
+fn print_throughput(t: &Throughput, learner: &LearnerMetrics) {
+    let per_actor: Vec<String> = t.actor_steps_per_s.iter().map(|s| format!("{:.0}", s)).collect();
+    let lag = t.lag.map_or("n/a".into(), |(min, mean, max)| format!("{min}/{mean:.1}/{max}"));
+    let ret = if learner.mean_return.is_nan() { "n/a".into() } else { format!("{:.2}", learner.mean_return) };
+    eprintln!(
+        "[quadtrack] {:6.0} s | env steps/s {:.0} (actors {}) | learner {:.0} samples/s, {:.2} updates/s, v{} | lag min/avg/max {lag} | IPC {:.1} MB/s | return {ret} | stale {} rejected {} missing {}",
+        t.wall_s,
+        t.total_steps_per_s,
+        per_actor.join(" + "),
+        t.learner_samples_per_s,
+        t.updates_per_s,
+        learner.policy_version,
+        t.ipc_mb_per_s,
+        learner.chunks_stale,
+        learner.chunks_rejected,
+        learner.chunks_missing
+    );
+}

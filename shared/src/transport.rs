@@ -1,0 +1,560 @@
+//! The runtime's transport: the two small interfaces actor and learner logic are written against
+//! ([`ActorLink`], [`LearnerLink`]), and their iceoryx2 implementation for one machine.
+//!
+//! A network transport (zenoh) implements the same two traits; nothing in the actor's or the
+//! learner's loop names iceoryx2. Every run lives in its own [`Scope`]: an iceoryx2 config with a
+//! per-run file prefix and root directory, so two runs on one machine never see each other's
+//! services, and a killed run's leftovers can be found and removed.
+
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+use iceoryx2::port::ReceiveError;
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::port::{BackpressureAction, BackpressureInfo};
+use iceoryx2::prelude::*;
+use iceoryx2::sample::Sample;
+use iceoryx2::sample_mut::SampleMut;
+use iceoryx2::waitset::WaitSetRunResult;
+use iceoryx2_bb_posix::signal::SignalHandler;
+
+use crate::wire::services::{self, ServiceError};
+use crate::wire::{
+    ActorMetrics, Heartbeat, LAYOUT_VERSION, LearnerMetrics, PolicySnapshot, Role, RolloutHeader, WeightsHeader,
+    WireError, decode_weights,
+};
+
+/// Why the transport failed.
+#[derive(Debug, thiserror::Error)]
+pub enum TransportError {
+    /// A service could not be created or opened.
+    #[error(transparent)]
+    Service(#[from] ServiceError),
+    /// The run name cannot name files.
+    #[error("run name {name:?} is not valid: {reason}")]
+    RunName {
+        /// The name given.
+        name: String,
+        /// What is wrong with it.
+        reason: &'static str,
+    },
+    /// iceoryx2 refused an operation (node, port, loan, send, receive, wait).
+    #[error("{operation} failed: {reason}")]
+    Ipc {
+        /// What was attempted.
+        operation: &'static str,
+        /// What iceoryx2 said.
+        reason: String,
+    },
+    /// A filesystem operation of the scope failed.
+    #[error("{path}: {error}")]
+    Io {
+        /// The path.
+        path: PathBuf,
+        /// What the OS said.
+        error: std::io::Error,
+    },
+}
+
+fn ipc(operation: &'static str) -> impl Fn(&dyn std::fmt::Debug) -> TransportError {
+    move |e| TransportError::Ipc { operation, reason: format!("{e:?}") }
+}
+
+static STOP: AtomicBool = AtomicBool::new(false);
+
+/// Whether this process was asked to stop (SIGINT or SIGTERM, caught by iceoryx2's handler, or
+/// [`request_stop`]). Latched: once true it stays true.
+pub fn stop_requested() -> bool {
+    // iceoryx2's handler forgets a signal once asked, so the answer is kept here.
+    if SignalHandler::termination_requested() {
+        STOP.store(true, Ordering::SeqCst);
+    }
+    STOP.load(Ordering::SeqCst)
+}
+
+/// Makes [`stop_requested`] true in this process, as a signal would.
+pub fn request_stop() {
+    STOP.store(true, Ordering::SeqCst);
+}
+
+/// One run's iceoryx2 world: its file prefix and root directory.
+#[derive(Debug, Clone)]
+pub struct Scope {
+    run: String,
+    config: iceoryx2::config::Config,
+}
+
+/// Where scopes keep their iceoryx2 roots: one directory per run below this one.
+pub const SCOPES_ROOT: &str = "/tmp/quadtrack/iceoryx2";
+
+/// Where POSIX shared memory lives on Linux.
+const SHM_DIR: &str = "/dev/shm";
+
+impl Scope {
+    /// The scope of run `run`: letters, digits, `-` and `_`, at most 40 characters.
+    pub fn new(run: &str) -> Result<Scope, TransportError> {
+        let invalid = |reason| TransportError::RunName { name: run.into(), reason };
+        if run.is_empty() || run.len() > 40 {
+            return Err(invalid("it must have 1 to 40 characters"));
+        }
+        if !run.chars().all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_') {
+            return Err(invalid("only ASCII letters, digits, '-' and '_' are allowed"));
+        }
+        let mut config = iceoryx2::config::Config::default();
+        let prefix = format!("qt_{run}_");
+        config.global.prefix = FileName::new(prefix.as_bytes()).map_err(|_| invalid("it does not fit a file name"))?;
+        let root = format!("{SCOPES_ROOT}/{run}/");
+        config.global.set_root_path(&Path::new(root.as_bytes()).map_err(|_| invalid("it does not fit a path"))?);
+        Ok(Scope { run: run.into(), config })
+    }
+
+    /// The run's name.
+    pub fn run(&self) -> &str {
+        &self.run
+    }
+
+    /// The iceoryx2 root directory of the run.
+    pub fn root(&self) -> PathBuf {
+        PathBuf::from(format!("{SCOPES_ROOT}/{}", self.run))
+    }
+
+    /// A node of this run, named for logs; it handles SIGINT and SIGTERM as stop requests.
+    pub fn node(&self, name: &str) -> Result<Node<ipc::Service>, TransportError> {
+        let node_name = NodeName::new(name).map_err(|e| ipc("node name")(&e))?;
+        NodeBuilder::new()
+            .name(&node_name)
+            .config(&self.config)
+            .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
+            .create::<ipc::Service>()
+            .map_err(|e| ipc("creating a node")(&e))
+    }
+
+    /// Nodes of this run whose processes are alive.
+    pub fn alive_nodes(&self) -> Result<usize, TransportError> {
+        let mut alive = 0;
+        Node::<ipc::Service>::list(&self.config, |state| {
+            if let NodeState::Alive(_) = state {
+                alive += 1;
+            }
+            CallbackProgression::Continue
+        })
+        .map_err(|e| ipc("listing nodes")(&e))?;
+        Ok(alive)
+    }
+
+    /// Files the run holds: shared-memory segments with its prefix and files under its root.
+    pub fn leftovers(&self) -> Vec<PathBuf> {
+        let prefix = format!("qt_{}_", self.run);
+        let mut found: Vec<PathBuf> = std::fs::read_dir(SHM_DIR)
+            .into_iter()
+            .flatten()
+            .flatten()
+            .filter(|e| e.file_name().to_string_lossy().starts_with(&prefix))
+            .map(|e| e.path())
+            .collect();
+        let mut stack = vec![self.root()];
+        while let Some(dir) = stack.pop() {
+            for entry in std::fs::read_dir(&dir).into_iter().flatten().flatten() {
+                let path = entry.path();
+                if path.is_dir() {
+                    stack.push(path);
+                } else {
+                    found.push(path);
+                }
+            }
+        }
+        found.sort();
+        found
+    }
+
+    /// Removes what dead processes of this run left: first iceoryx2's own cleanup of dead nodes,
+    /// then any file still named for the run, then the run's root. Returns the files removed by
+    /// the second step. Must not be called while the run's processes are alive.
+    pub fn clean(&self) -> Result<Vec<PathBuf>, TransportError> {
+        if self.root().exists() {
+            let node = self.node("quadtrack-clean")?;
+            node.blocking_cleanup_dead_nodes(Duration::from_secs(1));
+            drop(node);
+        }
+        let leftovers = self.leftovers();
+        for path in &leftovers {
+            std::fs::remove_file(path)
+                .or_else(not_found_is_fine)
+                .map_err(|error| TransportError::Io { path: path.clone(), error })?;
+        }
+        let root = self.root();
+        if root.exists() {
+            std::fs::remove_dir_all(&root)
+                .or_else(not_found_is_fine)
+                .map_err(|error| TransportError::Io { path: root.clone(), error })?;
+        }
+        Ok(leftovers)
+    }
+
+    /// Every run that has a root directory on this machine.
+    pub fn existing_runs() -> Vec<String> {
+        let mut runs: Vec<String> = std::fs::read_dir(SCOPES_ROOT)
+            .into_iter()
+            .flatten()
+            .flatten()
+            .filter_map(|e| e.file_name().to_str().map(str::to_owned))
+            .collect();
+        runs.sort();
+        runs
+    }
+}
+
+fn not_found_is_fine(error: std::io::Error) -> std::io::Result<()> {
+    if error.kind() == std::io::ErrorKind::NotFound { Ok(()) } else { Err(error) }
+}
+
+/// A rollout chunk being written.
+pub trait ChunkMut {
+    /// Its header.
+    fn header_mut(&mut self) -> &mut RolloutHeader;
+    /// Its payload.
+    fn payload_mut(&mut self) -> &mut [f32];
+}
+
+/// A received rollout chunk.
+pub trait ChunkRef {
+    /// Its header.
+    fn header(&self) -> &RolloutHeader;
+    /// Its payload.
+    fn payload(&self) -> &[f32];
+}
+
+/// Weights as received: the header and the decoded snapshot, or why it did not decode.
+pub struct ReceivedWeights {
+    /// The header.
+    pub header: WeightsHeader,
+    /// The snapshot.
+    pub snapshot: Result<PolicySnapshot, WireError>,
+}
+
+/// What an actor needs from the transport.
+pub trait ActorLink {
+    /// A chunk being written.
+    type Chunk: ChunkMut;
+    /// A chunk of `len` floats to write into; in shared memory where the transport has it.
+    fn loan_chunk(&mut self, len: usize) -> Result<Self::Chunk, TransportError>;
+    /// Publishes a written chunk and wakes the learner. Waits while the learner's queue for this
+    /// actor is full, unless a stop is requested.
+    fn send_chunk(&mut self, chunk: Self::Chunk) -> Result<(), TransportError>;
+    /// The newest weights published since the previous call, if any.
+    fn newest_weights(&mut self) -> Result<Option<ReceivedWeights>, TransportError>;
+    /// Publishes the actor's counters and a heartbeat.
+    fn report(&mut self, metrics: &ActorMetrics) -> Result<(), TransportError>;
+}
+
+/// Why [`LearnerLink::wait`] returned.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Wake {
+    /// An actor published something.
+    Ready,
+    /// The timeout passed.
+    Timeout,
+    /// A stop was requested.
+    Stop,
+}
+
+/// What the learner needs from the transport.
+pub trait LearnerLink {
+    /// A received chunk.
+    type Chunk: ChunkRef;
+    /// Sleeps until an actor publishes, the timeout passes or a stop is requested.
+    fn wait(&mut self, timeout: Duration) -> Result<Wake, TransportError>;
+    /// The next received chunk, if any.
+    fn receive_chunk(&mut self) -> Result<Option<Self::Chunk>, TransportError>;
+    /// Publishes weights to every actor (and to any that joins later).
+    fn publish_weights(&mut self, header: &WeightsHeader, bytes: &[u8]) -> Result<(), TransportError>;
+    /// Publishes the learner's counters and a heartbeat.
+    fn report(&mut self, metrics: &LearnerMetrics) -> Result<(), TransportError>;
+}
+
+/// Sends one heartbeat; `beats` counts them.
+fn beat(publisher: &Publisher<ipc::Service, Heartbeat, ()>, role: Role, id: u32, beats: &mut u64) {
+    let heartbeat =
+        Heartbeat { role: role as u32, id, pid: std::process::id(), layout_version: LAYOUT_VERSION, beat: *beats };
+    // A lost heartbeat is only a late one; the next is a second away.
+    let _ = publisher.send_copy(heartbeat);
+    *beats += 1;
+}
+
+/// An actor's end of the iceoryx2 transport.
+pub struct IpcActorLink {
+    id: u32,
+    rollouts: Publisher<ipc::Service, [f32], RolloutHeader>,
+    ready: Notifier<ipc::Service>,
+    weights: Subscriber<ipc::Service, [u8], WeightsHeader>,
+    metrics: Publisher<ipc::Service, ActorMetrics, ()>,
+    heartbeat: Publisher<ipc::Service, Heartbeat, ()>,
+    beats: u64,
+    // Declared last so the ports above are dropped before the node that owns them.
+    _node: Node<ipc::Service>,
+}
+
+impl IpcActorLink {
+    /// Joins the run as actor `id`, whose chunks hold at most `max_chunk_len` floats.
+    pub fn connect(scope: &Scope, id: u32, max_chunk_len: usize) -> Result<IpcActorLink, TransportError> {
+        let node = scope.node(&format!("actor-{id}"))?;
+        let rollouts = services::rollouts(&node)?
+            .publisher_builder()
+            .initial_max_slice_len(max_chunk_len)
+            .max_loaned_samples(2)
+            .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
+            // A full queue means the learner is busy: wait for it, but give up when asked to stop
+            // (otherwise a dead learner would hold the actor forever).
+            .set_backpressure_handler(|_: &BackpressureInfo| {
+                if stop_requested() {
+                    BackpressureAction::DiscardDataAndFail
+                } else {
+                    std::thread::sleep(Duration::from_micros(200));
+                    BackpressureAction::Retry
+                }
+            })
+            .create()
+            .map_err(|e| ipc("creating the rollout publisher")(&e))?;
+        let ready = services::rollouts_ready(&node)?
+            .notifier_builder()
+            .create()
+            .map_err(|e| ipc("creating the rollout notifier")(&e))?;
+        let weights = services::weights(&node)?
+            .subscriber_builder()
+            .create()
+            .map_err(|e| ipc("creating the weights subscriber")(&e))?;
+        let metrics = services::actor_metrics(&node)?
+            .publisher_builder()
+            .create()
+            .map_err(|e| ipc("creating the metrics publisher")(&e))?;
+        let heartbeat = services::heartbeat(&node)?
+            .publisher_builder()
+            .create()
+            .map_err(|e| ipc("creating the heartbeat publisher")(&e))?;
+        Ok(IpcActorLink { id, rollouts, ready, weights, metrics, heartbeat, beats: 0, _node: node })
+    }
+}
+
+/// A chunk loaned from iceoryx2's shared memory.
+pub struct IpcChunkMut(SampleMut<ipc::Service, [f32], RolloutHeader>);
+
+impl ChunkMut for IpcChunkMut {
+    fn header_mut(&mut self) -> &mut RolloutHeader {
+        self.0.user_header_mut()
+    }
+    fn payload_mut(&mut self) -> &mut [f32] {
+        self.0.payload_mut()
+    }
+}
+
+impl ActorLink for IpcActorLink {
+    type Chunk = IpcChunkMut;
+
+    fn loan_chunk(&mut self, len: usize) -> Result<IpcChunkMut, TransportError> {
+        let sample = self.rollouts.loan_slice(len).map_err(|e| ipc("loaning a chunk")(&e))?;
+        Ok(IpcChunkMut(sample))
+    }
+
+    fn send_chunk(&mut self, chunk: IpcChunkMut) -> Result<(), TransportError> {
+        chunk.0.send().map_err(|e| ipc("sending a chunk")(&e))?;
+        self.ready.notify().map_err(|e| ipc("waking the learner")(&e))?;
+        Ok(())
+    }
+
+    fn newest_weights(&mut self) -> Result<Option<ReceivedWeights>, TransportError> {
+        let mut newest: Option<Sample<ipc::Service, [u8], WeightsHeader>> = None;
+        while let Some(sample) = self.weights.receive().map_err(|e| ipc("receiving weights")(&e))? {
+            newest = Some(sample);
+        }
+        Ok(newest.map(|sample| {
+            let header = *sample.user_header();
+            ReceivedWeights { header, snapshot: decode_weights(&header, sample.payload()) }
+        }))
+    }
+
+    fn report(&mut self, metrics: &ActorMetrics) -> Result<(), TransportError> {
+        self.metrics.send_copy(*metrics).map_err(|e| ipc("sending metrics")(&e))?;
+        beat(&self.heartbeat, Role::Actor, self.id, &mut self.beats);
+        Ok(())
+    }
+}
+
+/// The learner's end of the iceoryx2 transport.
+pub struct IpcLearnerLink {
+    rollouts: Subscriber<ipc::Service, [f32], RolloutHeader>,
+    ready: Listener<ipc::Service>,
+    waitset: WaitSet<ipc::Service>,
+    weights: Publisher<ipc::Service, [u8], WeightsHeader>,
+    metrics: Publisher<ipc::Service, LearnerMetrics, ()>,
+    heartbeat: Publisher<ipc::Service, Heartbeat, ()>,
+    beats: u64,
+    _node: Node<ipc::Service>,
+}
+
+impl IpcLearnerLink {
+    /// Joins the run as its learner; weights take at most `max_weights_len` bytes.
+    pub fn connect(scope: &Scope, max_weights_len: usize) -> Result<IpcLearnerLink, TransportError> {
+        let node = scope.node("learner")?;
+        let rollouts = services::rollouts(&node)?
+            .subscriber_builder()
+            .create()
+            .map_err(|e| ipc("creating the rollout subscriber")(&e))?;
+        let ready = services::rollouts_ready(&node)?
+            .listener_builder()
+            .create()
+            .map_err(|e| ipc("creating the rollout listener")(&e))?;
+        let waitset = WaitSetBuilder::new()
+            .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
+            .create::<ipc::Service>()
+            .map_err(|e| ipc("creating the waitset")(&e))?;
+        let weights = services::weights(&node)?
+            .publisher_builder()
+            .initial_max_slice_len(max_weights_len)
+            .max_loaned_samples(1)
+            .create()
+            .map_err(|e| ipc("creating the weights publisher")(&e))?;
+        let metrics = services::learner_metrics(&node)?
+            .publisher_builder()
+            .create()
+            .map_err(|e| ipc("creating the metrics publisher")(&e))?;
+        let heartbeat = services::heartbeat(&node)?
+            .publisher_builder()
+            .create()
+            .map_err(|e| ipc("creating the heartbeat publisher")(&e))?;
+        Ok(IpcLearnerLink { rollouts, ready, waitset, weights, metrics, heartbeat, beats: 0, _node: node })
+    }
+}
+
+/// A chunk received from iceoryx2's shared memory, read in place.
+pub struct IpcChunk(Sample<ipc::Service, [f32], RolloutHeader>);
+
+impl ChunkRef for IpcChunk {
+    fn header(&self) -> &RolloutHeader {
+        self.0.user_header()
+    }
+    fn payload(&self) -> &[f32] {
+        self.0.payload()
+    }
+}
+
+impl LearnerLink for IpcLearnerLink {
+    type Chunk = IpcChunk;
+
+    fn wait(&mut self, timeout: Duration) -> Result<Wake, TransportError> {
+        if stop_requested() {
+            return Ok(Wake::Stop);
+        }
+        if self.rollouts.has_samples().map_err(|e| ipc("polling rollouts")(&e))? {
+            return Ok(Wake::Ready);
+        }
+        let guard = self.waitset.attach_notification(&self.ready).map_err(|e| ipc("attaching to the waitset")(&e))?;
+        let mut woken = false;
+        let result = self
+            .waitset
+            .wait_and_process_once_with_timeout(
+                |_| {
+                    woken = true;
+                    CallbackProgression::Continue
+                },
+                timeout,
+            )
+            .map_err(|e| ipc("waiting for rollouts")(&e))?;
+        drop(guard);
+        // Drain the wake-ups: the chunks themselves are read from the subscriber.
+        self.ready.try_wait(|_| {}).map_err(|e| ipc("reading wake-ups")(&e))?;
+        Ok(match result {
+            WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt => {
+                request_stop();
+                Wake::Stop
+            }
+            _ if woken => Wake::Ready,
+            _ => Wake::Timeout,
+        })
+    }
+
+    fn receive_chunk(&mut self) -> Result<Option<IpcChunk>, TransportError> {
+        match self.rollouts.receive() {
+            Ok(sample) => Ok(sample.map(IpcChunk)),
+            // Every actor with data has as many chunks out as it may: nothing more until some return.
+            Err(ReceiveError::ExceedsMaxBorrows) => Ok(None),
+            Err(e) => Err(ipc("receiving a chunk")(&e)),
+        }
+    }
+
+    fn publish_weights(&mut self, header: &WeightsHeader, bytes: &[u8]) -> Result<(), TransportError> {
+        let mut sample = self.weights.loan_slice_uninit(bytes.len()).map_err(|e| ipc("loaning weights")(&e))?;
+        *sample.user_header_mut() = *header;
+        let sample = sample.write_from_slice(bytes);
+        sample.send().map_err(|e| ipc("publishing weights")(&e))?;
+        Ok(())
+    }
+
+    fn report(&mut self, metrics: &LearnerMetrics) -> Result<(), TransportError> {
+        self.metrics.send_copy(*metrics).map_err(|e| ipc("sending metrics")(&e))?;
+        beat(&self.heartbeat, Role::Learner, 0, &mut self.beats);
+        Ok(())
+    }
+}
+
+/// The orchestrator's view of a run: heartbeats and both kinds of metrics.
+pub struct IpcMonitor {
+    heartbeat: Subscriber<ipc::Service, Heartbeat, ()>,
+    actor_metrics: Subscriber<ipc::Service, ActorMetrics, ()>,
+    learner_metrics: Subscriber<ipc::Service, LearnerMetrics, ()>,
+    node: Node<ipc::Service>,
+}
+
+/// What the monitor read since the previous poll.
+#[derive(Debug, Default)]
+pub struct MonitorPoll {
+    /// Heartbeats received.
+    pub heartbeats: Vec<Heartbeat>,
+    /// Actor metrics received, oldest first.
+    pub actor_metrics: Vec<ActorMetrics>,
+    /// Learner metrics received, oldest first.
+    pub learner_metrics: Vec<LearnerMetrics>,
+}
+
+impl IpcMonitor {
+    /// Creates the run's monitoring services and subscribes to them.
+    pub fn connect(scope: &Scope) -> Result<IpcMonitor, TransportError> {
+        let node = scope.node("orchestrator")?;
+        let heartbeat = services::heartbeat(&node)?
+            .subscriber_builder()
+            .create()
+            .map_err(|e| ipc("creating the heartbeat subscriber")(&e))?;
+        let actor_metrics = services::actor_metrics(&node)?
+            .subscriber_builder()
+            .create()
+            .map_err(|e| ipc("creating the actor metrics subscriber")(&e))?;
+        let learner_metrics = services::learner_metrics(&node)?
+            .subscriber_builder()
+            .create()
+            .map_err(|e| ipc("creating the learner metrics subscriber")(&e))?;
+        Ok(IpcMonitor { heartbeat, actor_metrics, learner_metrics, node })
+    }
+
+    /// Removes the resources of the run's dead processes; returns how many were cleaned.
+    pub fn cleanup_dead_nodes(&self) -> u64 {
+        self.node.try_cleanup_dead_nodes().cleanups
+    }
+
+    /// Everything received since the previous poll.
+    pub fn poll(&mut self) -> Result<MonitorPoll, TransportError> {
+        let mut poll = MonitorPoll::default();
+        while let Some(s) = self.heartbeat.receive().map_err(|e| ipc("receiving heartbeats")(&e))? {
+            poll.heartbeats.push(*s);
+        }
+        while let Some(s) = self.actor_metrics.receive().map_err(|e| ipc("receiving actor metrics")(&e))? {
+            poll.actor_metrics.push(*s);
+        }
+        while let Some(s) = self.learner_metrics.receive().map_err(|e| ipc("receiving learner metrics")(&e))? {
+            poll.learner_metrics.push(*s);
+        }
+        Ok(poll)
+    }
+}

@@ -1,0 +1,616 @@
+//! Wire types and service definitions of the multi-process runtime, defined once for every process.
+//!
+//! A rollout chunk is one iceoryx2 sample: a `#[repr(C)]` [`RolloutHeader`] and a flat `[f32]`
+//! payload whose fields follow each other in the order of [`Field`], each step-major
+//! (`[steps, envs, width]`), so the learner copies whole fields into its tensors without parsing.
+//! [`RolloutLayout`] computes the field offsets from the header's shape; the learner rebuilds it
+//! from every header and rejects a chunk whose layout version, stage or length it does not expect.
+//!
+//! Weights travel as bytes ([`WeightsHeader`] + a bincode-encoded [`PolicySnapshot`]) with a
+//! CRC-32 of the payload; heartbeats and metrics are small fixed-size messages.
+//!
+//! Every service is built by one function of [`services`], used by every process, because
+//! iceoryx2 treats the builder's settings as requirements when a second process opens a service.
+
+use std::ops::Range;
+
+use iceoryx2::prelude::ZeroCopySend;
+use serde::{Deserialize, Serialize};
+
+use crate::nets::ACTION_DIM;
+use crate::obs::{PROPRIO_LEN, TEACHER_LEN};
+
+/// Layout version of every message defined here; a receiver rejects any other.
+pub const LAYOUT_VERSION: u32 = 1;
+
+/// The most actor processes one run may have (publishers on the rollout service).
+pub const MAX_ACTORS: usize = 64;
+
+/// Chunks of one actor queued unread at the learner, and also the most the learner holds while
+/// assembling a batch; past both the actor waits (backpressure), which bounds its policy lag.
+pub const ROLLOUT_BUFFER: usize = 2;
+
+/// Which training stage a chunk was collected for; it decides the chunk's fields.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[repr(u32)]
+pub enum Stage {
+    /// The state-based teacher trained with PPO.
+    Teacher = 0,
+    /// The depth-based student trained with the variant PPO (or the PPO baseline).
+    Student = 1,
+}
+
+impl Stage {
+    /// The stage with this wire code, if any.
+    pub fn from_code(code: u32) -> Option<Stage> {
+        match code {
+            0 => Some(Stage::Teacher),
+            1 => Some(Stage::Student),
+            _ => None,
+        }
+    }
+}
+
+/// The user header of a rollout chunk.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+pub struct RolloutHeader {
+    /// [`LAYOUT_VERSION`] of the sender.
+    pub layout_version: u32,
+    /// Which actor sent the chunk (0-based).
+    pub actor_id: u32,
+    /// The oldest policy version that chose an action in this chunk.
+    pub policy_version: u64,
+    /// The newest policy version that chose an action in this chunk (weights are taken up
+    /// between steps, so a chunk may span two versions).
+    pub newest_policy_version: u64,
+    /// Chunks this actor sent before this one, since it started.
+    pub sequence: u64,
+    /// Control steps in the chunk.
+    pub steps: u32,
+    /// Environments of the actor.
+    pub envs: u32,
+    /// Depth pixels per image (0 for the teacher stage).
+    pub pixels: u32,
+    /// [`Stage`] code.
+    pub stage: u32,
+    /// Per-step sums of the reward terms over the chunk: visibility, safe distance, occlusion, collision.
+    pub reward_term_sums: [f64; 4],
+    /// Process id of the actor, so logs can name it.
+    pub pid: u32,
+    /// Reserved, zero.
+    pub flags: u32,
+}
+
+/// The fields of a rollout payload, in payload order.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Field {
+    /// Normalised teacher observations, `[steps, envs, TEACHER_LEN]` (teacher stage).
+    TeacherObs,
+    /// Depth images, `[steps, envs, pixels]` (student stage).
+    Depth,
+    /// Normalised proprioception, `[steps, envs, PROPRIO_LEN]` (student stage).
+    Proprio,
+    /// Executed actions, `[steps, envs, ACTION_DIM]`.
+    Actions,
+    /// Log-probability of the action under the learner's policy that acted (π_θk).
+    LogpBehavior,
+    /// Log-probability of the action under the teacher (π_ξ; student stage).
+    LogpTeacher,
+    /// The value the advantages are computed from: the teacher's V_ξ in the variant PPO, else the policy's.
+    Values,
+    /// The trained policy's own value estimate (student stage; used for value clipping).
+    ValuesStudent,
+    /// Training rewards: scaled if the config says so, plus γ V(final obs) on truncation.
+    Rewards,
+    /// 1 where the episode ended at this step (terminated or truncated), else 0.
+    Dones,
+    /// The unscaled return of the episode that ended at this step, NaN where none ended.
+    EpisodeReturns,
+    /// The length in steps of the episode that ended at this step, NaN where none ended.
+    EpisodeLengths,
+    /// The value of the observation after the last step, `[envs]`, for GAE's bootstrap.
+    NextValues,
+    /// Moments of the raw normalised features seen in the chunk: `[count, mean[d], var[d]]`.
+    ObsMoments,
+}
+
+const FIELDS: [Field; 14] = [
+    Field::TeacherObs,
+    Field::Depth,
+    Field::Proprio,
+    Field::Actions,
+    Field::LogpBehavior,
+    Field::LogpTeacher,
+    Field::Values,
+    Field::ValuesStudent,
+    Field::Rewards,
+    Field::Dones,
+    Field::EpisodeReturns,
+    Field::EpisodeLengths,
+    Field::NextValues,
+    Field::ObsMoments,
+];
+
+/// Where each field of a chunk lies in its payload, for one stage and shape.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct RolloutLayout {
+    /// The stage.
+    pub stage: Stage,
+    /// Steps per chunk.
+    pub steps: usize,
+    /// Environments per actor.
+    pub envs: usize,
+    /// Depth pixels per image (0 for the teacher).
+    pub pixels: usize,
+    ranges: [Range<usize>; FIELDS.len()],
+}
+
+impl RolloutLayout {
+    /// The layout for a stage and shape.
+    pub fn new(stage: Stage, steps: usize, envs: usize, pixels: usize) -> RolloutLayout {
+        let pixels = if stage == Stage::Teacher { 0 } else { pixels };
+        let student = stage == Stage::Student;
+        let samples = steps * envs;
+        let mut start = 0;
+        let ranges = FIELDS.map(|field| {
+            let len = match field {
+                Field::TeacherObs if !student => samples * TEACHER_LEN,
+                Field::Depth if student => samples * pixels,
+                Field::Proprio if student => samples * PROPRIO_LEN,
+                Field::Actions => samples * ACTION_DIM,
+                Field::LogpTeacher | Field::ValuesStudent if student => samples,
+                Field::LogpBehavior
+                | Field::Values
+                | Field::Rewards
+                | Field::Dones
+                | Field::EpisodeReturns
+                | Field::EpisodeLengths => samples,
+                Field::NextValues => envs,
+                Field::ObsMoments => 1 + 2 * Self::normalised_features_of(stage),
+                _ => 0,
+            };
+            start += len;
+            start - len..start
+        });
+        RolloutLayout { stage, steps, envs, pixels, ranges }
+    }
+
+    /// The layout a header describes, if its stage code is known.
+    pub fn of_header(header: &RolloutHeader) -> Option<RolloutLayout> {
+        let stage = Stage::from_code(header.stage)?;
+        Some(RolloutLayout::new(stage, header.steps as usize, header.envs as usize, header.pixels as usize))
+    }
+
+    /// Features the actor normalises with running statistics: the whole state for the teacher,
+    /// the proprioception for the student.
+    pub fn normalised_features_of(stage: Stage) -> usize {
+        match stage {
+            Stage::Teacher => TEACHER_LEN,
+            Stage::Student => PROPRIO_LEN,
+        }
+    }
+
+    /// Floats in the whole payload.
+    pub fn len(&self) -> usize {
+        self.ranges[FIELDS.len() - 1].end
+    }
+
+    /// Whether the payload is empty (never, for a real shape).
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Samples (steps x envs) in a chunk.
+    pub fn samples(&self) -> usize {
+        self.steps * self.envs
+    }
+
+    /// Where `field` lies in the payload.
+    pub fn range(&self, field: Field) -> Range<usize> {
+        self.ranges[FIELDS.iter().position(|&f| f == field).expect("every field is listed")].clone()
+    }
+
+    /// `field` of a received payload.
+    pub fn field<'a>(&self, payload: &'a [f32], field: Field) -> &'a [f32] {
+        &payload[self.range(field)]
+    }
+
+    /// Every field of a payload being written, as disjoint mutable slices.
+    pub fn fields_mut<'a>(&self, payload: &'a mut [f32]) -> ChunkFields<'a> {
+        let mut rest = payload;
+        let mut take = |field: Field| {
+            let (head, tail) = std::mem::take(&mut rest).split_at_mut(self.range(field).len());
+            rest = tail;
+            head
+        };
+        ChunkFields {
+            teacher_obs: take(Field::TeacherObs),
+            depth: take(Field::Depth),
+            proprio: take(Field::Proprio),
+            actions: take(Field::Actions),
+            logp_behavior: take(Field::LogpBehavior),
+            logp_teacher: take(Field::LogpTeacher),
+            values: take(Field::Values),
+            values_student: take(Field::ValuesStudent),
+            rewards: take(Field::Rewards),
+            dones: take(Field::Dones),
+            episode_returns: take(Field::EpisodeReturns),
+            episode_lengths: take(Field::EpisodeLengths),
+            next_values: take(Field::NextValues),
+            obs_moments: take(Field::ObsMoments),
+        }
+    }
+}
+
+/// Mutable views of every field of one chunk (see [`Field`] for each one's meaning).
+#[allow(missing_docs)]
+pub struct ChunkFields<'a> {
+    pub teacher_obs: &'a mut [f32],
+    pub depth: &'a mut [f32],
+    pub proprio: &'a mut [f32],
+    pub actions: &'a mut [f32],
+    pub logp_behavior: &'a mut [f32],
+    pub logp_teacher: &'a mut [f32],
+    pub values: &'a mut [f32],
+    pub values_student: &'a mut [f32],
+    pub rewards: &'a mut [f32],
+    pub dones: &'a mut [f32],
+    pub episode_returns: &'a mut [f32],
+    pub episode_lengths: &'a mut [f32],
+    pub next_values: &'a mut [f32],
+    pub obs_moments: &'a mut [f32],
+}
+
+/// The user header of a weights message.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
+#[repr(C)]
+pub struct WeightsHeader {
+    /// [`LAYOUT_VERSION`] of the sender.
+    pub layout_version: u32,
+    /// [`WEIGHTS_FINAL`] when the learner has finished and actors should stop.
+    pub flags: u32,
+    /// The policy version: the number of updates the learner had done.
+    pub policy_version: u64,
+    /// Bytes of payload.
+    pub len: u64,
+    /// CRC-32 (IEEE) of the payload bytes.
+    pub checksum: u32,
+    /// Reserved, zero.
+    pub reserved: u32,
+}
+
+/// Set in [`WeightsHeader::flags`] by a learner that has finished its run.
+pub const WEIGHTS_FINAL: u32 = 1;
+
+/// What a weights message carries: the policy's weights and the observation statistics the
+/// actors normalise with.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PolicySnapshot {
+    /// The policy network as a burn `ModuleRecord` in burnpack bytes.
+    pub model: Vec<u8>,
+    /// Mean of each normalised feature.
+    pub obs_mean: Vec<f64>,
+    /// Variance of each normalised feature.
+    pub obs_var: Vec<f64>,
+    /// Samples behind the statistics.
+    pub obs_count: f64,
+}
+
+/// Why a message could not be encoded or was rejected.
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum WireError {
+    /// The sender speaks another layout version.
+    #[error("layout version {found} (this build speaks {LAYOUT_VERSION})")]
+    LayoutVersion {
+        /// The version in the message.
+        found: u32,
+    },
+    /// The chunk's stage code is unknown.
+    #[error("unknown stage code {0}")]
+    UnknownStage(u32),
+    /// The chunk's shape is not what the learner expects.
+    #[error("chunk shape {found} does not match the run's {expected}")]
+    Shape {
+        /// What the chunk says.
+        found: String,
+        /// What the run expects.
+        expected: String,
+    },
+    /// The payload's length does not fit the header.
+    #[error("payload holds {found} values, the header implies {expected}")]
+    Length {
+        /// Values present.
+        found: usize,
+        /// Values implied.
+        expected: usize,
+    },
+    /// The weights' checksum does not match their bytes.
+    #[error("weights checksum {found:#010x} does not match the header's {expected:#010x}")]
+    Checksum {
+        /// Checksum of the bytes received.
+        found: u32,
+        /// Checksum in the header.
+        expected: u32,
+    },
+    /// The weights' bytes do not decode.
+    #[error("weights payload does not decode: {0}")]
+    Decode(String),
+}
+
+/// Checks a received rollout chunk against the layout the learner expects.
+pub fn check_rollout(header: &RolloutHeader, payload_len: usize, expected: &RolloutLayout) -> Result<(), WireError> {
+    if header.layout_version != LAYOUT_VERSION {
+        return Err(WireError::LayoutVersion { found: header.layout_version });
+    }
+    let layout = RolloutLayout::of_header(header).ok_or(WireError::UnknownStage(header.stage))?;
+    let shape = |l: &RolloutLayout| format!("{:?} {} steps x {} envs x {} px", l.stage, l.steps, l.envs, l.pixels);
+    // Actors may differ in their number of environments; everything else must agree.
+    if layout.stage != expected.stage || layout.steps != expected.steps || layout.pixels != expected.pixels {
+        return Err(WireError::Shape { found: shape(&layout), expected: shape(expected) });
+    }
+    if payload_len != layout.len() {
+        return Err(WireError::Length { found: payload_len, expected: layout.len() });
+    }
+    Ok(())
+}
+
+/// Encodes a snapshot into a weights payload and the header that goes with it.
+pub fn encode_weights(snapshot: &PolicySnapshot, policy_version: u64, flags: u32) -> (WeightsHeader, Vec<u8>) {
+    let bytes = bincode::serde::encode_to_vec(snapshot, bincode::config::standard())
+        .expect("a snapshot of vectors always encodes");
+    let header = WeightsHeader {
+        layout_version: LAYOUT_VERSION,
+        flags,
+        policy_version,
+        len: bytes.len() as u64,
+        checksum: crc32fast::hash(&bytes),
+        reserved: 0,
+    };
+    (header, bytes)
+}
+
+/// Checks and decodes a received weights message.
+pub fn decode_weights(header: &WeightsHeader, bytes: &[u8]) -> Result<PolicySnapshot, WireError> {
+    if header.layout_version != LAYOUT_VERSION {
+        return Err(WireError::LayoutVersion { found: header.layout_version });
+    }
+    if header.len != bytes.len() as u64 {
+        return Err(WireError::Length { found: bytes.len(), expected: header.len as usize });
+    }
+    let found = crc32fast::hash(bytes);
+    if found != header.checksum {
+        return Err(WireError::Checksum { found, expected: header.checksum });
+    }
+    let (snapshot, used): (PolicySnapshot, usize) =
+        bincode::serde::decode_from_slice(bytes, bincode::config::standard())
+            .map_err(|e| WireError::Decode(e.to_string()))?;
+    if used != bytes.len() {
+        return Err(WireError::Decode(format!("{} trailing bytes", bytes.len() - used)));
+    }
+    Ok(snapshot)
+}
+
+/// Which process sent a heartbeat.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u32)]
+pub enum Role {
+    /// The learner.
+    Learner = 0,
+    /// An actor.
+    Actor = 1,
+}
+
+/// A sign of life, sent about once a second by every actor and the learner.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
+#[repr(C)]
+pub struct Heartbeat {
+    /// [`Role`] code.
+    pub role: u32,
+    /// Actor id (0 for the learner).
+    pub id: u32,
+    /// Process id.
+    pub pid: u32,
+    /// [`LAYOUT_VERSION`].
+    pub layout_version: u32,
+    /// Heartbeats this process sent before this one.
+    pub beat: u64,
+}
+
+/// An actor's cumulative counters, sent about once a second.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Serialize, Deserialize)]
+#[repr(C)]
+pub struct ActorMetrics {
+    /// The actor.
+    pub actor_id: u32,
+    /// Environments it runs.
+    pub envs: u32,
+    /// The policy version it acts with now.
+    pub policy_version: u64,
+    /// Environment steps taken (over all its environments).
+    pub env_steps: u64,
+    /// Chunks published.
+    pub chunks_sent: u64,
+    /// Payload bytes published.
+    pub bytes_sent: u64,
+    /// Weight updates taken up.
+    pub weights_taken: u64,
+    /// Episodes finished.
+    pub episodes: u64,
+}
+
+/// The learner's cumulative counters, sent about once a second and after every update.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Serialize, Deserialize)]
+#[repr(C)]
+pub struct LearnerMetrics {
+    /// The newest policy version published.
+    pub policy_version: u64,
+    /// Updates done in this process.
+    pub updates: u64,
+    /// Samples trained on in this process.
+    pub samples_trained: u64,
+    /// Environment steps of the run, over all actors (what `total_timesteps` counts).
+    pub global_step: u64,
+    /// Chunks accepted.
+    pub chunks_received: u64,
+    /// Chunks dropped because their policy was older than the lag bound.
+    pub chunks_stale: u64,
+    /// Chunks rejected as malformed (layout version, shape, length).
+    pub chunks_rejected: u64,
+    /// Chunks missing by sequence number (sent but never received).
+    pub chunks_missing: u64,
+    /// Chunks received after the run's last update, so not trained on.
+    pub chunks_unused: u64,
+    /// Payload bytes received.
+    pub bytes_received: u64,
+    /// Smallest policy lag of the accepted chunks since the previous metrics message.
+    pub lag_min: u64,
+    /// Largest such lag.
+    pub lag_max: u64,
+    /// Sum of such lags.
+    pub lag_sum: u64,
+    /// Number of such chunks.
+    pub lag_count: u64,
+    /// Mean return of the episodes in the last update, NaN if none ended.
+    pub mean_return: f64,
+}
+
+/// Names and builders of the run's services: the only place their settings are written.
+pub mod services {
+    use iceoryx2::node::Node;
+    use iceoryx2::prelude::*;
+    use iceoryx2::service::port_factory::{event, publish_subscribe};
+
+    use super::{ActorMetrics, Heartbeat, LearnerMetrics, MAX_ACTORS, ROLLOUT_BUFFER, RolloutHeader, WeightsHeader};
+
+    /// Every process of a run, and a spare for benchmarks and the orchestrator's probes.
+    const MAX_NODES: usize = MAX_ACTORS + 4;
+
+    /// The rollout chunks, actors to learner.
+    pub const ROLLOUTS: &str = "quadtrack/rollouts";
+    /// Rung by an actor after it publishes a chunk, so the learner can sleep on a WaitSet.
+    pub const ROLLOUTS_READY: &str = "quadtrack/rollouts-ready";
+    /// The policy weights, learner to actors.
+    pub const WEIGHTS: &str = "quadtrack/weights";
+    /// Heartbeats of every process.
+    pub const HEARTBEAT: &str = "quadtrack/heartbeat";
+    /// Actors' counters.
+    pub const ACTOR_METRICS: &str = "quadtrack/metrics/actor";
+    /// The learner's counters.
+    pub const LEARNER_METRICS: &str = "quadtrack/metrics/learner";
+
+    /// A failure to create or open a service, with the service's name.
+    #[derive(Debug, thiserror::Error)]
+    #[error("service {service}: {reason}")]
+    pub struct ServiceError {
+        /// The service.
+        pub service: &'static str,
+        /// What iceoryx2 said.
+        pub reason: String,
+    }
+
+    fn name(service: &'static str) -> Result<ServiceName, ServiceError> {
+        service.try_into().map_err(|e| ServiceError { service, reason: format!("{e:?}") })
+    }
+
+    fn failed(service: &'static str) -> impl Fn(&dyn std::fmt::Debug) -> ServiceError {
+        move |e| ServiceError { service, reason: format!("{e:?}") }
+    }
+
+    /// The rollout service: up to [`MAX_ACTORS`] publishers, a learner (and a spare) subscribing,
+    /// [`ROLLOUT_BUFFER`] chunks queued per actor, no history (a chunk is consumed once).
+    pub fn rollouts(
+        node: &Node<ipc::Service>,
+    ) -> Result<publish_subscribe::PortFactory<ipc::Service, [f32], RolloutHeader>, ServiceError> {
+        node.service_builder(&name(ROLLOUTS)?)
+            .publish_subscribe::<[f32]>()
+            .user_header::<RolloutHeader>()
+            .max_publishers(MAX_ACTORS)
+            .max_subscribers(2)
+            .max_nodes(MAX_NODES)
+            .subscriber_max_buffer_size(ROLLOUT_BUFFER)
+            .subscriber_max_borrowed_samples(ROLLOUT_BUFFER)
+            .history_size(0)
+            .enable_safe_overflow(false)
+            .open_or_create()
+            .map_err(|e| failed(ROLLOUTS)(&e))
+    }
+
+    /// The event the learner waits on for new chunks.
+    pub fn rollouts_ready(node: &Node<ipc::Service>) -> Result<event::PortFactory<ipc::Service>, ServiceError> {
+        node.service_builder(&name(ROLLOUTS_READY)?)
+            .event()
+            .max_notifiers(MAX_ACTORS)
+            .max_listeners(2)
+            .max_nodes(MAX_NODES)
+            .open_or_create()
+            .map_err(|e| failed(ROLLOUTS_READY)(&e))
+    }
+
+    /// The weights service: one learner publishing, history 1 so a late joiner gets the newest,
+    /// and a buffer of 1 that overflows safely so an actor only ever sees the newest weights.
+    pub fn weights(
+        node: &Node<ipc::Service>,
+    ) -> Result<publish_subscribe::PortFactory<ipc::Service, [u8], WeightsHeader>, ServiceError> {
+        node.service_builder(&name(WEIGHTS)?)
+            .publish_subscribe::<[u8]>()
+            .user_header::<WeightsHeader>()
+            .max_publishers(2)
+            .max_subscribers(MAX_NODES)
+            .max_nodes(MAX_NODES)
+            .history_size(1)
+            .subscriber_max_buffer_size(1)
+            .subscriber_max_borrowed_samples(1)
+            .enable_safe_overflow(true)
+            .open_or_create()
+            .map_err(|e| failed(WEIGHTS)(&e))
+    }
+
+    /// Heartbeats: every process publishes, the orchestrator subscribes.
+    pub fn heartbeat(
+        node: &Node<ipc::Service>,
+    ) -> Result<publish_subscribe::PortFactory<ipc::Service, Heartbeat, ()>, ServiceError> {
+        node.service_builder(&name(HEARTBEAT)?)
+            .publish_subscribe::<Heartbeat>()
+            .max_publishers(MAX_NODES)
+            .max_subscribers(4)
+            .max_nodes(MAX_NODES)
+            .subscriber_max_buffer_size(16)
+            .history_size(0)
+            .enable_safe_overflow(true)
+            .open_or_create()
+            .map_err(|e| failed(HEARTBEAT)(&e))
+    }
+
+    /// Actors' metrics: newest first, old ones overwritten.
+    pub fn actor_metrics(
+        node: &Node<ipc::Service>,
+    ) -> Result<publish_subscribe::PortFactory<ipc::Service, ActorMetrics, ()>, ServiceError> {
+        node.service_builder(&name(ACTOR_METRICS)?)
+            .publish_subscribe::<ActorMetrics>()
+            .max_publishers(MAX_ACTORS)
+            .max_subscribers(4)
+            .max_nodes(MAX_NODES)
+            .subscriber_max_buffer_size(16)
+            .history_size(0)
+            .enable_safe_overflow(true)
+            .open_or_create()
+            .map_err(|e| failed(ACTOR_METRICS)(&e))
+    }
+
+    /// The learner's metrics, with history 1 so the orchestrator sees the latest on joining.
+    pub fn learner_metrics(
+        node: &Node<ipc::Service>,
+    ) -> Result<publish_subscribe::PortFactory<ipc::Service, LearnerMetrics, ()>, ServiceError> {
+        node.service_builder(&name(LEARNER_METRICS)?)
+            .publish_subscribe::<LearnerMetrics>()
+            .max_publishers(2)
+            .max_subscribers(4)
+            .max_nodes(MAX_NODES)
+            .subscriber_max_buffer_size(16)
+            .history_size(1)
+            .enable_safe_overflow(true)
+            .open_or_create()
+            .map_err(|e| failed(LEARNER_METRICS)(&e))
+    }
+}
