@@ -471,8 +471,14 @@ pub struct LearnerMetrics {
     pub lag_sum: u64,
     /// Number of such chunks.
     pub lag_count: u64,
-    /// Mean return of the episodes in the last update, NaN if none ended.
+    /// Mean return of the episodes in the last update, NaN if none ended (`null` in JSON).
+    #[serde(deserialize_with = "nan_for_null")]
     pub mean_return: f64,
+}
+
+/// Reads JSON's `null` (which serde writes for NaN) back as NaN.
+fn nan_for_null<'de, D: serde::Deserializer<'de>>(deserializer: D) -> Result<f64, D::Error> {
+    Ok(Option::<f64>::deserialize(deserializer)?.unwrap_or(f64::NAN))
 }
 
 /// Names and builders of the run's services: the only place their settings are written.

@@ -7,6 +7,7 @@ mod geometry;
 mod learning;
 mod physics;
 mod reward;
+mod runtime;
 mod vecenv;
 
 use shared::{SimConfig, SimModel};

@@ -1,0 +1,266 @@
+//! The multi-process runtime: real learner and actor processes over iceoryx2, started by the
+//! `quadtrack` command, each test in its own run scope and directory, every child joined.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+use learner::config::TrainConfig;
+use nix::sys::signal::{Signal, kill};
+use nix::unistd::Pid;
+use serde_json::Value;
+use shared::transport::{ActorLink, ChunkMut, IpcActorLink, IpcMonitor, Scope};
+use shared::wire::{LAYOUT_VERSION, Role, RolloutHeader, RolloutLayout, Stage};
+
+/// A run name and directory no other test (or test process) uses.
+fn unique(name: &str) -> (String, PathBuf) {
+    let run = format!("t{}-{name}", std::process::id());
+    let dir = std::env::temp_dir().join("quadtrack-tests").join(&run);
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    (run, dir)
+}
+
+/// A config that trains in a few seconds: 8 environments, 16 steps per chunk, small networks.
+fn tiny_config(dir: &Path, updates: u64, actor_restarts: u32) -> PathBuf {
+    let mut config = TrainConfig::default();
+    config.sim.obstacles.count = 4;
+    config.model.teacher.hidden = vec![32, 32];
+    config.ppo.num_envs = 8;
+    config.ppo.num_steps = 16;
+    config.ppo.num_minibatches = 2;
+    config.ppo.update_epochs = 2;
+    config.ppo.total_timesteps = updates * 8 * 16;
+    config.run.log_every = 1000;
+    config.runtime.actor_restarts = actor_restarts;
+    let path = dir.join("tiny.toml");
+    std::fs::write(&path, toml::to_string(&config).unwrap()).unwrap();
+    path
+}
+
+/// A child that is killed and reaped if the test fails before joining it.
+struct Joined(Option<Child>);
+
+impl Joined {
+    fn spawn(args: &[&str]) -> Joined {
+        let child = Command::new(env!("CARGO_BIN_EXE_quadtrack-under-test"))
+            .args(args)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("the quadtrack binary starts");
+        Joined(Some(child))
+    }
+
+    fn pid(&self) -> i32 {
+        self.0.as_ref().unwrap().id() as i32
+    }
+
+    /// Waits at most `limit` for the child and returns its output.
+    fn join(mut self, limit: Duration) -> Output {
+        let start = Instant::now();
+        let mut child = self.0.take().unwrap();
+        while child.try_wait().unwrap().is_none() {
+            if start.elapsed() > limit {
+                let _ = child.kill();
+                let out = child.wait_with_output().unwrap();
+                panic!("quadtrack did not finish in {limit:?}; stderr:\n{}", String::from_utf8_lossy(&out.stderr));
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        child.wait_with_output().unwrap()
+    }
+}
+
+impl Drop for Joined {
+    fn drop(&mut self) {
+        if let Some(mut child) = self.0.take() {
+            let _ = child.kill();
+            let _ = child.wait();
+        }
+    }
+}
+
+fn json(path: &Path) -> Value {
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    serde_json::from_str(&text).unwrap()
+}
+
+fn u(v: &Value) -> u64 {
+    v.as_u64().unwrap_or_else(|| panic!("not a count: {v}"))
+}
+
+/// After a run: its iceoryx2 root is gone and no shared memory is named for it.
+fn assert_scope_clean(run: &str) {
+    let scope = Scope::new(run).unwrap();
+    assert_eq!(scope.leftovers(), Vec::<PathBuf>::new(), "files of run {run} remain");
+    assert!(!scope.root().exists(), "the iceoryx2 root of run {run} remains");
+}
+
+fn train(run: &str, dir: &Path, config: &Path, actors: &str) -> Joined {
+    let out = dir.join("out");
+    Joined::spawn(&[
+        "train",
+        "--run",
+        run,
+        "--config",
+        config.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--actors",
+        actors,
+        "--report-every",
+        "1",
+    ])
+}
+
+#[test]
+fn two_actors_and_a_learner_account_for_every_chunk() {
+    let (run, dir) = unique("two-actors");
+    let config = tiny_config(&dir, 6, 0);
+    let out = train(&run, &dir, &config, "2").join(Duration::from_secs(120));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "quadtrack train failed:\n{stderr}");
+
+    let report = json(&dir.join("out/runtime-summary.json"));
+    let learner = &report["learner"];
+    assert_eq!(u(&learner["updates"]), 6, "{report:#}");
+    assert_eq!(u(&learner["chunks_missing"]), 0, "{report:#}");
+    assert_eq!(u(&learner["chunks_rejected"]), 0, "{report:#}");
+    let actors = report["actor_processes"].as_array().unwrap();
+    assert_eq!(actors.len(), 2, "{report:#}");
+    let sent: u64 = actors.iter().map(|a| u(&a["chunks_sent"])).sum();
+    let accounted = u(&learner["chunks_received"]) + u(&learner["chunks_stale"]) + u(&learner["chunks_unused"]);
+    assert_eq!(sent, accounted, "every chunk sent is received exactly once: {report:#}");
+    for actor in actors {
+        assert!(u(&actor["chunks_sent"]) >= 2, "{actor}");
+        // The first weights and at least two updates reached every actor.
+        assert!(u(&actor["weights_taken"]) >= 3, "{actor}");
+        assert!(u(&actor["policy_version"]) >= 2, "the policy version increases: {actor}");
+    }
+    assert_eq!(report["leftovers_before_clean"], Value::Array(vec![]), "every process cleaned up: {report:#}");
+    assert_scope_clean(&run);
+    // The learner's checkpoint is there and loads.
+    let device = burn::tensor::Device::flex();
+    let (_, state) = learner::checkpoint::load_teacher(&dir.join("out"), &device).unwrap();
+    assert_eq!(state.updates_done, 6);
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn a_chunk_with_an_unknown_layout_version_is_rejected_and_logged() {
+    let (run, dir) = unique("bad-layout");
+    let config = tiny_config(&dir, 1000, 0);
+    let summary = dir.join("learner.json");
+    let learner = Joined::spawn(&[
+        "learner",
+        "--run",
+        &run,
+        "--config",
+        config.to_str().unwrap(),
+        "--out",
+        dir.join("out").to_str().unwrap(),
+        "--summary",
+        summary.to_str().unwrap(),
+    ]);
+    let scope = Scope::new(&run).unwrap();
+    let layout = RolloutLayout::new(Stage::Teacher, 16, 8, 0);
+    let start = Instant::now();
+    // The learner is up once its first weights can be read.
+    let mut link = loop {
+        assert!(start.elapsed() < Duration::from_secs(60), "the learner did not start");
+        if let Ok(link) = IpcActorLink::connect(&scope, 5, layout.len()) {
+            break link;
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    while link.newest_weights().unwrap().is_none() {
+        assert!(start.elapsed() < Duration::from_secs(60), "the learner publishes no weights");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let send = |link: &mut IpcActorLink, header: RolloutHeader| {
+        let mut chunk = link.loan_chunk(layout.len()).unwrap();
+        *chunk.header_mut() = header;
+        link.send_chunk(chunk).unwrap();
+    };
+    let good = RolloutHeader {
+        layout_version: LAYOUT_VERSION,
+        actor_id: 5,
+        steps: 16,
+        envs: 8,
+        stage: Stage::Teacher as u32,
+        ..RolloutHeader::default()
+    };
+    send(&mut link, RolloutHeader { layout_version: 99, ..good });
+    send(&mut link, RolloutHeader { steps: 15, sequence: 1, ..good });
+    std::thread::sleep(Duration::from_millis(500));
+    drop(link);
+    kill(Pid::from_raw(learner.pid()), Signal::SIGTERM).unwrap();
+    let out = learner.join(Duration::from_secs(60));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "the learner stops cleanly on SIGTERM:\n{stderr}");
+    assert!(stderr.contains("rejected a chunk from actor 5") && stderr.contains("layout version 99"), "{stderr}");
+    let metrics = &json(&summary)["metrics"];
+    assert_eq!(u(&metrics["chunks_rejected"]), 2, "{metrics}");
+    assert_eq!(u(&metrics["chunks_received"]), 0, "{metrics}");
+    assert_eq!(u(&metrics["updates"]), 0, "{metrics}");
+    let removed = scope.clean().unwrap();
+    assert!(removed.iter().all(|p| p.to_string_lossy().ends_with(".global_mgmt")), "{removed:?}");
+    assert_scope_clean(&run);
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// Long enough (a few seconds) for the test to kill an actor mid-run.
+const UPDATES_WITH_A_KILL: u64 = 3000;
+
+/// Starts a run, kills actor 1 once the learner has updated, and returns the run's report.
+fn run_killing_actor_1(name: &str, actor_restarts: u32) -> (Value, String) {
+    let (run, dir) = unique(name);
+    let config = tiny_config(&dir, UPDATES_WITH_A_KILL, actor_restarts);
+    let child = train(&run, &dir, &config, "2");
+    // The orchestrator cleans the scope before it starts the processes: join it only after.
+    let start = Instant::now();
+    while !dir.join("out/summaries").exists() {
+        assert!(start.elapsed() < Duration::from_secs(60), "the run did not start");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let mut monitor = IpcMonitor::connect(&Scope::new(&run).unwrap()).unwrap();
+    let (mut victim, mut updated) = (None, false);
+    while !(updated && victim.is_some()) {
+        assert!(start.elapsed() < Duration::from_secs(60), "no update, or no heartbeat from actor 1");
+        let poll = monitor.poll().unwrap();
+        updated |= poll.learner_metrics.iter().any(|m| m.updates >= 1);
+        if let Some(beat) = poll.heartbeats.iter().find(|b| b.role == Role::Actor as u32 && b.id == 1) {
+            victim = Some(beat.pid);
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    drop(monitor);
+    kill(Pid::from_raw(victim.unwrap() as i32), Signal::SIGKILL).unwrap();
+    let out = child.join(Duration::from_secs(120));
+    let stderr = String::from_utf8_lossy(&out.stderr).to_string();
+    assert!(out.status.success(), "the run fails when an actor dies:\n{stderr}");
+    let report = json(&dir.join("out/runtime-summary.json"));
+    assert_eq!(
+        u(&report["learner"]["updates"]),
+        UPDATES_WITH_A_KILL,
+        "the learner finishes the run: {report:#}\n{stderr}"
+    );
+    assert_scope_clean(&run);
+    std::fs::remove_dir_all(&dir).unwrap();
+    (report, stderr)
+}
+
+#[test]
+fn an_actor_that_dies_does_not_stop_the_learner() {
+    let (report, stderr) = run_killing_actor_1("actor-dies", 0);
+    assert_eq!(u(&report["restarts"]), 0);
+    assert!(stderr.contains("actor 1 exited"), "{stderr}");
+}
+
+#[test]
+fn a_dead_actor_is_restarted() {
+    let (report, stderr) = run_killing_actor_1("actor-restarts", 1);
+    assert_eq!(u(&report["restarts"]), 1, "{report:#}");
+    assert!(stderr.contains("restarting actor 1"), "{stderr}");
+}
