@@ -30,7 +30,7 @@ use crate::gae::gae;
 use crate::normalize::RunningMeanStd;
 use crate::progress::{Progress, ProgressError};
 use crate::train::{
-    Episodes, TeacherBatch, TeacherState, TrainError, UpdateLog, init_teacher, update_log, update_teacher,
+    EpochStats, Episodes, TeacherBatch, TeacherState, TrainError, UpdateLog, init_teacher, update_log, update_teacher,
 };
 use crate::weights::{SnapshotError, snapshot};
 
@@ -52,6 +52,10 @@ pub struct LearnerArgs {
     /// Write the final counters to this JSON file.
     #[arg(long)]
     pub summary: Option<PathBuf>,
+    /// Receive and discard chunks without training (for `bench scaling`): each full batch still
+    /// counts as an update and publishes a new version, so actors run as in training.
+    #[arg(long)]
+    pub collect_only: bool,
 }
 
 /// Why the learner stopped with an error.
@@ -117,7 +121,8 @@ pub fn run_process(args: &LearnerArgs) -> Result<LearnerSummary, LearnerError> {
     let mut progress =
         Progress::new(&args.out, &config, state.global_step, "teacher (multi-process learner)", &machine)?;
     let every = config.run.checkpoint_every;
-    let (state, summary) = learn(&config, state, &device, &mut link, |log, state| {
+    let mode = if args.collect_only { Mode::CollectOnly } else { Mode::Train };
+    let (state, summary) = learn(&config, state, &device, &mut link, mode, |log, state| {
         progress.record(log)?;
         progress.checkpoint(every > 0 && log.update % every == 0, || save_teacher(&args.out, &config, state))
     })?;
@@ -179,6 +184,15 @@ fn publish(link: &mut impl LearnerLink, state: &TeacherState, flags: u32) -> Res
     Ok(())
 }
 
+/// Whether the learner trains.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Mode {
+    /// PPO on every batch.
+    Train,
+    /// Batches are assembled and discarded; the same weights go out under a new version.
+    CollectOnly,
+}
+
 /// Trains `state` on chunks from `link` until `ppo.total_timesteps` or a stop request, calling
 /// `on_update` after each update (which may stop the run). `device` must have autodiff.
 pub fn learn<L: LearnerLink>(
@@ -186,6 +200,7 @@ pub fn learn<L: LearnerLink>(
     mut state: TeacherState,
     device: &Device,
     link: &mut L,
+    mode: Mode,
     mut on_update: impl FnMut(&UpdateLog, &TeacherState) -> ControlFlow<()>,
 ) -> Result<(TeacherState, LearnerSummary), LearnerError> {
     let p = &config.ppo;
@@ -283,8 +298,10 @@ pub fn learn<L: LearnerLink>(
             advantages: &batch.advantages,
             returns: &batch.returns,
         };
-        let stats;
-        (state, stats) = update_teacher(config, state, view, learning_rate, &mut rng, device);
+        let mut stats = EpochStats::default();
+        if mode == Mode::Train {
+            (state, stats) = update_teacher(config, state, view, learning_rate, &mut rng, device);
+        }
         state.updates_done = update + 1;
         metrics.updates += 1;
         metrics.samples_trained += batch.samples() as u64;

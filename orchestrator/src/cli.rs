@@ -87,6 +87,40 @@ pub enum BenchCommand {
         #[arg(long, default_value = "../shared/bench/pytorch_peer.py")]
         peer: PathBuf,
     },
+    /// The rollout transport (iceoryx2) against memcpy and bincode over a Unix socket, and the
+    /// weights broadcast.
+    Ipc {
+        /// Also write the figures to this JSON file.
+        #[arg(long)]
+        json: Option<PathBuf>,
+        /// Fewer repetitions (noisier; for smoke tests).
+        #[arg(long)]
+        quick: bool,
+        /// Bytes per rollout message.
+        #[arg(long, default_value_t = 4 << 20, value_parser = clap::value_parser!(u64).range(4096..=(1 << 30)))]
+        message_bytes: u64,
+        /// Actors receiving the weights.
+        #[arg(long, default_value_t = 2, value_parser = clap::value_parser!(u32).range(1..=64))]
+        actors: u32,
+    },
+    /// Runtime throughput against actor processes: collect-only and full training.
+    Scaling {
+        /// Also write the figures to this JSON file.
+        #[arg(long)]
+        json: Option<PathBuf>,
+        /// Also draw them into this PNG.
+        #[arg(long)]
+        plot: Option<PathBuf>,
+        /// Updates per run (batches of 4096 steps).
+        #[arg(long, default_value_t = 40, value_parser = clap::value_parser!(u32).range(3..))]
+        updates: u32,
+        /// At most 6 updates per run (noisier; for smoke tests).
+        #[arg(long)]
+        quick: bool,
+        /// Directory for the runs' checkpoints and curves.
+        #[arg(long)]
+        dir: Option<PathBuf>,
+    },
     /// Simulator throughput: physics, environment steps, depth rendering, thread scaling.
     Sim {
         /// Also write the figures to this JSON file.
@@ -182,6 +216,23 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                 anyhow::bail!("--vs-pytorch: no peer script at {} (pass --peer)", peer.display());
             }
             let report = crate::bench::learner::run(quick, vs_pytorch.then_some(peer.as_path()))?;
+            print!("{}", report.table());
+            if let Some(path) = json {
+                write_json(&path, &report)?;
+            }
+            Ok(())
+        }
+        Command::Bench { which: BenchCommand::Ipc { json, quick, message_bytes, actors } } => {
+            let report = crate::bench::ipc::run(message_bytes as usize, actors as usize, quick)?;
+            print!("{}", report.table());
+            if let Some(path) = json {
+                write_json(&path, &report)?;
+            }
+            Ok(())
+        }
+        Command::Bench { which: BenchCommand::Scaling { json, plot, updates, quick, dir } } => {
+            let dir = dir.unwrap_or_else(crate::bench::scaling::default_dir);
+            let report = crate::bench::scaling::run(updates as usize, quick, &dir, plot.as_deref())?;
             print!("{}", report.table());
             if let Some(path) = json {
                 write_json(&path, &report)?;

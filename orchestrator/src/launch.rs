@@ -33,6 +33,8 @@ pub struct LaunchOptions {
     pub report_every: Duration,
     /// Print no throughput lines (for benchmarks, which print their own table).
     pub quiet: bool,
+    /// The learner discards the batches instead of training (`bench scaling`).
+    pub collect_only: bool,
 }
 
 /// Throughput figures of one report interval.
@@ -234,6 +236,9 @@ fn supervise(
     ];
     if options.resume {
         learner_args.push("--resume".into());
+    }
+    if options.collect_only {
+        learner_args.push("--collect-only".into());
     }
     let mut learner = Some(Proc {
         label: "learner".into(),

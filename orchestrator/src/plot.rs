@@ -34,6 +34,14 @@ const FONTS: [&str; 3] = [
 ];
 
 /// (environment steps, mean return) of every update with finished episodes.
+/// Registers the system's DejaVu Sans as plotters' "sans-serif" (plotters bundles no font).
+pub(crate) fn register_font() -> anyhow::Result<()> {
+    let font =
+        FONTS.iter().find_map(|p| std::fs::read(p).ok()).context("no DejaVuSans.ttf font found for the plot's text")?;
+    plotters::style::register_font("sans-serif", FontStyle::Normal, Box::leak(font.into_boxed_slice()))
+        .map_err(|_| anyhow::anyhow!("the DejaVuSans.ttf font could not be loaded"))
+}
+
 fn read_curve(path: &Path) -> anyhow::Result<Vec<(f64, f64)>> {
     let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
     let mut lines = text.lines();
@@ -67,10 +75,7 @@ fn moving_average(points: &[(f64, f64)], window: usize) -> Vec<(f64, f64)> {
 
 /// Runs `quadtrack plot`.
 pub fn run(args: PlotArgs) -> anyhow::Result<()> {
-    let font =
-        FONTS.iter().find_map(|p| std::fs::read(p).ok()).context("no DejaVuSans.ttf font found for the plot's text")?;
-    plotters::style::register_font("sans-serif", FontStyle::Normal, Box::leak(font.into_boxed_slice()))
-        .map_err(|_| anyhow::anyhow!("the DejaVuSans.ttf font could not be loaded"))?;
+    register_font()?;
     let mut curves = Vec::new();
     for spec in &args.curves {
         let (label, path) = spec.split_once('=').unwrap_or((spec.as_str(), spec.as_str()));

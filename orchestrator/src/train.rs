@@ -108,6 +108,7 @@ fn run_multi_process(args: &TrainArgs) -> anyhow::Result<()> {
         resume,
         report_every: std::time::Duration::from_secs_f64(args.report_every),
         quiet: false,
+        collect_only: false,
     };
     eprintln!(
         "training the teacher over {} actor processes: {} envs x {} steps per update, {} steps; machine: {}",

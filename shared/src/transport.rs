@@ -355,8 +355,12 @@ impl ActorLink for IpcActorLink {
     type Chunk = IpcChunkMut;
 
     fn loan_chunk(&mut self, len: usize) -> Result<IpcChunkMut, TransportError> {
-        let sample = self.rollouts.loan_slice(len).map_err(|e| ipc("loaning a chunk")(&e))?;
-        Ok(IpcChunkMut(sample))
+        let sample = self.rollouts.loan_slice_uninit(len).map_err(|e| ipc("loaning a chunk")(&e))?;
+        // SAFETY: the chunk lies in a shared-memory segment mapped from the OS, whose bytes are
+        // always initialised (zeroes when new, an earlier chunk when reused), and every bit
+        // pattern is a valid f32. Not zeroing it saves a pass over every chunk; the actor writes
+        // every field before sending.
+        Ok(IpcChunkMut(unsafe { sample.assume_init() }))
     }
 
     fn send_chunk(&mut self, chunk: IpcChunkMut) -> Result<(), TransportError> {

@@ -287,7 +287,9 @@ pub const WEIGHTS_FINAL: u32 = 1;
 /// actors normalise with.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct PolicySnapshot {
-    /// The policy network as a burn `ModuleRecord` in burnpack bytes.
+    /// The policy network as a burn `ModuleRecord` in burnpack bytes (encoded as one byte
+    /// string, not byte by byte).
+    #[serde(with = "serde_bytes")]
     pub model: Vec<u8>,
     /// Mean of each normalised feature.
     pub obs_mean: Vec<f64>,

@@ -15,6 +15,7 @@ use shared::quadrotor::Command;
 use shared::render_reference::render_parry;
 use shared::{Env, OwnedBuffers, SimConfig, SimModel, VecEnv};
 
+use super::fmt_rate;
 use crate::machine::Machine;
 
 /// Timed repetitions per figure; the best counts.
@@ -224,29 +225,7 @@ impl SimReport {
             "quadtrack bench sim on {}\nbatch of {} envs; rates per core unless a speedup\n\n",
             self.machine, self.batch_envs
         );
-        out += &format!("{:<34} {:>14}  {}\n", "figure", "value", "goal");
-        for (name, value, goal, met) in rows {
-            let mark = if goal.is_empty() || goal == "baseline" {
-                ""
-            } else if met {
-                "  met"
-            } else {
-                "  MISSED"
-            };
-            out += &format!("{name:<34} {value:>14}  {goal}{mark}\n");
-        }
+        out += &super::goal_rows(&rows);
         out
     }
-}
-
-fn fmt_rate(x: f64) -> String {
-    let digits = format!("{:.0}", x);
-    let mut grouped = String::new();
-    for (i, c) in digits.chars().enumerate() {
-        if i > 0 && (digits.len() - i) % 3 == 0 {
-            grouped.push(',');
-        }
-        grouped.push(c);
-    }
-    grouped
 }

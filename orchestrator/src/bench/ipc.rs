@@ -1,0 +1,319 @@
+//! `quadtrack bench ipc`: the rollout transport against its two baselines, measured in the same
+//! run: memcpy of the same bytes, and bincode over a Unix socket (what a home-made transport
+//! would do). Also the time for a teacher's weights to reach every actor.
+//!
+//! The transport is the runtime's own ([`IpcActorLink`] and [`IpcLearnerLink`]), between
+//! threads of this process (iceoryx2 behaves the same between processes: the same shared memory
+//! and the same queues). Each rollout message is written once into the loaned chunk (as an
+//! actor's simulator writes it) and read in place by the receiver, which touches every page;
+//! memcpy copies the same bytes once; the socket path encodes, writes, reads and decodes.
+
+use std::io::{Read, Write};
+use std::os::unix::net::UnixStream;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Barrier};
+use std::time::{Duration, Instant};
+
+use burn::module::Module;
+use burn::tensor::Device;
+use serde::Serialize;
+use shared::obs::TEACHER_LEN;
+use shared::transport::{ActorLink, ChunkMut, ChunkRef, IpcActorLink, IpcLearnerLink, LearnerLink, Scope};
+use shared::wire::{WEIGHTS_FINAL, encode_weights};
+
+use super::{GoalRow, goal_rows};
+use crate::machine::Machine;
+
+/// The figures `quadtrack bench ipc` reports.
+#[derive(Debug, Clone, Serialize)]
+pub struct IpcReport {
+    /// Where it ran.
+    pub machine: Machine,
+    /// Bytes per rollout message.
+    pub message_bytes: usize,
+    /// Rollout messages per second through iceoryx2 shared memory, as GB/s (1e9 bytes).
+    pub shm_gbps: f64,
+    /// memcpy of the same bytes, GB/s.
+    pub memcpy_gbps: f64,
+    /// bincode over a Unix socket, GB/s.
+    pub uds_bincode_gbps: f64,
+    /// `shm_gbps / memcpy_gbps`.
+    pub shm_vs_memcpy: f64,
+    /// `shm_gbps / uds_bincode_gbps`.
+    pub shm_vs_uds_bincode: f64,
+    /// Actors the weights were broadcast to.
+    pub weights_actors: usize,
+    /// Bytes of one weights message (the default teacher MLP and its statistics).
+    pub weights_bytes: usize,
+    /// Median milliseconds from encoding the teacher's weights to every actor holding them decoded.
+    pub weights_broadcast_ms: f64,
+    /// Median milliseconds an actor then takes to load them into its network.
+    pub weights_apply_ms: f64,
+}
+
+impl IpcReport {
+    /// The table printed by the command.
+    pub fn table(&self) -> String {
+        let rows: [GoalRow; 7] = [
+            ("shm_gbps", format!("{:.2}", self.shm_gbps), "", true),
+            ("memcpy_gbps", format!("{:.2}", self.memcpy_gbps), "baseline", true),
+            ("uds_bincode_gbps", format!("{:.2}", self.uds_bincode_gbps), "baseline", true),
+            ("shm_vs_memcpy", format!("{:.0}%", 100.0 * self.shm_vs_memcpy), ">= 80%", self.shm_vs_memcpy >= 0.8),
+            (
+                "shm_vs_uds_bincode",
+                format!("{:.1}x", self.shm_vs_uds_bincode),
+                ">= 8x",
+                self.shm_vs_uds_bincode >= 8.0,
+            ),
+            (
+                "weights_broadcast_ms",
+                format!("{:.3}", self.weights_broadcast_ms),
+                "<= 1 ms",
+                self.weights_broadcast_ms <= 1.0,
+            ),
+            ("weights_apply_ms", format!("{:.3}", self.weights_apply_ms), "", true),
+        ];
+        format!(
+            "quadtrack bench ipc on {}\n{} KiB rollout messages; weights of {} bytes to {} actors\n\n{}",
+            self.machine,
+            self.message_bytes / 1024,
+            self.weights_bytes,
+            self.weights_actors,
+            goal_rows(&rows)
+        )
+    }
+}
+
+/// Why the benchmark failed.
+#[derive(Debug, thiserror::Error)]
+pub enum IpcBenchError {
+    /// The transport failed.
+    #[error(transparent)]
+    Transport(#[from] shared::transport::TransportError),
+    /// A socket operation failed.
+    #[error("unix socket: {0}")]
+    Socket(#[from] std::io::Error),
+    /// Weights could not be encoded.
+    #[error(transparent)]
+    Snapshot(#[from] learner::weights::SnapshotError),
+    /// A helper thread failed.
+    #[error("benchmark thread: {0}")]
+    Thread(String),
+}
+
+/// Runs every measurement; `quick` shortens them.
+pub fn run(message_bytes: usize, actors: usize, quick: bool) -> Result<IpcReport, IpcBenchError> {
+    let floats = message_bytes / size_of::<f32>();
+    let messages = if quick { 50 } else { 500 };
+    let memcpy_gbps = memcpy(floats, messages);
+    let shm_gbps = shm(floats, messages)?;
+    let uds_bincode_gbps = uds_bincode(floats, messages / 5)?;
+    let (weights_bytes, weights_broadcast_ms, weights_apply_ms) = weights(actors, if quick { 10 } else { 50 })?;
+    Ok(IpcReport {
+        machine: Machine::current(),
+        message_bytes: floats * size_of::<f32>(),
+        shm_gbps,
+        memcpy_gbps,
+        uds_bincode_gbps,
+        shm_vs_memcpy: shm_gbps / memcpy_gbps,
+        shm_vs_uds_bincode: shm_gbps / uds_bincode_gbps,
+        weights_actors: actors,
+        weights_bytes,
+        weights_broadcast_ms,
+        weights_apply_ms,
+    })
+}
+
+fn source(floats: usize) -> Vec<f32> {
+    (0..floats).map(|i| i as f32).collect()
+}
+
+fn gbps(bytes: usize, seconds: f64) -> f64 {
+    bytes as f64 / seconds / 1e9
+}
+
+/// A unique scope for one measurement.
+fn bench_scope(what: &str) -> Result<Scope, IpcBenchError> {
+    Ok(Scope::new(&format!("bench-{what}-{}", std::process::id()))?)
+}
+
+fn memcpy(floats: usize, messages: usize) -> f64 {
+    let src = source(floats);
+    let mut dst = vec![0.0f32; floats];
+    dst.copy_from_slice(&src);
+    let start = Instant::now();
+    for _ in 0..messages {
+        dst.copy_from_slice(std::hint::black_box(&src));
+        std::hint::black_box(&mut dst);
+    }
+    gbps(floats * 4 * messages, start.elapsed().as_secs_f64())
+}
+
+/// Touches one float per 4 KiB page (what reading in place costs at least) and returns their sum.
+fn touch(payload: &[f32]) -> f32 {
+    payload.iter().step_by(1024).sum()
+}
+
+fn shm(floats: usize, messages: usize) -> Result<f64, IpcBenchError> {
+    let scope = bench_scope("shm")?;
+    scope.clean()?;
+    let mut learner = IpcLearnerLink::connect(&scope, 64)?;
+    let ready = Arc::new(Barrier::new(2));
+    let sender = {
+        let (scope, ready) = (scope.clone(), ready.clone());
+        std::thread::spawn(move || -> Result<(), IpcBenchError> {
+            let mut actor = IpcActorLink::connect(&scope, 0, floats)?;
+            let src = source(floats);
+            ready.wait();
+            for _ in 0..messages + 1 {
+                let mut chunk = actor.loan_chunk(floats)?;
+                chunk.payload_mut().copy_from_slice(&src);
+                actor.send_chunk(chunk)?;
+            }
+            Ok(())
+        })
+    };
+    ready.wait();
+    let mut received = 0;
+    let mut start = Instant::now();
+    let mut checksum = 0.0f32;
+    while received < messages + 1 {
+        learner.wait(Duration::from_millis(100))?;
+        while let Some(chunk) = learner.receive_chunk()? {
+            checksum += touch(chunk.payload());
+            received += 1;
+            // The clock starts at the first message, after connections are set up.
+            if received == 1 {
+                start = Instant::now();
+            }
+        }
+    }
+    let seconds = start.elapsed().as_secs_f64();
+    std::hint::black_box(checksum);
+    sender.join().map_err(|_| IpcBenchError::Thread("the shm sender panicked".into()))??;
+    drop(learner);
+    scope.clean()?;
+    Ok(gbps(floats * 4 * messages, seconds))
+}
+
+fn uds_bincode(floats: usize, messages: usize) -> Result<f64, IpcBenchError> {
+    let (mut tx, mut rx) = UnixStream::pair()?;
+    let config = bincode::config::standard().with_fixed_int_encoding();
+    let sender = std::thread::spawn(move || -> Result<(), IpcBenchError> {
+        let src = source(floats);
+        // One buffer for every message, so the baseline pays for encoding, not for allocating.
+        let mut bytes = vec![0u8; 8 + floats * size_of::<f32>()];
+        for _ in 0..messages + 1 {
+            let len = bincode::serde::encode_into_slice(&src, &mut bytes, config).expect("the buffer fits");
+            tx.write_all(&(len as u64).to_le_bytes())?;
+            tx.write_all(&bytes[..len])?;
+        }
+        Ok(())
+    });
+    let mut start = Instant::now();
+    let mut checksum = 0.0f32;
+    let mut buf = Vec::new();
+    for i in 0..messages + 1 {
+        let mut len = [0u8; 8];
+        rx.read_exact(&mut len)?;
+        buf.resize(u64::from_le_bytes(len) as usize, 0);
+        rx.read_exact(&mut buf)?;
+        let (values, _): (Vec<f32>, usize) =
+            bincode::serde::decode_from_slice(&buf, config).map_err(|e| IpcBenchError::Thread(e.to_string()))?;
+        checksum += touch(&values);
+        if i == 0 {
+            start = Instant::now();
+        }
+    }
+    let seconds = start.elapsed().as_secs_f64();
+    std::hint::black_box(checksum);
+    sender.join().map_err(|_| IpcBenchError::Thread("the socket sender panicked".into()))??;
+    Ok(gbps(floats * 4 * messages, seconds))
+}
+
+/// Broadcasts the default teacher's weights `rounds` times to `actors` receiving threads.
+fn weights(actors: usize, rounds: usize) -> Result<(usize, f64, f64), IpcBenchError> {
+    let config = learner::config::TrainConfig::default();
+    let device = Device::flex();
+    let teacher = config
+        .model
+        .teacher
+        .init(TEACHER_LEN, &learner::train::hover_action(&config).map_err(|e| IpcBenchError::Thread(e.to_string()))?, &device)
+        .map_err(|e| IpcBenchError::Thread(e.to_string()))?;
+    let rms = learner::normalize::RunningMeanStd::new(TEACHER_LEN);
+    let scope = bench_scope("weights")?;
+    scope.clean()?;
+    let size = encode_weights(&learner::weights::snapshot(&teacher, &rms)?, 0, 0).1.len();
+    let mut learner_link = IpcLearnerLink::connect(&scope, size + 4096)?;
+    let start_line = Arc::new(Barrier::new(actors + 1));
+    let done = Arc::new(AtomicBool::new(false));
+    let mut receivers = Vec::new();
+    for id in 0..actors {
+        let (scope, start_line, done, teacher) = (scope.clone(), start_line.clone(), done.clone(), teacher.clone());
+        receivers.push(std::thread::spawn(move || -> Result<Vec<(u64, Instant, f64)>, IpcBenchError> {
+            let mut link = IpcActorLink::connect(&scope, id as u32, 1)?;
+            start_line.wait();
+            let mut seen = Vec::new();
+            let mut model = teacher;
+            while !done.load(Ordering::Acquire) {
+                match link.newest_weights()? {
+                    Some(w) => {
+                        let arrived = Instant::now();
+                        let snapshot = w.snapshot.map_err(|e| IpcBenchError::Thread(e.to_string()))?;
+                        let applying = Instant::now();
+                        model = learner::weights::apply(model, &snapshot, TEACHER_LEN)?.0;
+                        seen.push((w.header.policy_version, arrived, applying.elapsed().as_secs_f64()));
+                        if w.header.flags & WEIGHTS_FINAL != 0 {
+                            break;
+                        }
+                    }
+                    None => std::hint::spin_loop(),
+                }
+            }
+            Ok(seen)
+        }));
+    }
+    start_line.wait();
+    let mut sent = Vec::new();
+    for round in 0..rounds {
+        // Spaced out so each broadcast is measured on its own, not queued behind the last.
+        std::thread::sleep(Duration::from_millis(20));
+        let t0 = Instant::now();
+        let snapshot = learner::weights::snapshot(&teacher.valid(), &rms)?;
+        let flags = if round + 1 == rounds { WEIGHTS_FINAL } else { 0 };
+        let (header, bytes) = encode_weights(&snapshot, round as u64 + 1, flags);
+        learner_link.publish_weights(&header, &bytes)?;
+        sent.push(t0);
+    }
+    std::thread::sleep(Duration::from_millis(100));
+    done.store(true, Ordering::Release);
+    let mut latest = vec![(0usize, None::<Instant>); rounds];
+    let mut apply_s = Vec::new();
+    for receiver in receivers {
+        let seen = receiver.join().map_err(|_| IpcBenchError::Thread("a weights receiver panicked".into()))??;
+        for (version, arrived, apply) in seen {
+            let (count, last) = &mut latest[version as usize - 1];
+            *count += 1;
+            *last = Some(last.map_or(arrived, |t: Instant| t.max(arrived)));
+            apply_s.push(apply);
+        }
+    }
+    // A round counts only if every actor saw it (a newer one can overtake it: history 1).
+    let mut broadcast_ms: Vec<f64> = latest
+        .iter()
+        .zip(&sent)
+        .filter(|((count, _), _)| *count == actors)
+        .filter_map(|((_, arrived), t0)| arrived.map(|a| (a - *t0).as_secs_f64() * 1e3))
+        .collect();
+    drop(learner_link);
+    scope.clean()?;
+    Ok((size, median(&mut broadcast_ms), median(&mut apply_s) * 1e3))
+}
+
+fn median(xs: &mut [f64]) -> f64 {
+    if xs.is_empty() {
+        return f64::NAN;
+    }
+    xs.sort_by(f64::total_cmp);
+    xs[xs.len() / 2]
+}

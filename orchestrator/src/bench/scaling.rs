@@ -1,0 +1,219 @@
+//! `quadtrack bench scaling`: throughput of the multi-process runtime against its actor count,
+//! on the real environment. Collect-only (the learner receives and discards) with 1 and 2 actor
+//! processes; full training with 1, 2 and 4. Each figure is the steady rate of one run: steps
+//! between the learner's first and last update over the time between them, from its curve.
+//!
+//! The training config is the default teacher's with the learning work per frame of CleanRL's
+//! PPO (4 epochs x 8 minibatches), the setting of the Sample Factory figure it is compared with.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use anyhow::Context;
+use learner::config::TrainConfig;
+use plotters::prelude::*;
+use serde::Serialize;
+
+use super::{GoalRow, goal_rows};
+use crate::launch::{LaunchOptions, launch};
+use crate::machine::Machine;
+
+/// Sample Factory 2.x on these 2 cores (APPO, CPU, the same 2 x 256 MLP, an almost free
+/// 64-dimensional environment), as quoted by the issue: its best raw figure.
+pub const SAMPLE_FACTORY_BEST_FRAMES_PER_S: f64 = 36_700.0;
+/// Sample Factory doing CleanRL's learning work per frame (4 epochs x 8 minibatches).
+pub const SAMPLE_FACTORY_CLEANRL_WORK_FRAMES_PER_S: f64 = 11_700.0;
+
+/// The figures `quadtrack bench scaling` reports.
+#[derive(Debug, Clone, Serialize)]
+pub struct ScalingReport {
+    /// Where it ran.
+    pub machine: Machine,
+    /// Environments in all (split over the actors) and steps per chunk.
+    pub envs: usize,
+    /// Steps per chunk.
+    pub steps_per_chunk: usize,
+    /// PPO epochs and minibatches per update in the training runs.
+    pub epochs_x_minibatches: (usize, usize),
+    /// Collect-only environment steps per second, by actor count.
+    pub collect_steps_per_s: BTreeMap<usize, f64>,
+    /// Full training environment steps per second, by actor count.
+    pub train_steps_per_s: BTreeMap<usize, f64>,
+    /// Collect-only throughput of 2 actors over 1.
+    pub collect_speedup_2_actors: f64,
+    /// The best training figure over Sample Factory at the same learning work per frame.
+    pub train_vs_sample_factory_same_work: f64,
+    /// The best training figure over Sample Factory's best raw figure.
+    pub train_vs_sample_factory_best: f64,
+}
+
+impl ScalingReport {
+    /// The table printed by the command.
+    pub fn table(&self) -> String {
+        let mut out = format!(
+            "quadtrack bench scaling on {}\n{} envs in all, {} steps per chunk; training {} epochs x {} minibatches\n\n",
+            self.machine, self.envs, self.steps_per_chunk, self.epochs_x_minibatches.0, self.epochs_x_minibatches.1
+        );
+        out += &format!("{:<8} {:>18} {:>18}\n", "actors", "collect steps/s", "train steps/s");
+        let counts: std::collections::BTreeSet<usize> =
+            self.collect_steps_per_s.keys().chain(self.train_steps_per_s.keys()).copied().collect();
+        for n in counts {
+            let cell = |m: &BTreeMap<usize, f64>| m.get(&n).map_or("".into(), |x| super::fmt_rate(*x));
+            out += &format!("{n:<8} {:>18} {:>18}\n", cell(&self.collect_steps_per_s), cell(&self.train_steps_per_s));
+        }
+        let rows: [GoalRow; 3] = [
+            (
+                "collect_speedup_2_actors",
+                format!("{:.2}x", self.collect_speedup_2_actors),
+                ">= 1.8x",
+                self.collect_speedup_2_actors >= 1.8,
+            ),
+            (
+                "train_vs_sample_factory_same_work",
+                format!("{:.2}x", self.train_vs_sample_factory_same_work),
+                ">= 2x (of 11.7k, quoted)",
+                self.train_vs_sample_factory_same_work >= 2.0,
+            ),
+            (
+                "train_vs_sample_factory_best",
+                format!("{:.2}x", self.train_vs_sample_factory_best),
+                "> 1x (of 36.7k, quoted)",
+                self.train_vs_sample_factory_best > 1.0,
+            ),
+        ];
+        out + "\n" + &goal_rows(&rows)
+    }
+}
+
+/// The steady rate of a run from its `curve.csv`: steps over time between the first and last update.
+fn steady_rate(curve: &Path) -> anyhow::Result<f64> {
+    let text = std::fs::read_to_string(curve).with_context(|| format!("cannot read {}", curve.display()))?;
+    let rows: Vec<(f64, f64)> = text
+        .lines()
+        .skip(1)
+        .filter_map(|line| {
+            let mut fields = line.split(',');
+            let (_, step, wall) = (fields.next()?, fields.next()?.parse().ok()?, fields.next()?.parse().ok()?);
+            Some((step, wall))
+        })
+        .collect();
+    anyhow::ensure!(rows.len() >= 3, "{} has too few updates to time", curve.display());
+    let (first, last) = (rows[0], rows[rows.len() - 1]);
+    Ok((last.0 - first.0) / (last.1 - first.1).max(1e-9))
+}
+
+fn one_run(config: &TrainConfig, actors: usize, collect_only: bool, dir: &Path) -> anyhow::Result<f64> {
+    let out = dir.join(format!("{}-{actors}", if collect_only { "collect" } else { "train" }));
+    let _ = std::fs::remove_dir_all(&out);
+    let options = LaunchOptions {
+        run: format!("bench-scaling-{}-{actors}-{}", u8::from(collect_only), std::process::id()),
+        exe: std::env::current_exe().context("cannot find this executable")?,
+        out: out.clone(),
+        actors,
+        resume: false,
+        report_every: std::time::Duration::from_secs(3600),
+        quiet: true,
+        collect_only,
+    };
+    launch(config, &options)?;
+    let rate = steady_rate(&out.join("curve.csv"))?;
+    eprintln!("{} with {actors} actors: {rate:.0} env steps/s", if collect_only { "collect" } else { "train" });
+    Ok(rate)
+}
+
+/// Runs the measurements: `updates` updates per run (fewer with `quick`); run directories and
+/// the plot go under `dir`.
+pub fn run(updates: usize, quick: bool, dir: &Path, plot: Option<&Path>) -> anyhow::Result<ScalingReport> {
+    let mut config = TrainConfig::default();
+    config.ppo.update_epochs = 4;
+    config.ppo.num_minibatches = 8;
+    config.run.log_every = usize::MAX;
+    let updates = if quick { updates.min(6) } else { updates };
+    config.ppo.total_timesteps = (updates * config.batch_size()) as u64;
+    let mut collect = BTreeMap::new();
+    let mut train = BTreeMap::new();
+    for actors in [1, 2] {
+        collect.insert(actors, one_run(&config, actors, true, dir)?);
+    }
+    for actors in [1, 2, 4] {
+        train.insert(actors, one_run(&config, actors, false, dir)?);
+    }
+    let best_train = train.values().copied().fold(0.0, f64::max);
+    let report = ScalingReport {
+        machine: Machine::current(),
+        envs: config.ppo.num_envs,
+        steps_per_chunk: config.ppo.num_steps,
+        epochs_x_minibatches: (config.ppo.update_epochs, config.ppo.num_minibatches),
+        collect_speedup_2_actors: collect[&2] / collect[&1],
+        train_vs_sample_factory_same_work: best_train / SAMPLE_FACTORY_CLEANRL_WORK_FRAMES_PER_S,
+        train_vs_sample_factory_best: best_train / SAMPLE_FACTORY_BEST_FRAMES_PER_S,
+        collect_steps_per_s: collect,
+        train_steps_per_s: train,
+    };
+    if let Some(path) = plot {
+        draw(&report, path)?;
+    }
+    Ok(report)
+}
+
+fn draw(report: &ScalingReport, path: &Path) -> anyhow::Result<()> {
+    crate::plot::register_font()?;
+    let root = BitMapBackend::new(path, (800, 500)).into_drawing_area();
+    let fail = |e: DrawingAreaErrorKind<_>| anyhow::anyhow!("cannot draw {}: {e:?}", path.display());
+    root.fill(&WHITE).map_err(fail)?;
+    let y_max = report
+        .collect_steps_per_s
+        .values()
+        .chain(report.train_steps_per_s.values())
+        .copied()
+        .fold(SAMPLE_FACTORY_BEST_FRAMES_PER_S, f64::max)
+        * 1.1;
+    let mut chart = ChartBuilder::on(&root)
+        .caption(format!("env steps/s against actor processes ({} cores)", report.machine.cores), ("sans-serif", 22))
+        .margin(12)
+        .x_label_area_size(40)
+        .y_label_area_size(64)
+        .build_cartesian_2d(0.5f64..4.5f64, 0.0..y_max)
+        .map_err(fail)?;
+    chart
+        .configure_mesh()
+        .x_desc("actor processes")
+        .y_desc("environment steps per second")
+        .x_labels(4)
+        .x_label_formatter(&|x| format!("{x:.0}"))
+        .y_label_formatter(&|y| format!("{:.0}k", y / 1e3))
+        .draw()
+        .map_err(fail)?;
+    let series = [
+        ("collect only", &report.collect_steps_per_s, BLUE),
+        ("training (4 epochs x 8 minibatches)", &report.train_steps_per_s, RED),
+    ];
+    for (label, points, color) in series {
+        let line: Vec<(f64, f64)> = points.iter().map(|(&n, &r)| (n as f64, r)).collect();
+        chart
+            .draw_series(LineSeries::new(line.clone(), color.stroke_width(2)))
+            .map_err(fail)?
+            .label(label)
+            .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], color.stroke_width(2)));
+        chart.draw_series(line.iter().map(|&p| Circle::new(p, 4, color.filled()))).map_err(fail)?;
+    }
+    for (label, y, color) in [
+        ("Sample Factory best raw (quoted)", SAMPLE_FACTORY_BEST_FRAMES_PER_S, BLACK),
+        ("Sample Factory, CleanRL work (quoted)", SAMPLE_FACTORY_CLEANRL_WORK_FRAMES_PER_S, RGBColor(120, 120, 120)),
+    ] {
+        chart
+            .draw_series(LineSeries::new([(0.5, y), (4.5, y)], color.stroke_width(1)))
+            .map_err(fail)?
+            .label(label)
+            .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], color.stroke_width(1)));
+    }
+    chart.configure_series_labels().background_style(WHITE.mix(0.8)).border_style(BLACK).draw().map_err(fail)?;
+    root.present().map_err(fail)?;
+    eprintln!("wrote {}", path.display());
+    Ok(())
+}
+
+/// Where `bench scaling` keeps its run directories by default.
+pub fn default_dir() -> PathBuf {
+    std::env::temp_dir().join("quadtrack-bench-scaling")
+}
