@@ -173,6 +173,31 @@ fn take_up_weights(
     Ok(finished)
 }
 
+/// How long an actor may wait for a newer policy before it concludes the learner is short of data.
+struct Pace {
+    /// How long the last chunk took to collect.
+    chunk_time: Duration,
+    /// Mean time between new policy versions (exponential moving average).
+    update_interval: Duration,
+    last_version: Instant,
+}
+
+impl Pace {
+    fn new() -> Pace {
+        Pace { chunk_time: Duration::ZERO, update_interval: Duration::ZERO, last_version: Instant::now() }
+    }
+
+    fn version_arrived(&mut self) {
+        let interval = self.last_version.elapsed();
+        self.update_interval = self.update_interval.mul_f64(0.8) + interval.mul_f64(0.2);
+        self.last_version = Instant::now();
+    }
+
+    fn patience(&self) -> Duration {
+        2 * self.chunk_time + 4 * self.update_interval
+    }
+}
+
 /// The actor's loop over any transport: waits for the first weights, then publishes chunks until
 /// the learner finishes or a stop is requested.
 pub fn act(config: &TrainConfig, id: u32, n: usize, link: &mut impl ActorLink) -> Result<ActorSummary, ActorError> {
@@ -215,15 +240,15 @@ pub fn act(config: &TrainConfig, id: u32, n: usize, link: &mut impl ActorLink) -
 
     // Flow control: the learner trains on about one chunk per actor per update, so chunk k waits
     // for version base + k - run_ahead, which bounds the policy lag of what is sent. If the wait
-    // lasts longer than two chunks take to collect, the learner is short of data (a peer died):
-    // the actor collects anyway and rebases, taking a larger share.
+    // lasts much longer than the learner's usual update cycle, the learner is short of data (a
+    // peer died): the actor collects anyway and rebases, taking a larger share.
     let mut base_version = policy.version;
-    let mut chunk_time = Duration::ZERO;
+    let mut pace = Pace::new();
     'chunks: while !stop_requested() && !summary.learner_finished {
         let needed = (base_version + summary.metrics.chunks_sent).saturating_sub(config.runtime.actor_run_ahead);
         let waiting = Instant::now();
         while policy.version < needed {
-            if waiting.elapsed() > 2 * chunk_time {
+            if waiting.elapsed() > pace.patience() {
                 base_version =
                     (policy.version + config.runtime.actor_run_ahead).saturating_sub(summary.metrics.chunks_sent);
                 break;
@@ -234,6 +259,7 @@ pub fn act(config: &TrainConfig, id: u32, n: usize, link: &mut impl ActorLink) -
             }
             if let Some(newer) = next {
                 policy = newer;
+                pace.version_arrived();
             }
             if stop_requested() || summary.learner_finished {
                 break 'chunks;
@@ -255,6 +281,7 @@ pub fn act(config: &TrainConfig, id: u32, n: usize, link: &mut impl ActorLink) -
             if let Some(newer) = next {
                 // The statistics the actor adds to are the learner's newest.
                 policy = newer;
+                pace.version_arrived();
             }
             if stop_requested() {
                 break 'chunks;
@@ -351,7 +378,7 @@ pub fn act(config: &TrainConfig, id: u32, n: usize, link: &mut impl ActorLink) -
             pid: std::process::id(),
             flags: 0,
         };
-        chunk_time = collecting.elapsed();
+        pace.chunk_time = collecting.elapsed();
         link.send_chunk(chunk)?;
         summary.metrics.chunks_sent += 1;
         summary.metrics.bytes_sent += (layout.len() * size_of::<f32>()) as u64;

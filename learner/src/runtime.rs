@@ -30,7 +30,7 @@ use crate::gae::gae;
 use crate::normalize::RunningMeanStd;
 use crate::progress::{Progress, ProgressError};
 use crate::train::{
-    EpochStats, Episodes, TeacherBatch, TeacherState, TrainError, UpdateLog, init_teacher, update_log, update_teacher,
+    Episodes, EpochStats, TeacherBatch, TeacherState, TrainError, UpdateLog, init_teacher, update_log, update_teacher,
 };
 use crate::weights::{SnapshotError, snapshot};
 

@@ -256,15 +256,15 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
 
 /// `quadtrack clean`: removes what dead runs left; runs with a live process are left alone.
 fn clean(run: Option<String>) -> anyhow::Result<()> {
-    let runs = match run {
-        Some(run) => vec![run],
-        None => shared::transport::Scope::existing_runs(),
+    let scopes = match run {
+        Some(run) => vec![shared::transport::Scope::new(&run)?],
+        None => shared::transport::Scope::existing(),
     };
-    if runs.is_empty() {
+    if scopes.is_empty() {
         eprintln!("nothing to clean");
     }
-    for run in runs {
-        let scope = shared::transport::Scope::new(&run)?;
+    for scope in scopes {
+        let run = scope.run().to_owned();
         let alive = scope.alive_nodes()?;
         if alive > 0 {
             eprintln!("run {run}: {alive} processes are alive; left alone");

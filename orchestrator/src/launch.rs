@@ -162,6 +162,7 @@ pub fn launch(config: &TrainConfig, options: &LaunchOptions) -> anyhow::Result<L
     );
     // What a killed run of the same name left is not ours to keep.
     scope.clean()?;
+    scope.remember_name()?;
     std::fs::create_dir_all(&options.out).with_context(|| format!("cannot create {}", options.out.display()))?;
     let summaries = options.out.join("summaries");
     std::fs::create_dir_all(&summaries).with_context(|| format!("cannot create {}", summaries.display()))?;

@@ -85,11 +85,14 @@ pub fn request_stop() {
 #[derive(Debug, Clone)]
 pub struct Scope {
     run: String,
+    id: String,
     config: iceoryx2::config::Config,
 }
 
-/// Where scopes keep their iceoryx2 roots: one directory per run below this one.
-pub const SCOPES_ROOT: &str = "/tmp/quadtrack/iceoryx2";
+/// Where scopes keep their iceoryx2 roots: one directory per run below this one. Short on
+/// purpose: iceoryx2 names Unix sockets after root, prefix and service, and a socket's path
+/// may not exceed 108 bytes.
+pub const SCOPES_ROOT: &str = "/tmp/qt";
 
 /// Where POSIX shared memory lives on Linux.
 const SHM_DIR: &str = "/dev/shm";
@@ -104,12 +107,15 @@ impl Scope {
         if !run.chars().all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_') {
             return Err(invalid("only ASCII letters, digits, '-' and '_' are allowed"));
         }
+        // Files are named by a fixed-length id of the run, so long run names fit socket paths.
+        Ok(Scope::with_id(run.into(), format!("{:08x}", crc32fast::hash(run.as_bytes()))))
+    }
+
+    fn with_id(run: String, id: String) -> Scope {
         let mut config = iceoryx2::config::Config::default();
-        let prefix = format!("qt_{run}_");
-        config.global.prefix = FileName::new(prefix.as_bytes()).map_err(|_| invalid("it does not fit a file name"))?;
-        let root = format!("{SCOPES_ROOT}/{run}/");
-        config.global.set_root_path(&Path::new(root.as_bytes()).map_err(|_| invalid("it does not fit a path"))?);
-        Ok(Scope { run: run.into(), config })
+        config.global.prefix = FileName::new(format!("q{id}_").as_bytes()).expect("8 hex digits name a file");
+        config.global.set_root_path(&Path::new(format!("{SCOPES_ROOT}/{id}/").as_bytes()).expect("a short path"));
+        Scope { run, id, config }
     }
 
     /// The run's name.
@@ -119,7 +125,19 @@ impl Scope {
 
     /// The iceoryx2 root directory of the run.
     pub fn root(&self) -> PathBuf {
-        PathBuf::from(format!("{SCOPES_ROOT}/{}", self.run))
+        PathBuf::from(format!("{SCOPES_ROOT}/{}", self.id))
+    }
+
+    /// Records the run's name beside its root, so `quadtrack clean` can say which run it cleans.
+    pub fn remember_name(&self) -> Result<(), TransportError> {
+        let path = self.name_file();
+        std::fs::create_dir_all(SCOPES_ROOT)
+            .and_then(|()| std::fs::write(&path, &self.run))
+            .map_err(|error| TransportError::Io { path, error })
+    }
+
+    fn name_file(&self) -> PathBuf {
+        PathBuf::from(format!("{SCOPES_ROOT}/{}.name", self.id))
     }
 
     /// A node of this run, named for logs; it handles SIGINT and SIGTERM as stop requests.
@@ -148,7 +166,7 @@ impl Scope {
 
     /// Files the run holds: shared-memory segments with its prefix and files under its root.
     pub fn leftovers(&self) -> Vec<PathBuf> {
-        let prefix = format!("qt_{}_", self.run);
+        let prefix = format!("q{}_", self.id);
         let mut found: Vec<PathBuf> = std::fs::read_dir(SHM_DIR)
             .into_iter()
             .flatten()
@@ -192,19 +210,30 @@ impl Scope {
                 .or_else(not_found_is_fine)
                 .map_err(|error| TransportError::Io { path: root.clone(), error })?;
         }
+        let name = self.name_file();
+        std::fs::remove_file(&name)
+            .or_else(not_found_is_fine)
+            .map_err(|error| TransportError::Io { path: name, error })?;
         Ok(leftovers)
     }
 
-    /// Every run that has a root directory on this machine.
-    pub fn existing_runs() -> Vec<String> {
-        let mut runs: Vec<String> = std::fs::read_dir(SCOPES_ROOT)
+    /// Every run that has a root directory on this machine (named as recorded, else by its id).
+    pub fn existing() -> Vec<Scope> {
+        let mut ids: Vec<String> = std::fs::read_dir(SCOPES_ROOT)
             .into_iter()
             .flatten()
             .flatten()
+            .filter(|e| e.path().is_dir())
             .filter_map(|e| e.file_name().to_str().map(str::to_owned))
+            .filter(|id| id.len() == 8 && id.chars().all(|c| c.is_ascii_hexdigit()))
             .collect();
-        runs.sort();
-        runs
+        ids.sort();
+        ids.into_iter()
+            .map(|id| {
+                let run = std::fs::read_to_string(format!("{SCOPES_ROOT}/{id}.name")).unwrap_or_else(|_| id.clone());
+                Scope::with_id(run, id)
+            })
+            .collect()
     }
 }
 

@@ -59,12 +59,7 @@ impl IpcReport {
             ("memcpy_gbps", format!("{:.2}", self.memcpy_gbps), "baseline", true),
             ("uds_bincode_gbps", format!("{:.2}", self.uds_bincode_gbps), "baseline", true),
             ("shm_vs_memcpy", format!("{:.0}%", 100.0 * self.shm_vs_memcpy), ">= 80%", self.shm_vs_memcpy >= 0.8),
-            (
-                "shm_vs_uds_bincode",
-                format!("{:.1}x", self.shm_vs_uds_bincode),
-                ">= 8x",
-                self.shm_vs_uds_bincode >= 8.0,
-            ),
+            ("shm_vs_uds_bincode", format!("{:.1}x", self.shm_vs_uds_bincode), ">= 8x", self.shm_vs_uds_bincode >= 8.0),
             (
                 "weights_broadcast_ms",
                 format!("{:.3}", self.weights_broadcast_ms),
@@ -238,7 +233,11 @@ fn weights(actors: usize, rounds: usize) -> Result<(usize, f64, f64), IpcBenchEr
     let teacher = config
         .model
         .teacher
-        .init(TEACHER_LEN, &learner::train::hover_action(&config).map_err(|e| IpcBenchError::Thread(e.to_string()))?, &device)
+        .init(
+            TEACHER_LEN,
+            &learner::train::hover_action(&config).map_err(|e| IpcBenchError::Thread(e.to_string()))?,
+            &device,
+        )
         .map_err(|e| IpcBenchError::Thread(e.to_string()))?;
     let rms = learner::normalize::RunningMeanStd::new(TEACHER_LEN);
     let scope = bench_scope("weights")?;

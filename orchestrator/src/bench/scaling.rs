@@ -132,8 +132,11 @@ pub fn run(updates: usize, quick: bool, dir: &Path, plot: Option<&Path>) -> anyh
     config.ppo.total_timesteps = (updates * config.batch_size()) as u64;
     let mut collect = BTreeMap::new();
     let mut train = BTreeMap::new();
+    // Collecting is about ten times faster than training: ten times the updates give it as long to settle.
+    let mut collect_config = config.clone();
+    collect_config.ppo.total_timesteps *= 10;
     for actors in [1, 2] {
-        collect.insert(actors, one_run(&config, actors, true, dir)?);
+        collect.insert(actors, one_run(&collect_config, actors, true, dir)?);
     }
     for actors in [1, 2, 4] {
         train.insert(actors, one_run(&config, actors, false, dir)?);
