@@ -238,19 +238,22 @@ pub fn act(config: &TrainConfig, id: u32, n: usize, link: &mut impl ActorLink) -
     envs.observe(ObsBuffers { teacher: &mut carry, proprio: &mut [], depth: &mut [] })?;
     let mut last_report = Instant::now();
 
-    // Flow control: the learner trains on about one chunk per actor per update, so chunk k waits
-    // for version base + k - run_ahead, which bounds the policy lag of what is sent. If the wait
-    // lasts much longer than the learner's usual update cycle, the learner is short of data (a
-    // peer died): the actor collects anyway and rebases, taking a larger share.
-    let mut base_version = policy.version;
+    // Flow control: the learner trains on about `share` chunks per actor per update (one, when
+    // the environments are split evenly), so chunk k waits for version base + k / share -
+    // run_ahead, which bounds the policy lag of what is sent. If the wait lasts much longer than
+    // the learner's usual update cycle, the learner is short of data (a peer died): the actor
+    // takes a larger share, up to enough chunks to fill a batch alone, and rebases.
+    let ahead = config.runtime.actor_run_ahead;
+    let max_share = p.num_envs.div_ceil(n).max(1) as u64;
+    let (mut base_version, mut share) = (policy.version, 1u64);
     let mut pace = Pace::new();
     'chunks: while !stop_requested() && !summary.learner_finished {
-        let needed = (base_version + summary.metrics.chunks_sent).saturating_sub(config.runtime.actor_run_ahead);
+        let needed = (base_version + summary.metrics.chunks_sent / share).saturating_sub(ahead);
         let waiting = Instant::now();
         while policy.version < needed {
             if waiting.elapsed() > pace.patience() {
-                base_version =
-                    (policy.version + config.runtime.actor_run_ahead).saturating_sub(summary.metrics.chunks_sent);
+                share = (share + 1).min(max_share);
+                base_version = (policy.version + ahead).saturating_sub(summary.metrics.chunks_sent / share);
                 break;
             }
             let mut next = None;

@@ -260,7 +260,7 @@ pub fn learn<L: LearnerLink>(
             metrics.lag_sum += lag;
             metrics.lag_count += 1;
             metrics.chunks_received += 1;
-            metrics.bytes_received += (payload.len() * size_of::<f32>()) as u64;
+            metrics.bytes_received += std::mem::size_of_val(payload) as u64;
             let layout = RolloutLayout::of_header(header).expect("checked on arrival");
             add_chunk(
                 &layout,

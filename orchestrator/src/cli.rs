@@ -144,11 +144,13 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Train(args) => crate::train::run(args),
         Command::Clean { run } => clean(run),
         Command::Actor(args) => {
+            die_with_parent()?;
             let summary = actor::run_process(&args)?;
             eprintln!("{} steps in {} chunks", summary.metrics.env_steps, summary.metrics.chunks_sent);
             Ok(())
         }
         Command::Learner(args) => {
+            die_with_parent()?;
             let summary = learner::runtime::run_process(&args)?;
             eprintln!("{} updates, {} env steps", summary.metrics.updates, summary.metrics.global_step);
             Ok(())
@@ -252,6 +254,18 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             Ok(())
         }
     }
+}
+
+/// The actor and learner processes are the orchestrator's children: if it dies (even by SIGKILL),
+/// the kernel sends them SIGTERM, so they stop cleanly instead of running on as orphans.
+fn die_with_parent() -> anyhow::Result<()> {
+    nix::sys::prctl::set_pdeathsig(nix::sys::signal::Signal::SIGTERM)
+        .context("cannot ask to be stopped with the orchestrator")?;
+    // The orchestrator may have died before the request above took effect.
+    if nix::unistd::getppid() == nix::unistd::Pid::from_raw(1) {
+        anyhow::bail!("the orchestrator that started this process is gone");
+    }
+    Ok(())
 }
 
 /// `quadtrack clean`: removes what dead runs left; runs with a live process are left alone.

@@ -264,3 +264,34 @@ fn a_dead_actor_is_restarted() {
     assert_eq!(u(&report["restarts"]), 1, "{report:#}");
     assert!(stderr.contains("restarting actor 1"), "{stderr}");
 }
+
+#[test]
+fn sigterm_stops_the_run_saves_the_checkpoint_and_leaves_no_shared_memory() {
+    let (run, dir) = unique("sigterm");
+    let config = tiny_config(&dir, 100_000, 0);
+    let child = train(&run, &dir, &config, "2");
+    let start = Instant::now();
+    while !dir.join("out/summaries").exists() {
+        assert!(start.elapsed() < Duration::from_secs(60), "the run did not start");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let mut monitor = IpcMonitor::connect(&Scope::new(&run).unwrap()).unwrap();
+    while !monitor.poll().unwrap().learner_metrics.iter().any(|m| m.updates >= 2) {
+        assert!(start.elapsed() < Duration::from_secs(60), "the learner did not update");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    drop(monitor);
+    kill(Pid::from_raw(child.pid()), Signal::SIGTERM).unwrap();
+    let out = child.join(Duration::from_secs(60));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "a stopped run ends cleanly:\n{stderr}");
+    let report = json(&dir.join("out/runtime-summary.json"));
+    let updates = u(&report["learner"]["updates"]);
+    assert!((2..100_000).contains(&updates), "stopped early, after some updates: {report:#}");
+    assert_eq!(report["leftovers_before_clean"], Value::Array(vec![]), "every process cleaned up: {report:#}");
+    assert_scope_clean(&run);
+    let device = burn::tensor::Device::flex();
+    let (_, state) = learner::checkpoint::load_teacher(&dir.join("out"), &device).unwrap();
+    assert_eq!(state.updates_done as u64, updates, "the checkpoint holds the last update");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
