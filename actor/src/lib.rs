@@ -193,8 +193,10 @@ impl Pace {
         self.last_version = Instant::now();
     }
 
+    /// Never less than half a second: with many processes on few cores, scheduling alone
+    /// delays a version by several update cycles now and then, and that is no dead peer.
     fn patience(&self) -> Duration {
-        2 * self.chunk_time + 4 * self.update_interval
+        (2 * self.chunk_time + 4 * self.update_interval).max(Duration::from_millis(500))
     }
 }
 
