@@ -173,6 +173,25 @@ fn take_up_weights(
     Ok(finished)
 }
 
+/// Replaces the acting policy with newer weights if any arrived, and notes a finished learner.
+fn take_up_newer(
+    link: &mut impl ActorLink,
+    policy: &mut Policy,
+    pace: &mut Pace,
+    summary: &mut ActorSummary,
+    id: u32,
+) -> Result<(), ActorError> {
+    let mut next = None;
+    if take_up_weights(link, &mut next, &policy.model, summary, id)? {
+        summary.learner_finished = true;
+    }
+    if let Some(newer) = next {
+        *policy = newer;
+        pace.version_arrived();
+    }
+    Ok(())
+}
+
 /// How long an actor may wait for a newer policy before it concludes the learner is short of data.
 struct Pace {
     /// How long the last chunk took to collect.
@@ -258,14 +277,7 @@ pub fn act(config: &TrainConfig, id: u32, n: usize, link: &mut impl ActorLink) -
                 base_version = (policy.version + ahead).saturating_sub(summary.metrics.chunks_sent / share);
                 break;
             }
-            let mut next = None;
-            if take_up_weights(link, &mut next, &policy.model, &mut summary, id)? {
-                summary.learner_finished = true;
-            }
-            if let Some(newer) = next {
-                policy = newer;
-                pace.version_arrived();
-            }
+            take_up_newer(link, &mut policy, &mut pace, &mut summary, id)?;
             if stop_requested() || summary.learner_finished {
                 break 'chunks;
             }
@@ -279,15 +291,8 @@ pub fn act(config: &TrainConfig, id: u32, n: usize, link: &mut impl ActorLink) -
         let f = layout.fields_mut(chunk.payload_mut());
         f.teacher_obs[..width].copy_from_slice(&carry);
         for t in 0..steps {
-            let mut next = None;
-            if take_up_weights(link, &mut next, &policy.model, &mut summary, id)? {
-                summary.learner_finished = true;
-            }
-            if let Some(newer) = next {
-                // The statistics the actor adds to are the learner's newest.
-                policy = newer;
-                pace.version_arrived();
-            }
+            // The statistics the actor adds to become the learner's newest too.
+            take_up_newer(link, &mut policy, &mut pace, &mut summary, id)?;
             if stop_requested() {
                 break 'chunks;
             }

@@ -210,6 +210,17 @@ fn a_chunk_with_an_unknown_layout_version_is_rejected_and_logged() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
+/// Watches a run started by `train`. The orchestrator cleans the scope before it starts the
+/// processes, so the monitor joins only once the run's directory shows they have started.
+fn monitor_once_started(run: &str, dir: &Path) -> IpcMonitor {
+    let start = Instant::now();
+    while !dir.join("out/summaries").exists() {
+        assert!(start.elapsed() < Duration::from_secs(60), "the run did not start");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    IpcMonitor::connect(&Scope::new(run).unwrap()).unwrap()
+}
+
 /// Long enough (a few seconds) for the test to kill an actor mid-run.
 const UPDATES_WITH_A_KILL: u64 = 3000;
 
@@ -218,13 +229,8 @@ fn run_killing_actor_1(name: &str, actor_restarts: u32) -> (Value, String) {
     let (run, dir) = unique(name);
     let config = tiny_config(&dir, UPDATES_WITH_A_KILL, actor_restarts);
     let child = train(&run, &dir, &config, "2");
-    // The orchestrator cleans the scope before it starts the processes: join it only after.
     let start = Instant::now();
-    while !dir.join("out/summaries").exists() {
-        assert!(start.elapsed() < Duration::from_secs(60), "the run did not start");
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    let mut monitor = IpcMonitor::connect(&Scope::new(&run).unwrap()).unwrap();
+    let mut monitor = monitor_once_started(&run, &dir);
     let (mut victim, mut updated) = (None, false);
     while !(updated && victim.is_some()) {
         assert!(start.elapsed() < Duration::from_secs(60), "no update, or no heartbeat from actor 1");
@@ -271,11 +277,7 @@ fn sigterm_stops_the_run_saves_the_checkpoint_and_leaves_no_shared_memory() {
     let config = tiny_config(&dir, 100_000, 0);
     let child = train(&run, &dir, &config, "2");
     let start = Instant::now();
-    while !dir.join("out/summaries").exists() {
-        assert!(start.elapsed() < Duration::from_secs(60), "the run did not start");
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    let mut monitor = IpcMonitor::connect(&Scope::new(&run).unwrap()).unwrap();
+    let mut monitor = monitor_once_started(&run, &dir);
     while !monitor.poll().unwrap().learner_metrics.iter().any(|m| m.updates >= 2) {
         assert!(start.elapsed() < Duration::from_secs(60), "the learner did not update");
         std::thread::sleep(Duration::from_millis(20));
