@@ -16,6 +16,7 @@ use burn::tensor::{Device, Tensor, TensorData};
 use learner::config::{TrainConfig, TrainConfigError};
 use learner::normalize::{RewardScaler, RunningMeanStd};
 use learner::policy::sample;
+use learner::progress::log_line;
 use learner::train::{TrainError, hover_action};
 use learner::weights::{SnapshotError, apply};
 use rand::SeedableRng;
@@ -167,7 +168,7 @@ fn take_up_weights(
         }
         Err(error) => {
             summary.weights_rejected += 1;
-            eprintln!("actor {id}: rejected weights version {}: {error}", received.header.policy_version);
+            log_line(format_args!("actor {id}: rejected weights version {}: {error}", received.header.policy_version));
         }
     }
     Ok(finished)

@@ -11,6 +11,12 @@ use crate::checkpoint::CheckpointError;
 use crate::config::TrainConfig;
 use crate::train::UpdateLog;
 
+/// Writes one line to stderr, ignoring failure: a process whose reader (the orchestrator) is gone
+/// must still reach its checkpoint instead of panicking in `eprintln!`.
+pub fn log_line(line: std::fmt::Arguments<'_>) {
+    let _ = writeln!(std::io::stderr().lock(), "{line}");
+}
+
 /// Why progress could not be recorded.
 #[derive(Debug, thiserror::Error)]
 pub enum ProgressError {
@@ -61,14 +67,14 @@ impl Progress {
             )
             .map_err(io(&curve_path))?;
         }
-        eprintln!(
+        log_line(format_args!(
             "training the {what}: {} envs x {} steps, {} updates, {} steps; machine: {}",
             config.ppo.num_envs,
             config.ppo.num_steps,
             config.num_updates(),
             config.ppo.total_timesteps,
             machine
-        );
+        ));
         Ok(Progress {
             start: Instant::now(),
             start_step,
@@ -86,7 +92,7 @@ impl Progress {
         if log.update.is_multiple_of(self.log_every) {
             let ret = log.mean_return.map_or("     n/a".into(), |r| format!("{r:8.2}"));
             let len = log.mean_length.map_or("  n/a".into(), |l| format!("{l:5.0}"));
-            eprintln!(
+            log_line(format_args!(
                 "update {:5} step {:9} return {ret} len {len} eps {:4} pi {:+.4} v {:.4} ent {:.3} kl {:.4} clip {:.3} | {:6.0} steps/s",
                 log.update,
                 log.global_step,
@@ -97,7 +103,7 @@ impl Progress {
                 log.approx_kl,
                 log.clipfrac,
                 sps
-            );
+            ));
         }
         let opt = |x: Option<f64>| x.map_or(String::new(), |v| v.to_string());
         let [rv, rs, ro, rc] = log.reward_terms;

@@ -28,7 +28,7 @@ use crate::checkpoint::{CheckpointError, load_teacher, save_teacher};
 use crate::config::{TrainConfig, TrainConfigError};
 use crate::gae::gae;
 use crate::normalize::RunningMeanStd;
-use crate::progress::{Progress, ProgressError};
+use crate::progress::{Progress, ProgressError, log_line};
 use crate::train::{
     Episodes, EpochStats, TeacherBatch, TeacherState, TrainError, UpdateLog, init_teacher, update_log, update_teacher,
 };
@@ -232,7 +232,10 @@ pub fn learn<L: LearnerLink>(
             let header = *chunk.header();
             if let Err(reason) = check_chunk(&header, chunk.payload(), &expected) {
                 metrics.chunks_rejected += 1;
-                eprintln!("learner: rejected a chunk from actor {} (pid {}): {reason}", header.actor_id, header.pid);
+                log_line(format_args!(
+                    "learner: rejected a chunk from actor {} (pid {}): {reason}",
+                    header.actor_id, header.pid
+                ));
                 continue;
             }
             let next = next_sequence.entry((header.actor_id, header.pid)).or_insert(0);

@@ -146,13 +146,19 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Actor(args) => {
             die_with_parent()?;
             let summary = actor::run_process(&args)?;
-            eprintln!("{} steps in {} chunks", summary.metrics.env_steps, summary.metrics.chunks_sent);
+            learner::progress::log_line(format_args!(
+                "{} steps in {} chunks",
+                summary.metrics.env_steps, summary.metrics.chunks_sent
+            ));
             Ok(())
         }
         Command::Learner(args) => {
             die_with_parent()?;
             let summary = learner::runtime::run_process(&args)?;
-            eprintln!("{} updates, {} env steps", summary.metrics.updates, summary.metrics.global_step);
+            learner::progress::log_line(format_args!(
+                "{} updates, {} env steps",
+                summary.metrics.updates, summary.metrics.global_step
+            ));
             Ok(())
         }
         Command::Plot(args) => crate::plot::run(args),

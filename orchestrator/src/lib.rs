@@ -17,7 +17,7 @@ pub fn main_entry() -> std::process::ExitCode {
     match cli::run(cli) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(err) => {
-            eprintln!("quadtrack: {err:#}");
+            learner::progress::log_line(format_args!("quadtrack: {err:#}"));
             std::process::ExitCode::FAILURE
         }
     }
