@@ -18,19 +18,20 @@ use burn::module::Module;
 use burn::tensor::Device;
 use rand::SeedableRng;
 use rand_pcg::Pcg64;
-use shared::obs::TEACHER_LEN;
+use shared::nets::{CnnActorCritic, MlpActorCritic};
 use shared::transport::{ChunkRef, IpcLearnerLink, LearnerLink, Scope, TransportError, Wake};
 use shared::wire::{
     Field, LearnerMetrics, RolloutHeader, RolloutLayout, Stage, WEIGHTS_FINAL, check_rollout, encode_weights,
 };
 
-use crate::checkpoint::{CheckpointError, load_teacher, save_teacher};
-use crate::config::{TrainConfig, TrainConfigError};
+use crate::checkpoint::{CheckpointError, load_student, load_teacher, save_student, save_teacher};
+use crate::config::{StudentAlgorithm, TrainConfig, TrainConfigError};
 use crate::gae::gae;
 use crate::normalize::RunningMeanStd;
 use crate::progress::{Progress, ProgressError, log_line};
+use crate::student::{StudentBatch, init_student, is_weight, update_student};
 use crate::train::{
-    Episodes, EpochStats, TeacherBatch, TeacherState, TrainError, UpdateLog, init_teacher, update_log, update_teacher,
+    Episodes, EpochStats, RunState, TeacherBatch, TrainError, UpdateLog, init_teacher, update_log, update_teacher,
 };
 use crate::weights::{SnapshotError, snapshot};
 
@@ -52,6 +53,10 @@ pub struct LearnerArgs {
     /// Write the final counters to this JSON file.
     #[arg(long)]
     pub summary: Option<PathBuf>,
+    /// Train the depth-based student (the variant PPO, or the PPO baseline, as the config says)
+    /// instead of the teacher.
+    #[arg(long)]
+    pub student: bool,
     /// Receive and discard chunks without training (for `bench scaling`): each full batch still
     /// counts as an update and publishes a new version, so actors run as in training.
     #[arg(long)]
@@ -112,27 +117,119 @@ pub fn run_process(args: &LearnerArgs) -> Result<LearnerSummary, LearnerError> {
         .map_err(|error| LearnerError::ConfigFile { path: args.config.clone(), error })?;
     let config = TrainConfig::from_toml_str(&text)?;
     let device = Device::flex().autodiff();
-    let state = if args.resume { load_teacher(&args.out, &device)?.1 } else { init_teacher(&config, &device)? };
+    if args.student {
+        let state = if args.resume { load_student(&args.out, &device)?.1 } else { init_student(&config, &device)? };
+        serve(args, &config, state, &device, "student", save_student)
+    } else {
+        let state = if args.resume { load_teacher(&args.out, &device)?.1 } else { init_teacher(&config, &device)? };
+        serve(args, &config, state, &device, "teacher", save_teacher)
+    }
+}
+
+/// How a stage's state is checkpointed.
+type Save<M> = fn(&std::path::Path, &TrainConfig, &RunState<M>) -> Result<(), CheckpointError>;
+
+fn serve<M: Learnable>(
+    args: &LearnerArgs,
+    config: &TrainConfig,
+    state: RunState<M>,
+    device: &Device,
+    what: &str,
+    save: Save<M>,
+) -> Result<LearnerSummary, LearnerError> {
     let weights_len = encode_weights(&snapshot(&state.model.valid(), &state.obs_rms)?, 0, 0).1.len();
     let scope = Scope::new(&args.run)?;
     // Room to spare in case the encoding of the statistics grows by a few bytes.
     let mut link = IpcLearnerLink::connect(&scope, weights_len + 4096)?;
     let machine = format!("pid {}", std::process::id());
     let mut progress =
-        Progress::new(&args.out, &config, state.global_step, "teacher (multi-process learner)", &machine)?;
+        Progress::new(&args.out, config, state.global_step, &format!("{what} (multi-process learner)"), &machine)?;
     let every = config.run.checkpoint_every;
     let mode = if args.collect_only { Mode::CollectOnly } else { Mode::Train };
-    let (state, summary) = learn(&config, state, &device, &mut link, mode, |log, state| {
+    let (state, summary) = learn(config, state, device, &mut link, mode, |log, state| {
         progress.record(log)?;
-        progress.checkpoint(every > 0 && log.update % every == 0, || save_teacher(&args.out, &config, state))
+        progress.checkpoint(every > 0 && log.update % every == 0, || save(&args.out, config, state))
     })?;
     progress.finish()?;
-    save_teacher(&args.out, &config, &state)?;
+    save(&args.out, config, &state)?;
     if let Some(path) = &args.summary {
         let json = serde_json::to_string_pretty(&summary).expect("counters always serialise");
         std::fs::write(path, json).map_err(|error| LearnerError::Summary { path: path.clone(), error })?;
     }
     Ok(summary)
+}
+
+/// A network the runtime trains: which chunks feed it, and its PPO update.
+pub trait Learnable: Module + Sized {
+    /// The stage whose chunks it learns from.
+    const STAGE: Stage;
+    /// Its state-independent log standard deviation.
+    fn log_std(&self) -> burn::tensor::Tensor<1>;
+    /// Epochs x minibatches over the assembled batch.
+    fn update(
+        config: &TrainConfig,
+        state: RunState<Self>,
+        batch: &BatchBuffer,
+        learning_rate: f64,
+        rng: &mut Pcg64,
+        device: &Device,
+    ) -> (RunState<Self>, EpochStats);
+}
+
+impl Learnable for MlpActorCritic {
+    const STAGE: Stage = Stage::Teacher;
+
+    fn log_std(&self) -> burn::tensor::Tensor<1> {
+        self.log_std.val()
+    }
+
+    fn update(
+        config: &TrainConfig,
+        state: RunState<Self>,
+        batch: &BatchBuffer,
+        learning_rate: f64,
+        rng: &mut Pcg64,
+        device: &Device,
+    ) -> (RunState<Self>, EpochStats) {
+        let view = TeacherBatch {
+            obs: &batch.teacher_obs,
+            actions: &batch.actions,
+            logp: &batch.logp,
+            values: &batch.values,
+            advantages: &batch.advantages,
+            returns: &batch.returns,
+        };
+        update_teacher(config, state, view, learning_rate, rng, device)
+    }
+}
+
+impl Learnable for CnnActorCritic {
+    const STAGE: Stage = Stage::Student;
+
+    fn log_std(&self) -> burn::tensor::Tensor<1> {
+        self.log_std.val()
+    }
+
+    fn update(
+        config: &TrainConfig,
+        state: RunState<Self>,
+        batch: &BatchBuffer,
+        learning_rate: f64,
+        rng: &mut Pcg64,
+        device: &Device,
+    ) -> (RunState<Self>, EpochStats) {
+        let view = StudentBatch {
+            depth: &batch.depth,
+            proprio: &batch.proprio,
+            actions: &batch.actions,
+            logp_behavior: &batch.logp,
+            values_student: &batch.values_student,
+            advantages: &batch.advantages,
+            returns: &batch.returns,
+            is_weight: (!batch.is_weight.is_empty()).then_some(&batch.is_weight[..]),
+        };
+        update_student(config, state, view, learning_rate, rng, device)
+    }
 }
 
 /// After the last update, the learner reads chunks until none arrives for this long.
@@ -141,15 +238,19 @@ const DRAIN_QUIET: Duration = Duration::from_millis(300);
 /// How often the learner reports its counters while waiting.
 const REPORT_EVERY: Duration = Duration::from_millis(500);
 
-/// Samples of the batch being assembled.
+/// Samples of the batch being assembled; the fields of the other stage stay empty.
 #[derive(Default)]
-struct BatchBuffer {
-    obs: Vec<f32>,
+pub struct BatchBuffer {
+    teacher_obs: Vec<f32>,
+    depth: Vec<f32>,
+    proprio: Vec<f32>,
     actions: Vec<f32>,
     logp: Vec<f32>,
     values: Vec<f32>,
+    values_student: Vec<f32>,
     advantages: Vec<f32>,
     returns: Vec<f32>,
+    is_weight: Vec<f32>,
 }
 
 impl BatchBuffer {
@@ -159,12 +260,16 @@ impl BatchBuffer {
 
     fn clear(&mut self) {
         for v in [
-            &mut self.obs,
+            &mut self.teacher_obs,
+            &mut self.depth,
+            &mut self.proprio,
             &mut self.actions,
             &mut self.logp,
             &mut self.values,
+            &mut self.values_student,
             &mut self.advantages,
             &mut self.returns,
+            &mut self.is_weight,
         ] {
             v.clear();
         }
@@ -177,7 +282,7 @@ fn reset_lag(metrics: &mut LearnerMetrics) {
 }
 
 /// Publishes the policy of `state` as version `state.updates_done`.
-fn publish(link: &mut impl LearnerLink, state: &TeacherState, flags: u32) -> Result<(), LearnerError> {
+fn publish<M: Module>(link: &mut impl LearnerLink, state: &RunState<M>, flags: u32) -> Result<(), LearnerError> {
     let (header, bytes) =
         encode_weights(&snapshot(&state.model.valid(), &state.obs_rms)?, state.updates_done as u64, flags);
     link.publish_weights(&header, &bytes)?;
@@ -195,16 +300,18 @@ pub enum Mode {
 
 /// Trains `state` on chunks from `link` until `ppo.total_timesteps` or a stop request, calling
 /// `on_update` after each update (which may stop the run). `device` must have autodiff.
-pub fn learn<L: LearnerLink>(
+pub fn learn<M: Learnable, L: LearnerLink>(
     config: &TrainConfig,
-    mut state: TeacherState,
+    mut state: RunState<M>,
     device: &Device,
     link: &mut L,
     mode: Mode,
-    mut on_update: impl FnMut(&UpdateLog, &TeacherState) -> ControlFlow<()>,
-) -> Result<(TeacherState, LearnerSummary), LearnerError> {
+    mut on_update: impl FnMut(&UpdateLog, &RunState<M>) -> ControlFlow<()>,
+) -> Result<(RunState<M>, LearnerSummary), LearnerError> {
     let p = &config.ppo;
-    let expected = RolloutLayout::new(Stage::Teacher, p.num_steps, 1, 0);
+    let pixels = (config.sim.camera.width_px * config.sim.camera.height_px) as usize;
+    let expected = RolloutLayout::new(M::STAGE, p.num_steps, 1, pixels);
+    let variant = M::STAGE == Stage::Student && config.student.algorithm == StudentAlgorithm::VariantPpo;
     let mut rng = Pcg64::seed_from_u64(config.run.seed ^ 0x2545_f491_4f6c_dd1d ^ state.updates_done as u64);
     let mut summary = LearnerSummary::default();
     let metrics = &mut summary.metrics;
@@ -265,15 +372,9 @@ pub fn learn<L: LearnerLink>(
             metrics.chunks_received += 1;
             metrics.bytes_received += std::mem::size_of_val(payload) as u64;
             let layout = RolloutLayout::of_header(header).expect("checked on arrival");
-            add_chunk(
-                &layout,
-                payload,
-                header.reward_term_sums,
-                p.gamma as f32,
-                p.gae_lambda as f32,
-                &mut batch,
-                &mut episodes,
-            );
+            // The ε of the update that collected the chunk, for the mixture density.
+            let eps = variant.then(|| config.eps_at(header.policy_version as usize));
+            add_chunk(config, &layout, payload, header.reward_term_sums, eps, &mut batch, &mut episodes);
             merge_moments(&mut state.obs_rms, layout.field(payload, Field::ObsMoments), p.normalize_obs);
             state.global_step += layout.samples() as u64;
             metrics.global_step = state.global_step;
@@ -293,17 +394,9 @@ pub fn learn<L: LearnerLink>(
         let update = state.updates_done;
         let frac = 1.0 - update as f64 / config.num_updates() as f64;
         let learning_rate = if p.anneal_lr { p.learning_rate * frac } else { p.learning_rate };
-        let view = TeacherBatch {
-            obs: &batch.obs,
-            actions: &batch.actions,
-            logp: &batch.logp,
-            values: &batch.values,
-            advantages: &batch.advantages,
-            returns: &batch.returns,
-        };
         let mut stats = EpochStats::default();
         if mode == Mode::Train {
-            (state, stats) = update_teacher(config, state, view, learning_rate, &mut rng, device);
+            (state, stats) = M::update(config, state, &batch, learning_rate, &mut rng, device);
         }
         state.updates_done = update + 1;
         metrics.updates += 1;
@@ -314,7 +407,7 @@ pub fn learn<L: LearnerLink>(
         let last = state.updates_done >= config.num_updates();
         publish(link, &state, if last { WEIGHTS_FINAL } else { 0 })?;
         metrics.policy_version = state.updates_done as u64;
-        let entropy = shared::nets::gaussian_entropy(state.model.log_std.val()).into_scalar::<f32>() as f64;
+        let entropy = shared::nets::gaussian_entropy(state.model.log_std()).into_scalar::<f32>() as f64;
         let log = update_log(&state, learning_rate, &episodes, &stats, entropy);
         metrics.mean_return = log.mean_return.unwrap_or(f64::NAN);
         episodes.start_rollout();
@@ -342,27 +435,37 @@ pub fn learn<L: LearnerLink>(
     Ok((state, summary))
 }
 
-/// Appends one chunk's samples to the batch, with its advantages and returns, and its finished
-/// episodes and reward terms to the log.
+/// Appends one chunk's samples to the batch, with its advantages and returns (and, for the
+/// variant PPO, collected with `eps`, its importance weights), and its finished episodes and
+/// reward terms to the log.
 fn add_chunk(
+    config: &TrainConfig,
     layout: &RolloutLayout,
     payload: &[f32],
     term_sums: [f64; 4],
-    gamma: f32,
-    lambda: f32,
+    eps: Option<f64>,
     batch: &mut BatchBuffer,
     episodes: &mut Episodes,
 ) {
+    let p = &config.ppo;
     let field = |f| layout.field(payload, f);
     let dones: Vec<u8> = field(Field::Dones).iter().map(|&d| u8::from(d != 0.0)).collect();
     let values = field(Field::Values);
-    let (advantages, returns) = gae(field(Field::Rewards), values, &dones, field(Field::NextValues), gamma, lambda);
-    batch.obs.extend_from_slice(field(Field::TeacherObs));
+    let (advantages, returns) =
+        gae(field(Field::Rewards), values, &dones, field(Field::NextValues), p.gamma as f32, p.gae_lambda as f32);
+    batch.teacher_obs.extend_from_slice(field(Field::TeacherObs));
+    batch.depth.extend_from_slice(field(Field::Depth));
+    batch.proprio.extend_from_slice(field(Field::Proprio));
     batch.actions.extend_from_slice(field(Field::Actions));
     batch.logp.extend_from_slice(field(Field::LogpBehavior));
     batch.values.extend_from_slice(values);
+    batch.values_student.extend_from_slice(field(Field::ValuesStudent));
     batch.advantages.extend_from_slice(&advantages);
     batch.returns.extend_from_slice(&returns);
+    if let Some(eps) = eps {
+        let pairs = field(Field::LogpBehavior).iter().zip(field(Field::LogpTeacher));
+        batch.is_weight.extend(pairs.map(|(&lb, &lt)| is_weight(config, eps, lb, lt)));
+    }
     for (&r, &l) in field(Field::EpisodeReturns).iter().zip(field(Field::EpisodeLengths)) {
         if !r.is_nan() {
             episodes.record_finished(f64::from(r), f64::from(l));
@@ -387,9 +490,13 @@ fn check_chunk(header: &RolloutHeader, payload: &[f32], expected: &RolloutLayout
 fn first_non_finite(layout: &RolloutLayout, payload: &[f32]) -> Option<Field> {
     [
         Field::TeacherObs,
+        Field::Depth,
+        Field::Proprio,
         Field::Actions,
         Field::LogpBehavior,
+        Field::LogpTeacher,
         Field::Values,
+        Field::ValuesStudent,
         Field::Rewards,
         Field::Dones,
         Field::NextValues,
@@ -404,7 +511,7 @@ fn merge_moments(rms: &mut RunningMeanStd, moments: &[f32], normalize: bool) {
     if !normalize {
         return;
     }
-    let d = TEACHER_LEN;
+    let d = rms.features();
     let chunk = RunningMeanStd {
         count: f64::from(moments[0]),
         mean: moments[1..1 + d].iter().map(|&x| f64::from(x)).collect(),

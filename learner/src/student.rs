@@ -76,6 +76,97 @@ struct Rollout {
     dones: Vec<u8>,
 }
 
+/// One update's student samples, flat and sample-major.
+pub struct StudentBatch<'a> {
+    /// Depth images, `[samples, pixels]`.
+    pub depth: &'a [f32],
+    /// Normalised proprioception, `[samples, PROPRIO_LEN]`.
+    pub proprio: &'a [f32],
+    /// Executed actions, `[samples, ACTION_DIM]`.
+    pub actions: &'a [f32],
+    /// The student's behaviour log-probabilities (π_θk).
+    pub logp_behavior: &'a [f32],
+    /// The student's own values at collection (for value clipping).
+    pub values_student: &'a [f32],
+    /// Advantages (from V_ξ in the variant PPO).
+    pub advantages: &'a [f32],
+    /// Returns.
+    pub returns: &'a [f32],
+    /// The clipped importance weights of Eq. 6; `None` for the PPO baseline.
+    pub is_weight: Option<&'a [f32]>,
+}
+
+/// The clipped importance weight of one sample (Eq. 6; the weight is held constant): π_θk / π_ξ,
+/// or π_θk over the true behaviour density with [`BehaviorDensity::Mixture`].
+pub fn is_weight(config: &TrainConfig, eps: f64, logp_behavior: f32, logp_teacher: f32) -> f32 {
+    let s = &config.student;
+    let w = match s.behavior_density {
+        BehaviorDensity::Teacher => ((logp_behavior - logp_teacher) as f64).exp(),
+        BehaviorDensity::Mixture => {
+            let (pb, pt) = ((logp_behavior as f64).exp(), (logp_teacher as f64).exp());
+            pb / (eps * pt + (1.0 - eps) * pb).max(f64::MIN_POSITIVE)
+        }
+    };
+    w.min(s.is_weight_max) as f32
+}
+
+/// PPO's (or the variant PPO's) epochs x minibatches over one student batch, on `device` (with
+/// autodiff); the minibatch size is the batch's samples divided by `ppo.num_minibatches`.
+pub fn update_student(
+    config: &TrainConfig,
+    mut state: StudentState,
+    batch: StudentBatch<'_>,
+    learning_rate: f64,
+    rng: &mut Pcg64,
+    device: &Device,
+) -> (StudentState, EpochStats) {
+    let p = &config.ppo;
+    let (height, width) = (config.sim.camera.height_px as usize, config.sim.camera.width_px as usize);
+    let pixels = height * width;
+    let coefficients =
+        LossCoefficients { clip_coef: p.clip_coef, clip_vloss: p.clip_vloss, ent_coef: p.ent_coef, vf_coef: p.vf_coef };
+    let samples = batch.advantages.len();
+    let minibatch = (samples / p.num_minibatches).max(1);
+    let mut indices: Vec<usize> = (0..samples).collect();
+    let mut stats = EpochStats::default();
+    for _epoch in 0..p.update_epochs {
+        indices.shuffle(rng);
+        stats = EpochStats::default();
+        for mb in indices.chunks_exact(minibatch) {
+            let gather = |src: &[f32], width: usize| gather(src, width, mb);
+            let mut mb_adv = gather(batch.advantages, 1);
+            if p.norm_adv {
+                normalise_in_place(&mut mb_adv);
+            }
+            let depth =
+                Tensor::from_data(TensorData::new(gather(batch.depth, pixels), [mb.len(), 1, height, width]), device);
+            let out = state.model.forward(depth, tensor2(gather(batch.proprio, PROPRIO_LEN), PROPRIO_LEN, device));
+            let log_std = state.model.log_std.val();
+            let new_logp = gaussian_log_prob(
+                out.mean,
+                log_std.clone(),
+                tensor2(gather(batch.actions, ACTION_DIM), ACTION_DIM, device),
+            );
+            let terms = ppo_loss(
+                &coefficients,
+                LossInputs {
+                    logp: new_logp,
+                    logp_behavior: tensor1(gather(batch.logp_behavior, 1), device),
+                    advantages: tensor1(mb_adv, device),
+                    values: out.value,
+                    values_old: tensor1(gather(batch.values_student, 1), device),
+                    returns: tensor1(gather(batch.returns, 1), device),
+                    entropy: gaussian_entropy(log_std),
+                    is_weight: batch.is_weight.map(|w| tensor1(gather(w, 1), device)),
+                },
+            );
+            state.model =
+                optimise(state.model, &mut state.optimizer, terms, learning_rate, p.max_grad_norm, &mut stats);
+        }
+    }
+    (state, stats)
+}
+
 /// Trains the student; `teacher` is required for [`StudentAlgorithm::VariantPpo`].
 pub fn train_student(
     config: &TrainConfig,
@@ -94,8 +185,6 @@ pub fn train_student(
     let (height, width) = (sim.camera.height, sim.camera.width);
     let mut envs = VecEnv::new(sim, n, config.run.seed);
     let mut rng = Pcg64::seed_from_u64(config.run.seed ^ 0x5bd1_e995 ^ state.updates_done as u64);
-    let coefficients =
-        LossCoefficients { clip_coef: p.clip_coef, clip_vloss: p.clip_vloss, ent_coef: p.ent_coef, vf_coef: p.vf_coef };
     let plain = Device::flex();
 
     let teacher_len = if variant { n * TEACHER_LEN } else { 0 };
@@ -246,64 +335,22 @@ pub fn train_student(
             .logp_behavior
             .iter()
             .zip(&r.logp_teacher)
-            .map(|(&lb, &lt)| {
-                if !variant {
-                    return 1.0;
-                }
-                let w = match s.behavior_density {
-                    BehaviorDensity::Teacher => ((lb - lt) as f64).exp(),
-                    BehaviorDensity::Mixture => {
-                        let (pb, pt) = ((lb as f64).exp(), (lt as f64).exp());
-                        pb / (eps * pt + (1.0 - eps) * pb).max(f64::MIN_POSITIVE)
-                    }
-                };
-                w.min(s.is_weight_max) as f32
-            })
+            .map(|(&lb, &lt)| if variant { is_weight(config, eps, lb, lt) } else { 1.0 })
             .collect();
 
         // Epochs x minibatches.
-        let minibatch = config.minibatch_size();
-        let mut indices: Vec<usize> = (0..config.batch_size()).collect();
-        let mut stats = EpochStats::default();
-        for _epoch in 0..p.update_epochs {
-            indices.shuffle(&mut rng);
-            stats = EpochStats::default();
-            for mb in indices.chunks_exact(minibatch) {
-                let gather = |src: &[f32], width: usize| gather(src, width, mb);
-                let mut mb_adv = gather(&advantages, 1);
-                if p.norm_adv {
-                    normalise_in_place(&mut mb_adv);
-                }
-                let out = student_forward(
-                    &state.model,
-                    &gather(&r.depth, pixels),
-                    &gather(&r.proprio, PROPRIO_LEN),
-                    mb.len(),
-                    device,
-                );
-                let log_std = state.model.log_std.val();
-                let new_logp = gaussian_log_prob(
-                    out.mean,
-                    log_std.clone(),
-                    tensor2(gather(&r.actions, ACTION_DIM), ACTION_DIM, device),
-                );
-                let terms = ppo_loss(
-                    &coefficients,
-                    LossInputs {
-                        logp: new_logp,
-                        logp_behavior: tensor1(gather(&r.logp_behavior, 1), device),
-                        advantages: tensor1(mb_adv, device),
-                        values: out.value,
-                        values_old: tensor1(gather(&r.values_student, 1), device),
-                        returns: tensor1(gather(&returns, 1), device),
-                        entropy: gaussian_entropy(log_std),
-                        is_weight: variant.then(|| tensor1(gather(&is_weight, 1), device)),
-                    },
-                );
-                state.model =
-                    optimise(state.model, &mut state.optimizer, terms, learning_rate, p.max_grad_norm, &mut stats);
-            }
-        }
+        let batch = StudentBatch {
+            depth: &r.depth,
+            proprio: &r.proprio,
+            actions: &r.actions,
+            logp_behavior: &r.logp_behavior,
+            values_student: &r.values_student,
+            advantages: &advantages,
+            returns: &returns,
+            is_weight: variant.then_some(&is_weight[..]),
+        };
+        let stats;
+        (state, stats) = update_student(config, state, batch, learning_rate, &mut rng, device);
 
         state.updates_done = update + 1;
         let entropy = gaussian_entropy(state.model.log_std.val()).into_scalar::<f32>() as f64;

@@ -35,6 +35,8 @@ pub struct LaunchOptions {
     pub quiet: bool,
     /// The learner discards the batches instead of training (`bench scaling`).
     pub collect_only: bool,
+    /// Train the student instead of the teacher, with this teacher checkpoint for the variant PPO.
+    pub student: Option<Option<PathBuf>>,
 }
 
 /// Throughput figures of one report interval.
@@ -125,7 +127,14 @@ pub fn envs_of(total: usize, actors: usize, id: usize) -> usize {
 }
 
 fn actor_args(options: &LaunchOptions, config_path: &Path, id: usize, envs: usize, summary: &Path) -> Vec<String> {
-    vec![
+    let mut stage = Vec::new();
+    if let Some(teacher) = &options.student {
+        stage.push("--student".to_string());
+        if let Some(dir) = teacher {
+            stage.extend(["--teacher".to_string(), dir.display().to_string()]);
+        }
+    }
+    let args = vec![
         "actor".into(),
         "--run".into(),
         options.run.clone(),
@@ -137,7 +146,8 @@ fn actor_args(options: &LaunchOptions, config_path: &Path, id: usize, envs: usiz
         envs.to_string(),
         "--summary".into(),
         summary.display().to_string(),
-    ]
+    ];
+    [args, stage].concat()
 }
 
 /// Runs the learner and the actors to the end of the training (or a stop request) and cleans up.
@@ -241,6 +251,9 @@ fn supervise(
     if options.collect_only {
         learner_args.push("--collect-only".into());
     }
+    if options.student.is_some() {
+        learner_args.push("--student".into());
+    }
     let mut learner = Some(Proc {
         label: "learner".into(),
         id: 0,
@@ -270,6 +283,7 @@ fn supervise(
     let mut lag_window = (u64::MAX, 0u64, 0u64, 0u64);
     let mut stopping: Option<Instant> = None;
     let mut learner_status: Option<ExitStatus> = None;
+    let (mut all_actors_lost, mut actors_done) = (false, false);
 
     loop {
         std::thread::sleep(Duration::from_millis(50));
@@ -338,6 +352,8 @@ fn supervise(
                 *slot =
                     Some(Proc { label: p.label.clone(), id: p.id, child, summary, started: Instant::now(), restarts });
             } else {
+                // An actor ends well only when the learner has told it the run is over.
+                actors_done |= status.success();
                 *slot = None;
             }
         }
@@ -365,6 +381,17 @@ fn supervise(
         if learner.is_none() && actors.iter().all(Option::is_none) {
             break;
         }
+        // With no actor left the learner would wait for ever: stop it (it saves its checkpoint).
+        if stopping.is_none()
+            && !actors_done
+            && actors.iter().all(Option::is_none)
+            && let Some(p) = learner.as_ref()
+        {
+            eprintln!("[quadtrack] every actor is gone and none may be restarted; stopping the learner");
+            all_actors_lost = true;
+            stopping = Some(Instant::now());
+            signal(&p.child, Signal::SIGTERM);
+        }
         // Processes that do not stop in time are made to.
         if let Some(since) = stopping {
             let grace = Duration::from_secs(20);
@@ -386,6 +413,9 @@ fn supervise(
     let status = learner_status.expect("the loop ends after the learner");
     if !status.success() {
         anyhow::bail!("the learner failed ({status}); its log is above");
+    }
+    if all_actors_lost {
+        anyhow::bail!("every actor failed (their logs are above); the learner saved its checkpoint");
     }
     Ok(report)
 }

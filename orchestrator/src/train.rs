@@ -67,12 +67,9 @@ fn read_config(path: &Path) -> anyhow::Result<TrainConfig> {
 pub fn run(args: TrainArgs) -> anyhow::Result<()> {
     let device = Device::flex().autodiff();
     match (args.stage, args.in_process) {
-        (Stage::Teacher, false) => run_multi_process(&args),
+        (_, false) => run_multi_process(&args),
         (Stage::Teacher, true) => run_teacher(&args, &device),
         (Stage::Student, true) => run_student(&args, &device),
-        (Stage::Student, false) => anyhow::bail!(
-            "the student stage runs only in one process so far: add --in-process (the multi-process runtime trains the teacher)"
-        ),
     }
 }
 
@@ -87,11 +84,27 @@ fn run_multi_process(args: &TrainArgs) -> anyhow::Result<()> {
         Some(dir) => (dir.clone(), true),
         None => (args.out.clone(), false),
     };
-    let mut config = if resume {
-        learner::checkpoint::load_config(&out).with_context(|| format!("cannot resume from {}", out.display()))?
-    } else {
-        args.config.as_deref().map(read_config).transpose()?.unwrap_or_default()
+    let student = args.stage == Stage::Student;
+    let mut config = match (resume, &args.config, &args.teacher) {
+        (true, _, _) => {
+            learner::checkpoint::load_config(&out).with_context(|| format!("cannot resume from {}", out.display()))?
+        }
+        (false, Some(path), _) => read_config(path)?,
+        // A student without a config of its own learns in its teacher's world.
+        (false, None, Some(teacher)) if student => learner::checkpoint::load_config(teacher)
+            .with_context(|| format!("cannot read the teacher's config in {}", teacher.display()))?,
+        (false, None, _) => TrainConfig::default(),
     };
+    if student && config.student.algorithm == StudentAlgorithm::VariantPpo {
+        let Some(teacher) = &args.teacher else {
+            anyhow::bail!(
+                "the variant PPO student stage needs --teacher DIR (or set student.algorithm = \"ppo\" for the baseline)"
+            );
+        };
+        // Fail here, with the path named, rather than in every actor.
+        load_teacher(teacher, &Device::flex())
+            .with_context(|| format!("cannot load the teacher {}", teacher.display()))?;
+    }
     if let Some(steps) = args.total_timesteps {
         config.ppo.total_timesteps = steps;
     }
@@ -109,9 +122,11 @@ fn run_multi_process(args: &TrainArgs) -> anyhow::Result<()> {
         report_every: std::time::Duration::from_secs_f64(args.report_every),
         quiet: false,
         collect_only: false,
+        student: student.then(|| args.teacher.clone()),
     };
     eprintln!(
-        "training the teacher over {} actor processes: {} envs x {} steps per update, {} steps; machine: {}",
+        "training the {} over {} actor processes: {} envs x {} steps per update, {} steps; machine: {}",
+        if student { "student" } else { "teacher" },
         options.actors,
         config.ppo.num_envs,
         config.ppo.num_steps,

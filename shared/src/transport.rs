@@ -399,14 +399,14 @@ impl ActorLink for IpcActorLink {
     }
 
     fn newest_weights(&mut self) -> Result<Option<ReceivedWeights>, TransportError> {
-        let mut newest: Option<Sample<ipc::Service, [u8], WeightsHeader>> = None;
+        // Each sample is decoded and released before the next is taken: the service lets a
+        // subscriber borrow one at a time.
+        let mut newest = None;
         while let Some(sample) = self.weights.receive().map_err(|e| ipc("receiving weights")(&e))? {
-            newest = Some(sample);
-        }
-        Ok(newest.map(|sample| {
             let header = *sample.user_header();
-            ReceivedWeights { header, snapshot: decode_weights(&header, sample.payload()) }
-        }))
+            newest = Some(ReceivedWeights { header, snapshot: decode_weights(&header, sample.payload()) });
+        }
+        Ok(newest)
     }
 
     fn report(&mut self, metrics: &ActorMetrics) -> Result<(), TransportError> {

@@ -267,7 +267,7 @@ fn an_actor_that_dies_does_not_stop_the_learner() {
 #[test]
 fn a_dead_actor_is_restarted() {
     let (report, stderr) = run_killing_actor_1("actor-restarts", 1);
-    assert_eq!(u(&report["restarts"]), 1, "{report:#}");
+    assert_eq!(u(&report["restarts"]), 1, "{report:#}\n{stderr}");
     assert!(stderr.contains("restarting actor 1"), "{stderr}");
 }
 
@@ -295,5 +295,47 @@ fn sigterm_stops_the_run_saves_the_checkpoint_and_leaves_no_shared_memory() {
     let device = burn::tensor::Device::flex();
     let (_, state) = learner::checkpoint::load_teacher(&dir.join("out"), &device).unwrap();
     assert_eq!(state.updates_done as u64, updates, "the checkpoint holds the last update");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn the_student_stage_runs_over_the_runtime_with_a_teacher() {
+    let (run, dir) = unique("student");
+    let config_path = tiny_config(&dir, 4, 0);
+    let config = TrainConfig::from_toml_str(&std::fs::read_to_string(&config_path).unwrap()).unwrap();
+    // An untrained teacher is enough to exercise the ε-mixing and the importance weights.
+    let teacher_dir = dir.join("teacher");
+    let device = burn::tensor::Device::flex().autodiff();
+    let teacher = learner::train::init_teacher(&config, &device).unwrap();
+    learner::checkpoint::save_teacher(&teacher_dir, &config, &teacher).unwrap();
+    let out = dir.join("out");
+    let child = Joined::spawn(&[
+        "train",
+        "--stage",
+        "student",
+        "--teacher",
+        teacher_dir.to_str().unwrap(),
+        "--run",
+        &run,
+        "--config",
+        config_path.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--actors",
+        "2",
+    ]);
+    let output = child.join(Duration::from_secs(180));
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(output.status.success(), "the student run failed:\n{stderr}");
+    let report = json(&out.join("runtime-summary.json"));
+    let learner = &report["learner"];
+    assert_eq!(u(&learner["updates"]), 4, "{report:#}");
+    assert_eq!(u(&learner["chunks_rejected"]), 0, "{report:#}");
+    let sent: u64 = report["actor_processes"].as_array().unwrap().iter().map(|a| u(&a["chunks_sent"])).sum();
+    let accounted = u(&learner["chunks_received"]) + u(&learner["chunks_stale"]) + u(&learner["chunks_unused"]);
+    assert_eq!(sent, accounted, "{report:#}");
+    assert_scope_clean(&run);
+    let (_, state) = learner::checkpoint::load_student(&out, &burn::tensor::Device::flex()).unwrap();
+    assert_eq!(state.updates_done, 4);
     std::fs::remove_dir_all(&dir).unwrap();
 }

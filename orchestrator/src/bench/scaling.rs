@@ -114,6 +114,7 @@ fn one_run(config: &TrainConfig, actors: usize, collect_only: bool, dir: &Path) 
         report_every: std::time::Duration::from_secs(3600),
         quiet: true,
         collect_only,
+        student: None,
     };
     launch(config, &options)?;
     let rate = steady_rate(&out.join("curve.csv"))?;
