@@ -384,12 +384,12 @@ impl Bookkeeping {
     fn record(&mut self, f: &mut ChunkFields<'_>, at: usize, scale: bool, summary: &mut ActorSummary) {
         let n = self.dones.len();
         let rewards = &mut f.rewards[at..at + n];
-        for e in 0..n {
+        for (e, &reward) in rewards.iter().enumerate() {
             let t = &self.terms[e];
             for (sum, x) in self.term_sums.iter_mut().zip([t.visibility, t.safe_distance, t.occlusion, t.collision]) {
                 *sum += f64::from(x);
             }
-            self.episode_return[e] += f64::from(rewards[e]);
+            self.episode_return[e] += f64::from(reward);
             self.episode_length[e] += 1;
             self.dones[e] = self.terminated[e] | self.truncated[e];
             f.dones[at + e] = f32::from(self.dones[e]);
