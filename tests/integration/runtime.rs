@@ -339,3 +339,35 @@ fn the_student_stage_runs_over_the_runtime_with_a_teacher() {
     assert_eq!(state.updates_done, 4);
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// `quadtrack ARGS` fails with a one-line message containing `expected`, and starts nothing.
+fn check_refused(args: &[&str], expected: &str) {
+    let out = Joined::spawn(args).join(Duration::from_secs(60));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "quadtrack {args:?} should fail");
+    assert!(stderr.contains(expected), "quadtrack {args:?}: expected {expected:?} in:\n{stderr}");
+    assert!(!stderr.contains("panicked"), "{stderr}");
+}
+
+#[test]
+fn bad_runtime_arguments_are_refused_with_the_reason() {
+    let (_, dir) = unique("bad-arguments");
+    let missing = dir.join("missing.toml");
+    let mut config = TrainConfig::default();
+    config.ppo.num_envs = 2;
+    let few_envs = dir.join("few-envs.toml");
+    std::fs::write(&few_envs, toml::to_string(&config).unwrap()).unwrap();
+    let out = dir.join("out");
+    let out = out.to_str().unwrap();
+    check_refused(&["train", "--actors", "0", "--out", out], "--actors");
+    check_refused(&["train", "--actors", "65", "--out", out], "--actors");
+    check_refused(&["train", "--run", "bad name!", "--out", out], "run name \"bad name!\" is not valid");
+    check_refused(&["train", "--config", missing.to_str().unwrap(), "--out", out], "cannot read config");
+    check_refused(
+        &["train", "--config", few_envs.to_str().unwrap(), "--actors", "3", "--out", out],
+        "ppo.num_envs = 2 cannot be split over 3 actors",
+    );
+    check_refused(&["train", "--stage", "student", "--out", out], "needs --teacher DIR");
+    check_refused(&["clean", "--run", "a/b"], "run name \"a/b\" is not valid");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
