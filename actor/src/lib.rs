@@ -316,14 +316,19 @@ impl Flow {
 
     fn version_arrived(&mut self) {
         let interval = self.last_version.elapsed();
-        self.update_interval = self.update_interval.mul_f64(0.8) + interval.mul_f64(0.2);
+        self.update_interval = if self.update_interval.is_zero() {
+            interval
+        } else {
+            self.update_interval.mul_f64(0.8) + interval.mul_f64(0.2)
+        };
         self.last_version = Instant::now();
     }
 
-    /// Never less than half a second: with many processes on few cores, scheduling alone
-    /// delays a version by several update cycles now and then, and that is no dead peer.
+    /// Never less than two seconds: with many processes on few cores (or another job on the
+    /// machine), scheduling alone delays a version by several update cycles now and then, and
+    /// that is no dead peer. A share once raised stays, so a false alarm costs stale chunks.
     fn patience(&self) -> Duration {
-        (2 * self.chunk_time + 4 * self.update_interval).max(Duration::from_millis(500))
+        (2 * self.chunk_time + 4 * self.update_interval).max(Duration::from_secs(2))
     }
 
     /// Waits until the next chunk may be collected; false if the run ends first.

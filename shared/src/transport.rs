@@ -19,6 +19,7 @@ use iceoryx2::port::{BackpressureAction, BackpressureInfo};
 use iceoryx2::prelude::*;
 use iceoryx2::sample::Sample;
 use iceoryx2::sample_mut::SampleMut;
+use iceoryx2::service::port_factory::{event, publish_subscribe};
 use iceoryx2::waitset::WaitSetRunResult;
 use iceoryx2_bb_posix::signal::SignalHandler;
 
@@ -533,13 +534,23 @@ impl LearnerLink for IpcLearnerLink {
     }
 }
 
-/// The orchestrator's view of a run: heartbeats and both kinds of metrics.
+/// The orchestrator's view of a run: it holds the run's services open and reads heartbeats and
+/// both kinds of metrics.
 pub struct IpcMonitor {
     heartbeat: Subscriber<ipc::Service, Heartbeat, ()>,
     actor_metrics: Subscriber<ipc::Service, ActorMetrics, ()>,
     learner_metrics: Subscriber<ipc::Service, LearnerMetrics, ()>,
+    // The run's data services, held open so they exist, with the run's settings, before any
+    // actor or learner starts and for as long as the run lasts.
+    _services: RunServices,
     node: Node<ipc::Service>,
 }
+
+type RunServices = (
+    publish_subscribe::PortFactory<ipc::Service, [f32], RolloutHeader>,
+    event::PortFactory<ipc::Service>,
+    publish_subscribe::PortFactory<ipc::Service, [u8], WeightsHeader>,
+);
 
 /// What the monitor read since the previous poll.
 #[derive(Debug, Default)]
@@ -553,9 +564,10 @@ pub struct MonitorPoll {
 }
 
 impl IpcMonitor {
-    /// Creates the run's monitoring services and subscribes to them.
+    /// Creates the run's services and subscribes to the monitoring ones.
     pub fn connect(scope: &Scope) -> Result<IpcMonitor, TransportError> {
         let node = scope.node("orchestrator")?;
+        let services = (services::rollouts(&node)?, services::rollouts_ready(&node)?, services::weights(&node)?);
         let heartbeat = services::heartbeat(&node)?
             .subscriber_builder()
             .create()
@@ -568,7 +580,7 @@ impl IpcMonitor {
             .subscriber_builder()
             .create()
             .map_err(|e| ipc("creating the learner metrics subscriber")(&e))?;
-        Ok(IpcMonitor { heartbeat, actor_metrics, learner_metrics, node })
+        Ok(IpcMonitor { heartbeat, actor_metrics, learner_metrics, _services: services, node })
     }
 
     /// Removes the resources of the run's dead processes; returns how many were cleaned.
