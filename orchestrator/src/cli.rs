@@ -114,6 +114,9 @@ pub enum BenchCommand {
         /// Updates per run (batches of 4096 steps).
         #[arg(long, default_value_t = 40, value_parser = clap::value_parser!(u32).range(3..))]
         updates: u32,
+        /// Runs per figure; the best counts.
+        #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u32).range(1..=20))]
+        repeats: u32,
         /// At most 6 updates per run (noisier; for smoke tests).
         #[arg(long)]
         quick: bool,
@@ -238,9 +241,9 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             }
             Ok(())
         }
-        Command::Bench { which: BenchCommand::Scaling { json, plot, updates, quick, dir } } => {
+        Command::Bench { which: BenchCommand::Scaling { json, plot, updates, repeats, quick, dir } } => {
             let dir = dir.unwrap_or_else(crate::bench::scaling::default_dir);
-            let report = crate::bench::scaling::run(updates as usize, quick, &dir, plot.as_deref())?;
+            let report = crate::bench::scaling::run(updates as usize, repeats as usize, quick, &dir, plot.as_deref())?;
             print!("{}", report.table());
             if let Some(path) = json {
                 write_json(&path, &report)?;

@@ -6,7 +6,8 @@
 //! threads of this process (iceoryx2 behaves the same between processes: the same shared memory
 //! and the same queues). Each rollout message is written once into the loaned chunk (as an
 //! actor's simulator writes it) and read in place by the receiver, which touches every page;
-//! memcpy copies the same bytes once; the socket path encodes, writes, reads and decodes.
+//! memcpy copies the same bytes once; the socket path encodes, writes, reads and decodes. Each
+//! rate is the best of three repetitions, interleaved so that all three see the same machine.
 
 use std::io::{Read, Write};
 use std::os::unix::net::UnixStream;
@@ -23,6 +24,9 @@ use shared::wire::{WEIGHTS_FINAL, encode_weights};
 
 use super::{GoalRow, goal_rows};
 use crate::machine::Machine;
+
+/// Timed repetitions per transfer rate; the best counts.
+const REPETITIONS: usize = 3;
 
 /// The figures `quadtrack bench ipc` reports.
 #[derive(Debug, Clone, Serialize)]
@@ -100,9 +104,14 @@ pub enum IpcBenchError {
 pub fn run(message_bytes: usize, actors: usize, quick: bool) -> Result<IpcReport, IpcBenchError> {
     let floats = message_bytes / size_of::<f32>();
     let messages = if quick { 50 } else { 500 };
-    let memcpy_gbps = memcpy(floats, messages);
-    let shm_gbps = shm(floats, messages)?;
-    let uds_bincode_gbps = uds_bincode(floats, messages / 5)?;
+    // Each rate is the best of a few repetitions, baselines included, as in `bench sim`.
+    let mut best = [0.0f64; 3];
+    for _ in 0..REPETITIONS {
+        best[0] = best[0].max(memcpy(floats, messages));
+        best[1] = best[1].max(shm(floats, messages)?);
+        best[2] = best[2].max(uds_bincode(floats, messages / 5)?);
+    }
+    let [memcpy_gbps, shm_gbps, uds_bincode_gbps] = best;
     let (weights_bytes, weights_broadcast_ms, weights_apply_ms) = weights(actors, if quick { 10 } else { 50 })?;
     Ok(IpcReport {
         machine: Machine::current(),
