@@ -12,7 +12,6 @@ use std::ops::ControlFlow;
 
 use burn::module::Module;
 use burn::tensor::{Device, Tensor, TensorData};
-use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64;
 use shared::nets::{ACTION_DIM, CnnActorCritic, MlpActorCritic, gaussian_entropy, gaussian_log_prob};
@@ -21,11 +20,11 @@ use shared::{ObsBuffers, RewardTerms, SimModel, StepBuffers, VecEnv};
 
 use crate::config::{BehaviorDensity, StudentAlgorithm, TrainConfig};
 use crate::gae::gae;
-use crate::loss::{LossCoefficients, LossInputs, ppo_loss};
+use crate::loss::{LossInputs, ppo_loss};
 use crate::normalize::{RewardScaler, RunningMeanStd};
 use crate::policy::{log_prob, sample};
 use crate::train::{
-    Episodes, EpochStats, RunState, TrainError, UpdateLog, adam, gather, hover_action, normalise_in_place, optimise,
+    Episodes, EpochStats, RunState, TrainError, UpdateLog, adam, gather, hover_action, loss_coefficients, ppo_epochs,
     tensor1, tensor2, to_vec, update_log,
 };
 
@@ -114,57 +113,40 @@ pub fn is_weight(config: &TrainConfig, eps: f64, logp_behavior: f32, logp_teache
 /// autodiff); the minibatch size is the batch's samples divided by `ppo.num_minibatches`.
 pub fn update_student(
     config: &TrainConfig,
-    mut state: StudentState,
+    state: StudentState,
     batch: StudentBatch<'_>,
     learning_rate: f64,
     rng: &mut Pcg64,
     device: &Device,
 ) -> (StudentState, EpochStats) {
-    let p = &config.ppo;
     let (height, width) = (config.sim.camera.height_px as usize, config.sim.camera.width_px as usize);
     let pixels = height * width;
-    let coefficients =
-        LossCoefficients { clip_coef: p.clip_coef, clip_vloss: p.clip_vloss, ent_coef: p.ent_coef, vf_coef: p.vf_coef };
-    let samples = batch.advantages.len();
-    let minibatch = (samples / p.num_minibatches).max(1);
-    let mut indices: Vec<usize> = (0..samples).collect();
-    let mut stats = EpochStats::default();
-    for _epoch in 0..p.update_epochs {
-        indices.shuffle(rng);
-        stats = EpochStats::default();
-        for mb in indices.chunks_exact(minibatch) {
-            let gather = |src: &[f32], width: usize| gather(src, width, mb);
-            let mut mb_adv = gather(batch.advantages, 1);
-            if p.norm_adv {
-                normalise_in_place(&mut mb_adv);
-            }
-            let depth =
-                Tensor::from_data(TensorData::new(gather(batch.depth, pixels), [mb.len(), 1, height, width]), device);
-            let out = state.model.forward(depth, tensor2(gather(batch.proprio, PROPRIO_LEN), PROPRIO_LEN, device));
-            let log_std = state.model.log_std.val();
-            let new_logp = gaussian_log_prob(
-                out.mean,
-                log_std.clone(),
-                tensor2(gather(batch.actions, ACTION_DIM), ACTION_DIM, device),
-            );
-            let terms = ppo_loss(
-                &coefficients,
-                LossInputs {
-                    logp: new_logp,
-                    logp_behavior: tensor1(gather(batch.logp_behavior, 1), device),
-                    advantages: tensor1(mb_adv, device),
-                    values: out.value,
-                    values_old: tensor1(gather(batch.values_student, 1), device),
-                    returns: tensor1(gather(batch.returns, 1), device),
-                    entropy: gaussian_entropy(log_std),
-                    is_weight: batch.is_weight.map(|w| tensor1(gather(w, 1), device)),
-                },
-            );
-            state.model =
-                optimise(state.model, &mut state.optimizer, terms, learning_rate, p.max_grad_norm, &mut stats);
-        }
-    }
-    (state, stats)
+    let coefficients = loss_coefficients(config);
+    ppo_epochs(config, state, batch.advantages, learning_rate, rng, |model, mb, advantages| {
+        let gather = |src: &[f32], width: usize| gather(src, width, mb);
+        let depth =
+            Tensor::from_data(TensorData::new(gather(batch.depth, pixels), [mb.len(), 1, height, width]), device);
+        let out = model.forward(depth, tensor2(gather(batch.proprio, PROPRIO_LEN), PROPRIO_LEN, device));
+        let log_std = model.log_std.val();
+        let new_logp = gaussian_log_prob(
+            out.mean,
+            log_std.clone(),
+            tensor2(gather(batch.actions, ACTION_DIM), ACTION_DIM, device),
+        );
+        ppo_loss(
+            &coefficients,
+            LossInputs {
+                logp: new_logp,
+                logp_behavior: tensor1(gather(batch.logp_behavior, 1), device),
+                advantages: tensor1(advantages, device),
+                values: out.value,
+                values_old: tensor1(gather(batch.values_student, 1), device),
+                returns: tensor1(gather(batch.returns, 1), device),
+                entropy: gaussian_entropy(log_std),
+                is_weight: batch.is_weight.map(|w| tensor1(gather(w, 1), device)),
+            },
+        )
+    })
 }
 
 /// Trains the student; `teacher` is required for [`StudentAlgorithm::VariantPpo`].

@@ -276,16 +276,58 @@ pub struct TeacherBatch<'a> {
 /// by `ppo.num_minibatches` (a remainder is left out of each epoch's shuffle).
 pub fn update_teacher(
     config: &TrainConfig,
-    mut state: TeacherState,
+    state: TeacherState,
     batch: TeacherBatch<'_>,
     learning_rate: f64,
     rng: &mut Pcg64,
     device: &Device,
 ) -> (TeacherState, EpochStats) {
+    let coefficients = loss_coefficients(config);
+    ppo_epochs(config, state, batch.advantages, learning_rate, rng, |model, mb, advantages| {
+        let gather = |src: &[f32], width: usize| gather(src, width, mb);
+        let out = model.forward(tensor2(gather(batch.obs, TEACHER_LEN), TEACHER_LEN, device));
+        let log_std = model.log_std.val();
+        let new_logp = gaussian_log_prob(
+            out.mean,
+            log_std.clone(),
+            tensor2(gather(batch.actions, ACTION_DIM), ACTION_DIM, device),
+        );
+        ppo_loss(
+            &coefficients,
+            LossInputs {
+                logp: new_logp,
+                logp_behavior: tensor1(gather(batch.logp, 1), device),
+                advantages: tensor1(advantages, device),
+                values: out.value,
+                values_old: tensor1(gather(batch.values, 1), device),
+                returns: tensor1(gather(batch.returns, 1), device),
+                entropy: gaussian_entropy(log_std),
+                is_weight: None,
+            },
+        )
+    })
+}
+
+/// The loss coefficients of the config.
+pub(crate) fn loss_coefficients(config: &TrainConfig) -> LossCoefficients {
     let p = &config.ppo;
-    let coefficients =
-        LossCoefficients { clip_coef: p.clip_coef, clip_vloss: p.clip_vloss, ent_coef: p.ent_coef, vf_coef: p.vf_coef };
-    let samples = batch.advantages.len();
+    LossCoefficients { clip_coef: p.clip_coef, clip_vloss: p.clip_vloss, ent_coef: p.ent_coef, vf_coef: p.vf_coef }
+}
+
+/// Epochs x minibatches of PPO for either network: each epoch shuffles the samples, each
+/// minibatch (samples / `ppo.num_minibatches`; a remainder is left out) gets its advantages,
+/// normalised if the config says so, and `minibatch_loss` builds the loss of those rows, which
+/// one optimiser step then follows. The statistics are the last epoch's.
+pub(crate) fn ppo_epochs<M: Module>(
+    config: &TrainConfig,
+    mut state: RunState<M>,
+    advantages: &[f32],
+    learning_rate: f64,
+    rng: &mut Pcg64,
+    minibatch_loss: impl Fn(&M, &[usize], Vec<f32>) -> LossTerms,
+) -> (RunState<M>, EpochStats) {
+    let p = &config.ppo;
+    let samples = advantages.len();
     let minibatch = (samples / p.num_minibatches).max(1);
     let mut indices: Vec<usize> = (0..samples).collect();
     let mut stats = EpochStats::default();
@@ -293,31 +335,11 @@ pub fn update_teacher(
         indices.shuffle(rng);
         stats = EpochStats::default();
         for mb in indices.chunks_exact(minibatch) {
-            let gather = |src: &[f32], width: usize| gather(src, width, mb);
-            let mut mb_adv = gather(batch.advantages, 1);
+            let mut mb_adv = gather(advantages, 1, mb);
             if p.norm_adv {
                 normalise_in_place(&mut mb_adv);
             }
-            let out = state.model.forward(tensor2(gather(batch.obs, TEACHER_LEN), TEACHER_LEN, device));
-            let log_std = state.model.log_std.val();
-            let new_logp = gaussian_log_prob(
-                out.mean,
-                log_std.clone(),
-                tensor2(gather(batch.actions, ACTION_DIM), ACTION_DIM, device),
-            );
-            let terms = ppo_loss(
-                &coefficients,
-                LossInputs {
-                    logp: new_logp,
-                    logp_behavior: tensor1(gather(batch.logp, 1), device),
-                    advantages: tensor1(mb_adv, device),
-                    values: out.value,
-                    values_old: tensor1(gather(batch.values, 1), device),
-                    returns: tensor1(gather(batch.returns, 1), device),
-                    entropy: gaussian_entropy(log_std),
-                    is_weight: None,
-                },
-            );
+            let terms = minibatch_loss(&state.model, mb, mb_adv);
             state.model =
                 optimise(state.model, &mut state.optimizer, terms, learning_rate, p.max_grad_norm, &mut stats);
         }
