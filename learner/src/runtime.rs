@@ -488,22 +488,10 @@ fn check_chunk(header: &RolloutHeader, payload: &[f32], expected: &RolloutLayout
 /// The first field holding a NaN or infinity where only numbers belong (the episode fields use
 /// NaN for "no episode ended here").
 fn first_non_finite(layout: &RolloutLayout, payload: &[f32]) -> Option<Field> {
-    [
-        Field::TeacherObs,
-        Field::Depth,
-        Field::Proprio,
-        Field::Actions,
-        Field::LogpBehavior,
-        Field::LogpTeacher,
-        Field::Values,
-        Field::ValuesStudent,
-        Field::Rewards,
-        Field::Dones,
-        Field::NextValues,
-        Field::ObsMoments,
-    ]
-    .into_iter()
-    .find(|&f| !layout.field(payload, f).iter().all(|x| x.is_finite()))
+    Field::ALL
+        .into_iter()
+        .filter(|f| !matches!(f, Field::EpisodeReturns | Field::EpisodeLengths))
+        .find(|&f| !layout.field(payload, f).iter().all(|x| x.is_finite()))
 }
 
 /// Folds an actor's raw-observation moments (`[count, mean[d], var[d]]`) into the statistics.

@@ -115,22 +115,25 @@ pub enum Field {
     ObsMoments,
 }
 
-const FIELDS: [Field; 14] = [
-    Field::TeacherObs,
-    Field::Depth,
-    Field::Proprio,
-    Field::Actions,
-    Field::LogpBehavior,
-    Field::LogpTeacher,
-    Field::Values,
-    Field::ValuesStudent,
-    Field::Rewards,
-    Field::Dones,
-    Field::EpisodeReturns,
-    Field::EpisodeLengths,
-    Field::NextValues,
-    Field::ObsMoments,
-];
+impl Field {
+    /// Every field, in payload order.
+    pub const ALL: [Field; 14] = [
+        Field::TeacherObs,
+        Field::Depth,
+        Field::Proprio,
+        Field::Actions,
+        Field::LogpBehavior,
+        Field::LogpTeacher,
+        Field::Values,
+        Field::ValuesStudent,
+        Field::Rewards,
+        Field::Dones,
+        Field::EpisodeReturns,
+        Field::EpisodeLengths,
+        Field::NextValues,
+        Field::ObsMoments,
+    ];
+}
 
 /// Where each field of a chunk lies in its payload, for one stage and shape.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -143,7 +146,7 @@ pub struct RolloutLayout {
     pub envs: usize,
     /// Depth pixels per image (0 for the teacher).
     pub pixels: usize,
-    ranges: [Range<usize>; FIELDS.len()],
+    ranges: [Range<usize>; Field::ALL.len()],
 }
 
 impl RolloutLayout {
@@ -153,7 +156,7 @@ impl RolloutLayout {
         let student = stage == Stage::Student;
         let samples = steps * envs;
         let mut start = 0;
-        let ranges = FIELDS.map(|field| {
+        let ranges = Field::ALL.map(|field| {
             let len = match field {
                 Field::TeacherObs if !student => samples * TEACHER_LEN,
                 Field::Depth if student => samples * pixels,
@@ -193,7 +196,7 @@ impl RolloutLayout {
 
     /// Floats in the whole payload.
     pub fn len(&self) -> usize {
-        self.ranges[FIELDS.len() - 1].end
+        self.ranges[Field::ALL.len() - 1].end
     }
 
     /// Whether the payload is empty (never, for a real shape).
@@ -208,7 +211,7 @@ impl RolloutLayout {
 
     /// Where `field` lies in the payload.
     pub fn range(&self, field: Field) -> Range<usize> {
-        self.ranges[FIELDS.iter().position(|&f| f == field).expect("every field is listed")].clone()
+        self.ranges[Field::ALL.iter().position(|&f| f == field).expect("every field is listed")].clone()
     }
 
     /// `field` of a received payload.
