@@ -222,6 +222,12 @@ fn step_all(model: &SimModel, envs: &mut [Env], actions: &[f32], out: StepBuffer
     }
 }
 
+/// Most environments one rayon task steps. Rayon's adaptive splitting leaves about two leaf
+/// tasks per thread, so the thread that finishes first idles for up to a quarter of a batch
+/// step (an environment that resets costs several steps); small leaves let it steal the rest.
+#[cfg(feature = "parallel")]
+const PARALLEL_ENVS_PER_TASK: usize = 4;
+
 #[cfg(feature = "parallel")]
 fn step_all(model: &SimModel, envs: &mut [Env], actions: &[f32], out: StepBuffers<'_>) {
     use rayon::prelude::*;
@@ -253,6 +259,7 @@ fn step_all(model: &SimModel, envs: &mut [Env], actions: &[f32], out: StepBuffer
         .zip(obs.into_par_iter())
         .zip(final_obs.into_par_iter())
         .zip(scalars.into_par_iter())
+        .with_max_len(PARALLEL_ENVS_PER_TASK)
         .for_each(
             |(
                 (((env, action), (teacher, proprio, depth)), (f_teacher, f_proprio, f_depth)),

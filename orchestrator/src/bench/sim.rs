@@ -21,6 +21,11 @@ use crate::machine::Machine;
 /// Timed repetitions per figure; the best counts.
 const REPETITIONS: usize = 3;
 
+/// Timed repetitions, each of half the budget, per figure of a speedup. A two-thread run is hit
+/// whenever the host takes either of its cores away, so it needs more tries than a one-thread run
+/// to find an undisturbed spell.
+const SPEEDUP_REPETITIONS: usize = 8;
+
 /// The figures `quadtrack bench sim` reports.
 #[derive(Debug, Clone, Serialize)]
 pub struct SimReport {
@@ -56,16 +61,17 @@ pub fn run(config: SimConfig, batch: usize, quick: bool) -> Result<SimReport, sh
     let two = pool(2);
 
     let physics_substeps_per_s = one.install(|| best_rate(budget, || physics_substeps(&model, 20_000)));
-    let env_rate = |threads: &rayon::ThreadPool, student: bool, steps: usize| {
-        let mut bench = EnvBench::new(&model, batch, student);
-        threads.install(|| best_rate(budget, || bench.run(steps)))
+    // One and two threads alternate repetition by repetition, so that a slow spell of this shared
+    // machine lowers both figures rather than only the one measured during it.
+    let env_rates = |student: bool, steps: usize| {
+        let mut on_one = EnvBench::new(&model, batch, student);
+        let mut on_two = EnvBench::new(&model, batch, student);
+        best_rates(budget / 2, || one.install(|| on_one.run(steps)), || two.install(|| on_two.run(steps)))
     };
-    let teacher = |threads: &rayon::ThreadPool| env_rate(threads, false, (3200 / batch).max(1));
-    let student = |threads: &rayon::ThreadPool| env_rate(threads, true, (640 / batch).max(1));
-    let env_steps_per_s_teacher = teacher(&one);
-    let env_steps_per_s_student = student(&one);
-    let vecenv_speedup_2_threads = teacher(&two) / env_steps_per_s_teacher;
-    let vecenv_speedup_2_threads_student = student(&two) / env_steps_per_s_student;
+    let (env_steps_per_s_teacher, teacher_two) = env_rates(false, (3200 / batch).max(1));
+    let (env_steps_per_s_student, student_two) = env_rates(true, (640 / batch).max(1));
+    let vecenv_speedup_2_threads = teacher_two / env_steps_per_s_teacher;
+    let vecenv_speedup_2_threads_student = student_two / env_steps_per_s_student;
 
     let scenes = spawn_scenes(&model, 64);
     let mut image = vec![0.0f32; model.camera.pixels()];
@@ -102,20 +108,33 @@ fn pool(threads: usize) -> rayon::ThreadPool {
     rayon::ThreadPoolBuilder::new().num_threads(threads).build().expect("a rayon pool of 1 or 2 threads")
 }
 
-/// Repeats `work` (which returns how many items it did) for `budget` per repetition and returns
-/// the best items-per-second over [`REPETITIONS`] repetitions.
+/// Items per second of `work` (which returns how many items it did) run for `budget`.
+fn rate(budget: Duration, work: &mut impl FnMut() -> u64) -> f64 {
+    let start = Instant::now();
+    let mut items = 0;
+    while start.elapsed() < budget {
+        items += work();
+    }
+    items as f64 / start.elapsed().as_secs_f64()
+}
+
+/// The best items-per-second of `work` over [`REPETITIONS`] repetitions of `budget`, after a
+/// warm-up call (caches, page faults, lazy pools).
 fn best_rate(budget: Duration, mut work: impl FnMut() -> u64) -> f64 {
-    work(); // warm-up: caches, page faults, lazy pools
-    (0..REPETITIONS)
-        .map(|_| {
-            let start = Instant::now();
-            let mut items = 0;
-            while start.elapsed() < budget {
-                items += work();
-            }
-            items as f64 / start.elapsed().as_secs_f64()
-        })
-        .fold(0.0, f64::max)
+    work();
+    (0..REPETITIONS).map(|_| rate(budget, &mut work)).fold(0.0, f64::max)
+}
+
+/// The best items-per-second of two workloads over [`SPEEDUP_REPETITIONS`] repetitions that
+/// alternate between them.
+fn best_rates(budget: Duration, mut first: impl FnMut() -> u64, mut second: impl FnMut() -> u64) -> (f64, f64) {
+    first();
+    second();
+    (0..SPEEDUP_REPETITIONS).fold((0.0, 0.0), |(best_first, best_second), _| {
+        let first = rate(budget, &mut first);
+        let second = rate(budget, &mut second);
+        (f64::max(best_first, first), f64::max(best_second, second))
+    })
 }
 
 fn physics_substeps(model: &SimModel, substeps: u64) -> u64 {
