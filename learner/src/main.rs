@@ -2,6 +2,12 @@
 //! broadcasts weights. A thin shell over `learner::runtime`; `quadtrack train` starts it as
 //! `quadtrack learner`.
 
+/// burn's flex backend allocates a fresh buffer for every tensor operation; glibc's allocator
+/// hands large freed buffers back to the kernel at once, so each training step page-faulted its
+/// memory anew (a quarter of a teacher update). mimalloc keeps them for reuse.
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 use std::process::ExitCode;
 
 use clap::Parser;

@@ -86,6 +86,10 @@ pub enum BenchCommand {
         /// The PyTorch peer script.
         #[arg(long, default_value = "../shared/bench/pytorch_peer.py")]
         peer: PathBuf,
+        /// The Python interpreter that runs the peer: one of an environment with torch installed
+        /// (the benchmark's own, never the tests'; see README).
+        #[arg(long, default_value = "python3")]
+        python: PathBuf,
     },
     /// The rollout transport (iceoryx2) against memcpy and bincode over a Unix socket, and the
     /// weights broadcast.
@@ -222,11 +226,12 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             }
             Ok(())
         }
-        Command::Bench { which: BenchCommand::Learner { json, quick, vs_pytorch, peer } } => {
+        Command::Bench { which: BenchCommand::Learner { json, quick, vs_pytorch, peer, python } } => {
             if vs_pytorch && !peer.is_file() {
                 anyhow::bail!("--vs-pytorch: no peer script at {} (pass --peer)", peer.display());
             }
-            let report = crate::bench::learner::run(quick, vs_pytorch.then_some(peer.as_path()))?;
+            let peer = crate::bench::learner::Peer { python: &python, script: &peer };
+            let report = crate::bench::learner::run(quick, vs_pytorch.then_some(peer))?;
             print!("{}", report.table());
             if let Some(path) = json {
                 write_json(&path, &report)?;

@@ -13,6 +13,7 @@
 pub mod camera;
 pub mod config;
 pub mod env;
+pub mod kernels;
 pub mod math;
 pub mod nets;
 pub mod obs;

@@ -4,6 +4,7 @@ mod config;
 mod depth;
 mod determinism;
 mod geometry;
+mod kernels;
 mod learning;
 mod physics;
 mod reward;

@@ -216,8 +216,17 @@ fn cnn(config: CnnConfig, image: [usize; 2], proprio: usize) -> impl Fn(&Device)
     }
 }
 
-/// Runs every measurement; `quick` shortens them; `peer` is the PyTorch script to compare with.
-pub fn run(quick: bool, peer: Option<&Path>) -> anyhow::Result<LearnerReport> {
+/// The PyTorch side of the comparison.
+#[derive(Debug, Clone, Copy)]
+pub struct Peer<'a> {
+    /// The interpreter, of an environment with torch.
+    pub python: &'a Path,
+    /// `pytorch_peer.py`.
+    pub script: &'a Path,
+}
+
+/// Runs every measurement; `quick` shortens them; `peer` is the PyTorch side to compare with.
+pub fn run(quick: bool, peer: Option<Peer<'_>>) -> anyhow::Result<LearnerReport> {
     let budget = if quick { Duration::from_millis(50) } else { Duration::from_millis(700) };
     let reference_mlp =
         mlp(MlpConfig { hidden: vec![256, 256], activation: Activation::Tanh, initial_log_std: 0.0 }, 64);
@@ -255,10 +264,10 @@ pub fn run(quick: bool, peer: Option<&Path>) -> anyhow::Result<LearnerReport> {
             }
         });
     }
-    if let Some(script) = peer {
+    if let Some(peer) = peer {
         for which in ["mlp", "cnn"] {
             for threads in [1, 2] {
-                for (name, rate) in run_peer(script, which, threads, quick)? {
+                for (name, rate) in run_peer(peer, which, threads, quick)? {
                     if let Some(f) = figures.iter_mut().find(|f| f.name == name && f.threads == threads) {
                         f.pytorch_samples_per_s = Some(rate);
                     }
@@ -277,16 +286,17 @@ pub fn run(quick: bool, peer: Option<&Path>) -> anyhow::Result<LearnerReport> {
 }
 
 /// Runs the PyTorch peer and parses its `RESULT <name> <ms> ms/iter <rate> samples/s` lines.
-fn run_peer(script: &Path, which: &str, threads: usize, quick: bool) -> anyhow::Result<Vec<(String, f64)>> {
+fn run_peer(peer: Peer<'_>, which: &str, threads: usize, quick: bool) -> anyhow::Result<Vec<(String, f64)>> {
     let iters = if quick { "3" } else { "20" };
-    let output = std::process::Command::new("python3")
-        .arg(script)
+    let output = std::process::Command::new(peer.python)
+        .arg(peer.script)
         .args([which, &threads.to_string(), iters])
         .output()
-        .map_err(|e| anyhow::anyhow!("cannot run python3 {}: {e}", script.display()))?;
+        .map_err(|e| anyhow::anyhow!("cannot run {} {}: {e}", peer.python.display(), peer.script.display()))?;
     if !output.status.success() {
         anyhow::bail!(
-            "the PyTorch peer failed (is torch installed for python3?): {}",
+            "the PyTorch peer failed (is torch installed for {}? pass --python): {}",
+            peer.python.display(),
             String::from_utf8_lossy(&output.stderr).lines().last().unwrap_or("")
         );
     }
