@@ -5,7 +5,12 @@
 //! of the input a second time, then `1 - y^2` in three more passes: on the teacher's reference
 //! network that was 57% of a training step. [`tanh`] instead evaluates a rational approximation
 //! that the compiler vectorises, and its backward reuses the forward output in one fused pass
-//! (`grad * (1 - y^2)`). Other dtypes than f32 fall back to flex's own operations.
+//! (`grad * (1 - y^2)`). Other dtypes than f32 fall back to flex's own operations. [`conv`]
+//! does the same for the student's convolutions.
+
+pub mod conv;
+
+pub use conv::conv2d_valid;
 
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
 use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
@@ -96,30 +101,19 @@ fn contiguous(x: FlexTensor) -> FlexTensor {
 }
 
 /// Elements per parallel task: large enough that a task outweighs rayon's scheduling.
-#[cfg(feature = "parallel")]
 const CHUNK: usize = 16 * 1024;
 
-/// Applies `kernel` to `values` in chunks, in parallel with the `parallel` feature.
+/// Applies `kernel` to `values` in chunks, in parallel on rayon's current pool.
 fn for_each_chunk(values: &mut [f32], kernel: impl Fn(&mut [f32]) + Sync + Send) {
-    #[cfg(feature = "parallel")]
-    {
-        use rayon::prelude::*;
-        values.par_chunks_mut(CHUNK).for_each(kernel);
-    }
-    #[cfg(not(feature = "parallel"))]
-    kernel(values);
+    use rayon::prelude::*;
+    values.par_chunks_mut(CHUNK).for_each(kernel);
 }
 
-/// Applies `kernel` to matching chunks of `values` and `other`, in parallel with the `parallel`
-/// feature.
+/// Applies `kernel` to matching chunks of `values` and `other`, in parallel on rayon's current
+/// pool.
 fn for_each_chunk_pair(values: &mut [f32], other: &[f32], kernel: impl Fn(&mut [f32], &[f32]) + Sync + Send) {
-    #[cfg(feature = "parallel")]
-    {
-        use rayon::prelude::*;
-        values.par_chunks_mut(CHUNK).zip(other.par_chunks(CHUNK)).for_each(|(v, o)| kernel(v, o));
-    }
-    #[cfg(not(feature = "parallel"))]
-    kernel(values, other);
+    use rayon::prelude::*;
+    values.par_chunks_mut(CHUNK).zip(other.par_chunks(CHUNK)).for_each(|(v, o)| kernel(v, o));
 }
 
 /// tanh(x) by the rational approximation x P(x^2) / Q(x^2) of Eigen's `ptanh_float` (minimax on

@@ -61,3 +61,82 @@ fn tanh_of_a_transposed_view_is_element_wise() {
     let error = worst_error(&got, want.into_iter());
     assert!(error < 1e-6, "worst relative error {error}");
 }
+
+/// Deterministic values in [-1, 1).
+fn pseudo_random(n: usize, seed: u64) -> Vec<f32> {
+    (0..n as u64)
+        .map(|i| ((i.wrapping_mul(2_654_435_761).wrapping_add(seed * 97) % 2000) as f32 / 1000.0) - 1.0)
+        .collect()
+}
+
+/// The convolution kernel and burn's own `conv2d` on the same inputs: the output, and the
+/// gradients of input, weight and bias of `sum(out * upstream)`.
+fn check_conv(batch: usize, channels: usize, image: [usize; 2], out: usize, kernel: usize, stride: usize) {
+    use burn::tensor::module::conv2d;
+    use burn::tensor::ops::ConvOptions;
+    use shared::kernels::conv2d_valid;
+
+    let device = Device::flex().autodiff();
+    let [h, w] = image;
+    let x = pseudo_random(batch * channels * h * w, 1);
+    let weight = pseudo_random(out * channels * kernel * kernel, 2);
+    let bias = pseudo_random(out, 3);
+    let leaves = || {
+        (
+            Tensor::<4>::from_data(TensorData::new(x.clone(), [batch, channels, h, w]), &device).require_grad(),
+            Tensor::<4>::from_data(TensorData::new(weight.clone(), [out, channels, kernel, kernel]), &device)
+                .require_grad(),
+            Tensor::<1>::from_data(TensorData::new(bias.clone(), [out]), &device).require_grad(),
+        )
+    };
+    let (x1, w1, b1) = leaves();
+    let (x2, w2, b2) = leaves();
+    let ours = conv2d_valid(x1.clone(), w1.clone(), b1.clone(), stride);
+    let theirs = conv2d(x2.clone(), w2.clone(), Some(b2.clone()), ConvOptions::new([stride; 2], [0, 0], [1, 1], 1));
+    let what = format!("{batch}x{channels}x{h}x{w} * {out}x{kernel}x{kernel} stride {stride}");
+    assert_eq!(ours.dims(), theirs.dims(), "{what}: output shape");
+    let close = |a: Tensor<4>, b: Tensor<4>, part: &str| {
+        let (a, b) = (a.into_data().try_to_vec::<f32>().expect("f32"), b.into_data().try_to_vec::<f32>().expect("f32"));
+        let worst = a.iter().zip(&b).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max);
+        assert!(worst < 1e-3, "{what}: {part} differs by up to {worst}");
+    };
+    close(ours.clone(), theirs.clone(), "output");
+    // A ReLU after the convolution, as in the network, so that the upstream gradient arrives
+    // through an element-wise operation on the channel-last output.
+    let upstream =
+        Tensor::<4>::from_data(TensorData::new(pseudo_random(ours.shape().num_elements(), 4), ours.dims()), &device);
+    let ours_grads = (burn::tensor::activation::relu(ours) * upstream.clone()).sum().backward();
+    let theirs_grads = (burn::tensor::activation::relu(theirs) * upstream).sum().backward();
+    close(x1.grad(&ours_grads).expect("x"), x2.grad(&theirs_grads).expect("x"), "input gradient");
+    close(w1.grad(&ours_grads).expect("w"), w2.grad(&theirs_grads).expect("w"), "weight gradient");
+    let bias_grads = [b1.grad(&ours_grads).expect("b"), b2.grad(&theirs_grads).expect("b")];
+    let [a, b] = bias_grads.map(|t| t.into_data().try_to_vec::<f32>().expect("f32"));
+    let worst = a.iter().zip(&b).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max);
+    assert!(worst < 1e-3, "{what}: bias gradient differs by up to {worst}");
+}
+
+#[test]
+fn convolution_matches_burns_own_forward_and_backward() {
+    check_conv(3, 1, [20, 20], 4, 8, 4);
+    check_conv(2, 3, [9, 7], 5, 4, 2);
+    check_conv(2, 4, [5, 5], 3, 3, 1);
+    check_conv(1, 2, [4, 4], 2, 4, 3);
+}
+
+#[test]
+fn stacked_convolutions_read_the_channel_last_output() {
+    use shared::kernels::conv2d_valid;
+    let device = Device::flex();
+    let x = Tensor::<4>::from_data(TensorData::new(pseudo_random(2 * 20 * 20, 5), [2, 1, 20, 20]), &device);
+    let w1 = Tensor::<4>::from_data(TensorData::new(pseudo_random(6 * 16, 6), [6, 1, 4, 4]), &device);
+    let w2 = Tensor::<4>::from_data(TensorData::new(pseudo_random(3 * 6 * 9, 7), [3, 6, 3, 3]), &device);
+    let (b1, b2) = (Tensor::<1>::zeros([6], &device), Tensor::<1>::ones([3], &device));
+    let ours = conv2d_valid(conv2d_valid(x.clone(), w1.clone(), b1.clone(), 2), w2.clone(), b2.clone(), 1);
+    let options = |s| burn::tensor::ops::ConvOptions::new([s, s], [0, 0], [1, 1], 1);
+    let first = burn::tensor::module::conv2d(x, w1, Some(b1), options(2));
+    let theirs = burn::tensor::module::conv2d(first, w2, Some(b2), options(1));
+    let (a, b) =
+        (ours.into_data().try_to_vec::<f32>().expect("f32"), theirs.into_data().try_to_vec::<f32>().expect("f32"));
+    let worst = a.iter().zip(&b).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max);
+    assert!(worst < 1e-3, "stacked convolutions differ by up to {worst}");
+}

@@ -1,0 +1,342 @@
+//! The student's convolutions (valid padding, square kernel and stride, one group, no dilation)
+//! as three batched matrix products.
+//!
+//! Flex convolves sample by sample, with matrices as narrow as the output image (16 columns for
+//! the last layer), and derives the weight gradient from a generic convolution; the student's
+//! training step ran at 0.4x PyTorch's. Here the whole batch is one matrix of patches
+//! (`im2col`, one row per output pixel, [`Geometry::rows`] x [`Geometry::cols`]), and
+//! - forward: `out[rows, out_channels] = patches * weight^T + bias`;
+//! - weight gradient: `grad^T * patches`; bias gradient: the column sums of `grad`;
+//! - input gradient (only for a tracked input): `grad * weight`, scattered back to the image.
+//!
+//! The output rows are pixels, so its memory is channel-last; it is returned as the usual
+//! `[batch, channels, height, width]` tensor with strides that say so, which element-wise
+//! operations keep and the next convolution reads without a copy.
+
+use std::sync::Arc;
+
+use burn::backend::autodiff::checkpoint::base::Checkpointer;
+use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
+use burn::backend::autodiff::grads::Gradients;
+use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
+use burn::backend::flex::{FlexTensor, Layout};
+use burn::backend::ops::{ConvOptions, ModuleOps};
+use burn::backend::tensor::FloatTensor;
+use burn::backend::{Autodiff, Backend, Bytes, DType, Dispatch, Flex, backend_extension};
+use burn::tensor::{Shape, Tensor};
+
+/// Convolutions with hand-written kernels.
+#[backend_extension(Flex, Autodiff)]
+pub trait FastConv: Backend {
+    /// `x` `[batch, channels, height, width]` convolved with `weight` `[out, channels, k, k]` at
+    /// `stride`, valid padding, plus `bias` `[out]`.
+    fn conv2d_valid(
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        bias: FloatTensor<Self>,
+        stride: usize,
+    ) -> FloatTensor<Self>;
+}
+
+/// burn's own convolution, for what the kernels here do not cover.
+fn options(stride: usize) -> ConvOptions<2> {
+    ConvOptions::new([stride, stride], [0, 0], [1, 1], 1)
+}
+
+impl FastConv for Flex {
+    fn conv2d_valid(x: FlexTensor, weight: FlexTensor, bias: FlexTensor, stride: usize) -> FlexTensor {
+        match Geometry::of(&x, &weight, &bias, stride) {
+            Some(geometry) => forward(&patches(&x, geometry), &weight, &bias, geometry),
+            None => Flex::conv2d(x, weight, Some(bias), options(stride)),
+        }
+    }
+}
+
+/// What the backward step keeps: the patch matrix and the weight of the forward pass.
+#[derive(Debug, Clone)]
+struct ConvState {
+    patches: Arc<Vec<f32>>,
+    weight: FlexTensor,
+    geometry: Geometry,
+}
+
+#[derive(Debug)]
+struct ConvBackward;
+
+impl Backward<Flex, 3> for ConvBackward {
+    type State = ConvState;
+
+    fn backward(self, ops: Ops<Self::State, 3>, grads: &mut Gradients, _checkpointer: &mut Checkpointer) {
+        let ConvState { patches, weight, geometry } = ops.state;
+        let [x_node, weight_node, bias_node] = ops.parents;
+        let grad = output_grad(grads.consume::<Flex>(&ops.node), geometry);
+        if let Some(node) = weight_node {
+            grads.register::<Flex>(node.id, weight_grad(&grad, &patches, geometry));
+        }
+        if let Some(node) = bias_node {
+            grads.register::<Flex>(node.id, bias_grad(&grad, geometry));
+        }
+        if let Some(node) = x_node {
+            grads.register::<Flex>(node.id, input_grad(&grad, &weight, geometry));
+        }
+    }
+}
+
+impl<C: CheckpointStrategy> FastConv for Autodiff<Flex, C> {
+    fn conv2d_valid(
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        bias: FloatTensor<Self>,
+        stride: usize,
+    ) -> FloatTensor<Self> {
+        let Some(geometry) = Geometry::of(x.primitive(), weight.primitive(), bias.primitive(), stride) else {
+            return <Self as ModuleOps<Self>>::conv2d(x, weight, Some(bias), options(stride));
+        };
+        let (x, x_node) = x.into_parts();
+        let (weight, weight_node) = weight.into_parts();
+        let (bias, bias_node) = bias.into_parts();
+        let patches = patches(&x, geometry);
+        match ConvBackward.prepare::<C>([x_node, weight_node, bias_node]).compute_bound().stateful() {
+            OpsKind::Tracked(prep) => {
+                let output = forward(&patches, &weight, &bias, geometry);
+                prep.finish(ConvState { patches: Arc::new(patches), weight, geometry }, output)
+            }
+            OpsKind::UnTracked(prep) => prep.finish(forward(&patches, &weight, &bias, geometry)),
+        }
+    }
+}
+
+/// [`FastConv::conv2d_valid`] on tensors of the flex backend, with or without autodiff.
+pub fn conv2d_valid(x: Tensor<4>, weight: Tensor<4>, bias: Tensor<1>, stride: usize) -> Tensor<4> {
+    Tensor::from_dispatch(<Dispatch as FastConv>::conv2d_valid(
+        x.into_dispatch(),
+        weight.into_dispatch(),
+        bias.into_dispatch(),
+        stride,
+    ))
+}
+
+/// The sizes of one convolution.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct Geometry {
+    batch: usize,
+    channels: usize,
+    height: usize,
+    width: usize,
+    out_channels: usize,
+    kernel: usize,
+    stride: usize,
+    out_height: usize,
+    out_width: usize,
+}
+
+impl Geometry {
+    /// The geometry, or `None` where these kernels do not apply (a dtype other than f32, a
+    /// non-square kernel, a kernel larger than the image, shapes that do not match).
+    fn of(x: &FlexTensor, weight: &FlexTensor, bias: &FlexTensor, stride: usize) -> Option<Geometry> {
+        let f32s = [x, weight, bias].iter().all(|t| t.dtype() == DType::F32);
+        let (xs, ws, bs) = (x.layout().shape(), weight.layout().shape(), bias.layout().shape());
+        if !f32s || xs.num_dims() != 4 || ws.num_dims() != 4 || bs.num_dims() != 1 || stride == 0 {
+            return None;
+        }
+        let (kernel, out_channels) = (ws[2], ws[0]);
+        let fits = ws[3] == kernel && ws[1] == xs[1] && bs[0] == out_channels && kernel <= xs[2] && kernel <= xs[3];
+        fits.then(|| Geometry {
+            batch: xs[0],
+            channels: xs[1],
+            height: xs[2],
+            width: xs[3],
+            out_channels,
+            kernel,
+            stride,
+            out_height: (xs[2] - kernel) / stride + 1,
+            out_width: (xs[3] - kernel) / stride + 1,
+        })
+    }
+
+    /// Output pixels of one sample.
+    fn pixels(&self) -> usize {
+        self.out_height * self.out_width
+    }
+
+    /// Rows of the patch matrix: output pixels of the batch.
+    fn rows(&self) -> usize {
+        self.batch * self.pixels()
+    }
+
+    /// Columns of the patch matrix: inputs of one output pixel, ordered (channel, row, column).
+    fn cols(&self) -> usize {
+        self.channels * self.kernel * self.kernel
+    }
+}
+
+/// The patch matrix, `rows x cols`, row-major, read through `x`'s strides.
+fn patches(x: &FlexTensor, g: Geometry) -> Vec<f32> {
+    let data: &[f32] = x.storage();
+    let strides = x.layout().strides();
+    let (s_b, s_c, s_h, s_w) = (strides[0], strides[1], strides[2], strides[3]);
+    let offset = x.layout().start_offset() as isize;
+    let mut out = vec![0.0f32; g.rows() * g.cols()];
+    for_each_sample(&mut out, g.pixels() * g.cols(), |b, sample| {
+        let mut row = sample.chunks_exact_mut(g.cols());
+        for oh in 0..g.out_height {
+            for ow in 0..g.out_width {
+                let row = row.next().expect("one row per output pixel");
+                let mut i = 0;
+                for c in 0..g.channels {
+                    for kh in 0..g.kernel {
+                        let start = offset
+                            + b as isize * s_b
+                            + c as isize * s_c
+                            + (oh * g.stride + kh) as isize * s_h
+                            + (ow * g.stride) as isize * s_w;
+                        for kw in 0..g.kernel {
+                            row[i] = data[(start + kw as isize * s_w) as usize];
+                            i += 1;
+                        }
+                    }
+                }
+            }
+        }
+    });
+    out
+}
+
+/// `patches * weight^T + bias`, as a channel-last `[batch, out, out_height, out_width]` tensor.
+fn forward(patches: &[f32], weight: &FlexTensor, bias: &FlexTensor, g: Geometry) -> FlexTensor {
+    let weight = weight.to_contiguous();
+    let bias = bias.to_contiguous();
+    let (w, b): (&[f32], &[f32]) = (contiguous_values(&weight), contiguous_values(&bias));
+    let n = g.out_channels;
+    let mut out: Vec<f32> = b.iter().copied().cycle().take(g.rows() * n).collect();
+    // out[rows, n] += patches[rows, cols] * weight^T[cols, n]; weight is [n, cols] row-major.
+    matmul(&mut out, g.rows(), n, g.cols(), true, (patches, g.cols(), 1), (w, 1, g.cols()));
+    let shape = Shape::new([g.batch, n, g.out_height, g.out_width]);
+    let strides = vec![(g.pixels() * n) as isize, 1, (g.out_width * n) as isize, n as isize];
+    FlexTensor::new(Bytes::from_elems(out), Layout::new(shape, strides, 0), DType::F32)
+}
+
+/// The output gradient as a `rows x out_channels` row-major matrix.
+fn output_grad(grad: FlexTensor, g: Geometry) -> Vec<f32> {
+    let data: &[f32] = grad.storage();
+    let strides = grad.layout().strides();
+    let offset = grad.layout().start_offset() as isize;
+    let n = g.out_channels;
+    let mut out = vec![0.0f32; g.rows() * n];
+    for_each_sample(&mut out, g.pixels() * n, |b, sample| {
+        for (p, row) in sample.chunks_exact_mut(n).enumerate() {
+            let (oh, ow) = (p / g.out_width, p % g.out_width);
+            let base = offset + b as isize * strides[0] + oh as isize * strides[2] + ow as isize * strides[3];
+            for (c, value) in row.iter_mut().enumerate() {
+                *value = data[(base + c as isize * strides[1]) as usize];
+            }
+        }
+    });
+    out
+}
+
+/// `grad^T * patches`, `[out, channels, k, k]`.
+fn weight_grad(grad: &[f32], patches: &[f32], g: Geometry) -> FlexTensor {
+    let n = g.out_channels;
+    let mut out = vec![0.0f32; n * g.cols()];
+    // out[n, cols] = grad^T[n, rows] * patches[rows, cols]; grad is [rows, n] row-major.
+    matmul(&mut out, n, g.cols(), g.rows(), false, (grad, 1, n), (patches, g.cols(), 1));
+    tensor(out, [n, g.channels, g.kernel, g.kernel])
+}
+
+/// The column sums of `grad`, `[out]`.
+fn bias_grad(grad: &[f32], g: Geometry) -> FlexTensor {
+    let mut sums = vec![0.0f32; g.out_channels];
+    for row in grad.chunks_exact(g.out_channels) {
+        sums.iter_mut().zip(row).for_each(|(s, v)| *s += v);
+    }
+    tensor(sums, [g.out_channels])
+}
+
+/// `grad * weight` scattered back over the input image, `[batch, channels, height, width]`.
+fn input_grad(grad: &[f32], weight: &FlexTensor, g: Geometry) -> FlexTensor {
+    let weight = weight.to_contiguous();
+    let w = contiguous_values(&weight);
+    let mut patch_grad = vec![0.0f32; g.rows() * g.cols()];
+    // patch_grad[rows, cols] = grad[rows, n] * weight[n, cols].
+    matmul(&mut patch_grad, g.rows(), g.cols(), g.out_channels, false, (grad, g.out_channels, 1), (w, g.cols(), 1));
+    let image = g.channels * g.height * g.width;
+    let mut out = vec![0.0f32; g.batch * image];
+    let per_sample = g.pixels() * g.cols();
+    for_each_sample(&mut out, image, |b, dx| {
+        let rows = patch_grad[b * per_sample..(b + 1) * per_sample].chunks_exact(g.cols());
+        for (p, row) in rows.enumerate() {
+            let (oh, ow) = (p / g.out_width, p % g.out_width);
+            let mut values = row.iter();
+            for c in 0..g.channels {
+                for kh in 0..g.kernel {
+                    let start = (c * g.height + oh * g.stride + kh) * g.width + ow * g.stride;
+                    for d in &mut dx[start..start + g.kernel] {
+                        *d += values.next().expect("one value per patch element");
+                    }
+                }
+            }
+        }
+    });
+    tensor(out, [g.batch, g.channels, g.height, g.width])
+}
+
+/// A contiguous f32 tensor of `shape` holding `values`.
+fn tensor<const D: usize>(values: Vec<f32>, shape: [usize; D]) -> FlexTensor {
+    FlexTensor::new(Bytes::from_elems(values), Layout::contiguous(Shape::new(shape)), DType::F32)
+}
+
+fn contiguous_values(t: &FlexTensor) -> &[f32] {
+    t.as_slice::<f32>().expect("a contiguous f32 tensor")
+}
+
+/// A matrix operand: its values, row stride and column stride.
+type Operand<'a> = (&'a [f32], usize, usize);
+
+/// `dst[m, n] (+)= lhs[m, k] * rhs[k, n]`, `dst` row-major; adds to `dst` when `accumulate`.
+fn matmul(dst: &mut [f32], m: usize, n: usize, k: usize, accumulate: bool, lhs: Operand<'_>, rhs: Operand<'_>) {
+    let ((a, a_rs, a_cs), (b, b_rs, b_cs)) = (lhs, rhs);
+    assert!(dst.len() >= m * n, "matmul: destination too small");
+    let last = |rows: usize, cols: usize, rs: usize, cs: usize| (rows - 1) * rs + (cols - 1) * cs;
+    if m == 0 || n == 0 || k == 0 {
+        if !accumulate {
+            dst[..m * n].fill(0.0);
+        }
+        return;
+    }
+    assert!(last(m, k, a_rs, a_cs) < a.len() && last(k, n, b_rs, b_cs) < b.len(), "matmul: operand too small");
+    let threads = rayon::current_num_threads();
+    let parallelism = if threads > 1 { gemm::Parallelism::Rayon(threads) } else { gemm::Parallelism::None };
+    // SAFETY: every index gemm touches, (m-1, n-1) of dst and the last element of each operand
+    // under its strides, was checked above to lie inside the slices; dst is borrowed mutably and
+    // does not alias the operands.
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            dst.as_mut_ptr(),
+            1,
+            n as isize,
+            accumulate,
+            a.as_ptr(),
+            a_cs as isize,
+            a_rs as isize,
+            b.as_ptr(),
+            b_cs as isize,
+            b_rs as isize,
+            1.0,
+            1.0,
+            false,
+            false,
+            false,
+            parallelism,
+        );
+    }
+}
+
+/// Runs `work(sample, chunk)` over consecutive `len`-element chunks of `values`, in parallel.
+fn for_each_sample(values: &mut [f32], len: usize, work: impl Fn(usize, &mut [f32]) + Sync + Send) {
+    use rayon::prelude::*;
+    values.par_chunks_mut(len.max(1)).enumerate().for_each(|(b, chunk)| work(b, chunk));
+}
