@@ -9,9 +9,12 @@
 //! - weight gradient: `grad^T * patches`; bias gradient: the column sums of `grad`;
 //! - input gradient (only for a tracked input): `grad * weight`, scattered back to the image.
 //!
-//! The output rows are pixels, so its memory is channel-last; it is returned as the usual
-//! `[batch, channels, height, width]` tensor with strides that say so, which element-wise
-//! operations keep and the next convolution reads without a copy.
+//! A patch lists its window row by row, each row column by column with all channels of a pixel
+//! together, so that on channel-last memory a window row is one contiguous run. The output rows
+//! are pixels, so its memory is channel-last, and so is the input gradient; both are returned as
+//! the usual `[batch, channels, height, width]` tensors with strides that say so, which
+//! element-wise operations keep and the next convolution reads with whole-run copies. (Making
+//! the output channel-first instead measured 7% slower on the student's training step.)
 
 use std::sync::Arc;
 
@@ -164,7 +167,7 @@ impl Geometry {
         self.batch * self.pixels()
     }
 
-    /// Columns of the patch matrix: inputs of one output pixel, ordered (channel, row, column).
+    /// Columns of the patch matrix: inputs of one output pixel, ordered (row, column, channel).
     fn cols(&self) -> usize {
         self.channels * self.kernel * self.kernel
     }
@@ -176,23 +179,23 @@ fn patches(x: &FlexTensor, g: Geometry) -> Vec<f32> {
     let strides = x.layout().strides();
     let (s_b, s_c, s_h, s_w) = (strides[0], strides[1], strides[2], strides[3]);
     let offset = x.layout().start_offset() as isize;
+    let run = g.kernel * g.channels;
+    // A window row is one contiguous run of memory when the pixels' channels are adjacent and
+    // the pixels follow each other (channel-last, or a single channel in any layout).
+    let contiguous_runs = (g.channels == 1 || s_c == 1) && s_w == g.channels as isize;
     let mut out = vec![0.0f32; g.rows() * g.cols()];
     for_each_sample(&mut out, g.pixels() * g.cols(), |b, sample| {
-        let mut row = sample.chunks_exact_mut(g.cols());
-        for oh in 0..g.out_height {
-            for ow in 0..g.out_width {
-                let row = row.next().expect("one row per output pixel");
-                let mut i = 0;
-                for c in 0..g.channels {
-                    for kh in 0..g.kernel {
-                        let start = offset
-                            + b as isize * s_b
-                            + c as isize * s_c
-                            + (oh * g.stride + kh) as isize * s_h
-                            + (ow * g.stride) as isize * s_w;
-                        for kw in 0..g.kernel {
-                            row[i] = data[(start + kw as isize * s_w) as usize];
-                            i += 1;
+        for (p, row) in sample.chunks_exact_mut(g.cols()).enumerate() {
+            let (oh, ow) = (p / g.out_width, p % g.out_width);
+            let corner = offset + b as isize * s_b + (oh * g.stride) as isize * s_h + (ow * g.stride) as isize * s_w;
+            for (kh, window_row) in row.chunks_exact_mut(run).enumerate() {
+                let start = corner + kh as isize * s_h;
+                if contiguous_runs {
+                    window_row.copy_from_slice(&data[start as usize..start as usize + run]);
+                } else {
+                    for (kw, pixel) in window_row.chunks_exact_mut(g.channels).enumerate() {
+                        for (c, value) in pixel.iter_mut().enumerate() {
+                            *value = data[(start + kw as isize * s_w + c as isize * s_c) as usize];
                         }
                     }
                 }
@@ -202,18 +205,30 @@ fn patches(x: &FlexTensor, g: Geometry) -> Vec<f32> {
     out
 }
 
+/// The weight `[out, channels, k, k]` as the `out x cols` matrix of the patch order.
+fn weight_matrix(weight: &FlexTensor, g: Geometry) -> Vec<f32> {
+    let weight = weight.to_contiguous();
+    let w = contiguous_values(&weight);
+    let (k, channels) = (g.kernel, g.channels);
+    let mut out = vec![0.0f32; g.out_channels * g.cols()];
+    for (o, row) in out.chunks_exact_mut(g.cols()).enumerate() {
+        for (i, value) in row.iter_mut().enumerate() {
+            let (kh, kw, c) = (i / (k * channels), i / channels % k, i % channels);
+            *value = w[((o * channels + c) * k + kh) * k + kw];
+        }
+    }
+    out
+}
+
 /// `patches * weight^T + bias`, as a channel-last `[batch, out, out_height, out_width]` tensor.
 fn forward(patches: &[f32], weight: &FlexTensor, bias: &FlexTensor, g: Geometry) -> FlexTensor {
-    let weight = weight.to_contiguous();
+    let w = weight_matrix(weight, g);
     let bias = bias.to_contiguous();
-    let (w, b): (&[f32], &[f32]) = (contiguous_values(&weight), contiguous_values(&bias));
     let n = g.out_channels;
-    let mut out: Vec<f32> = b.iter().copied().cycle().take(g.rows() * n).collect();
-    // out[rows, n] += patches[rows, cols] * weight^T[cols, n]; weight is [n, cols] row-major.
-    matmul(&mut out, g.rows(), n, g.cols(), true, (patches, g.cols(), 1), (w, 1, g.cols()));
-    let shape = Shape::new([g.batch, n, g.out_height, g.out_width]);
-    let strides = vec![(g.pixels() * n) as isize, 1, (g.out_width * n) as isize, n as isize];
-    FlexTensor::new(Bytes::from_elems(out), Layout::new(shape, strides, 0), DType::F32)
+    let mut out: Vec<f32> = contiguous_values(&bias).iter().copied().cycle().take(g.rows() * n).collect();
+    // out[rows, n] += patches[rows, cols] * w^T[cols, n]; w is [n, cols] row-major.
+    matmul(&mut out, g.rows(), n, g.cols(), true, (patches, g.cols(), 1), (&w, 1, g.cols()));
+    channel_last(out, [g.batch, n, g.out_height, g.out_width])
 }
 
 /// The output gradient as a `rows x out_channels` row-major matrix.
@@ -238,10 +253,19 @@ fn output_grad(grad: FlexTensor, g: Geometry) -> Vec<f32> {
 /// `grad^T * patches`, `[out, channels, k, k]`.
 fn weight_grad(grad: &[f32], patches: &[f32], g: Geometry) -> FlexTensor {
     let n = g.out_channels;
+    let mut matrix = vec![0.0f32; n * g.cols()];
+    // matrix[n, cols] = grad^T[n, rows] * patches[rows, cols]; grad is [rows, n] row-major.
+    matmul(&mut matrix, n, g.cols(), g.rows(), false, (grad, 1, n), (patches, g.cols(), 1));
+    // Back from the patch order to the weight's.
+    let (k, channels) = (g.kernel, g.channels);
     let mut out = vec![0.0f32; n * g.cols()];
-    // out[n, cols] = grad^T[n, rows] * patches[rows, cols]; grad is [rows, n] row-major.
-    matmul(&mut out, n, g.cols(), g.rows(), false, (grad, 1, n), (patches, g.cols(), 1));
-    tensor(out, [n, g.channels, g.kernel, g.kernel])
+    for (o, row) in matrix.chunks_exact(g.cols()).enumerate() {
+        for (i, value) in row.iter().enumerate() {
+            let (kh, kw, c) = (i / (k * channels), i / channels % k, i % channels);
+            out[((o * channels + c) * k + kh) * k + kw] = *value;
+        }
+    }
+    tensor(out, [n, channels, k, k])
 }
 
 /// The column sums of `grad`, `[out]`.
@@ -253,32 +277,35 @@ fn bias_grad(grad: &[f32], g: Geometry) -> FlexTensor {
     tensor(sums, [g.out_channels])
 }
 
-/// `grad * weight` scattered back over the input image, `[batch, channels, height, width]`.
+/// `grad * weight` scattered back over the input image, a channel-last
+/// `[batch, channels, height, width]` tensor.
 fn input_grad(grad: &[f32], weight: &FlexTensor, g: Geometry) -> FlexTensor {
-    let weight = weight.to_contiguous();
-    let w = contiguous_values(&weight);
+    let w = weight_matrix(weight, g);
     let mut patch_grad = vec![0.0f32; g.rows() * g.cols()];
-    // patch_grad[rows, cols] = grad[rows, n] * weight[n, cols].
-    matmul(&mut patch_grad, g.rows(), g.cols(), g.out_channels, false, (grad, g.out_channels, 1), (w, g.cols(), 1));
-    let image = g.channels * g.height * g.width;
+    // patch_grad[rows, cols] = grad[rows, n] * w[n, cols].
+    matmul(&mut patch_grad, g.rows(), g.cols(), g.out_channels, false, (grad, g.out_channels, 1), (&w, g.cols(), 1));
+    let image = g.height * g.width * g.channels;
     let mut out = vec![0.0f32; g.batch * image];
     let per_sample = g.pixels() * g.cols();
+    let run = g.kernel * g.channels;
     for_each_sample(&mut out, image, |b, dx| {
         let rows = patch_grad[b * per_sample..(b + 1) * per_sample].chunks_exact(g.cols());
         for (p, row) in rows.enumerate() {
             let (oh, ow) = (p / g.out_width, p % g.out_width);
-            let mut values = row.iter();
-            for c in 0..g.channels {
-                for kh in 0..g.kernel {
-                    let start = (c * g.height + oh * g.stride + kh) * g.width + ow * g.stride;
-                    for d in &mut dx[start..start + g.kernel] {
-                        *d += values.next().expect("one value per patch element");
-                    }
-                }
+            for (kh, window_row) in row.chunks_exact(run).enumerate() {
+                let start = ((oh * g.stride + kh) * g.width + ow * g.stride) * g.channels;
+                dx[start..start + run].iter_mut().zip(window_row).for_each(|(d, v)| *d += v);
             }
         }
     });
-    tensor(out, [g.batch, g.channels, g.height, g.width])
+    channel_last(out, [g.batch, g.channels, g.height, g.width])
+}
+
+/// A `[batch, channels, height, width]` tensor over channel-last `values`.
+fn channel_last(values: Vec<f32>, [batch, channels, height, width]: [usize; 4]) -> FlexTensor {
+    let strides = [height * width * channels, 1, width * channels, channels].map(|s| s as isize).to_vec();
+    let shape = Shape::new([batch, channels, height, width]);
+    FlexTensor::new(Bytes::from_elems(values), Layout::new(shape, strides, 0), DType::F32)
 }
 
 /// A contiguous f32 tensor of `shape` holding `values`.
