@@ -10,7 +10,7 @@
 
 pub mod conv;
 
-pub use conv::conv2d_valid;
+pub use conv::conv2d_relu;
 
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
 use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;

@@ -240,7 +240,7 @@ impl CnnActorCritic {
         let mut x = depth;
         for layer in &self.conv {
             let bias = layer.bias.as_ref().expect("the student's convolutions have a bias").val();
-            x = relu(crate::kernels::conv2d_valid(x, layer.weight.val(), bias, layer.stride[0]));
+            x = crate::kernels::conv2d_relu(x, layer.weight.val(), bias, layer.stride[0]);
         }
         let latent = relu(self.latent.forward(x.flatten(1, 3)));
         let mut h = if proprio.dims()[1] == 0 { latent } else { Tensor::cat(vec![latent, proprio], 1) };

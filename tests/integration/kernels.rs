@@ -69,12 +69,12 @@ fn pseudo_random(n: usize, seed: u64) -> Vec<f32> {
         .collect()
 }
 
-/// The convolution kernel and burn's own `conv2d` on the same inputs: the output, and the
+/// The convolution kernel and burn's own `conv2d` and `relu` on the same inputs: the output, and the
 /// gradients of input, weight and bias of `sum(out * upstream)`.
 fn check_conv(batch: usize, channels: usize, image: [usize; 2], out: usize, kernel: usize, stride: usize) {
     use burn::tensor::module::conv2d;
     use burn::tensor::ops::ConvOptions;
-    use shared::kernels::conv2d_valid;
+    use shared::kernels::conv2d_relu;
 
     let device = Device::flex().autodiff();
     let [h, w] = image;
@@ -91,8 +91,13 @@ fn check_conv(batch: usize, channels: usize, image: [usize; 2], out: usize, kern
     };
     let (x1, w1, b1) = leaves();
     let (x2, w2, b2) = leaves();
-    let ours = conv2d_valid(x1.clone(), w1.clone(), b1.clone(), stride);
-    let theirs = conv2d(x2.clone(), w2.clone(), Some(b2.clone()), ConvOptions::new([stride; 2], [0, 0], [1, 1], 1));
+    let ours = conv2d_relu(x1.clone(), w1.clone(), b1.clone(), stride);
+    let theirs = burn::tensor::activation::relu(conv2d(
+        x2.clone(),
+        w2.clone(),
+        Some(b2.clone()),
+        ConvOptions::new([stride; 2], [0, 0], [1, 1], 1),
+    ));
     let what = format!("{batch}x{channels}x{h}x{w} * {out}x{kernel}x{kernel} stride {stride}");
     assert_eq!(ours.dims(), theirs.dims(), "{what}: output shape");
     let close = |a: Tensor<4>, b: Tensor<4>, part: &str| {
@@ -101,12 +106,12 @@ fn check_conv(batch: usize, channels: usize, image: [usize; 2], out: usize, kern
         assert!(worst < 1e-3, "{what}: {part} differs by up to {worst}");
     };
     close(ours.clone(), theirs.clone(), "output");
-    // A ReLU after the convolution, as in the network, so that the upstream gradient arrives
-    // through an element-wise operation on the channel-last output.
+    // An element-wise product after the convolution, so that the upstream gradient is not all
+    // ones and arrives through an operation on the channel-last output.
     let upstream =
         Tensor::<4>::from_data(TensorData::new(pseudo_random(ours.shape().num_elements(), 4), ours.dims()), &device);
-    let ours_grads = (burn::tensor::activation::relu(ours) * upstream.clone()).sum().backward();
-    let theirs_grads = (burn::tensor::activation::relu(theirs) * upstream).sum().backward();
+    let ours_grads = (ours * upstream.clone()).sum().backward();
+    let theirs_grads = (theirs * upstream).sum().backward();
     close(x1.grad(&ours_grads).expect("x"), x2.grad(&theirs_grads).expect("x"), "input gradient");
     close(w1.grad(&ours_grads).expect("w"), w2.grad(&theirs_grads).expect("w"), "weight gradient");
     let bias_grads = [b1.grad(&ours_grads).expect("b"), b2.grad(&theirs_grads).expect("b")];
@@ -125,16 +130,17 @@ fn convolution_matches_burns_own_forward_and_backward() {
 
 #[test]
 fn stacked_convolutions_read_the_channel_last_output() {
-    use shared::kernels::conv2d_valid;
+    use shared::kernels::conv2d_relu;
     let device = Device::flex();
     let x = Tensor::<4>::from_data(TensorData::new(pseudo_random(2 * 20 * 20, 5), [2, 1, 20, 20]), &device);
     let w1 = Tensor::<4>::from_data(TensorData::new(pseudo_random(6 * 16, 6), [6, 1, 4, 4]), &device);
     let w2 = Tensor::<4>::from_data(TensorData::new(pseudo_random(3 * 6 * 9, 7), [3, 6, 3, 3]), &device);
     let (b1, b2) = (Tensor::<1>::zeros([6], &device), Tensor::<1>::ones([3], &device));
-    let ours = conv2d_valid(conv2d_valid(x.clone(), w1.clone(), b1.clone(), 2), w2.clone(), b2.clone(), 1);
+    let ours = conv2d_relu(conv2d_relu(x.clone(), w1.clone(), b1.clone(), 2), w2.clone(), b2.clone(), 1);
     let options = |s| burn::tensor::ops::ConvOptions::new([s, s], [0, 0], [1, 1], 1);
-    let first = burn::tensor::module::conv2d(x, w1, Some(b1), options(2));
-    let theirs = burn::tensor::module::conv2d(first, w2, Some(b2), options(1));
+    let relu = burn::tensor::activation::relu;
+    let first = relu(burn::tensor::module::conv2d(x, w1, Some(b1), options(2)));
+    let theirs = relu(burn::tensor::module::conv2d(first, w2, Some(b2), options(1)));
     let (a, b) =
         (ours.into_data().try_to_vec::<f32>().expect("f32"), theirs.into_data().try_to_vec::<f32>().expect("f32"));
     let worst = a.iter().zip(&b).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max);

@@ -1,12 +1,13 @@
-//! The student's convolutions (valid padding, square kernel and stride, one group, no dilation)
-//! as three batched matrix products.
+//! The student's convolutions (valid padding, square kernel and stride, one group, no dilation,
+//! a ReLU after each) as three batched matrix products.
 //!
 //! Flex convolves sample by sample, with matrices as narrow as the output image (16 columns for
 //! the last layer), and derives the weight gradient from a generic convolution; the student's
 //! training step ran at 0.4x PyTorch's. Here the whole batch is one matrix of patches
 //! (`im2col`, one row per output pixel, [`Geometry::rows`] x [`Geometry::cols`]), and
-//! - forward: `out[rows, out_channels] = patches * weight^T + bias`;
-//! - weight gradient: `grad^T * patches`; bias gradient: the column sums of `grad`;
+//! - forward: `out[rows, out_channels] = relu(patches * weight^T + bias)`;
+//! - weight gradient: `grad^T * patches`, with `grad` masked where the ReLU was off; bias
+//!   gradient: the column sums of `grad`;
 //! - input gradient (only for a tracked input): `grad * weight`, scattered back to the image.
 //!
 //! A patch lists its window row by row, each row column by column with all channels of a pixel
@@ -23,7 +24,7 @@ use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
 use burn::backend::autodiff::grads::Gradients;
 use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
 use burn::backend::flex::{FlexTensor, Layout};
-use burn::backend::ops::{ConvOptions, ModuleOps};
+use burn::backend::ops::{ActivationOps, ConvOptions, ModuleOps};
 use burn::backend::tensor::FloatTensor;
 use burn::backend::{Autodiff, Backend, Bytes, DType, Dispatch, Flex, backend_extension};
 use burn::tensor::{Shape, Tensor};
@@ -31,9 +32,10 @@ use burn::tensor::{Shape, Tensor};
 /// Convolutions with hand-written kernels.
 #[backend_extension(Flex, Autodiff)]
 pub trait FastConv: Backend {
-    /// `x` `[batch, channels, height, width]` convolved with `weight` `[out, channels, k, k]` at
-    /// `stride`, valid padding, plus `bias` `[out]`.
-    fn conv2d_valid(
+    /// `relu(x * weight + bias)`: `x` `[batch, channels, height, width]` convolved with `weight`
+    /// `[out, channels, k, k]` at `stride`, valid padding, plus `bias` `[out]`, then the ReLU
+    /// (fused, so that neither it nor its backward is a pass of its own).
+    fn conv2d_relu(
         x: FloatTensor<Self>,
         weight: FloatTensor<Self>,
         bias: FloatTensor<Self>,
@@ -47,19 +49,20 @@ fn options(stride: usize) -> ConvOptions<2> {
 }
 
 impl FastConv for Flex {
-    fn conv2d_valid(x: FlexTensor, weight: FlexTensor, bias: FlexTensor, stride: usize) -> FlexTensor {
+    fn conv2d_relu(x: FlexTensor, weight: FlexTensor, bias: FlexTensor, stride: usize) -> FlexTensor {
         match Geometry::of(&x, &weight, &bias, stride) {
             Some(geometry) => forward(&patches(&x, geometry), &weight, &bias, geometry),
-            None => Flex::conv2d(x, weight, Some(bias), options(stride)),
+            None => Flex::relu(Flex::conv2d(x, weight, Some(bias), options(stride))),
         }
     }
 }
 
-/// What the backward step keeps: the patch matrix and the weight of the forward pass.
+/// What the backward step keeps: the patch matrix, the weight and the output of the forward pass.
 #[derive(Debug, Clone)]
 struct ConvState {
     patches: Arc<Vec<f32>>,
     weight: FlexTensor,
+    output: FlexTensor,
     geometry: Geometry,
 }
 
@@ -70,9 +73,9 @@ impl Backward<Flex, 3> for ConvBackward {
     type State = ConvState;
 
     fn backward(self, ops: Ops<Self::State, 3>, grads: &mut Gradients, _checkpointer: &mut Checkpointer) {
-        let ConvState { patches, weight, geometry } = ops.state;
+        let ConvState { patches, weight, output, geometry } = ops.state;
         let [x_node, weight_node, bias_node] = ops.parents;
-        let grad = output_grad(grads.consume::<Flex>(&ops.node), geometry);
+        let grad = output_grad(grads.consume::<Flex>(&ops.node), &output, geometry);
         if let Some(node) = weight_node {
             grads.register::<Flex>(node.id, weight_grad(&grad, &patches, geometry));
         }
@@ -86,14 +89,14 @@ impl Backward<Flex, 3> for ConvBackward {
 }
 
 impl<C: CheckpointStrategy> FastConv for Autodiff<Flex, C> {
-    fn conv2d_valid(
+    fn conv2d_relu(
         x: FloatTensor<Self>,
         weight: FloatTensor<Self>,
         bias: FloatTensor<Self>,
         stride: usize,
     ) -> FloatTensor<Self> {
         let Some(geometry) = Geometry::of(x.primitive(), weight.primitive(), bias.primitive(), stride) else {
-            return <Self as ModuleOps<Self>>::conv2d(x, weight, Some(bias), options(stride));
+            return Self::relu(<Self as ModuleOps<Self>>::conv2d(x, weight, Some(bias), options(stride)));
         };
         let (x, x_node) = x.into_parts();
         let (weight, weight_node) = weight.into_parts();
@@ -102,16 +105,17 @@ impl<C: CheckpointStrategy> FastConv for Autodiff<Flex, C> {
         match ConvBackward.prepare::<C>([x_node, weight_node, bias_node]).compute_bound().stateful() {
             OpsKind::Tracked(prep) => {
                 let output = forward(&patches, &weight, &bias, geometry);
-                prep.finish(ConvState { patches: Arc::new(patches), weight, geometry }, output)
+                let state = ConvState { patches: Arc::new(patches), weight, output: output.clone(), geometry };
+                prep.finish(state, output)
             }
             OpsKind::UnTracked(prep) => prep.finish(forward(&patches, &weight, &bias, geometry)),
         }
     }
 }
 
-/// [`FastConv::conv2d_valid`] on tensors of the flex backend, with or without autodiff.
-pub fn conv2d_valid(x: Tensor<4>, weight: Tensor<4>, bias: Tensor<1>, stride: usize) -> Tensor<4> {
-    Tensor::from_dispatch(<Dispatch as FastConv>::conv2d_valid(
+/// [`FastConv::conv2d_relu`] on tensors of the flex backend, with or without autodiff.
+pub fn conv2d_relu(x: Tensor<4>, weight: Tensor<4>, bias: Tensor<1>, stride: usize) -> Tensor<4> {
+    Tensor::from_dispatch(<Dispatch as FastConv>::conv2d_relu(
         x.into_dispatch(),
         weight.into_dispatch(),
         bias.into_dispatch(),
@@ -220,7 +224,8 @@ fn weight_matrix(weight: &FlexTensor, g: Geometry) -> Vec<f32> {
     out
 }
 
-/// `patches * weight^T + bias`, as a channel-last `[batch, out, out_height, out_width]` tensor.
+/// `relu(patches * weight^T + bias)`, as a channel-last `[batch, out, out_height, out_width]`
+/// tensor.
 fn forward(patches: &[f32], weight: &FlexTensor, bias: &FlexTensor, g: Geometry) -> FlexTensor {
     let w = weight_matrix(weight, g);
     let bias = bias.to_contiguous();
@@ -228,22 +233,35 @@ fn forward(patches: &[f32], weight: &FlexTensor, bias: &FlexTensor, g: Geometry)
     let mut out: Vec<f32> = contiguous_values(&bias).iter().copied().cycle().take(g.rows() * n).collect();
     // out[rows, n] += patches[rows, cols] * w^T[cols, n]; w is [n, cols] row-major.
     matmul(&mut out, g.rows(), n, g.cols(), true, (patches, g.cols(), 1), (&w, 1, g.cols()));
+    // Written so that NaN stays NaN, as burn's ReLU keeps it.
+    out.iter_mut().filter(|v| **v < 0.0).for_each(|v| *v = 0.0);
     channel_last(out, [g.batch, n, g.out_height, g.out_width])
 }
 
-/// The output gradient as a `rows x out_channels` row-major matrix.
-fn output_grad(grad: FlexTensor, g: Geometry) -> Vec<f32> {
-    let data: &[f32] = grad.storage();
-    let strides = grad.layout().strides();
-    let offset = grad.layout().start_offset() as isize;
+/// The gradient at the convolution's output, `rows x out_channels` row-major: `grad` where the
+/// ReLU's `output` is positive, else 0.
+fn output_grad(grad: FlexTensor, output: &FlexTensor, g: Geometry) -> Vec<f32> {
     let n = g.out_channels;
+    let on = output.storage::<f32>();
+    let layout = grad.layout();
+    let data: &[f32] = grad.storage();
+    let strides = layout.strides();
+    let channel_last = [(g.pixels() * n) as isize, 1, (g.out_width * n) as isize, n as isize];
+    if strides == channel_last && layout.start_offset() == 0 && data.len() >= g.rows() * n {
+        // The layout of the next convolution's input gradient: the same order as ours.
+        return data.iter().zip(on).map(|(d, y)| if *y > 0.0 { *d } else { 0.0 }).collect();
+    }
+    let offset = layout.start_offset() as isize;
     let mut out = vec![0.0f32; g.rows() * n];
     for_each_sample(&mut out, g.pixels() * n, |b, sample| {
+        let on = &on[b * g.pixels() * n..];
         for (p, row) in sample.chunks_exact_mut(n).enumerate() {
             let (oh, ow) = (p / g.out_width, p % g.out_width);
             let base = offset + b as isize * strides[0] + oh as isize * strides[2] + ow as isize * strides[3];
             for (c, value) in row.iter_mut().enumerate() {
-                *value = data[(base + c as isize * strides[1]) as usize];
+                if on[p * n + c] > 0.0 {
+                    *value = data[(base + c as isize * strides[1]) as usize];
+                }
             }
         }
     });
