@@ -195,7 +195,10 @@ fn patches(x: &FlexTensor, g: Geometry) -> Vec<f32> {
             for (kh, window_row) in row.chunks_exact_mut(run).enumerate() {
                 let start = corner + kh as isize * s_h;
                 if contiguous_runs {
-                    window_row.copy_from_slice(&data[start as usize..start as usize + run]);
+                    // An element loop, not `copy_from_slice`: the runs are short (8 floats in the
+                    // first layer), and a call to memcpy per run cost more than the copy.
+                    let source = &data[start as usize..start as usize + run];
+                    window_row.iter_mut().zip(source).for_each(|(d, s)| *d = *s);
                 } else {
                     for (kw, pixel) in window_row.chunks_exact_mut(g.channels).enumerate() {
                         for (c, value) in pixel.iter_mut().enumerate() {
