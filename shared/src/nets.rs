@@ -237,6 +237,26 @@ impl CnnActorCritic {
     /// - `depth`: `[batch, 1, height, width]`
     /// - `proprio`: `[batch, proprio]` (may have zero columns)
     pub fn forward(&self, depth: Tensor<4>, proprio: Tensor<2>) -> PolicyOutput {
+        let batch = depth.dims()[0];
+        // Inference on several threads runs one half of the batch per thread, so that the
+        // threads meet once per pass rather than at every operation: waking a rayon thread costs
+        // tens of microseconds, as much as one operation on a small batch takes. (Training keeps
+        // one pass: the autodiff graph is one per step.)
+        if !depth.device().is_autodiff() && rayon::current_num_threads() > 1 && batch >= 2 {
+            let half = batch / 2;
+            let (depth_a, depth_b) = (depth.clone().narrow(0, 0, half), depth.narrow(0, half, batch - half));
+            let (proprio_a, proprio_b) = (proprio.clone().narrow(0, 0, half), proprio.narrow(0, half, batch - half));
+            let (a, b) =
+                rayon::join(|| self.forward_one_pass(depth_a, proprio_a), || self.forward_one_pass(depth_b, proprio_b));
+            return PolicyOutput {
+                mean: Tensor::cat(vec![a.mean, b.mean], 0),
+                value: Tensor::cat(vec![a.value, b.value], 0),
+            };
+        }
+        self.forward_one_pass(depth, proprio)
+    }
+
+    fn forward_one_pass(&self, depth: Tensor<4>, proprio: Tensor<2>) -> PolicyOutput {
         let mut x = depth;
         for layer in &self.conv {
             let bias = layer.bias.as_ref().expect("the student's convolutions have a bias").val();

@@ -19,6 +19,8 @@
 
 use std::sync::Arc;
 
+use rayon::prelude::*;
+
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
 use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
 use burn::backend::autodiff::grads::Gradients;
@@ -215,16 +217,27 @@ fn patches(x: &FlexTensor, g: Geometry) -> Vec<f32> {
 /// The weight `[out, channels, k, k]` as the `out x cols` matrix of the patch order.
 fn weight_matrix(weight: &FlexTensor, g: Geometry) -> Vec<f32> {
     let weight = weight.to_contiguous();
-    let w = contiguous_values(&weight);
-    let (k, channels) = (g.kernel, g.channels);
+    let values = contiguous_values(&weight);
     let mut out = vec![0.0f32; g.out_channels * g.cols()];
-    for (o, row) in out.chunks_exact_mut(g.cols()).enumerate() {
-        for (i, value) in row.iter_mut().enumerate() {
-            let (kh, kw, c) = (i / (k * channels), i / channels % k, i % channels);
-            *value = w[((o * channels + c) * k + kh) * k + kw];
+    for_each_weight_entry(g, |patch_index, weight_index| out[patch_index] = values[weight_index]);
+    out
+}
+
+/// Calls `visit(patch_index, weight_index)` for every weight entry: its index in the patch order
+/// of [`weight_matrix`] and in the weight's `[out, channels, k, k]` order.
+fn for_each_weight_entry(g: Geometry, mut visit: impl FnMut(usize, usize)) {
+    let (k, channels) = (g.kernel, g.channels);
+    let mut weight_index = 0;
+    for o in 0..g.out_channels {
+        for c in 0..channels {
+            for kh in 0..k {
+                for kw in 0..k {
+                    visit(o * g.cols() + (kh * k + kw) * channels + c, weight_index);
+                    weight_index += 1;
+                }
+            }
         }
     }
-    out
 }
 
 /// `relu(patches * weight^T + bias)`, as a channel-last `[batch, out, out_height, out_width]`
@@ -235,7 +248,7 @@ fn forward(patches: &[f32], weight: &FlexTensor, bias: &FlexTensor, g: Geometry)
     let n = g.out_channels;
     let mut out: Vec<f32> = contiguous_values(&bias).iter().copied().cycle().take(g.rows() * n).collect();
     // out[rows, n] += patches[rows, cols] * w^T[cols, n]; w is [n, cols] row-major.
-    matmul(&mut out, g.rows(), n, g.cols(), true, (patches, g.cols(), 1), (&w, 1, g.cols()));
+    matmul_by_samples(&mut out, g, n, true, (patches, g.cols()), (&w, 1, g.cols()));
     // Written so that NaN stays NaN, as burn's ReLU keeps it.
     out.iter_mut().filter(|v| **v < 0.0).for_each(|v| *v = 0.0);
     channel_last(out, [g.batch, n, g.out_height, g.out_width])
@@ -274,19 +287,26 @@ fn output_grad(grad: FlexTensor, output: &FlexTensor, g: Geometry) -> Vec<f32> {
 /// `grad^T * patches`, `[out, channels, k, k]`.
 fn weight_grad(grad: &[f32], patches: &[f32], g: Geometry) -> FlexTensor {
     let n = g.out_channels;
+    // matrix[n, cols] = grad^T[n, rows] * patches[rows, cols]; grad is [rows, n] row-major. Each
+    // thread sums over its samples' rows, then the partial sums are added.
+    let per_task = samples_per_task(g.batch) * g.pixels();
+    let partials: Vec<Vec<f32>> = grad
+        .par_chunks(per_task * n)
+        .zip(patches.par_chunks(per_task * g.cols()))
+        .map(|(grad, patches)| {
+            let mut partial = vec![0.0f32; n * g.cols()];
+            matmul(&mut partial, n, g.cols(), grad.len() / n, false, (grad, 1, n), (patches, g.cols(), 1));
+            partial
+        })
+        .collect();
     let mut matrix = vec![0.0f32; n * g.cols()];
-    // matrix[n, cols] = grad^T[n, rows] * patches[rows, cols]; grad is [rows, n] row-major.
-    matmul(&mut matrix, n, g.cols(), g.rows(), false, (grad, 1, n), (patches, g.cols(), 1));
-    // Back from the patch order to the weight's.
-    let (k, channels) = (g.kernel, g.channels);
-    let mut out = vec![0.0f32; n * g.cols()];
-    for (o, row) in matrix.chunks_exact(g.cols()).enumerate() {
-        for (i, value) in row.iter().enumerate() {
-            let (kh, kw, c) = (i / (k * channels), i / channels % k, i % channels);
-            out[((o * channels + c) * k + kh) * k + kw] = *value;
-        }
+    for partial in &partials {
+        matrix.iter_mut().zip(partial).for_each(|(m, p)| *m += p);
     }
-    tensor(out, [n, channels, k, k])
+    // Back from the patch order to the weight's.
+    let mut out = vec![0.0f32; n * g.cols()];
+    for_each_weight_entry(g, |patch_index, weight_index| out[weight_index] = matrix[patch_index]);
+    tensor(out, [n, g.channels, g.kernel, g.kernel])
 }
 
 /// The column sums of `grad`, `[out]`.
@@ -304,7 +324,7 @@ fn input_grad(grad: &[f32], weight: &FlexTensor, g: Geometry) -> FlexTensor {
     let w = weight_matrix(weight, g);
     let mut patch_grad = vec![0.0f32; g.rows() * g.cols()];
     // patch_grad[rows, cols] = grad[rows, n] * w[n, cols].
-    matmul(&mut patch_grad, g.rows(), g.cols(), g.out_channels, false, (grad, g.out_channels, 1), (&w, g.cols(), 1));
+    matmul_by_samples(&mut patch_grad, g, g.cols(), false, (grad, g.out_channels), (&w, g.cols(), 1));
     let image = g.height * g.width * g.channels;
     let mut out = vec![0.0f32; g.batch * image];
     let per_sample = g.pixels() * g.cols();
@@ -341,7 +361,18 @@ fn contiguous_values(t: &FlexTensor) -> &[f32] {
 /// A matrix operand: its values, row stride and column stride.
 type Operand<'a> = (&'a [f32], usize, usize);
 
-/// `dst[m, n] (+)= lhs[m, k] * rhs[k, n]`, `dst` row-major; adds to `dst` when `accumulate`.
+/// `dst[rows, n] (+)= lhs[rows, k] * rhs[k, n]` for a row-major `lhs` given with its `k`, split
+/// by samples over the threads.
+fn matmul_by_samples(dst: &mut [f32], g: Geometry, n: usize, accumulate: bool, lhs: (&[f32], usize), rhs: Operand<'_>) {
+    let (lhs, k) = lhs;
+    let per_task = samples_per_task(g.batch) * g.pixels();
+    dst.par_chunks_mut(per_task * n).zip(lhs.par_chunks(per_task * k)).for_each(|(dst, lhs)| {
+        matmul(dst, dst.len() / n, n, k, accumulate, (lhs, k, 1), rhs);
+    });
+}
+
+/// `dst[m, n] (+)= lhs[m, k] * rhs[k, n]` on this thread, `dst` row-major; adds to `dst` when
+/// `accumulate`.
 fn matmul(dst: &mut [f32], m: usize, n: usize, k: usize, accumulate: bool, lhs: Operand<'_>, rhs: Operand<'_>) {
     let ((a, a_rs, a_cs), (b, b_rs, b_cs)) = (lhs, rhs);
     assert!(dst.len() >= m * n, "matmul: destination too small");
@@ -353,8 +384,6 @@ fn matmul(dst: &mut [f32], m: usize, n: usize, k: usize, accumulate: bool, lhs: 
         return;
     }
     assert!(last(m, k, a_rs, a_cs) < a.len() && last(k, n, b_rs, b_cs) < b.len(), "matmul: operand too small");
-    let threads = rayon::current_num_threads();
-    let parallelism = if threads > 1 { gemm::Parallelism::Rayon(threads) } else { gemm::Parallelism::None };
     // SAFETY: every index gemm touches, (m-1, n-1) of dst and the last element of each operand
     // under its strides, was checked above to lie inside the slices; dst is borrowed mutably and
     // does not alias the operands.
@@ -378,13 +407,27 @@ fn matmul(dst: &mut [f32], m: usize, n: usize, k: usize, accumulate: bool, lhs: 
             false,
             false,
             false,
-            parallelism,
+            gemm::Parallelism::None,
         );
     }
 }
 
-/// Runs `work(sample, chunk)` over consecutive `len`-element chunks of `values`, in parallel.
+/// Samples per parallel task: the batch split evenly over rayon's threads. Every pass is then one
+/// task per thread, because waking a thread costs tens of microseconds on the development VM, as
+/// much as a small batch's pass takes; the splits within the matrix library cost more than they
+/// gained.
+fn samples_per_task(batch: usize) -> usize {
+    batch.div_ceil(rayon::current_num_threads()).max(1)
+}
+
+/// Runs `work(sample, chunk)` over consecutive `len`-element chunks of `values`, one sample after
+/// another within a task of [`samples_per_task`] samples.
 fn for_each_sample(values: &mut [f32], len: usize, work: impl Fn(usize, &mut [f32]) + Sync + Send) {
-    use rayon::prelude::*;
-    values.par_chunks_mut(len.max(1)).enumerate().for_each(|(b, chunk)| work(b, chunk));
+    let len = len.max(1);
+    let per_task = samples_per_task(values.len() / len);
+    values.par_chunks_mut(per_task * len).enumerate().for_each(|(task, chunk)| {
+        for (i, sample) in chunk.chunks_exact_mut(len).enumerate() {
+            work(task * per_task + i, sample);
+        }
+    });
 }
