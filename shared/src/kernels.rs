@@ -6,11 +6,14 @@
 //! network that was 57% of a training step. [`tanh`] instead evaluates a rational approximation
 //! that the compiler vectorises, and its backward reuses the forward output in one fused pass
 //! (`grad * (1 - y^2)`). Other dtypes than f32 fall back to flex's own operations. [`conv`]
-//! does the same for the student's convolutions.
+//! does the same for the student's convolutions and [`linear`] for every fully connected layer.
 
 pub mod conv;
+pub mod linear;
+mod matmul;
 
 pub use conv::conv2d_relu;
+pub use linear::linear;
 
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
 use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;

@@ -114,6 +114,12 @@ fn linear(d_in: usize, d_out: usize, gain: f64, device: &Device) -> Linear {
     layer
 }
 
+/// `layer` applied to `x` through [`crate::kernels::linear`]; every layer here has a bias.
+fn dense(layer: &Linear, x: Tensor<2>) -> Tensor<2> {
+    let bias = layer.bias.as_ref().expect("the networks' linear layers have a bias").val();
+    crate::kernels::linear(x, layer.weight.val(), bias)
+}
+
 /// The output of a forward pass.
 #[derive(Debug, Clone)]
 pub struct PolicyOutput {
@@ -167,9 +173,9 @@ impl MlpActorCritic {
     pub fn forward(&self, obs: Tensor<2>) -> PolicyOutput {
         let mut h = obs;
         for layer in &self.trunk {
-            h = self.activation.apply(layer.forward(h));
+            h = self.activation.apply(dense(layer, h));
         }
-        PolicyOutput { mean: self.policy_head.forward(h.clone()), value: self.value_head.forward(h).squeeze_dim(1) }
+        PolicyOutput { mean: dense(&self.policy_head, h.clone()), value: dense(&self.value_head, h).squeeze_dim(1) }
     }
 }
 
@@ -262,12 +268,12 @@ impl CnnActorCritic {
             let bias = layer.bias.as_ref().expect("the student's convolutions have a bias").val();
             x = crate::kernels::conv2d_relu(x, layer.weight.val(), bias, layer.stride[0]);
         }
-        let latent = relu(self.latent.forward(x.flatten(1, 3)));
+        let latent = relu(dense(&self.latent, x.flatten(1, 3)));
         let mut h = if proprio.dims()[1] == 0 { latent } else { Tensor::cat(vec![latent, proprio], 1) };
         for layer in &self.hidden {
-            h = self.activation.apply(layer.forward(h));
+            h = self.activation.apply(dense(layer, h));
         }
-        PolicyOutput { mean: self.policy_head.forward(h.clone()), value: self.value_head.forward(h).squeeze_dim(1) }
+        PolicyOutput { mean: dense(&self.policy_head, h.clone()), value: dense(&self.value_head, h).squeeze_dim(1) }
     }
 }
 

@@ -15,6 +15,7 @@ use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::port::{BackpressureAction, BackpressureInfo};
 use iceoryx2::prelude::*;
 use iceoryx2::sample::Sample;
@@ -482,6 +483,11 @@ impl LearnerLink for IpcLearnerLink {
         if stop_requested() {
             return Ok(Wake::Stop);
         }
+        // iceoryx2 hands its history (the latest weights) to a subscriber that joined after the
+        // last send only when the publisher next updates its connections. An actor that starts
+        // after the learner's first broadcast would otherwise wait for weights while the learner
+        // waits for its rollouts (seen: a test run stalled until its timeout).
+        self.weights.update_connections().map_err(|e| ipc("updating the weights' subscribers")(&e))?;
         if self.rollouts.has_samples().map_err(|e| ipc("polling rollouts")(&e))? {
             return Ok(Wake::Ready);
         }

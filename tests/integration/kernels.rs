@@ -146,3 +146,35 @@ fn stacked_convolutions_read_the_channel_last_output() {
     let worst = a.iter().zip(&b).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max);
     assert!(worst < 1e-3, "stacked convolutions differ by up to {worst}");
 }
+
+#[test]
+fn linear_matches_burns_own_forward_and_backward() {
+    use shared::kernels::linear;
+    let device = Device::flex().autodiff();
+    let (batch, inputs, outputs) = (37, 19, 11);
+    let leaves = || {
+        (
+            Tensor::<2>::from_data(TensorData::new(pseudo_random(batch * inputs, 8), [batch, inputs]), &device)
+                .require_grad(),
+            Tensor::<2>::from_data(TensorData::new(pseudo_random(inputs * outputs, 9), [inputs, outputs]), &device)
+                .require_grad(),
+            Tensor::<1>::from_data(TensorData::new(pseudo_random(outputs, 10), [outputs]), &device).require_grad(),
+        )
+    };
+    let (x1, w1, b1) = leaves();
+    let (x2, w2, b2) = leaves();
+    let ours = linear(x1.clone(), w1.clone(), b1.clone());
+    let theirs = x2.clone().matmul(w2.clone()) + b2.clone().unsqueeze_dim::<2>(0);
+    let upstream =
+        Tensor::<2>::from_data(TensorData::new(pseudo_random(batch * outputs, 11), [batch, outputs]), &device);
+    let flat = |t: Tensor<2>| t.into_data().try_to_vec::<f32>().expect("f32");
+    let worst = |a: Vec<f32>, b: Vec<f32>| a.iter().zip(&b).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max);
+    assert!(worst(flat(ours.clone()), flat(theirs.clone())) < 1e-4, "output");
+    let ours_grads = (ours * upstream.clone()).sum().backward();
+    let theirs_grads = (theirs * upstream).sum().backward();
+    let grad2 = |t: &Tensor<2>, g| flat(t.grad(g).expect("tracked"));
+    assert!(worst(grad2(&x1, &ours_grads), grad2(&x2, &theirs_grads)) < 1e-4, "input gradient");
+    assert!(worst(grad2(&w1, &ours_grads), grad2(&w2, &theirs_grads)) < 1e-4, "weight gradient");
+    let bias = |t: &Tensor<1>, g| t.grad(g).expect("tracked").into_data().try_to_vec::<f32>().expect("f32");
+    assert!(worst(bias(&b1, &ours_grads), bias(&b2, &theirs_grads)) < 1e-4, "bias gradient");
+}

@@ -21,6 +21,10 @@ use std::sync::Arc;
 
 use rayon::prelude::*;
 
+use super::matmul::{
+    PARALLEL_MIN_ELEMENTS, matmul_by_samples, repeat_rows, samples_per_task, transposed_product_by_samples,
+};
+
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
 use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
 use burn::backend::autodiff::grads::Gradients;
@@ -246,9 +250,9 @@ fn forward(patches: &[f32], weight: &FlexTensor, bias: &FlexTensor, g: Geometry)
     let w = weight_matrix(weight, g);
     let bias = bias.to_contiguous();
     let n = g.out_channels;
-    let mut out: Vec<f32> = contiguous_values(&bias).iter().copied().cycle().take(g.rows() * n).collect();
+    let mut out = repeat_rows(contiguous_values(&bias), g.rows());
     // out[rows, n] += patches[rows, cols] * w^T[cols, n]; w is [n, cols] row-major.
-    matmul_by_samples(&mut out, g, n, true, (patches, g.cols()), (&w, 1, g.cols()));
+    matmul_by_samples(&mut out, (g.batch, g.pixels()), n, true, (patches, g.cols()), (&w, 1, g.cols()));
     // Written so that NaN stays NaN, as burn's ReLU keeps it.
     out.iter_mut().filter(|v| **v < 0.0).for_each(|v| *v = 0.0);
     channel_last(out, [g.batch, n, g.out_height, g.out_width])
@@ -287,22 +291,8 @@ fn output_grad(grad: FlexTensor, output: &FlexTensor, g: Geometry) -> Vec<f32> {
 /// `grad^T * patches`, `[out, channels, k, k]`.
 fn weight_grad(grad: &[f32], patches: &[f32], g: Geometry) -> FlexTensor {
     let n = g.out_channels;
-    // matrix[n, cols] = grad^T[n, rows] * patches[rows, cols]; grad is [rows, n] row-major. Each
-    // thread sums over its samples' rows, then the partial sums are added.
-    let per_task = samples_per_task(g.batch) * g.pixels();
-    let partials: Vec<Vec<f32>> = grad
-        .par_chunks(per_task * n)
-        .zip(patches.par_chunks(per_task * g.cols()))
-        .map(|(grad, patches)| {
-            let mut partial = vec![0.0f32; n * g.cols()];
-            matmul(&mut partial, n, g.cols(), grad.len() / n, false, (grad, 1, n), (patches, g.cols(), 1));
-            partial
-        })
-        .collect();
-    let mut matrix = vec![0.0f32; n * g.cols()];
-    for partial in &partials {
-        matrix.iter_mut().zip(partial).for_each(|(m, p)| *m += p);
-    }
+    // matrix[n, cols] = grad^T[n, rows] * patches[rows, cols].
+    let matrix = transposed_product_by_samples((g.batch, g.pixels()), (grad, n), (patches, g.cols()));
     // Back from the patch order to the weight's.
     let mut out = vec![0.0f32; n * g.cols()];
     for_each_weight_entry(g, |patch_index, weight_index| out[weight_index] = matrix[patch_index]);
@@ -324,7 +314,14 @@ fn input_grad(grad: &[f32], weight: &FlexTensor, g: Geometry) -> FlexTensor {
     let w = weight_matrix(weight, g);
     let mut patch_grad = vec![0.0f32; g.rows() * g.cols()];
     // patch_grad[rows, cols] = grad[rows, n] * w[n, cols].
-    matmul_by_samples(&mut patch_grad, g, g.cols(), false, (grad, g.out_channels), (&w, g.cols(), 1));
+    matmul_by_samples(
+        &mut patch_grad,
+        (g.batch, g.pixels()),
+        g.cols(),
+        false,
+        (grad, g.out_channels),
+        (&w, g.cols(), 1),
+    );
     let image = g.height * g.width * g.channels;
     let mut out = vec![0.0f32; g.batch * image];
     let per_sample = g.pixels() * g.cols();
@@ -358,73 +355,11 @@ fn contiguous_values(t: &FlexTensor) -> &[f32] {
     t.as_slice::<f32>().expect("a contiguous f32 tensor")
 }
 
-/// A matrix operand: its values, row stride and column stride.
-type Operand<'a> = (&'a [f32], usize, usize);
-
-/// `dst[rows, n] (+)= lhs[rows, k] * rhs[k, n]` for a row-major `lhs` given with its `k`, split
-/// by samples over the threads.
-fn matmul_by_samples(dst: &mut [f32], g: Geometry, n: usize, accumulate: bool, lhs: (&[f32], usize), rhs: Operand<'_>) {
-    let (lhs, k) = lhs;
-    let per_task = samples_per_task(g.batch) * g.pixels();
-    dst.par_chunks_mut(per_task * n).zip(lhs.par_chunks(per_task * k)).for_each(|(dst, lhs)| {
-        matmul(dst, dst.len() / n, n, k, accumulate, (lhs, k, 1), rhs);
-    });
-}
-
-/// `dst[m, n] (+)= lhs[m, k] * rhs[k, n]` on this thread, `dst` row-major; adds to `dst` when
-/// `accumulate`.
-fn matmul(dst: &mut [f32], m: usize, n: usize, k: usize, accumulate: bool, lhs: Operand<'_>, rhs: Operand<'_>) {
-    let ((a, a_rs, a_cs), (b, b_rs, b_cs)) = (lhs, rhs);
-    assert!(dst.len() >= m * n, "matmul: destination too small");
-    let last = |rows: usize, cols: usize, rs: usize, cs: usize| (rows - 1) * rs + (cols - 1) * cs;
-    if m == 0 || n == 0 || k == 0 {
-        if !accumulate {
-            dst[..m * n].fill(0.0);
-        }
-        return;
-    }
-    assert!(last(m, k, a_rs, a_cs) < a.len() && last(k, n, b_rs, b_cs) < b.len(), "matmul: operand too small");
-    // SAFETY: every index gemm touches, (m-1, n-1) of dst and the last element of each operand
-    // under its strides, was checked above to lie inside the slices; dst is borrowed mutably and
-    // does not alias the operands.
-    unsafe {
-        gemm::gemm(
-            m,
-            n,
-            k,
-            dst.as_mut_ptr(),
-            1,
-            n as isize,
-            accumulate,
-            a.as_ptr(),
-            a_cs as isize,
-            a_rs as isize,
-            b.as_ptr(),
-            b_cs as isize,
-            b_rs as isize,
-            1.0,
-            1.0,
-            false,
-            false,
-            false,
-            gemm::Parallelism::None,
-        );
-    }
-}
-
-/// Samples per parallel task: the batch split evenly over rayon's threads. Every pass is then one
-/// task per thread, because waking a thread costs tens of microseconds on the development VM, as
-/// much as a small batch's pass takes; the splits within the matrix library cost more than they
-/// gained.
-fn samples_per_task(batch: usize) -> usize {
-    batch.div_ceil(rayon::current_num_threads()).max(1)
-}
-
 /// Runs `work(sample, chunk)` over consecutive `len`-element chunks of `values`, one sample after
 /// another within a task of [`samples_per_task`] samples.
 fn for_each_sample(values: &mut [f32], len: usize, work: impl Fn(usize, &mut [f32]) + Sync + Send) {
     let len = len.max(1);
-    let per_task = samples_per_task(values.len() / len);
+    let per_task = samples_per_task(values.len() / len, len, PARALLEL_MIN_ELEMENTS);
     values.par_chunks_mut(per_task * len).enumerate().for_each(|(task, chunk)| {
         for (i, sample) in chunk.chunks_exact_mut(len).enumerate() {
             work(task * per_task + i, sample);
