@@ -22,7 +22,8 @@ use std::sync::Arc;
 use rayon::prelude::*;
 
 use super::matmul::{
-    PARALLEL_MIN_ELEMENTS, matmul_by_samples, repeat_rows, samples_per_task, transposed_product_by_samples,
+    PARALLEL_MIN_ELEMENTS, column_sums_by_samples, matmul_by_samples, repeat_rows, samples_per_task,
+    transposed_product_by_samples,
 };
 
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
@@ -269,7 +270,13 @@ fn output_grad(grad: FlexTensor, output: &FlexTensor, g: Geometry) -> Vec<f32> {
     let channel_last = [(g.pixels() * n) as isize, 1, (g.out_width * n) as isize, n as isize];
     if strides == channel_last && layout.start_offset() == 0 && data.len() >= g.rows() * n {
         // The layout of the next convolution's input gradient: the same order as ours.
-        return data.iter().zip(on).map(|(d, y)| if *y > 0.0 { *d } else { 0.0 }).collect();
+        let mut out = vec![0.0f32; g.rows() * n];
+        for_each_sample(&mut out, g.pixels() * n, |b, sample| {
+            let range = b * g.pixels() * n..(b + 1) * g.pixels() * n;
+            let values = sample.iter_mut().zip(&data[range.clone()]).zip(&on[range]);
+            values.for_each(|((out, d), y)| *out = if *y > 0.0 { *d } else { 0.0 });
+        });
+        return out;
     }
     let offset = layout.start_offset() as isize;
     let mut out = vec![0.0f32; g.rows() * n];
@@ -301,11 +308,7 @@ fn weight_grad(grad: &[f32], patches: &[f32], g: Geometry) -> FlexTensor {
 
 /// The column sums of `grad`, `[out]`.
 fn bias_grad(grad: &[f32], g: Geometry) -> FlexTensor {
-    let mut sums = vec![0.0f32; g.out_channels];
-    for row in grad.chunks_exact(g.out_channels) {
-        sums.iter_mut().zip(row).for_each(|(s, v)| *s += v);
-    }
-    tensor(sums, [g.out_channels])
+    tensor(column_sums_by_samples((g.batch, g.pixels()), (grad, g.out_channels)), [g.out_channels])
 }
 
 /// `grad * weight` scattered back over the input image, a channel-last

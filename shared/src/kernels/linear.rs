@@ -14,7 +14,7 @@ use burn::backend::tensor::FloatTensor;
 use burn::backend::{Autodiff, Backend, Bytes, DType, Dispatch, Flex, backend_extension};
 use burn::tensor::{Shape, Tensor};
 
-use super::matmul::{matmul_by_samples, repeat_rows, transposed_product_by_samples};
+use super::matmul::{column_sums_by_samples, matmul_by_samples, repeat_rows, transposed_product_by_samples};
 
 /// Fully connected layers with hand-written kernels.
 #[backend_extension(Flex, Autodiff)]
@@ -85,10 +85,7 @@ impl Backward<Flex, 3> for LinearBackward {
             grads.register::<Flex>(node.id, tensor(weight_grad, [dims.inputs, dims.outputs]));
         }
         if let Some(node) = bias_node {
-            let mut sums = vec![0.0f32; dims.outputs];
-            for row in g.chunks_exact(dims.outputs) {
-                sums.iter_mut().zip(row).for_each(|(s, v)| *s += v);
-            }
+            let sums = column_sums_by_samples(rows, (g, dims.outputs));
             grads.register::<Flex>(node.id, tensor(sums, [dims.outputs]));
         }
         if let Some(node) = x_node {

@@ -69,11 +69,12 @@ pub(crate) fn samples_per_task(batch: usize, work_per_sample: usize, min_work: u
     }
 }
 
-/// Multiply-adds below which a product runs as one task (about 40 us at this machine's rate).
-pub(crate) const PARALLEL_MIN_PRODUCT: usize = 1 << 22;
-
 /// Elements below which a pass over memory runs as one task.
 pub(crate) const PARALLEL_MIN_ELEMENTS: usize = 1 << 16;
+
+/// Multiply-adds below which a product runs as one task (about 150 us at this machine's rate;
+/// splitting the teacher's 4M-multiply-add inference layers cost more than it gained).
+pub(crate) const PARALLEL_MIN_PRODUCT: usize = 1 << 24;
 
 /// `dst[rows, n] (+)= lhs[rows, k] * rhs[k, n]` for a row-major `lhs` given with its `k`, where
 /// the rows are `batch` samples of `rows_per_sample` rows, split by samples over the threads.
@@ -114,6 +115,27 @@ pub(crate) fn transposed_product_by_samples(
         sum.iter_mut().zip(partial).for_each(|(s, p)| *s += p);
     }
     sum
+}
+
+/// The column sums of a row-major `a[rows, cols]` whose rows are `batch` samples of
+/// `rows_per_sample` rows: each thread sums its samples' rows, then the partial sums are added.
+pub(crate) fn column_sums_by_samples((batch, rows_per_sample): (usize, usize), (a, cols): (&[f32], usize)) -> Vec<f32> {
+    let per_task = samples_per_task(batch, rows_per_sample * cols, PARALLEL_MIN_ELEMENTS) * rows_per_sample;
+    let partials: Vec<Vec<f32>> = a
+        .par_chunks(per_task * cols)
+        .map(|a| {
+            let mut sums = vec![0.0f32; cols];
+            for row in a.chunks_exact(cols) {
+                sums.iter_mut().zip(row).for_each(|(s, v)| *s += v);
+            }
+            sums
+        })
+        .collect();
+    let mut sums = vec![0.0f32; cols];
+    for partial in &partials {
+        sums.iter_mut().zip(partial).for_each(|(s, p)| *s += p);
+    }
+    sums
 }
 
 /// `rows` copies of `row`, one after another: a bias for every row of a product.
