@@ -19,11 +19,11 @@ use burn::backend::autodiff::checkpoint::base::Checkpointer;
 use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
 use burn::backend::autodiff::grads::Gradients;
 use burn::backend::autodiff::ops::{Backward, Ops, OpsKind, unary};
-use burn::backend::flex::FlexTensor;
+use burn::backend::flex::{FlexTensor, Layout};
 use burn::backend::ops::FloatTensorOps;
 use burn::backend::tensor::FloatTensor;
-use burn::backend::{Autodiff, Backend, DType, Dispatch, Flex, backend_extension};
-use burn::tensor::Tensor;
+use burn::backend::{Autodiff, Backend, Bytes, DType, Dispatch, Flex, backend_extension};
+use burn::tensor::{Shape, Tensor};
 
 /// Element-wise operations with hand-written kernels.
 #[backend_extension(Flex, Autodiff)]
@@ -72,6 +72,16 @@ impl<C: CheckpointStrategy> FastActivations for Autodiff<Flex, C> {
             OpsKind::UnTracked(prep) => prep.finish(Flex::fast_tanh(primitive)),
         }
     }
+}
+
+/// A contiguous f32 tensor of `shape` holding `values`.
+fn tensor<const D: usize>(values: Vec<f32>, shape: [usize; D]) -> FlexTensor {
+    FlexTensor::new(Bytes::from_elems(values), Layout::contiguous(Shape::new(shape)), DType::F32)
+}
+
+/// The elements of a contiguous f32 tensor.
+fn values(t: &FlexTensor) -> &[f32] {
+    t.as_slice::<f32>().expect("a contiguous f32 tensor")
 }
 
 /// `tanh` on any tensor of the flex backend, with or without autodiff.

@@ -25,6 +25,7 @@ use super::matmul::{
     PARALLEL_MIN_ELEMENTS, column_sums_by_samples, matmul_by_samples, repeat_rows, samples_per_task,
     transposed_product_by_samples,
 };
+use super::{tensor, values};
 
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
 use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
@@ -222,7 +223,7 @@ fn patches(x: &FlexTensor, g: Geometry) -> Vec<f32> {
 /// The weight `[out, channels, k, k]` as the `out x cols` matrix of the patch order.
 fn weight_matrix(weight: &FlexTensor, g: Geometry) -> Vec<f32> {
     let weight = weight.to_contiguous();
-    let values = contiguous_values(&weight);
+    let values = values(&weight);
     let mut out = vec![0.0f32; g.out_channels * g.cols()];
     for_each_weight_entry(g, |patch_index, weight_index| out[patch_index] = values[weight_index]);
     out
@@ -251,7 +252,7 @@ fn forward(patches: &[f32], weight: &FlexTensor, bias: &FlexTensor, g: Geometry)
     let w = weight_matrix(weight, g);
     let bias = bias.to_contiguous();
     let n = g.out_channels;
-    let mut out = repeat_rows(contiguous_values(&bias), g.rows());
+    let mut out = repeat_rows(values(&bias), g.rows());
     // out[rows, n] += patches[rows, cols] * w^T[cols, n]; w is [n, cols] row-major.
     matmul_by_samples(&mut out, (g.batch, g.pixels()), n, true, (patches, g.cols()), (&w, 1, g.cols()));
     // Written so that NaN stays NaN, as burn's ReLU keeps it.
@@ -347,15 +348,6 @@ fn channel_last(values: Vec<f32>, [batch, channels, height, width]: [usize; 4]) 
     let strides = [height * width * channels, 1, width * channels, channels].map(|s| s as isize).to_vec();
     let shape = Shape::new([batch, channels, height, width]);
     FlexTensor::new(Bytes::from_elems(values), Layout::new(shape, strides, 0), DType::F32)
-}
-
-/// A contiguous f32 tensor of `shape` holding `values`.
-fn tensor<const D: usize>(values: Vec<f32>, shape: [usize; D]) -> FlexTensor {
-    FlexTensor::new(Bytes::from_elems(values), Layout::contiguous(Shape::new(shape)), DType::F32)
-}
-
-fn contiguous_values(t: &FlexTensor) -> &[f32] {
-    t.as_slice::<f32>().expect("a contiguous f32 tensor")
 }
 
 /// Runs `work(sample, chunk)` over consecutive `len`-element chunks of `values`, one sample after

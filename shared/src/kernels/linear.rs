@@ -9,12 +9,13 @@ use burn::backend::autodiff::checkpoint::base::Checkpointer;
 use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
 use burn::backend::autodiff::grads::Gradients;
 use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
-use burn::backend::flex::{FlexTensor, Layout};
+use burn::backend::flex::FlexTensor;
 use burn::backend::tensor::FloatTensor;
-use burn::backend::{Autodiff, Backend, Bytes, DType, Dispatch, Flex, backend_extension};
+use burn::backend::{Autodiff, Backend, DType, Dispatch, Flex, backend_extension};
 use burn::tensor::{Shape, Tensor};
 
 use super::matmul::{column_sums_by_samples, matmul_by_samples, repeat_rows, transposed_product_by_samples};
+use super::{tensor, values};
 
 /// Fully connected layers with hand-written kernels.
 #[backend_extension(Flex, Autodiff)]
@@ -133,13 +134,4 @@ fn forward(x: &FlexTensor, weight: &FlexTensor, bias: &FlexTensor, dims: Dims) -
     let weight = (values(&weight), dims.outputs, 1);
     matmul_by_samples(&mut out, (dims.batch, 1), dims.outputs, true, (values(&x), dims.inputs), weight);
     tensor(out, [dims.batch, dims.outputs])
-}
-
-/// A contiguous f32 tensor of `shape` holding `values`.
-fn tensor<const D: usize>(values: Vec<f32>, shape: [usize; D]) -> FlexTensor {
-    FlexTensor::new(Bytes::from_elems(values), Layout::contiguous(Shape::new(shape)), DType::F32)
-}
-
-fn values(t: &FlexTensor) -> &[f32] {
-    t.as_slice::<f32>().expect("a contiguous f32 tensor")
 }
