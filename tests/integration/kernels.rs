@@ -178,3 +178,26 @@ fn linear_matches_burns_own_forward_and_backward() {
     let bias = |t: &Tensor<1>, g| t.grad(g).expect("tracked").into_data().try_to_vec::<f32>().expect("f32");
     assert!(worst(bias(&b1, &ours_grads), bias(&b2, &theirs_grads)) < 1e-4, "bias gradient");
 }
+
+#[test]
+fn student_inference_split_over_two_threads_matches_one_pass() {
+    use shared::nets::CnnConfig;
+    let device = Device::flex();
+    let net = CnnConfig::default().init(48, 64, 18, &[0.1, 0.0, 0.0, 0.0], &device.clone().autodiff()).expect("fits");
+    let net = burn::module::Module::valid(&net);
+    let batch = 5;
+    let depth =
+        Tensor::<4>::from_data(TensorData::new(pseudo_random(batch * 48 * 64, 12), [batch, 1, 48, 64]), &device);
+    let proprio = Tensor::<2>::from_data(TensorData::new(pseudo_random(batch * 18, 13), [batch, 18]), &device);
+    let on = |threads: usize| {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().expect("a pool");
+        let out = pool.install(|| net.forward(depth.clone(), proprio.clone()));
+        let mut values = out.mean.into_data().try_to_vec::<f32>().expect("f32");
+        values.extend(out.value.into_data().try_to_vec::<f32>().expect("f32"));
+        values
+    };
+    let (one, two) = (on(1), on(2));
+    assert_eq!(one.len(), batch * 5);
+    let worst = one.iter().zip(&two).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max);
+    assert!(worst < 1e-5, "two threads (half a batch each) differ from one pass by up to {worst}");
+}
