@@ -129,6 +129,14 @@ fn convolution_matches_burns_own_forward_and_backward() {
 }
 
 #[test]
+fn convolution_split_into_tasks_and_blocks_matches_burns_own() {
+    // 40 samples of 64 KiB of patches each: two tasks of 20 samples on two threads, each in
+    // blocks of 8, 8 and 4 samples (the kernels' blocks hold 512 KiB of patches).
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build().expect("a pool");
+    pool.install(|| check_conv(40, 4, [34, 34], 32, 4, 2));
+}
+
+#[test]
 fn stacked_convolutions_read_the_channel_last_output() {
     use shared::kernels::conv2d_relu;
     let device = Device::flex();
