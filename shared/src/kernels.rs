@@ -23,7 +23,7 @@ use burn::backend::flex::{FlexTensor, Layout};
 use burn::backend::ops::FloatTensorOps;
 use burn::backend::tensor::FloatTensor;
 use burn::backend::{Autodiff, Backend, Bytes, DType, Dispatch, Flex, backend_extension};
-use burn::tensor::{Shape, Tensor};
+use burn::tensor::{Device, Shape, Tensor};
 
 /// Element-wise operations with hand-written kernels.
 #[backend_extension(Flex, Autodiff)]
@@ -84,9 +84,20 @@ fn values(t: &FlexTensor) -> &[f32] {
     t.as_slice::<f32>().expect("a contiguous f32 tensor")
 }
 
-/// `tanh` on any tensor of the flex backend, with or without autodiff.
+/// `tanh`, with or without autodiff: [`FastActivations::fast_tanh`] on flex, burn's own
+/// elsewhere.
 pub fn tanh<const D: usize>(x: Tensor<D>) -> Tensor<D> {
+    if !on_flex(&x.device()) {
+        return x.tanh();
+    }
     Tensor::from_dispatch(<Dispatch as FastActivations>::fast_tanh(x.into_dispatch()))
+}
+
+/// Whether `device` is flex's, with or without autodiff: the backend the kernels are written for.
+/// On any other (`quadtrack bench learner` times burn's ndarray backend) the networks use burn's
+/// own operations.
+fn on_flex(device: &Device) -> bool {
+    device.clone().without_autodiff() == Device::flex()
 }
 
 /// `grad * (1 - output^2)`, the gradient of tanh's input given its output's.

@@ -209,3 +209,45 @@ fn student_inference_split_over_two_threads_matches_one_pass() {
     let worst = one.iter().zip(&two).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max);
     assert!(worst < 1e-5, "two threads (half a batch each) differ from one pass by up to {worst}");
 }
+
+/// The outputs of both networks, flattened: the means, then the values.
+fn policy_values(out: shared::nets::PolicyOutput) -> Vec<f32> {
+    let mut values = out.mean.into_data().try_to_vec::<f32>().expect("f32");
+    values.extend(out.value.into_data().try_to_vec::<f32>().expect("f32"));
+    values
+}
+
+#[test]
+fn networks_on_ndarray_use_burns_own_operations_and_match_flex() {
+    use burn::module::Module;
+    use shared::nets::{Activation, CnnConfig, MlpConfig};
+    // The benchmark's second backend: the kernels are flex's, so there the networks take burn's
+    // own operations instead, and must compute the same.
+    #[allow(deprecated)]
+    let ndarray = Device::ndarray();
+    let flex = Device::flex();
+    let batch = 3;
+    let student = CnnConfig::default().init(48, 64, 18, &[0.1, 0.0, 0.0, 0.0], &flex).expect("fits");
+    let depth = pseudo_random(batch * 48 * 64, 14);
+    let proprio = pseudo_random(batch * 18, 15);
+    let run_student = |device: &Device| {
+        let depth = Tensor::<4>::from_data(TensorData::new(depth.clone(), [batch, 1, 48, 64]), device);
+        let proprio = Tensor::<2>::from_data(TensorData::new(proprio.clone(), [batch, 18]), device);
+        policy_values(student.clone().to_device(device).forward(depth, proprio))
+    };
+    let teacher = MlpConfig { hidden: vec![32, 32], activation: Activation::Tanh, initial_log_std: 0.0 }
+        .init(10, &[0.0; 4], &flex)
+        .expect("fits");
+    let obs = pseudo_random(batch * 10, 16);
+    let run_teacher = |device: &Device| {
+        let obs = Tensor::<2>::from_data(TensorData::new(obs.clone(), [batch, 10]), device);
+        policy_values(teacher.clone().to_device(device).forward(obs))
+    };
+    for (what, on_flex, on_ndarray) in
+        [("student", run_student(&flex), run_student(&ndarray)), ("teacher", run_teacher(&flex), run_teacher(&ndarray))]
+    {
+        assert_eq!(on_flex.len(), batch * 5, "{what}");
+        let worst = on_flex.iter().zip(&on_ndarray).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max);
+        assert!(worst < 1e-4, "{what} on ndarray differs from flex by up to {worst}");
+    }
+}

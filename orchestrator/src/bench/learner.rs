@@ -1,6 +1,8 @@
 //! `quadtrack bench learner`: burn's training and inference throughput for both networks, at the
 //! issue's reference shapes (the same as `../shared/bench/pytorch_peer.py`) and at the project's
-//! defaults, on one and two threads; with `--vs-pytorch`, the PyTorch peer in the same run.
+//! defaults, on one and two threads, on the flex backend the project uses (with its kernels) and,
+//! for the reference shapes, on burn's other CPU backend that builds here, ndarray (burn's own
+//! operations); with `--vs-pytorch`, the PyTorch peer in the same run.
 
 use std::hint::black_box;
 use std::path::Path;
@@ -27,8 +29,10 @@ pub struct Figure {
     pub name: String,
     /// Threads burn ran on.
     pub threads: usize,
-    /// Samples per second.
+    /// Samples per second on flex, the backend the project uses.
     pub samples_per_s: f64,
+    /// Samples per second on burn's ndarray backend, for the reference shapes.
+    pub ndarray_samples_per_s: Option<f64>,
     /// The PyTorch peer's figure for the same shape and thread count, when it was run.
     pub pytorch_samples_per_s: Option<f64>,
 }
@@ -140,8 +144,8 @@ fn tensor1(v: Vec<f32>, device: &Device) -> Tensor<1> {
 }
 
 /// Training samples per second: forward, PPO loss, backward, global clip, Adam, on `minibatch`.
-fn train_rate(make: &dyn Fn(&Device) -> Net, shape: Shape, minibatch: usize, budget: Duration) -> f64 {
-    let device = Device::flex().autodiff();
+fn train_rate(make: &dyn Fn(&Device) -> Net, shape: Shape, minibatch: usize, on: Backend, budget: Duration) -> f64 {
+    let device = on.device().autodiff();
     let mut net = Some(make(&device));
     let mut optimizer = AdamConfig::new().with_epsilon(1e-5).init();
     let x = uniform(minibatch * shape.per_sample(), 1);
@@ -174,9 +178,9 @@ fn train_rate(make: &dyn Fn(&Device) -> Net, shape: Shape, minibatch: usize, bud
 }
 
 /// Inference per second at `batch`, with host-side sampling as an actor does it.
-fn infer_rate(make: &dyn Fn(&Device) -> Net, shape: Shape, batch: usize, budget: Duration) -> f64 {
+fn infer_rate(make: &dyn Fn(&Device) -> Net, shape: Shape, batch: usize, on: Backend, budget: Duration) -> f64 {
     use rand::SeedableRng;
-    let device = Device::flex();
+    let device = on.device();
     let net = make(&device.clone().autodiff()).valid();
     let x = uniform(batch * shape.per_sample(), 6);
     let mut rng = rand_pcg::Pcg64::seed_from_u64(7);
@@ -216,6 +220,26 @@ fn cnn(config: CnnConfig, image: [usize; 2], proprio: usize) -> impl Fn(&Device)
     }
 }
 
+/// A burn backend the benchmark runs on.
+#[derive(Debug, Clone, Copy)]
+enum Backend {
+    /// flex, with the project's kernels.
+    Flex,
+    /// ndarray, deprecated since burn 0.22, with burn's own operations.
+    NdArray,
+}
+
+impl Backend {
+    fn device(self) -> Device {
+        match self {
+            Backend::Flex => Device::flex(),
+            // Timed as the baseline flex was chosen over; nothing else runs on it.
+            #[allow(deprecated)]
+            Backend::NdArray => Device::ndarray(),
+        }
+    }
+}
+
 /// The PyTorch side of the comparison.
 #[derive(Debug, Clone, Copy)]
 pub struct Peer<'a> {
@@ -241,26 +265,44 @@ pub fn run(quick: bool, peer: Option<Peer<'_>>) -> anyhow::Result<LearnerReport>
     for threads in [1, 2] {
         let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build()?;
         pool.install(|| {
-            let mut push = |name: &str, rate: f64| {
-                figures.push(Figure { name: name.into(), threads, samples_per_s: rate, pytorch_samples_per_s: None })
+            let mut push = |name: &str, rate: f64, ndarray: Option<f64>| {
+                figures.push(Figure {
+                    name: name.into(),
+                    threads,
+                    samples_per_s: rate,
+                    ndarray_samples_per_s: ndarray,
+                    pytorch_samples_per_s: None,
+                })
             };
-            push("mlp train mb4096", train_rate(&reference_mlp, mlp_shape(64), 4096, budget));
-            push("mlp infer bs64", infer_rate(&reference_mlp, mlp_shape(64), 64, budget));
-            push("mlp infer bs1", infer_rate(&reference_mlp, mlp_shape(64), 1, budget));
-            push("cnn train mb256", train_rate(&reference_cnn, cnn_shape([64, 64], 0), 256, budget));
-            push("cnn infer bs1", infer_rate(&reference_cnn, cnn_shape([64, 64], 0), 1, budget));
-            push("cnn infer bs16", infer_rate(&reference_cnn, cnn_shape([64, 64], 0), 16, budget));
+            // (A repetition runs at least one step: ndarray's CNN training step takes seconds.)
+            let both = |rate: &dyn Fn(Backend, Duration) -> f64| {
+                (rate(Backend::Flex, budget), Some(rate(Backend::NdArray, budget)))
+            };
+            let (mlp, cnn) = (mlp_shape(64), cnn_shape([64, 64], 0));
+            let (rate, ndarray) = both(&|on, b| train_rate(&reference_mlp, mlp, 4096, on, b));
+            push("mlp train mb4096", rate, ndarray);
+            let (rate, ndarray) = both(&|on, b| infer_rate(&reference_mlp, mlp, 64, on, b));
+            push("mlp infer bs64", rate, ndarray);
+            let (rate, ndarray) = both(&|on, b| infer_rate(&reference_mlp, mlp, 1, on, b));
+            push("mlp infer bs1", rate, ndarray);
+            let (rate, ndarray) = both(&|on, b| train_rate(&reference_cnn, cnn, 256, on, b));
+            push("cnn train mb256", rate, ndarray);
+            let (rate, ndarray) = both(&|on, b| infer_rate(&reference_cnn, cnn, 1, on, b));
+            push("cnn infer bs1", rate, ndarray);
+            let (rate, ndarray) = both(&|on, b| infer_rate(&reference_cnn, cnn, 16, on, b));
+            push("cnn infer bs16", rate, ndarray);
             if threads == 1 {
+                let (teacher, student) = (mlp_shape(TEACHER_LEN), cnn_shape([48, 64], PROPRIO_LEN));
                 defaults = [
-                    train_rate(&default_mlp, mlp_shape(TEACHER_LEN), 4096, budget),
-                    train_rate(&default_cnn, cnn_shape([48, 64], PROPRIO_LEN), 256, budget),
-                    infer_rate(&default_mlp, mlp_shape(TEACHER_LEN), 1, budget),
-                    infer_rate(&default_cnn, cnn_shape([48, 64], PROPRIO_LEN), 1, budget),
+                    train_rate(&default_mlp, teacher, 4096, Backend::Flex, budget),
+                    train_rate(&default_cnn, student, 256, Backend::Flex, budget),
+                    infer_rate(&default_mlp, teacher, 1, Backend::Flex, budget),
+                    infer_rate(&default_cnn, student, 1, Backend::Flex, budget),
                 ];
-                push("teacher (default) train mb4096", defaults[0]);
-                push("student (default) train mb256", defaults[1]);
-                push("teacher (default) infer bs1", defaults[2]);
-                push("student (default) infer bs1", defaults[3]);
+                push("teacher (default) train mb4096", defaults[0], None);
+                push("student (default) train mb256", defaults[1], None);
+                push("teacher (default) infer bs1", defaults[2], None);
+                push("student (default) infer bs1", defaults[3], None);
             }
         });
     }
@@ -314,19 +356,31 @@ fn run_peer(peer: Peer<'_>, which: &str, threads: usize, quick: bool) -> anyhow:
 }
 
 impl LearnerReport {
-    /// The report as a table with burn, PyTorch and their ratio side by side.
+    /// The report as a table with burn on both backends, PyTorch and the ratios side by side.
     pub fn table(&self) -> String {
         let mut out = format!(
-            "quadtrack bench learner on {}\nsamples/s, best of 3; ratio = burn / PyTorch at the same thread count\n\n",
+            "quadtrack bench learner on {}\nsamples/s, best of 3; flex = burn's flex backend with the project's kernels, \
+             ndarray = burn's ndarray backend;\nx torch, x ndarray = flex / PyTorch, flex / ndarray at the same thread \
+             count\n\n",
             self.machine
         );
-        out += &format!("{:<32} {:>7} {:>12} {:>12} {:>7}\n", "figure", "threads", "burn", "pytorch", "ratio");
+        out += &format!(
+            "{:<32} {:>7} {:>10} {:>10} {:>10} {:>8} {:>10}\n",
+            "figure", "threads", "flex", "ndarray", "pytorch", "x torch", "x ndarray"
+        );
+        let rate = |r: Option<f64>| r.map_or("-".to_string(), |r| format!("{r:.0}"));
+        let ratio = |flex: f64, other: Option<f64>| other.map_or("-".to_string(), |o| format!("{:.2}", flex / o));
         for f in &self.figures {
-            let (torch, ratio) = match f.pytorch_samples_per_s {
-                Some(t) => (format!("{t:.0}"), format!("{:.2}", f.samples_per_s / t)),
-                None => ("-".into(), "-".into()),
-            };
-            out += &format!("{:<32} {:>7} {:>12.0} {:>12} {:>7}\n", f.name, f.threads, f.samples_per_s, torch, ratio);
+            out += &format!(
+                "{:<32} {:>7} {:>10.0} {:>10} {:>10} {:>8} {:>10}\n",
+                f.name,
+                f.threads,
+                f.samples_per_s,
+                rate(f.ndarray_samples_per_s),
+                rate(f.pytorch_samples_per_s),
+                ratio(f.samples_per_s, f.pytorch_samples_per_s),
+                ratio(f.samples_per_s, f.ndarray_samples_per_s),
+            );
         }
         out
     }

@@ -37,7 +37,7 @@ use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
 use burn::backend::autodiff::grads::Gradients;
 use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
 use burn::backend::flex::{FlexTensor, Layout};
-use burn::backend::ops::{ActivationOps, ConvOptions, ModuleOps};
+use burn::backend::ops::ConvOptions;
 use burn::backend::tensor::FloatTensor;
 use burn::backend::{Autodiff, Backend, Bytes, DType, Dispatch, Flex, backend_extension};
 use burn::tensor::{Shape, Tensor};
@@ -56,16 +56,21 @@ pub trait FastConv: Backend {
     ) -> FloatTensor<Self>;
 }
 
-/// burn's own convolution, for what the kernels here do not cover.
-fn options(stride: usize) -> ConvOptions<2> {
-    ConvOptions::new([stride, stride], [0, 0], [1, 1], 1)
+/// burn's own convolution and ReLU, for what the kernels here do not cover.
+fn fallback<B: Backend>(
+    x: FloatTensor<B>,
+    weight: FloatTensor<B>,
+    bias: FloatTensor<B>,
+    stride: usize,
+) -> FloatTensor<B> {
+    B::relu(B::conv2d(x, weight, Some(bias), ConvOptions::new([stride, stride], [0, 0], [1, 1], 1)))
 }
 
 impl FastConv for Flex {
     fn conv2d_relu(x: FlexTensor, weight: FlexTensor, bias: FlexTensor, stride: usize) -> FlexTensor {
         match Geometry::of(&x, &weight, &bias, stride) {
             Some(geometry) => forward(&x, &weight, &bias, geometry),
-            None => Flex::relu(Flex::conv2d(x, weight, Some(bias), options(stride))),
+            None => fallback::<Flex>(x, weight, bias, stride),
         }
     }
 }
@@ -110,7 +115,7 @@ impl<C: CheckpointStrategy> FastConv for Autodiff<Flex, C> {
         stride: usize,
     ) -> FloatTensor<Self> {
         let Some(geometry) = Geometry::of(x.primitive(), weight.primitive(), bias.primitive(), stride) else {
-            return Self::relu(<Self as ModuleOps<Self>>::conv2d(x, weight, Some(bias), options(stride)));
+            return fallback::<Self>(x, weight, bias, stride);
         };
         let (x, x_node) = x.into_parts();
         let (weight, weight_node) = weight.into_parts();
@@ -123,8 +128,13 @@ impl<C: CheckpointStrategy> FastConv for Autodiff<Flex, C> {
     }
 }
 
-/// [`FastConv::conv2d_relu`] on tensors of the flex backend, with or without autodiff.
+/// `relu(x * weight + bias)`, with or without autodiff: [`FastConv::conv2d_relu`] on flex, burn's
+/// own operations elsewhere.
 pub fn conv2d_relu(x: Tensor<4>, weight: Tensor<4>, bias: Tensor<1>, stride: usize) -> Tensor<4> {
+    if !super::on_flex(&x.device()) {
+        let options = ConvOptions::new([stride, stride], [0, 0], [1, 1], 1);
+        return burn::tensor::activation::relu(burn::tensor::module::conv2d(x, weight, Some(bias), options));
+    }
     Tensor::from_dispatch(<Dispatch as FastConv>::conv2d_relu(
         x.into_dispatch(),
         weight.into_dispatch(),

@@ -118,8 +118,12 @@ impl<C: CheckpointStrategy> FastLinear for Autodiff<Flex, C> {
     }
 }
 
-/// [`FastLinear::linear`] on tensors of the flex backend, with or without autodiff.
+/// `x * weight + bias`, with or without autodiff: [`FastLinear::linear`] on flex, burn's own
+/// operations elsewhere.
 pub fn linear(x: Tensor<2>, weight: Tensor<2>, bias: Tensor<1>) -> Tensor<2> {
+    if !super::on_flex(&x.device()) {
+        return x.matmul(weight) + bias.unsqueeze_dim(0);
+    }
     Tensor::from_dispatch(<Dispatch as FastLinear>::linear(
         x.into_dispatch(),
         weight.into_dispatch(),
