@@ -14,7 +14,7 @@ use burn::backend::tensor::FloatTensor;
 use burn::backend::{Autodiff, Backend, DType, Dispatch, Flex, backend_extension};
 use burn::tensor::{Shape, Tensor};
 
-use super::matmul::{column_sums_by_samples, matmul_by_samples, repeat_rows, transposed_product_by_samples};
+use super::matmul::{column_sums_by_samples, product_by_samples, transposed_product_by_samples};
 use super::{tensor, values};
 
 /// Fully connected layers with hand-written kernels.
@@ -92,9 +92,8 @@ impl Backward<Flex, 3> for LinearBackward {
         if let Some(node) = x_node {
             // x_grad[batch, inputs] = grad[batch, outputs] * weight^T[outputs, inputs].
             let weight = weight.to_contiguous();
-            let mut x_grad = vec![0.0f32; dims.batch * dims.inputs];
             let weight_t = (values(&weight), 1, dims.outputs);
-            matmul_by_samples(&mut x_grad, rows, dims.inputs, false, (g, dims.outputs), weight_t);
+            let x_grad = product_by_samples(rows, dims.inputs, None, (g, dims.outputs), weight_t);
             grads.register::<Flex>(node.id, tensor(x_grad, [dims.batch, dims.inputs]));
         }
     }
@@ -134,8 +133,7 @@ pub fn linear(x: Tensor<2>, weight: Tensor<2>, bias: Tensor<1>) -> Tensor<2> {
 /// `x * weight + bias`, `[batch, outputs]`.
 fn forward(x: &FlexTensor, weight: &FlexTensor, bias: &FlexTensor, dims: Dims) -> FlexTensor {
     let (x, weight, bias) = (x.to_contiguous(), weight.to_contiguous(), bias.to_contiguous());
-    let mut out = repeat_rows(values(&bias), dims.batch);
     let weight = (values(&weight), dims.outputs, 1);
-    matmul_by_samples(&mut out, (dims.batch, 1), dims.outputs, true, (values(&x), dims.inputs), weight);
+    let out = product_by_samples((dims.batch, 1), dims.outputs, Some(values(&bias)), (values(&x), dims.inputs), weight);
     tensor(out, [dims.batch, dims.outputs])
 }

@@ -1,6 +1,8 @@
 //! Matrix products for the kernels: the gemm crate (the library flex itself uses) on one thread,
 //! and the split of a batch over rayon's threads, one task per thread.
 
+use std::mem::MaybeUninit;
+
 use rayon::prelude::*;
 
 /// A matrix operand: its values, row stride and column stride.
@@ -76,20 +78,40 @@ pub(crate) const PARALLEL_MIN_ELEMENTS: usize = 1 << 16;
 /// splitting the teacher's 4M-multiply-add inference layers cost more than it gained).
 pub(crate) const PARALLEL_MIN_PRODUCT: usize = 1 << 24;
 
-/// `dst[rows, n] (+)= lhs[rows, k] * rhs[k, n]` for a row-major `lhs` given with its `k`, where
-/// the rows are `batch` samples of `rows_per_sample` rows, split by samples over the threads.
-pub(crate) fn matmul_by_samples(
-    dst: &mut [f32],
+/// `lhs[rows, k] * rhs[k, n]`, plus `bias[n]` on every row when given, as a new row-major
+/// `rows x n` buffer, for a row-major `lhs` given with its `k`, where the rows are `batch`
+/// samples of `rows_per_sample` rows, split by samples over the threads.
+///
+/// Each task writes the bias (or zeros) into its own rows just before its product adds to them,
+/// rather than the caller initialising the whole buffer in a pass of its own on one thread.
+pub(crate) fn product_by_samples(
     (batch, rows_per_sample): (usize, usize),
     n: usize,
-    accumulate: bool,
+    bias: Option<&[f32]>,
     (lhs, k): (&[f32], usize),
     rhs: Operand<'_>,
-) {
+) -> Vec<f32> {
+    let rows = batch * rows_per_sample;
+    assert!(lhs.len() >= rows * k, "product_by_samples: left operand too small");
+    if k == 0 {
+        // An empty sum: the bias or zeros alone (and no task to initialise the rows).
+        return bias.map_or_else(|| vec![0.0; rows * n], |bias| bias.repeat(rows));
+    }
     let per_task = samples_per_task(batch, rows_per_sample * n * k, PARALLEL_MIN_PRODUCT) * rows_per_sample;
-    dst.par_chunks_mut(per_task * n).zip(lhs.par_chunks(per_task * k)).for_each(|(dst, lhs)| {
-        matmul(dst, dst.len() / n, n, k, accumulate, (lhs, k, 1), rhs);
+    let mut dst = Vec::with_capacity(rows * n);
+    let tasks = dst.spare_capacity_mut().par_chunks_mut(per_task * n.max(1)).zip(lhs.par_chunks(per_task * k));
+    tasks.for_each(|(dst, lhs)| {
+        match bias {
+            Some(bias) => dst.chunks_exact_mut(n).for_each(|row| _ = row.write_copy_of_slice(bias)),
+            None => dst.fill(MaybeUninit::new(0.0)),
+        }
+        // SAFETY: every element was written just above.
+        let dst = unsafe { dst.assume_init_mut() };
+        matmul(dst, dst.len() / n, n, k, true, (lhs, k, 1), rhs);
     });
+    // SAFETY: the tasks' chunks cover the capacity, and each task initialised its whole chunk.
+    unsafe { dst.set_len(rows * n) };
+    dst
 }
 
 /// `a^T * b` for row-major `a[rows, a_cols]` and `b[rows, b_cols]`, `a_cols x b_cols` row-major,
@@ -136,13 +158,4 @@ pub(crate) fn column_sums_by_samples((batch, rows_per_sample): (usize, usize), (
         sums.iter_mut().zip(partial).for_each(|(s, p)| *s += p);
     }
     sums
-}
-
-/// `rows` copies of `row`, one after another: a bias for every row of a product.
-pub(crate) fn repeat_rows(row: &[f32], rows: usize) -> Vec<f32> {
-    let mut out = vec![0.0f32; rows * row.len()];
-    for chunk in out.chunks_exact_mut(row.len().max(1)) {
-        chunk.copy_from_slice(row);
-    }
-    out
 }
