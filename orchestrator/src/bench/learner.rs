@@ -274,23 +274,19 @@ pub fn run(quick: bool, peer: Option<Peer<'_>>) -> anyhow::Result<LearnerReport>
                     pytorch_samples_per_s: None,
                 })
             };
-            // (A repetition runs at least one step: ndarray's CNN training step takes seconds.)
-            let both = |rate: &dyn Fn(Backend, Duration) -> f64| {
-                (rate(Backend::Flex, budget), Some(rate(Backend::NdArray, budget)))
-            };
             let (mlp, cnn) = (mlp_shape(64), cnn_shape([64, 64], 0));
-            let (rate, ndarray) = both(&|on, b| train_rate(&reference_mlp, mlp, 4096, on, b));
-            push("mlp train mb4096", rate, ndarray);
-            let (rate, ndarray) = both(&|on, b| infer_rate(&reference_mlp, mlp, 64, on, b));
-            push("mlp infer bs64", rate, ndarray);
-            let (rate, ndarray) = both(&|on, b| infer_rate(&reference_mlp, mlp, 1, on, b));
-            push("mlp infer bs1", rate, ndarray);
-            let (rate, ndarray) = both(&|on, b| train_rate(&reference_cnn, cnn, 256, on, b));
-            push("cnn train mb256", rate, ndarray);
-            let (rate, ndarray) = both(&|on, b| infer_rate(&reference_cnn, cnn, 1, on, b));
-            push("cnn infer bs1", rate, ndarray);
-            let (rate, ndarray) = both(&|on, b| infer_rate(&reference_cnn, cnn, 16, on, b));
-            push("cnn infer bs16", rate, ndarray);
+            let reference: [(&str, &dyn Fn(Backend, Duration) -> f64); 6] = [
+                ("mlp train mb4096", &|on, b| train_rate(&reference_mlp, mlp, 4096, on, b)),
+                ("mlp infer bs64", &|on, b| infer_rate(&reference_mlp, mlp, 64, on, b)),
+                ("mlp infer bs1", &|on, b| infer_rate(&reference_mlp, mlp, 1, on, b)),
+                ("cnn train mb256", &|on, b| train_rate(&reference_cnn, cnn, 256, on, b)),
+                ("cnn infer bs1", &|on, b| infer_rate(&reference_cnn, cnn, 1, on, b)),
+                ("cnn infer bs16", &|on, b| infer_rate(&reference_cnn, cnn, 16, on, b)),
+            ];
+            for (name, rate) in reference {
+                // A repetition runs at least one step: ndarray's CNN training step takes seconds.
+                push(name, rate(Backend::Flex, budget), Some(rate(Backend::NdArray, budget)));
+            }
             if threads == 1 {
                 let (teacher, student) = (mlp_shape(TEACHER_LEN), cnn_shape([48, 64], PROPRIO_LEN));
                 defaults = [
