@@ -220,6 +220,9 @@ fn cnn(config: CnnConfig, image: [usize; 2], proprio: usize) -> impl Fn(&Device)
     }
 }
 
+/// A measurement on a backend within a time budget, in samples per second.
+type RateOn<'a> = dyn Fn(Backend, Duration) -> f64 + 'a;
+
 /// A burn backend the benchmark runs on.
 #[derive(Debug, Clone, Copy)]
 enum Backend {
@@ -275,7 +278,7 @@ pub fn run(quick: bool, peer: Option<Peer<'_>>) -> anyhow::Result<LearnerReport>
                 })
             };
             let (mlp, cnn) = (mlp_shape(64), cnn_shape([64, 64], 0));
-            let reference: [(&str, &dyn Fn(Backend, Duration) -> f64); 6] = [
+            let reference: [(&str, &RateOn<'_>); 6] = [
                 ("mlp train mb4096", &|on, b| train_rate(&reference_mlp, mlp, 4096, on, b)),
                 ("mlp infer bs64", &|on, b| infer_rate(&reference_mlp, mlp, 64, on, b)),
                 ("mlp infer bs1", &|on, b| infer_rate(&reference_mlp, mlp, 1, on, b)),

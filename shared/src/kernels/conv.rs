@@ -163,7 +163,8 @@ struct Geometry {
 
 impl Geometry {
     /// The geometry, or `None` where these kernels do not apply (a dtype other than f32, a
-    /// non-square kernel, a kernel larger than the image, shapes that do not match).
+    /// non-square or empty kernel, a kernel larger than the image, no channels, shapes that do
+    /// not match).
     fn of(x: &FlexTensor, weight: &FlexTensor, bias: &FlexTensor, stride: usize) -> Option<Geometry> {
         let f32s = [x, weight, bias].iter().all(|t| t.dtype() == DType::F32);
         let (xs, ws, bs) = (x.layout().shape(), weight.layout().shape(), bias.layout().shape());
@@ -172,6 +173,8 @@ impl Geometry {
         }
         let (kernel, out_channels) = (ws[2], ws[0]);
         let fits = ws[3] == kernel && ws[1] == xs[1] && bs[0] == out_channels && kernel <= xs[2] && kernel <= xs[3];
+        // Empty channels would make the blocks' chunks empty too: left to burn.
+        let fits = fits && kernel > 0 && out_channels > 0 && xs[1] > 0;
         fits.then(|| Geometry {
             batch: xs[0],
             channels: xs[1],
