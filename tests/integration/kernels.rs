@@ -211,12 +211,14 @@ fn student_inference_split_over_two_threads_matches_one_pass() {
 }
 
 /// The outputs of both networks, flattened: the means, then the values.
+#[cfg(feature = "ndarray")]
 fn policy_values(out: shared::nets::PolicyOutput) -> Vec<f32> {
     let mut values = out.mean.into_data().try_to_vec::<f32>().expect("f32");
     values.extend(out.value.into_data().try_to_vec::<f32>().expect("f32"));
     values
 }
 
+#[cfg(feature = "ndarray")]
 #[test]
 fn networks_on_ndarray_use_burns_own_operations_and_match_flex() {
     use burn::module::Module;

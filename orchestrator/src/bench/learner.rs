@@ -2,7 +2,8 @@
 //! issue's reference shapes (the same as `../shared/bench/pytorch_peer.py`) and at the project's
 //! defaults, on one and two threads, on the flex backend the project uses (with its kernels) and,
 //! for the reference shapes, on burn's other CPU backend that builds here, ndarray (burn's own
-//! operations); with `--vs-pytorch`, the PyTorch peer in the same run.
+//! operations), in builds with the `ndarray` feature; with `--vs-pytorch`, the PyTorch peer in the
+//! same run.
 
 use std::hint::black_box;
 use std::path::Path;
@@ -144,8 +145,8 @@ fn tensor1(v: Vec<f32>, device: &Device) -> Tensor<1> {
 }
 
 /// Training samples per second: forward, PPO loss, backward, global clip, Adam, on `minibatch`.
-fn train_rate(make: &dyn Fn(&Device) -> Net, shape: Shape, minibatch: usize, on: Backend, budget: Duration) -> f64 {
-    let device = on.device().autodiff();
+fn train_rate(make: &dyn Fn(&Device) -> Net, shape: Shape, minibatch: usize, on: &Device, budget: Duration) -> f64 {
+    let device = on.clone().autodiff();
     let mut net = Some(make(&device));
     let mut optimizer = AdamConfig::new().with_epsilon(1e-5).init();
     let x = uniform(minibatch * shape.per_sample(), 1);
@@ -178,9 +179,9 @@ fn train_rate(make: &dyn Fn(&Device) -> Net, shape: Shape, minibatch: usize, on:
 }
 
 /// Inference per second at `batch`, with host-side sampling as an actor does it.
-fn infer_rate(make: &dyn Fn(&Device) -> Net, shape: Shape, batch: usize, on: Backend, budget: Duration) -> f64 {
+fn infer_rate(make: &dyn Fn(&Device) -> Net, shape: Shape, batch: usize, on: &Device, budget: Duration) -> f64 {
     use rand::SeedableRng;
-    let device = on.device();
+    let device = on.clone();
     let net = make(&device.clone().autodiff()).valid();
     let x = uniform(batch * shape.per_sample(), 6);
     let mut rng = rand_pcg::Pcg64::seed_from_u64(7);
@@ -220,27 +221,17 @@ fn cnn(config: CnnConfig, image: [usize; 2], proprio: usize) -> impl Fn(&Device)
     }
 }
 
-/// A measurement on a backend within a time budget, in samples per second.
-type RateOn<'a> = dyn Fn(Backend, Duration) -> f64 + 'a;
+/// A measurement on a device within a time budget, in samples per second.
+type RateOn<'a> = dyn Fn(&Device, Duration) -> f64 + 'a;
 
-/// A burn backend the benchmark runs on.
-#[derive(Debug, Clone, Copy)]
-enum Backend {
-    /// flex, with the project's kernels.
-    Flex,
-    /// ndarray, deprecated since burn 0.22, with burn's own operations.
-    NdArray,
-}
-
-impl Backend {
-    fn device(self) -> Device {
-        match self {
-            Backend::Flex => Device::flex(),
-            // Timed as the baseline flex was chosen over; nothing else runs on it.
-            #[allow(deprecated)]
-            Backend::NdArray => Device::ndarray(),
-        }
-    }
+/// burn's ndarray backend (deprecated since burn 0.22; burn's own operations), timed as the
+/// baseline flex was chosen over, when this build has it (the `ndarray` feature).
+fn ndarray_device() -> Option<Device> {
+    #[cfg(feature = "ndarray")]
+    #[allow(deprecated)]
+    return Some(Device::ndarray());
+    #[cfg(not(feature = "ndarray"))]
+    None
 }
 
 /// The PyTorch side of the comparison.
@@ -263,17 +254,18 @@ pub fn run(quick: bool, peer: Option<Peer<'_>>) -> anyhow::Result<LearnerReport>
     let mlp_shape = |features| Shape { features, image: [0, 0], proprio: 0 };
     let cnn_shape = |image, proprio| Shape { features: 0, image, proprio };
 
+    let (flex, ndarray) = (Device::flex(), ndarray_device());
     let mut figures = Vec::new();
     let mut defaults = [0.0f64; 4];
     for threads in [1, 2] {
         let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build()?;
         pool.install(|| {
-            let mut push = |name: &str, rate: f64, ndarray: Option<f64>| {
+            let mut push = |name: &str, rate: f64, ndarray_rate: Option<f64>| {
                 figures.push(Figure {
                     name: name.into(),
                     threads,
                     samples_per_s: rate,
-                    ndarray_samples_per_s: ndarray,
+                    ndarray_samples_per_s: ndarray_rate,
                     pytorch_samples_per_s: None,
                 })
             };
@@ -288,15 +280,15 @@ pub fn run(quick: bool, peer: Option<Peer<'_>>) -> anyhow::Result<LearnerReport>
             ];
             for (name, rate) in reference {
                 // A repetition runs at least one step: ndarray's CNN training step takes seconds.
-                push(name, rate(Backend::Flex, budget), Some(rate(Backend::NdArray, budget)));
+                push(name, rate(&flex, budget), ndarray.as_ref().map(|ndarray| rate(ndarray, budget)));
             }
             if threads == 1 {
                 let (teacher, student) = (mlp_shape(TEACHER_LEN), cnn_shape([48, 64], PROPRIO_LEN));
                 defaults = [
-                    train_rate(&default_mlp, teacher, 4096, Backend::Flex, budget),
-                    train_rate(&default_cnn, student, 256, Backend::Flex, budget),
-                    infer_rate(&default_mlp, teacher, 1, Backend::Flex, budget),
-                    infer_rate(&default_cnn, student, 1, Backend::Flex, budget),
+                    train_rate(&default_mlp, teacher, 4096, &flex, budget),
+                    train_rate(&default_cnn, student, 256, &flex, budget),
+                    infer_rate(&default_mlp, teacher, 1, &flex, budget),
+                    infer_rate(&default_cnn, student, 1, &flex, budget),
                 ];
                 push("teacher (default) train mb4096", defaults[0], None);
                 push("student (default) train mb256", defaults[1], None);
@@ -363,6 +355,9 @@ impl LearnerReport {
              count\n\n",
             self.machine
         );
+        if self.figures.iter().all(|f| f.ndarray_samples_per_s.is_none()) {
+            out += "(ndarray is not in this build: build with `--features ndarray` to time it)\n\n";
+        }
         out += &format!(
             "{:<32} {:>7} {:>10} {:>10} {:>10} {:>8} {:>10}\n",
             "figure", "threads", "flex", "ndarray", "pytorch", "x torch", "x ndarray"
