@@ -5,16 +5,14 @@
 
 use std::path::{Path, PathBuf};
 
-use burn::module::Module;
 use burn::store::ModuleRecord;
 use burn::tensor::Device;
+use nets::normalize::{RewardScaler, RunningMeanStd};
+use nets::{Stage, TrainConfig};
 use serde::{Deserialize, Serialize};
-use shared::obs::{PROPRIO_LEN, TEACHER_LEN};
+use sim::TomlConfig;
 
-use crate::config::TrainConfig;
-use crate::normalize::{RewardScaler, RunningMeanStd};
-use crate::student::StudentState;
-use crate::train::{RunState, TeacherState, adam, hover_action};
+use crate::update::{Learnable, RunState, adam};
 
 /// Layout version of `state.json`; a reader refuses versions it does not know.
 pub const CHECKPOINT_VERSION: u32 = 1;
@@ -52,7 +50,7 @@ pub enum CheckpointError {
 #[derive(Debug, Clone, Serialize, Deserialize)]
 struct StateFile {
     version: u32,
-    kind: String,
+    kind: Stage,
     global_step: u64,
     updates_done: usize,
     obs_rms: RunningMeanStd,
@@ -77,17 +75,8 @@ fn write_atomically(
     std::fs::rename(&tmp, path).map_err(io(path))
 }
 
-/// Saves a teacher run's state and config into `dir` (created if needed).
-pub fn save_teacher(dir: &Path, config: &TrainConfig, state: &TeacherState) -> Result<(), CheckpointError> {
-    save(dir, config, "teacher", state)
-}
-
-/// Saves a student run's state and config into `dir` (created if needed).
-pub fn save_student(dir: &Path, config: &TrainConfig, state: &StudentState) -> Result<(), CheckpointError> {
-    save(dir, config, "student", state)
-}
-
-fn save<M: Module>(dir: &Path, config: &TrainConfig, kind: &str, state: &RunState<M>) -> Result<(), CheckpointError> {
+/// Saves a run's state and config into `dir` (created if needed); the stage is the network's.
+pub fn save<M: Learnable>(dir: &Path, config: &TrainConfig, state: &RunState<M>) -> Result<(), CheckpointError> {
     std::fs::create_dir_all(dir).map_err(io(dir))?;
     let config_path = dir.join("config.toml");
     let text = toml::to_string(config).map_err(|e| corrupt(&config_path, e))?;
@@ -99,7 +88,7 @@ fn save<M: Module>(dir: &Path, config: &TrainConfig, kind: &str, state: &RunStat
     let state_path = dir.join("state.json");
     let file = StateFile {
         version: CHECKPOINT_VERSION,
-        kind: kind.into(),
+        kind: M::STAGE,
         global_step: state.global_step,
         updates_done: state.updates_done,
         obs_rms: state.obs_rms.clone(),
@@ -112,46 +101,44 @@ fn save<M: Module>(dir: &Path, config: &TrainConfig, kind: &str, state: &RunStat
 /// Reads the config saved in a checkpoint directory.
 pub fn load_config(dir: &Path) -> Result<TrainConfig, CheckpointError> {
     let path = dir.join("config.toml");
-    let text = std::fs::read_to_string(&path).map_err(io(&path))?;
-    TrainConfig::from_toml_str(&text).map_err(|e| corrupt(&path, e))
-}
-
-/// Loads a teacher checkpoint onto `device` (which should have autodiff to train further).
-pub fn load_teacher(dir: &Path, device: &Device) -> Result<(TrainConfig, TeacherState), CheckpointError> {
-    load(dir, "teacher", TEACHER_LEN, |config| {
-        let bias = hover_action(config).map_err(|e| e.to_string())?;
-        config.model.teacher.init(TEACHER_LEN, &bias, device).map_err(|e| e.to_string())
+    TrainConfig::read(&path).map_err(|e| match e {
+        sim::ConfigFileError::Read { path, error } => CheckpointError::Io { path, error },
+        sim::ConfigFileError::Invalid { path, error } => corrupt(&path, error),
     })
 }
 
-/// Loads a student checkpoint onto `device` (which should have autodiff to train further).
-pub fn load_student(dir: &Path, device: &Device) -> Result<(TrainConfig, StudentState), CheckpointError> {
-    load(dir, "student", PROPRIO_LEN, |config| crate::student::init_network(config, device).map_err(|e| e.to_string()))
+/// Which stage's policy a checkpoint directory holds, read from its `state.json`.
+pub fn load_stage(dir: &Path) -> Result<Stage, CheckpointError> {
+    Ok(read_state_file(dir)?.kind)
 }
 
-fn load<M: Module>(
-    dir: &Path,
-    kind: &str,
-    obs_features: usize,
-    init: impl FnOnce(&TrainConfig) -> Result<M, String>,
-) -> Result<(TrainConfig, RunState<M>), CheckpointError> {
-    let config = load_config(dir)?;
+fn read_state_file(dir: &Path) -> Result<StateFile, CheckpointError> {
     let state_path = dir.join("state.json");
     let text = std::fs::read_to_string(&state_path).map_err(io(&state_path))?;
     let file: StateFile = serde_json::from_str(&text).map_err(|e| corrupt(&state_path, e))?;
-    let mismatch = |reason: String| CheckpointError::Mismatch { path: dir.to_path_buf(), reason };
     if file.version != CHECKPOINT_VERSION {
-        return Err(mismatch(format!("layout version {} (this build reads {CHECKPOINT_VERSION})", file.version)));
+        let reason = format!("layout version {} (this build reads {CHECKPOINT_VERSION})", file.version);
+        return Err(CheckpointError::Mismatch { path: dir.to_path_buf(), reason });
     }
-    if file.kind != kind {
-        return Err(mismatch(format!("it holds a {} policy, not a {kind}", file.kind)));
+    Ok(file)
+}
+
+/// Loads a checkpoint of `M`'s stage onto `device` (which should have autodiff to train further).
+pub fn load<M: Learnable>(dir: &Path, device: &Device) -> Result<(TrainConfig, RunState<M>), CheckpointError> {
+    let config = load_config(dir)?;
+    let file = read_state_file(dir)?;
+    let mismatch = |reason: String| CheckpointError::Mismatch { path: dir.to_path_buf(), reason };
+    if file.kind != M::STAGE {
+        return Err(mismatch(format!("it holds a {} policy, not a {}", file.kind, M::STAGE)));
     }
-    if file.obs_rms.features() != obs_features || file.reward_scaler.returns.len() != config.ppo.num_envs {
+    if file.obs_rms.features() != M::STAGE.normalised_features()
+        || file.reward_scaler.returns.len() != config.ppo.num_envs
+    {
         return Err(mismatch("its statistics do not fit its config".into()));
     }
     let model_path = dir.join("model.bpk");
     let record = ModuleRecord::load(&model_path).map_err(|e| corrupt(&model_path, e))?;
-    let model = init(&config).map_err(mismatch)?;
+    let model = M::init(&config, device).map_err(|e| mismatch(e.to_string()))?;
     let model = model
         .try_load_record(record)
         .map_err(|e| corrupt(&model_path, format!("weights do not fit the config's network: {e}")))?;

@@ -13,7 +13,7 @@ use burn::tensor::Tensor;
 use safetensors::Dtype;
 use safetensors::tensor::TensorView;
 
-use crate::normalize::RunningMeanStd;
+use nets::normalize::RunningMeanStd;
 
 /// Why an export failed.
 #[derive(Debug, thiserror::Error)]

@@ -1,19 +1,17 @@
 //! The learner: PPO for the teacher, the paper's variant PPO for the student (and standard PPO
-//! as its baseline), the single-process reference trainers, the multi-process learner
-//! ([`runtime`]), and checkpoints.
-
-#![deny(missing_docs)]
+//! as its baseline), over chunks from any [`link::LearnerLink`]; and checkpoints and the
+//! safetensors export of what it trains.
+//!
+//! [`learner`] is the component (check, batch, update, publish), [`update`] one PPO update for
+//! either network, [`loss`] the objective, [`gae`] the advantages. The process shell that reads
+//! files and command lines is the orchestrator's.
 
 pub mod checkpoint;
-pub mod config;
-pub mod eval;
 pub mod export;
 pub mod gae;
+pub mod learner;
 pub mod loss;
-pub mod normalize;
-pub mod policy;
-pub mod progress;
-pub mod runtime;
-pub mod student;
-pub mod train;
-pub mod weights;
+pub mod update;
+
+pub use learner::{Learner, LearnerError, LearnerSummary, Mode, learn};
+pub use update::{Learnable, RunState, UpdateLog};

@@ -1,9 +1,16 @@
 //! Command-line parsing and dispatch.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use anyhow::Context;
+use burn::tensor::Device;
 use clap::{Parser, Subcommand};
+use learner::Learnable;
+use learner::checkpoint;
+use link::ipc::Scope;
+use link::log_line;
+use nets::{CnnActorCritic, MlpActorCritic, Stage};
+use sim::{SimConfig, TomlConfig};
 
 /// Trains quadrotors to track a moving target through clutter, and measures how fast.
 #[derive(Debug, Parser)]
@@ -17,8 +24,8 @@ pub struct Cli {
 /// The subcommands.
 #[derive(Debug, Subcommand)]
 pub enum Command {
-    /// Trains a policy: the teacher over the multi-process runtime (learner + actors), or either
-    /// stage in one process with --in-process (the reference trainer); saves a checkpoint.
+    /// Trains a policy (teacher or student) over the multi-process runtime (learner + actors), or
+    /// in one process with --in-process (the serial runner); saves a checkpoint.
     Train(crate::train::TrainArgs),
     /// Removes the shared memory and iceoryx2 files that killed runs left behind.
     Clean {
@@ -28,10 +35,10 @@ pub enum Command {
     },
     /// An actor process of a run (started by `quadtrack train`).
     #[command(hide = true)]
-    Actor(actor::ActorArgs),
+    Actor(crate::process::ActorArgs),
     /// The learner process of a run (started by `quadtrack train`).
     #[command(hide = true)]
-    Learner(learner::runtime::LearnerArgs),
+    Learner(crate::process::LearnerArgs),
     /// Evaluates a checkpoint (teacher or student) on fresh episodes and prints how they went.
     Eval {
         /// The checkpoint directory.
@@ -152,40 +159,21 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Clean { run } => clean(run),
         Command::Actor(args) => {
             die_with_parent()?;
-            let summary = actor::run_process(&args)?;
-            learner::progress::log_line(format_args!(
-                "{} steps in {} chunks",
-                summary.metrics.env_steps, summary.metrics.chunks_sent
-            ));
+            let summary = crate::process::run_actor(&args)?;
+            log_line(format_args!("{} steps in {} chunks", summary.metrics.env_steps, summary.metrics.chunks_sent));
             Ok(())
         }
         Command::Learner(args) => {
             die_with_parent()?;
-            let summary = learner::runtime::run_process(&args)?;
-            learner::progress::log_line(format_args!(
-                "{} updates, {} env steps",
-                summary.metrics.updates, summary.metrics.global_step
-            ));
+            let summary = crate::process::run_learner(&args)?;
+            log_line(format_args!("{} updates, {} env steps", summary.metrics.updates, summary.metrics.global_step));
             Ok(())
         }
         Command::Plot(args) => crate::plot::run(args),
         Command::Export { checkpoint, out } => {
-            let device = burn::tensor::Device::flex().autodiff();
-            let config = learner::checkpoint::load_config(&checkpoint)?;
-            let mut metadata = std::collections::HashMap::new();
-            metadata.insert("config".to_string(), toml::to_string(&config)?);
-            let bytes = match learner::checkpoint::load_teacher(&checkpoint, &device) {
-                Ok((_, state)) => {
-                    metadata.insert("policy".into(), "teacher".into());
-                    learner::export::to_safetensors(&state.model, &state.obs_rms, metadata)?
-                }
-                Err(learner::checkpoint::CheckpointError::Mismatch { .. }) => {
-                    let (_, state) = learner::checkpoint::load_student(&checkpoint, &device)
-                        .with_context(|| format!("cannot load {}", checkpoint.display()))?;
-                    metadata.insert("policy".into(), "student".into());
-                    learner::export::to_safetensors(&state.model, &state.obs_rms, metadata)?
-                }
-                Err(e) => return Err(anyhow::Error::from(e).context(format!("cannot load {}", checkpoint.display()))),
+            let bytes = match checkpoint::load_stage(&checkpoint)? {
+                Stage::Teacher => export::<MlpActorCritic>(&checkpoint)?,
+                Stage::Student => export::<CnnActorCritic>(&checkpoint)?,
             };
             let tmp = out.with_extension("safetensors.partial");
             std::fs::write(&tmp, bytes).with_context(|| format!("cannot write {}", tmp.display()))?;
@@ -194,20 +182,10 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             Ok(())
         }
         Command::Eval { checkpoint, episodes, stochastic, seed, json } => {
-            let device = burn::tensor::Device::flex().autodiff();
-            let episodes = episodes as usize;
-            let report = match learner::checkpoint::load_teacher(&checkpoint, &device) {
-                Ok((config, state)) => {
-                    let rms = config.ppo.normalize_obs.then_some(&state.obs_rms);
-                    learner::eval::evaluate_teacher(&config.sim, &state.model, rms, episodes, 64, !stochastic, seed)?
-                }
-                Err(learner::checkpoint::CheckpointError::Mismatch { .. }) => {
-                    let (config, state) = learner::checkpoint::load_student(&checkpoint, &device)
-                        .with_context(|| format!("cannot load {}", checkpoint.display()))?;
-                    let rms = config.ppo.normalize_obs.then_some(&state.obs_rms);
-                    learner::eval::evaluate_student(&config.sim, &state.model, rms, episodes, 32, !stochastic, seed)?
-                }
-                Err(e) => return Err(anyhow::Error::from(e).context(format!("cannot load {}", checkpoint.display()))),
+            let (episodes, deterministic) = (episodes as usize, !stochastic);
+            let report = match checkpoint::load_stage(&checkpoint)? {
+                Stage::Teacher => evaluate::<MlpActorCritic>(&checkpoint, episodes, 64, deterministic, seed)?,
+                Stage::Student => evaluate::<CnnActorCritic>(&checkpoint, episodes, 32, deterministic, seed)?,
             };
             println!(
                 "{} episodes ({} actions, seed {seed}): return {:.2} ± {:.2}, length {:.0}, truncated {:.0}%, collisions {:.0}%, left the distance band {:.0}%, occluded steps {:.1}%",
@@ -222,7 +200,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                 100.0 * report.occluded_step_fraction
             );
             if let Some(path) = json {
-                write_json(&path, &report)?;
+                save_report(&path, &report)?;
             }
             Ok(())
         }
@@ -234,7 +212,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             let report = crate::bench::learner::run(quick, vs_pytorch.then_some(peer))?;
             print!("{}", report.table());
             if let Some(path) = json {
-                write_json(&path, &report)?;
+                save_report(&path, &report)?;
             }
             Ok(())
         }
@@ -242,7 +220,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             let report = crate::bench::ipc::run(message_bytes as usize, actors as usize, quick)?;
             print!("{}", report.table());
             if let Some(path) = json {
-                write_json(&path, &report)?;
+                save_report(&path, &report)?;
             }
             Ok(())
         }
@@ -251,19 +229,19 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             let report = crate::bench::scaling::run(updates as usize, repeats as usize, quick, &dir, plot.as_deref())?;
             print!("{}", report.table());
             if let Some(path) = json {
-                write_json(&path, &report)?;
+                save_report(&path, &report)?;
             }
             Ok(())
         }
         Command::Bench { which: BenchCommand::Sim { json, quick, envs, config } } => {
             let config = match config {
-                Some(path) => load_sim_config(&path)?,
-                None => shared::SimConfig::default(),
+                Some(path) => SimConfig::read(&path)?,
+                None => SimConfig::default(),
             };
             let report = crate::bench::sim::run(config, envs as usize, quick)?;
             print!("{}", report.table());
             if let Some(path) = json {
-                write_json(&path, &report)?;
+                save_report(&path, &report)?;
             }
             Ok(())
         }
@@ -285,8 +263,8 @@ fn die_with_parent() -> anyhow::Result<()> {
 /// `quadtrack clean`: removes what dead runs left; runs with a live process are left alone.
 fn clean(run: Option<String>) -> anyhow::Result<()> {
     let scopes = match run {
-        Some(run) => vec![shared::transport::Scope::new(&run)?],
-        None => shared::transport::Scope::existing(),
+        Some(run) => vec![Scope::new(&run)?],
+        None => Scope::existing(),
     };
     if scopes.is_empty() {
         eprintln!("nothing to clean");
@@ -304,18 +282,33 @@ fn clean(run: Option<String>) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Reads and validates a simulator config file.
-pub fn load_sim_config(path: &std::path::Path) -> anyhow::Result<shared::SimConfig> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("cannot read config {}", path.display()))?;
-    shared::SimConfig::from_toml_str(&text).with_context(|| format!("config {}", path.display()))
-}
-
-/// Writes `value` as pretty JSON, through a temporary file so a failed write loses nothing.
-pub fn write_json(path: &std::path::Path, value: &impl serde::Serialize) -> anyhow::Result<()> {
-    let text = serde_json::to_string_pretty(value)?;
-    let tmp = path.with_extension("json.tmp");
-    std::fs::write(&tmp, text + "\n").with_context(|| format!("cannot write {}", tmp.display()))?;
-    std::fs::rename(&tmp, path).with_context(|| format!("cannot write {}", path.display()))?;
+/// Writes a command's report as JSON and says where.
+fn save_report(path: &Path, value: &impl serde::Serialize) -> anyhow::Result<()> {
+    crate::files::write_json(path, value)?;
     eprintln!("wrote {}", path.display());
     Ok(())
+}
+
+/// The safetensors bytes of the policy saved in `dir`, with its config and stage as metadata.
+fn export<M: Learnable>(dir: &Path) -> anyhow::Result<Vec<u8>> {
+    let (config, state) = checkpoint::load::<M>(dir, &Device::flex().autodiff())
+        .with_context(|| format!("cannot load {}", dir.display()))?;
+    let mut metadata = std::collections::HashMap::new();
+    metadata.insert("config".to_string(), toml::to_string(&config)?);
+    metadata.insert("policy".to_string(), M::STAGE.to_string());
+    Ok(learner::export::to_safetensors(&state.model, &state.obs_rms, metadata)?)
+}
+
+/// Evaluates the policy saved in `dir` on fresh episodes.
+fn evaluate<M: Learnable>(
+    dir: &Path,
+    episodes: usize,
+    envs: usize,
+    deterministic: bool,
+    seed: u64,
+) -> anyhow::Result<actor::eval::EvalReport> {
+    let (config, state) = checkpoint::load::<M>(dir, &Device::flex().autodiff())
+        .with_context(|| format!("cannot load {}", dir.display()))?;
+    let rms = config.ppo.normalize_obs.then_some(&state.obs_rms);
+    Ok(actor::eval::evaluate(&config.sim, &state.model, rms, episodes, envs, deterministic, seed)?)
 }

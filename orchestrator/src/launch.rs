@@ -9,12 +9,12 @@ use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
-use learner::config::TrainConfig;
+use link::ipc::{IpcMonitor, Scope, stop_requested};
+use link::wire::{ActorMetrics, LearnerMetrics, MAX_ACTORS, Role};
+use nets::{Stage, TrainConfig};
 use nix::sys::signal::{Signal, kill};
 use nix::unistd::Pid;
 use serde::Serialize;
-use shared::transport::{IpcMonitor, Scope, stop_requested};
-use shared::wire::{ActorMetrics, LearnerMetrics, Role};
 
 /// What a multi-process run needs besides its config.
 #[derive(Debug, Clone)]
@@ -35,8 +35,10 @@ pub struct LaunchOptions {
     pub quiet: bool,
     /// The learner discards the batches instead of training (`bench scaling`).
     pub collect_only: bool,
-    /// Train the student instead of the teacher, with this teacher checkpoint for the variant PPO.
-    pub student: Option<Option<PathBuf>>,
+    /// Which policy the run trains.
+    pub stage: Stage,
+    /// The teacher checkpoint the student's variant PPO mixes in.
+    pub teacher: Option<PathBuf>,
 }
 
 /// Throughput figures of one report interval.
@@ -127,14 +129,7 @@ pub fn envs_of(total: usize, actors: usize, id: usize) -> usize {
 }
 
 fn actor_args(options: &LaunchOptions, config_path: &Path, id: usize, envs: usize, summary: &Path) -> Vec<String> {
-    let mut stage = Vec::new();
-    if let Some(teacher) = &options.student {
-        stage.push("--student".to_string());
-        if let Some(dir) = teacher {
-            stage.extend(["--teacher".to_string(), dir.display().to_string()]);
-        }
-    }
-    let args = vec![
+    let mut args = vec![
         "actor".into(),
         "--run".into(),
         options.run.clone(),
@@ -146,17 +141,21 @@ fn actor_args(options: &LaunchOptions, config_path: &Path, id: usize, envs: usiz
         envs.to_string(),
         "--summary".into(),
         summary.display().to_string(),
+        "--stage".into(),
+        options.stage.to_string(),
     ];
-    [args, stage].concat()
+    if let Some(dir) = &options.teacher {
+        args.extend(["--teacher".to_string(), dir.display().to_string()]);
+    }
+    args
 }
 
 /// Runs the learner and the actors to the end of the training (or a stop request) and cleans up.
 pub fn launch(config: &TrainConfig, options: &LaunchOptions) -> anyhow::Result<LaunchReport> {
     anyhow::ensure!(options.actors >= 1, "--actors must be at least 1");
     anyhow::ensure!(
-        options.actors <= shared::wire::MAX_ACTORS,
-        "--actors must be at most {} (the rollout service's publisher limit)",
-        shared::wire::MAX_ACTORS
+        options.actors <= MAX_ACTORS,
+        "--actors must be at most {MAX_ACTORS} (the rollout service's publisher limit)"
     );
     anyhow::ensure!(
         config.ppo.num_envs >= options.actors,
@@ -205,7 +204,7 @@ pub fn launch(config: &TrainConfig, options: &LaunchOptions) -> anyhow::Result<L
     report.leftovers_before_clean = leftovers_before_clean;
     report.leftovers_after_clean = leftovers_after_clean;
     let path = options.out.join("runtime-summary.json");
-    crate::cli::write_json(&path, &report)?;
+    crate::files::write_json(&path, &report)?;
     Ok(report)
 }
 
@@ -244,15 +243,14 @@ fn supervise(
         options.out.display().to_string(),
         "--summary".into(),
         learner_summary.display().to_string(),
+        "--stage".into(),
+        options.stage.to_string(),
     ];
     if options.resume {
         learner_args.push("--resume".into());
     }
     if options.collect_only {
         learner_args.push("--collect-only".into());
-    }
-    if options.student.is_some() {
-        learner_args.push("--student".into());
     }
     let mut learner = Some(Proc {
         label: "learner".into(),

@@ -1,12 +1,18 @@
-//! The orchestrator: the `quadtrack` command's subcommands, as a library so tests can call them.
-
-#![deny(missing_docs)]
+//! The orchestrator: the `quadtrack` command. It owns the command line ([`cli`]) and every
+//! process shell: `quadtrack train` ([`train`]: the multi-process run of [`launch`], or the
+//! [`serial`] runner), the actor and learner processes it starts ([`process`]), evaluation,
+//! export, plots and the benchmarks ([`bench`]). A library so the integration tests can call
+//! the serial runner; the binary is a thin `main` over [`main_entry`].
 
 pub mod bench;
 pub mod cli;
+pub mod files;
 pub mod launch;
 pub mod machine;
 pub mod plot;
+pub mod process;
+pub mod progress;
+pub mod serial;
 pub mod train;
 
 /// The `quadtrack` command: parses the command line, runs it, and maps the outcome to an exit
@@ -17,7 +23,7 @@ pub fn main_entry() -> std::process::ExitCode {
     match cli::run(cli) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(err) => {
-            learner::progress::log_line(format_args!("quadtrack: {err:#}"));
+            link::log_line(format_args!("quadtrack: {err:#}"));
             std::process::ExitCode::FAILURE
         }
     }

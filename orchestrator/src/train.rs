@@ -1,33 +1,23 @@
-//! `quadtrack train`: the teacher over the multi-process runtime ([`crate::launch`]), or the
-//! single-process reference runs (teacher with PPO, student with the paper's variant PPO or the
-//! PPO baseline); a log line per update, a CSV of the learning curve and a checkpoint at the end
-//! (and every `run.checkpoint_every` updates).
+//! `quadtrack train`: either stage over the multi-process runtime ([`crate::launch`]), or in this
+//! process with the serial runner ([`crate::serial`]) over the same actor and learner; a log line
+//! per update, a CSV of the learning curve and a checkpoint at the end (and every
+//! `run.checkpoint_every` updates).
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 use anyhow::Context;
-use burn::module::Module;
 use burn::tensor::Device;
-use learner::checkpoint::{load_student, load_teacher, save_student, save_teacher};
-use learner::config::{StudentAlgorithm, TrainConfig};
-use learner::progress::Progress;
-use learner::student::{Teacher, init_student, train_student};
-use learner::train::{init_teacher, train_teacher};
-
-/// Which policy a run trains.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum Stage {
-    /// The state-based teacher, with PPO.
-    Teacher,
-    /// The depth-based student, with `student.algorithm` (variant PPO needs `--teacher`).
-    Student,
-}
+use learner::Learnable;
+use learner::checkpoint::load_config;
+use nets::config::StudentAlgorithm;
+use nets::{CnnActorCritic, MlpActorCritic, Stage, TrainConfig};
+use sim::TomlConfig;
 
 /// Arguments of `quadtrack train`.
 #[derive(Debug, clap::Args)]
 pub struct TrainArgs {
-    /// Which policy to train.
-    #[arg(long, value_enum, default_value_t = Stage::Teacher)]
+    /// Which policy to train: teacher or student.
+    #[arg(long, default_value_t = Stage::Teacher)]
     pub stage: Stage,
     /// Training config (TOML). Defaults: the built-in config for a teacher, the teacher's for a student.
     #[arg(long)]
@@ -47,7 +37,7 @@ pub struct TrainArgs {
     /// Actor processes of the multi-process runtime.
     #[arg(long, default_value_t = 2, value_parser = clap::value_parser!(u32).range(1..=64))]
     pub actors: u32,
-    /// Train in this process with the single-process reference trainer instead.
+    /// Train in this process with the serial runner (one actor, one learner) instead.
     #[arg(long)]
     pub in_process: bool,
     /// Name of the run's iceoryx2 scope (default: from the process id and time).
@@ -58,19 +48,32 @@ pub struct TrainArgs {
     pub report_every: f64,
 }
 
-fn read_config(path: &Path) -> anyhow::Result<TrainConfig> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("cannot read config {}", path.display()))?;
-    TrainConfig::from_toml_str(&text).with_context(|| format!("config {}", path.display()))
-}
-
 /// Runs `quadtrack train`.
 pub fn run(args: TrainArgs) -> anyhow::Result<()> {
-    let device = Device::flex().autodiff();
-    match (args.stage, args.in_process) {
-        (_, false) => run_multi_process(&args),
-        (Stage::Teacher, true) => run_teacher(&args, &device),
-        (Stage::Student, true) => run_student(&args, &device),
+    let out = args.resume.clone().unwrap_or_else(|| args.out.clone());
+    let student = args.stage == Stage::Student;
+    let mut config = match (&args.resume, &args.config, &args.teacher) {
+        (Some(dir), _, _) => load_config(dir).with_context(|| format!("cannot resume from {}", dir.display()))?,
+        (None, Some(path), _) => TrainConfig::read(path)?,
+        // A student without a config of its own learns in its teacher's world.
+        (None, None, Some(teacher)) if student => load_config(teacher)
+            .with_context(|| format!("cannot read the teacher's config in {}", teacher.display()))?,
+        (None, None, _) => TrainConfig::default(),
+    };
+    if let Some(steps) = args.total_timesteps {
+        config.ppo.total_timesteps = steps;
     }
+    config.validate()?;
+    // Fail here, with the path named, rather than in every actor.
+    let behavior = crate::process::behavior_for(&config, args.stage, args.teacher.as_deref())?;
+    if args.in_process {
+        return match args.stage {
+            Stage::Teacher => run_serial::<MlpActorCritic>(&args, &config, &out, behavior),
+            Stage::Student => run_serial::<CnnActorCritic>(&args, &config, &out, behavior),
+        };
+    }
+    drop(behavior);
+    run_multi_process(&args, &config, out)
 }
 
 /// A default run name: unique on this machine at this time.
@@ -79,61 +82,34 @@ fn run_name() -> String {
     format!("r{}-{}", std::process::id(), secs % 1_000_000)
 }
 
-fn run_multi_process(args: &TrainArgs) -> anyhow::Result<()> {
-    let (out, resume) = match &args.resume {
-        Some(dir) => (dir.clone(), true),
-        None => (args.out.clone(), false),
-    };
-    let student = args.stage == Stage::Student;
-    let mut config = match (resume, &args.config, &args.teacher) {
-        (true, _, _) => {
-            learner::checkpoint::load_config(&out).with_context(|| format!("cannot resume from {}", out.display()))?
-        }
-        (false, Some(path), _) => read_config(path)?,
-        // A student without a config of its own learns in its teacher's world.
-        (false, None, Some(teacher)) if student => learner::checkpoint::load_config(teacher)
-            .with_context(|| format!("cannot read the teacher's config in {}", teacher.display()))?,
-        (false, None, _) => TrainConfig::default(),
-    };
-    if student && config.student.algorithm == StudentAlgorithm::VariantPpo {
-        let Some(teacher) = &args.teacher else {
-            anyhow::bail!(
-                "the variant PPO student stage needs --teacher DIR (or set student.algorithm = \"ppo\" for the baseline)"
-            );
-        };
-        // Fail here, with the path named, rather than in every actor.
-        load_teacher(teacher, &Device::flex())
-            .with_context(|| format!("cannot load the teacher {}", teacher.display()))?;
-    }
-    if let Some(steps) = args.total_timesteps {
-        config.ppo.total_timesteps = steps;
-    }
-    config.validate()?;
+fn run_multi_process(args: &TrainArgs, config: &TrainConfig, out: PathBuf) -> anyhow::Result<()> {
     anyhow::ensure!(
         args.report_every.is_finite() && args.report_every > 0.0,
         "--report-every must be a positive number of seconds"
     );
+    let uses_teacher = args.stage == Stage::Student && config.student.algorithm == StudentAlgorithm::VariantPpo;
     let options = crate::launch::LaunchOptions {
         run: args.run.clone().unwrap_or_else(run_name),
         exe: std::env::current_exe().context("cannot find this executable to start the actors and the learner")?,
         out: out.clone(),
         actors: args.actors as usize,
-        resume,
+        resume: args.resume.is_some(),
         report_every: std::time::Duration::from_secs_f64(args.report_every),
         quiet: false,
         collect_only: false,
-        student: student.then(|| args.teacher.clone()),
+        stage: args.stage,
+        teacher: args.teacher.clone().filter(|_| uses_teacher),
     };
     eprintln!(
         "training the {} over {} actor processes: {} envs x {} steps per update, {} steps; machine: {}",
-        if student { "student" } else { "teacher" },
+        args.stage,
         options.actors,
         config.ppo.num_envs,
         config.ppo.num_steps,
         config.ppo.total_timesteps,
         crate::machine::Machine::current()
     );
-    let report = crate::launch::launch(&config, &options)?;
+    let report = crate::launch::launch(config, &options)?;
     let learner = report.learner.unwrap_or_default();
     eprintln!(
         "done in {:.0} s: {} updates, {} env steps ({:.0} steps/s); chunks {} used, {} stale, {} rejected, {} missing; checkpoint in {}",
@@ -150,76 +126,19 @@ fn run_multi_process(args: &TrainArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-fn run_teacher(args: &TrainArgs, device: &Device) -> anyhow::Result<()> {
-    let (mut config, state) = match &args.resume {
-        Some(dir) => load_teacher(dir, device).with_context(|| format!("cannot resume from {}", dir.display()))?,
-        None => {
-            let config = args.config.as_deref().map(read_config).transpose()?.unwrap_or_default();
-            let state = init_teacher(&config, device)?;
-            (config, state)
-        }
-    };
-    if let Some(steps) = args.total_timesteps {
-        config.ppo.total_timesteps = steps;
-    }
-    config.validate()?;
+fn run_serial<M: Learnable>(
+    args: &TrainArgs,
+    config: &TrainConfig,
+    out: &std::path::Path,
+    behavior: Box<dyn actor::Behavior>,
+) -> anyhow::Result<()> {
+    let device = Device::flex().autodiff();
+    let state = crate::process::initial_state::<M>(config, args.resume.as_ref(), &device)?;
     let machine = crate::machine::Machine::current().to_string();
-    let mut progress = Progress::new(&args.out, &config, state.global_step, "teacher", &machine)?;
-    let every = config.run.checkpoint_every;
-    let state = train_teacher(&config, state, device, |log, state| {
-        progress.record(log)?;
-        progress.checkpoint(every > 0 && log.update % every == 0, || save_teacher(&args.out, &config, state))
+    let what = format!("{} (serial runner)", args.stage);
+    crate::process::train_with_progress::<M, _>(config, state, out, &what, &machine, |state, on_update| {
+        Ok(crate::serial::train(config, state, behavior, &device, on_update)?)
     })?;
-    progress.finish()?;
-    save_teacher(&args.out, &config, &state)?;
-    eprintln!("saved checkpoint to {}", args.out.display());
-    Ok(())
-}
-
-fn run_student(args: &TrainArgs, device: &Device) -> anyhow::Result<()> {
-    let teacher = match &args.teacher {
-        Some(dir) => {
-            let (config, state) =
-                load_teacher(dir, device).with_context(|| format!("cannot load the teacher {}", dir.display()))?;
-            Some((config, state))
-        }
-        None => None,
-    };
-    let (mut config, state) = match &args.resume {
-        Some(dir) => load_student(dir, device).with_context(|| format!("cannot resume from {}", dir.display()))?,
-        None => {
-            let config = match (&args.config, &teacher) {
-                (Some(path), _) => read_config(path)?,
-                (None, Some((teacher_config, _))) => teacher_config.clone(),
-                (None, None) => TrainConfig::default(),
-            };
-            let state = init_student(&config, device)?;
-            (config, state)
-        }
-    };
-    if let Some(steps) = args.total_timesteps {
-        config.ppo.total_timesteps = steps;
-    }
-    config.validate()?;
-    if config.student.algorithm == StudentAlgorithm::VariantPpo && teacher.is_none() {
-        anyhow::bail!(
-            "the variant PPO student stage needs --teacher DIR (or set student.algorithm = \"ppo\" for the baseline)"
-        );
-    }
-    let teacher = teacher.map(|(teacher_config, state)| Teacher {
-        model: state.model.valid(),
-        obs_rms: state.obs_rms,
-        normalize_obs: teacher_config.ppo.normalize_obs,
-    });
-    let machine = crate::machine::Machine::current().to_string();
-    let mut progress = Progress::new(&args.out, &config, state.global_step, "student", &machine)?;
-    let every = config.run.checkpoint_every;
-    let state = train_student(&config, state, teacher.as_ref(), device, |log, state| {
-        progress.record(log)?;
-        progress.checkpoint(every > 0 && log.update % every == 0, || save_student(&args.out, &config, state))
-    })?;
-    progress.finish()?;
-    save_student(&args.out, &config, &state)?;
-    eprintln!("saved checkpoint to {}", args.out.display());
+    eprintln!("saved checkpoint to {}", out.display());
     Ok(())
 }

@@ -1,10 +1,10 @@
 //! The fast depth renderer against the parry3d reference, and a few scenes computed by hand.
 
-use shared::camera::CameraPose;
-use shared::math::{Mat3, Vec3};
-use shared::obstacles::Sphere;
-use shared::render_reference::render_parry;
-use shared::{Env, SimModel};
+use sim::camera::CameraPose;
+use sim::math::{Mat3, Vec3};
+use sim::obstacles::Sphere;
+use sim::render_reference::render_parry;
+use sim::{Env, SimModel};
 
 use crate::default_model;
 

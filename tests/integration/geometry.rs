@@ -1,8 +1,8 @@
 //! Occlusion, collision, obstacle placement and the target's obstacle avoidance.
 
-use shared::math::Vec3;
-use shared::obstacles::{self, Sphere};
-use shared::{Env, SimConfig, SimModel};
+use sim::math::Vec3;
+use sim::obstacles::{self, Sphere};
+use sim::{Env, SimConfig, SimModel};
 
 use crate::default_model;
 

@@ -1,7 +1,7 @@
 //! The hand-written flex kernels against burn's own operations and libm.
 
 use burn::tensor::{Device, Tensor, TensorData};
-use shared::kernels::{tanh, tanh_f32};
+use nets::kernels::{tanh, tanh_f32};
 
 /// Inputs across tanh's whole range: the tiny-argument branch, the curved part, saturation,
 /// and both signs.
@@ -74,7 +74,7 @@ fn pseudo_random(n: usize, seed: u64) -> Vec<f32> {
 fn check_conv(batch: usize, channels: usize, image: [usize; 2], out: usize, kernel: usize, stride: usize) {
     use burn::tensor::module::conv2d;
     use burn::tensor::ops::ConvOptions;
-    use shared::kernels::conv2d_relu;
+    use nets::kernels::conv2d_relu;
 
     let device = Device::flex().autodiff();
     let [h, w] = image;
@@ -138,7 +138,7 @@ fn convolution_split_into_tasks_and_blocks_matches_burns_own() {
 
 #[test]
 fn stacked_convolutions_read_the_channel_last_output() {
-    use shared::kernels::conv2d_relu;
+    use nets::kernels::conv2d_relu;
     let device = Device::flex();
     let x = Tensor::<4>::from_data(TensorData::new(pseudo_random(2 * 20 * 20, 5), [2, 1, 20, 20]), &device);
     let w1 = Tensor::<4>::from_data(TensorData::new(pseudo_random(6 * 16, 6), [6, 1, 4, 4]), &device);
@@ -157,7 +157,7 @@ fn stacked_convolutions_read_the_channel_last_output() {
 
 #[test]
 fn linear_matches_burns_own_forward_and_backward() {
-    use shared::kernels::linear;
+    use nets::kernels::linear;
     let device = Device::flex().autodiff();
     let (batch, inputs, outputs) = (37, 19, 11);
     let leaves = || {
@@ -189,7 +189,7 @@ fn linear_matches_burns_own_forward_and_backward() {
 
 #[test]
 fn student_inference_split_over_two_threads_matches_one_pass() {
-    use shared::nets::CnnConfig;
+    use nets::model::CnnConfig;
     let device = Device::flex();
     let net = CnnConfig::default().init(48, 64, 18, &[0.1, 0.0, 0.0, 0.0], &device.clone().autodiff()).expect("fits");
     let net = burn::module::Module::valid(&net);
@@ -212,7 +212,7 @@ fn student_inference_split_over_two_threads_matches_one_pass() {
 
 /// The outputs of both networks, flattened: the means, then the values.
 #[cfg(feature = "ndarray")]
-fn policy_values(out: shared::nets::PolicyOutput) -> Vec<f32> {
+fn policy_values(out: nets::model::PolicyOutput) -> Vec<f32> {
     let mut values = out.mean.into_data().try_to_vec::<f32>().expect("f32");
     values.extend(out.value.into_data().try_to_vec::<f32>().expect("f32"));
     values
@@ -222,7 +222,7 @@ fn policy_values(out: shared::nets::PolicyOutput) -> Vec<f32> {
 #[test]
 fn networks_on_ndarray_use_burns_own_operations_and_match_flex() {
     use burn::module::Module;
-    use shared::nets::{Activation, CnnConfig, MlpConfig};
+    use nets::model::{Activation, CnnConfig, MlpConfig};
     // The benchmark's second backend: the kernels are flex's, so there the networks take burn's
     // own operations instead, and must compute the same.
     #[allow(deprecated)]

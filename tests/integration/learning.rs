@@ -2,13 +2,16 @@
 
 use std::ops::ControlFlow;
 
+use actor::{Behavior, OnPolicy, TeacherMixing};
 use burn::tensor::{Device, Tensor, TensorData};
-use learner::checkpoint::{load_teacher, save_teacher};
-use learner::config::TrainConfig;
+use learner::checkpoint::{load, save};
 use learner::gae::gae;
 use learner::loss::{LossCoefficients, LossInputs, ppo_loss};
-use learner::train::{init_teacher, train_teacher};
-use shared::nets::{gaussian_entropy, gaussian_log_prob};
+use learner::{Learnable, RunState};
+use nets::model::{gaussian_entropy, gaussian_log_prob};
+use nets::policy::Teacher;
+use nets::{CnnActorCritic, MlpActorCritic, TrainConfig};
+use sim::TomlConfig;
 
 fn t1(values: &[f32]) -> Tensor<1> {
     Tensor::from_data(TensorData::new(values.to_vec(), [values.len()]), &Device::flex())
@@ -81,7 +84,7 @@ fn gaussian_log_prob_and_entropy_match_the_closed_form() {
         want += -0.5 * z * z - s - 0.5 * ln_2pi;
     }
     close(scalar(gaussian_log_prob(mean, log_std.clone(), action)), want, "log prob");
-    let host = learner::policy::log_prob(&[0.0, 1.0, -1.0, 0.5], &[0.0, -1.0, 0.5, -0.5], &[0.5, 1.0, 0.0, 0.0]);
+    let host = nets::policy::log_prob(&[0.0, 1.0, -1.0, 0.5], &[0.0, -1.0, 0.5, -0.5], &[0.5, 1.0, 0.0, 0.0]);
     close(host as f64, want, "host log prob");
     close(scalar(gaussian_entropy(log_std)), -1.0 + 2.0 * (1.0 + ln_2pi), "entropy");
 }
@@ -119,19 +122,28 @@ fn tiny_config() -> TrainConfig {
     config
 }
 
-#[test]
-fn tiny_teacher_run_improves_its_return() {
-    let config = tiny_config();
+/// Trains a fresh `M` with the serial runner; returns the final state and each update's mean return.
+fn train_serial<M: Learnable>(config: &TrainConfig, behavior: Box<dyn Behavior>) -> (RunState<M>, Vec<f64>) {
     let device = Device::flex().autodiff();
-    let state = init_teacher(&config, &device).unwrap();
+    let state = RunState::<M>::init(config, &device).unwrap();
     let mut returns = Vec::new();
-    train_teacher(&config, state, &device, |log, _| {
-        if let Some(r) = log.mean_return {
-            returns.push(r);
-        }
+    let (state, summary) = orchestrator::serial::train(config, state, behavior, &device, |log, _| {
+        returns.extend(log.mean_return);
         ControlFlow::Continue(())
     })
     .unwrap();
+    // Every chunk the actor sent was trained on, none late.
+    let m = summary.metrics;
+    assert_eq!((m.chunks_stale, m.chunks_rejected, m.chunks_missing, m.chunks_unused), (0, 0, 0, 0), "{m:?}");
+    assert_eq!(m.chunks_received, config.num_updates() as u64);
+    assert_eq!(m.lag_max, 0, "the serial runner trains on the newest policy's chunks only");
+    (state, returns)
+}
+
+#[test]
+fn tiny_teacher_run_improves_its_return() {
+    let config = tiny_config();
+    let (_, returns) = train_serial::<MlpActorCritic>(&config, Box::new(OnPolicy));
     let k = 8;
     let first = returns[..k].iter().sum::<f64>() / k as f64;
     let last = returns[returns.len() - k..].iter().sum::<f64>() / k as f64;
@@ -144,15 +156,14 @@ fn checkpoints_round_trip_and_bad_ones_are_named() {
     let mut config = tiny_config();
     config.ppo.total_timesteps = 2048;
     let device = Device::flex().autodiff();
-    let state =
-        train_teacher(&config, init_teacher(&config, &device).unwrap(), &device, |_, _| ControlFlow::Continue(()))
-            .unwrap();
+    let (state, _) = train_serial::<MlpActorCritic>(&config, Box::new(OnPolicy));
     let dir = std::env::temp_dir().join(format!("quadtrack-ckpt-{}", std::process::id()));
-    save_teacher(&dir, &config, &state).unwrap();
-    let (loaded_config, loaded) = load_teacher(&dir, &device).unwrap();
+    save(&dir, &config, &state).unwrap();
+    assert_eq!(learner::checkpoint::load_stage(&dir).unwrap(), nets::Stage::Teacher);
+    let (loaded_config, loaded) = load::<MlpActorCritic>(&dir, &device).unwrap();
     assert_eq!(loaded_config, config);
     assert_eq!(loaded.global_step, state.global_step);
-    let probe = Tensor::<2>::ones([1, shared::obs::TEACHER_LEN], &device);
+    let probe = Tensor::<2>::ones([1, sim::obs::TEACHER_LEN], &device);
     let a = state.model.forward(probe.clone()).mean.into_data().try_to_vec::<f32>().unwrap();
     let b = loaded.model.forward(probe).mean.into_data().try_to_vec::<f32>().unwrap();
     assert_eq!(a, b, "the loaded policy acts as the saved one");
@@ -160,27 +171,30 @@ fn checkpoints_round_trip_and_bad_ones_are_named() {
     // A network of another size than the weights.
     let text = std::fs::read_to_string(dir.join("config.toml")).unwrap();
     std::fs::write(dir.join("config.toml"), text.replace("hidden = [64, 64]", "hidden = [32, 64]")).unwrap();
-    let err = load_teacher(&dir, &device).err().expect("mismatched weights").to_string();
+    let err = load::<MlpActorCritic>(&dir, &device).err().expect("mismatched weights").to_string();
     assert!(err.contains("model.bpk") && err.contains("do not fit"), "{err}");
+    // A teacher checkpoint is not a student's.
+    let err = load::<CnnActorCritic>(&dir, &device).err().expect("another stage").to_string();
+    assert!(err.contains("holds a teacher policy, not a student"), "{err}");
     std::fs::write(dir.join("config.toml"), text).unwrap();
 
     // Truncated weights.
     let weights = std::fs::read(dir.join("model.bpk")).unwrap();
     std::fs::write(dir.join("model.bpk"), &weights[..weights.len() / 2]).unwrap();
-    let err = load_teacher(&dir, &device).err().expect("truncated weights").to_string();
+    let err = load::<MlpActorCritic>(&dir, &device).err().expect("truncated weights").to_string();
     assert!(err.contains("model.bpk"), "{err}");
     std::fs::write(dir.join("model.bpk"), &weights).unwrap();
 
     // An unknown layout version.
     let json = std::fs::read_to_string(dir.join("state.json")).unwrap();
     std::fs::write(dir.join("state.json"), json.replace("\"version\": 1", "\"version\": 99")).unwrap();
-    let err = load_teacher(&dir, &device).err().expect("future version").to_string();
+    let err = load::<MlpActorCritic>(&dir, &device).err().expect("future version").to_string();
     assert!(err.contains("layout version 99"), "{err}");
 
     // A missing file.
     std::fs::remove_file(dir.join("optimizer.bpk")).unwrap();
     std::fs::write(dir.join("state.json"), json).unwrap();
-    let err = load_teacher(&dir, &device).err().expect("missing optimizer").to_string();
+    let err = load::<MlpActorCritic>(&dir, &device).err().expect("missing optimizer").to_string();
     assert!(err.contains("optimizer.bpk"), "{err}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
@@ -216,27 +230,18 @@ fn tiny_student_config() -> TrainConfig {
 
 #[test]
 fn tiny_student_run_with_a_teacher_improves_its_return() {
-    use learner::student::{Teacher, init_student, train_student};
-    let device = Device::flex().autodiff();
-    let teacher_config = tiny_config();
-    let teacher = train_teacher(&teacher_config, init_teacher(&teacher_config, &device).unwrap(), &device, |_, _| {
-        ControlFlow::Continue(())
-    })
-    .unwrap();
+    // The student's advantages come from the teacher's value function, so the teacher must track
+    // well: after 60k steps the tiny teachers of some seeds still leave the distance band in a
+    // fifth of their episodes (mean-action returns -3 to -9 for seeds 2, 3 and 5), after 120k
+    // steps those three evaluate between -0.48 and -0.35.
+    let mut teacher_config = tiny_config();
+    teacher_config.ppo.total_timesteps = 120_000;
+    let (teacher, _) = train_serial::<MlpActorCritic>(&teacher_config, Box::new(OnPolicy));
     let teacher =
         Teacher { model: burn::module::Module::valid(&teacher.model), obs_rms: teacher.obs_rms, normalize_obs: true };
     let config = tiny_student_config();
-    let mut returns = Vec::new();
-    let mut weights_seen = false;
-    train_student(&config, init_student(&config, &device).unwrap(), Some(&teacher), &device, |log, _| {
-        if let Some(r) = log.mean_return {
-            returns.push(r);
-        }
-        weights_seen |= log.clipfrac.is_finite();
-        ControlFlow::Continue(())
-    })
-    .unwrap();
-    assert!(weights_seen);
+    let mixing = Box::new(TeacherMixing::new(teacher, Device::flex()));
+    let (_, returns) = train_serial::<CnnActorCritic>(&config, mixing);
     let k = 6;
     let first = returns[..k].iter().sum::<f64>() / k as f64;
     let last = returns[returns.len() - k..].iter().sum::<f64>() / k as f64;
@@ -246,37 +251,26 @@ fn tiny_student_run_with_a_teacher_improves_its_return() {
 
 #[test]
 fn variant_ppo_without_a_teacher_is_refused() {
-    use learner::student::{init_student, train_student};
-    let device = Device::flex().autodiff();
     let config = tiny_student_config();
-    let err =
-        train_student(
-            &config,
-            init_student(&config, &device).unwrap(),
-            None,
-            &device,
-            |_, _| ControlFlow::Continue(()),
-        )
-        .err()
-        .expect("no teacher");
-    assert!(err.to_string().contains("needs a teacher"), "{err}");
+    let err = orchestrator::process::behavior_for(&config, nets::Stage::Student, None).err().expect("no teacher");
+    assert!(err.to_string().contains("needs --teacher"), "{err}");
 }
 
 #[test]
 fn safetensors_export_holds_every_parameter_in_pytorch_layout() {
     let config = tiny_config();
     let device = Device::flex().autodiff();
-    let state = init_teacher(&config, &device).unwrap();
+    let state = RunState::<MlpActorCritic>::init(&config, &device).unwrap();
     let bytes = learner::export::to_safetensors(&state.model, &state.obs_rms, Default::default()).unwrap();
     let file = safetensors::SafeTensors::deserialize(&bytes).unwrap();
     let shape = |name: &str| file.tensor(name).unwrap_or_else(|e| panic!("{name}: {e}")).shape().to_vec();
     // Hidden 64 x 64 on the 50-float state: nn.Linear weights are [out, in].
-    assert_eq!(shape("trunk.0.weight"), vec![64, shared::obs::TEACHER_LEN]);
+    assert_eq!(shape("trunk.0.weight"), vec![64, sim::obs::TEACHER_LEN]);
     assert_eq!(shape("trunk.1.weight"), vec![64, 64]);
     assert_eq!(shape("policy_head.weight"), vec![4, 64]);
     assert_eq!(shape("value_head.bias"), vec![1]);
     assert_eq!(shape("log_std"), vec![4]);
-    assert_eq!(shape("obs_mean"), vec![shared::obs::TEACHER_LEN]);
+    assert_eq!(shape("obs_mean"), vec![sim::obs::TEACHER_LEN]);
     let bias = file.tensor("policy_head.bias").unwrap();
     let first = f32::from_le_bytes(bias.data()[..4].try_into().unwrap());
     assert!((first - (-0.699)).abs() < 0.01, "the thrust bias starts at hover: {first}");
@@ -286,11 +280,11 @@ fn safetensors_export_holds_every_parameter_in_pytorch_layout() {
 fn evaluation_counts_whole_episodes_and_how_they_ended() {
     let device = Device::flex().autodiff();
     let config = tiny_student_config();
-    let teacher = init_teacher(&config, &device).unwrap();
-    let student = learner::student::init_student(&config, &device).unwrap();
+    let teacher = RunState::<MlpActorCritic>::init(&config, &device).unwrap();
+    let student = RunState::<CnnActorCritic>::init(&config, &device).unwrap();
     let reports = [
-        learner::eval::evaluate_teacher(&config.sim, &teacher.model, None, 10, 4, true, 5).unwrap(),
-        learner::eval::evaluate_student(&config.sim, &student.model, None, 10, 4, false, 5).unwrap(),
+        actor::eval::evaluate(&config.sim, &teacher.model, None, 10, 4, true, 5).unwrap(),
+        actor::eval::evaluate(&config.sim, &student.model, None, 10, 4, false, 5).unwrap(),
     ];
     for report in reports {
         assert_eq!(report.episodes, 10);

@@ -11,7 +11,7 @@ mod reward;
 mod runtime;
 mod vecenv;
 
-use shared::{SimConfig, SimModel};
+use sim::{SimConfig, SimModel};
 
 /// The default model: the spec's reference values.
 fn default_model() -> SimModel {

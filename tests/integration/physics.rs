@@ -1,8 +1,8 @@
 //! Quadrotor dynamics: hover, free fall, the rate controller, torque signs, attitude norm.
 
-use shared::math::Vec3;
-use shared::quadrotor::{Command, QuadState};
-use shared::{SimConfig, SimModel};
+use sim::math::Vec3;
+use sim::quadrotor::{Command, QuadState};
+use sim::{SimConfig, SimModel};
 
 use crate::default_model;
 
@@ -98,7 +98,7 @@ fn mixer_torque_signs_per_axis() {
     // Torque per unit extra thrust on each motor (FR, BL, BR, FL): roll from the left rotors (+y),
     // pitch from the rear rotors (-x), yaw from the BR/FL pair.
     let check = |motor: usize, expected_signs: [f64; 3]| {
-        let mut thrust = shared::math::Vec4::zeros();
+        let mut thrust = sim::math::Vec4::zeros();
         thrust[motor] = 1.0;
         let wrench = model.quadrotor.allocation * thrust;
         for (axis, sign) in expected_signs.iter().enumerate() {

@@ -5,12 +5,18 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
-use learner::config::TrainConfig;
+use std::sync::OnceLock;
+
+use learner::RunState;
+use learner::checkpoint::{load, save};
+use link::ipc::{IpcActorLink, IpcMonitor, Scope};
+use link::wire::{LAYOUT_VERSION, Role, RolloutHeader, RolloutLayout, stage_code};
+use link::{ActorLink, ChunkMut};
+use nets::{CnnActorCritic, MlpActorCritic, Stage, TrainConfig};
 use nix::sys::signal::{Signal, kill};
 use nix::unistd::Pid;
 use serde_json::Value;
-use shared::transport::{ActorLink, ChunkMut, IpcActorLink, IpcMonitor, Scope};
-use shared::wire::{LAYOUT_VERSION, Role, RolloutHeader, RolloutLayout, Stage};
+use sim::TomlConfig;
 
 /// A run name and directory no other test (or test process) uses.
 fn unique(name: &str) -> (String, PathBuf) {
@@ -38,12 +44,34 @@ fn tiny_config(dir: &Path, updates: u64, actor_restarts: u32) -> PathBuf {
     path
 }
 
+/// The `quadtrack` binary of this build, built once per test process: cargo builds a package's
+/// binaries for the tests of that package only, so this crate asks cargo for the orchestrator's
+/// (in the same profile and target directory; a no-op when it is up to date) and finds it beside
+/// its own `deps/` directory.
+fn quadtrack() -> &'static Path {
+    static EXE: OnceLock<PathBuf> = OnceLock::new();
+    EXE.get_or_init(|| {
+        let test_exe = std::env::current_exe().expect("the test binary knows its path");
+        let profile_dir = test_exe.parent().and_then(Path::parent).expect("tests run from target/PROFILE/deps");
+        let mut build = Command::new(env!("CARGO"));
+        build.args(["build", "--quiet", "-p", "orchestrator", "--bin", "quadtrack"]);
+        if profile_dir.file_name().is_some_and(|name| name == "release") {
+            build.arg("--release");
+        }
+        let status = build.status().expect("cargo starts");
+        assert!(status.success(), "cargo could not build the quadtrack binary");
+        let exe = profile_dir.join("quadtrack");
+        assert!(exe.is_file(), "no quadtrack binary at {}", exe.display());
+        exe
+    })
+}
+
 /// A child that is killed and reaped if the test fails before joining it.
 struct Joined(Option<Child>);
 
 impl Joined {
     fn spawn(args: &[&str]) -> Joined {
-        let child = Command::new(env!("CARGO_BIN_EXE_quadtrack-under-test"))
+        let child = Command::new(quadtrack())
             .args(args)
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())
@@ -142,7 +170,7 @@ fn two_actors_and_a_learner_account_for_every_chunk() {
     assert_scope_clean(&run);
     // The learner's checkpoint is there and loads.
     let device = burn::tensor::Device::flex();
-    let (_, state) = learner::checkpoint::load_teacher(&dir.join("out"), &device).unwrap();
+    let (_, state) = load::<MlpActorCritic>(&dir.join("out"), &device).unwrap();
     assert_eq!(state.updates_done, 6);
     std::fs::remove_dir_all(&dir).unwrap();
 }
@@ -162,6 +190,8 @@ fn a_chunk_with_an_unknown_layout_version_is_rejected_and_logged() {
         dir.join("out").to_str().unwrap(),
         "--summary",
         summary.to_str().unwrap(),
+        "--stage",
+        "teacher",
     ]);
     let scope = Scope::new(&run).unwrap();
     let layout = RolloutLayout::new(Stage::Teacher, 16, 8, 0);
@@ -188,7 +218,7 @@ fn a_chunk_with_an_unknown_layout_version_is_rejected_and_logged() {
         actor_id: 5,
         steps: 16,
         envs: 8,
-        stage: Stage::Teacher as u32,
+        stage: stage_code(Stage::Teacher),
         ..RolloutHeader::default()
     };
     send(&mut link, RolloutHeader { layout_version: 99, ..good });
@@ -293,7 +323,7 @@ fn sigterm_stops_the_run_saves_the_checkpoint_and_leaves_no_shared_memory() {
     assert_eq!(report["leftovers_before_clean"], Value::Array(vec![]), "every process cleaned up: {report:#}");
     assert_scope_clean(&run);
     let device = burn::tensor::Device::flex();
-    let (_, state) = learner::checkpoint::load_teacher(&dir.join("out"), &device).unwrap();
+    let (_, state) = load::<MlpActorCritic>(&dir.join("out"), &device).unwrap();
     assert_eq!(state.updates_done as u64, updates, "the checkpoint holds the last update");
     std::fs::remove_dir_all(&dir).unwrap();
 }
@@ -302,12 +332,12 @@ fn sigterm_stops_the_run_saves_the_checkpoint_and_leaves_no_shared_memory() {
 fn the_student_stage_runs_over_the_runtime_with_a_teacher() {
     let (run, dir) = unique("student");
     let config_path = tiny_config(&dir, 4, 0);
-    let config = TrainConfig::from_toml_str(&std::fs::read_to_string(&config_path).unwrap()).unwrap();
+    let config = TrainConfig::read(&config_path).unwrap();
     // An untrained teacher is enough to exercise the ε-mixing and the importance weights.
     let teacher_dir = dir.join("teacher");
     let device = burn::tensor::Device::flex().autodiff();
-    let teacher = learner::train::init_teacher(&config, &device).unwrap();
-    learner::checkpoint::save_teacher(&teacher_dir, &config, &teacher).unwrap();
+    let teacher = RunState::<MlpActorCritic>::init(&config, &device).unwrap();
+    save(&teacher_dir, &config, &teacher).unwrap();
     let out = dir.join("out");
     let child = Joined::spawn(&[
         "train",
@@ -335,7 +365,7 @@ fn the_student_stage_runs_over_the_runtime_with_a_teacher() {
     let accounted = u(&learner["chunks_received"]) + u(&learner["chunks_stale"]) + u(&learner["chunks_unused"]);
     assert_eq!(sent, accounted, "{report:#}");
     assert_scope_clean(&run);
-    let (_, state) = learner::checkpoint::load_student(&out, &burn::tensor::Device::flex()).unwrap();
+    let (_, state) = load::<CnnActorCritic>(&out, &burn::tensor::Device::flex()).unwrap();
     assert_eq!(state.updates_done, 4);
     std::fs::remove_dir_all(&dir).unwrap();
 }

@@ -17,10 +17,15 @@ use std::time::{Duration, Instant};
 
 use burn::module::Module;
 use burn::tensor::Device;
+use link::ipc::{IpcActorLink, IpcLearnerLink, Scope};
+use link::wire::{WEIGHTS_FINAL, encode_weights};
+use link::{ActorLink, ChunkMut, ChunkRef, LearnerLink};
+use nets::MlpActorCritic;
+use nets::normalize::RunningMeanStd;
+use nets::policy::ActorCritic;
+use nets::snapshot::{apply, snapshot};
 use serde::Serialize;
-use shared::obs::TEACHER_LEN;
-use shared::transport::{ActorLink, ChunkMut, ChunkRef, IpcActorLink, IpcLearnerLink, LearnerLink, Scope};
-use shared::wire::{WEIGHTS_FINAL, encode_weights};
+use sim::obs::TEACHER_LEN;
 
 use super::{GoalRow, goal_rows};
 use crate::machine::Machine;
@@ -88,13 +93,13 @@ impl IpcReport {
 pub enum IpcBenchError {
     /// The transport failed.
     #[error(transparent)]
-    Transport(#[from] shared::transport::TransportError),
+    Transport(#[from] link::TransportError),
     /// A socket operation failed.
     #[error("unix socket: {0}")]
     Socket(#[from] std::io::Error),
     /// Weights could not be encoded.
     #[error(transparent)]
-    Snapshot(#[from] learner::weights::SnapshotError),
+    Snapshot(#[from] nets::snapshot::SnapshotError),
     /// A helper thread failed.
     #[error("benchmark thread: {0}")]
     Thread(String),
@@ -237,21 +242,13 @@ fn uds_bincode(floats: usize, messages: usize) -> Result<f64, IpcBenchError> {
 
 /// Broadcasts the default teacher's weights `rounds` times to `actors` receiving threads.
 fn weights(actors: usize, rounds: usize) -> Result<(usize, f64, f64), IpcBenchError> {
-    let config = learner::config::TrainConfig::default();
+    let config = nets::TrainConfig::default();
     let device = Device::flex();
-    let teacher = config
-        .model
-        .teacher
-        .init(
-            TEACHER_LEN,
-            &learner::train::hover_action(&config).map_err(|e| IpcBenchError::Thread(e.to_string()))?,
-            &device,
-        )
-        .map_err(|e| IpcBenchError::Thread(e.to_string()))?;
-    let rms = learner::normalize::RunningMeanStd::new(TEACHER_LEN);
+    let teacher = MlpActorCritic::init(&config, &device).map_err(|e| IpcBenchError::Thread(e.to_string()))?;
+    let rms = RunningMeanStd::new(TEACHER_LEN);
     let scope = bench_scope("weights")?;
     scope.clean()?;
-    let size = encode_weights(&learner::weights::snapshot(&teacher, &rms)?, 0, 0).1.len();
+    let size = encode_weights(&snapshot(&teacher, &rms)?, 0, 0).1.len();
     let mut learner_link = IpcLearnerLink::connect(&scope, size + 4096)?;
     let start_line = Arc::new(Barrier::new(actors + 1));
     let done = Arc::new(AtomicBool::new(false));
@@ -269,7 +266,7 @@ fn weights(actors: usize, rounds: usize) -> Result<(usize, f64, f64), IpcBenchEr
                         let arrived = Instant::now();
                         let snapshot = w.snapshot.map_err(|e| IpcBenchError::Thread(e.to_string()))?;
                         let applying = Instant::now();
-                        model = learner::weights::apply(model, &snapshot, TEACHER_LEN)?.0;
+                        model = apply(model, &snapshot, TEACHER_LEN)?.0;
                         seen.push((w.header.policy_version, arrived, applying.elapsed().as_secs_f64()));
                         if w.header.flags & WEIGHTS_FINAL != 0 {
                             break;
@@ -287,7 +284,7 @@ fn weights(actors: usize, rounds: usize) -> Result<(usize, f64, f64), IpcBenchEr
         // Spaced out so each broadcast is measured on its own, not queued behind the last.
         std::thread::sleep(Duration::from_millis(20));
         let t0 = Instant::now();
-        let snapshot = learner::weights::snapshot(&teacher.valid(), &rms)?;
+        let snapshot = snapshot(&teacher.valid(), &rms)?;
         let flags = if round + 1 == rounds { WEIGHTS_FINAL } else { 0 };
         let (header, bytes) = encode_weights(&snapshot, round as u64 + 1, flags);
         learner_link.publish_weights(&header, &bytes)?;

@@ -13,13 +13,13 @@ use burn::module::Module;
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::tensor::{Device, Tensor, TensorData};
 use learner::loss::{LossCoefficients, LossInputs, ppo_loss};
-use learner::policy::{clip_grad_norm, sample};
-use serde::Serialize;
-use shared::nets::{
-    ACTION_DIM, Activation, CnnActorCritic, CnnConfig, MlpActorCritic, MlpConfig, PolicyOutput, gaussian_entropy,
-    gaussian_log_prob,
+use nets::model::{
+    Activation, CnnActorCritic, CnnConfig, MlpActorCritic, MlpConfig, PolicyOutput, gaussian_entropy, gaussian_log_prob,
 };
-use shared::obs::{PROPRIO_LEN, TEACHER_LEN};
+use nets::policy::{clip_grad_norm, sample};
+use serde::Serialize;
+use sim::ACTION_LEN;
+use sim::obs::{PROPRIO_LEN, TEACHER_LEN};
 
 use crate::machine::Machine;
 
@@ -150,7 +150,7 @@ fn train_rate(make: &dyn Fn(&Device) -> Net, shape: Shape, minibatch: usize, on:
     let mut net = Some(make(&device));
     let mut optimizer = AdamConfig::new().with_epsilon(1e-5).init();
     let x = uniform(minibatch * shape.per_sample(), 1);
-    let actions = uniform(minibatch * ACTION_DIM, 2);
+    let actions = uniform(minibatch * ACTION_LEN, 2);
     let old_logp: Vec<f32> = uniform(minibatch, 3).iter().map(|v| v - 4.0).collect();
     let (adv, ret) = (uniform(minibatch, 4), uniform(minibatch, 5));
     let coefficients = LossCoefficients { clip_coef: 0.2, clip_vloss: false, ent_coef: 0.0, vf_coef: 0.5 };
@@ -158,7 +158,7 @@ fn train_rate(make: &dyn Fn(&Device) -> Net, shape: Shape, minibatch: usize, on:
         let current = net.take().expect("the network is put back after every step");
         let out = current.forward(&x, minibatch, shape, &device);
         let log_std = current.log_std();
-        let a = Tensor::from_data(TensorData::new(actions.clone(), [minibatch, ACTION_DIM]), &device);
+        let a = Tensor::from_data(TensorData::new(actions.clone(), [minibatch, ACTION_LEN]), &device);
         let terms = ppo_loss(
             &coefficients,
             LossInputs {
@@ -186,7 +186,7 @@ fn infer_rate(make: &dyn Fn(&Device) -> Net, shape: Shape, batch: usize, on: &De
     let x = uniform(batch * shape.per_sample(), 6);
     let mut rng = rand_pcg::Pcg64::seed_from_u64(7);
     let log_std = net.log_std().into_data().try_to_vec::<f32>().expect("f32");
-    let (mut actions, mut logp) = (vec![0.0; batch * ACTION_DIM], vec![0.0; batch]);
+    let (mut actions, mut logp) = (vec![0.0; batch * ACTION_LEN], vec![0.0; batch]);
     best_rate(budget, batch as u64, || {
         let out = net.forward(&x, batch, shape, &device);
         let means = out.mean.into_data().try_to_vec::<f32>().expect("f32");
@@ -212,12 +212,12 @@ fn best_rate(budget: Duration, items: u64, mut work: impl FnMut()) -> f64 {
 }
 
 fn mlp(config: MlpConfig, input: usize) -> impl Fn(&Device) -> Net {
-    move |device| Net::Mlp(config.init(input, &[0.0; ACTION_DIM], device).expect("benchmark MLP fits"))
+    move |device| Net::Mlp(config.init(input, &[0.0; ACTION_LEN], device).expect("benchmark MLP fits"))
 }
 
 fn cnn(config: CnnConfig, image: [usize; 2], proprio: usize) -> impl Fn(&Device) -> Net {
     move |device| {
-        Net::Cnn(config.init(image[0], image[1], proprio, &[0.0; ACTION_DIM], device).expect("benchmark CNN fits"))
+        Net::Cnn(config.init(image[0], image[1], proprio, &[0.0; ACTION_LEN], device).expect("benchmark CNN fits"))
     }
 }
 

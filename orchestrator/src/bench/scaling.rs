@@ -10,7 +10,7 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
-use learner::config::TrainConfig;
+use nets::{Stage, TrainConfig};
 use plotters::prelude::*;
 use serde::Serialize;
 
@@ -121,7 +121,8 @@ fn one_run(config: &TrainConfig, actors: usize, collect_only: bool, dir: &Path) 
         report_every: std::time::Duration::from_secs(3600),
         quiet: true,
         collect_only,
-        student: None,
+        stage: Stage::Teacher,
+        teacher: None,
     };
     launch(config, &options)?;
     let rate = steady_rate(&out.join("curve.csv"))?;

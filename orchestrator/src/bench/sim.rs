@@ -8,12 +8,12 @@ use std::hint::black_box;
 use std::time::{Duration, Instant};
 
 use serde::Serialize;
-use shared::camera::CameraPose;
-use shared::math::Vec3;
-use shared::obstacles::Sphere;
-use shared::quadrotor::Command;
-use shared::render_reference::render_parry;
-use shared::{Env, OwnedBuffers, SimConfig, SimModel, VecEnv};
+use sim::camera::CameraPose;
+use sim::math::Vec3;
+use sim::obstacles::Sphere;
+use sim::quadrotor::Command;
+use sim::render_reference::render_parry;
+use sim::{Env, OwnedBuffers, SimConfig, SimModel, VecEnv};
 
 use super::fmt_rate;
 use crate::machine::Machine;
@@ -54,7 +54,7 @@ pub struct SimReport {
 }
 
 /// Runs every measurement; `quick` shortens them for smoke tests.
-pub fn run(config: SimConfig, batch: usize, quick: bool) -> Result<SimReport, shared::ConfigError> {
+pub fn run(config: SimConfig, batch: usize, quick: bool) -> Result<SimReport, sim::ConfigError> {
     let model = SimModel::new(config)?;
     let budget = if quick { Duration::from_millis(40) } else { Duration::from_millis(400) };
     let one = pool(1);

@@ -17,8 +17,11 @@ use std::ops::Range;
 use iceoryx2::prelude::ZeroCopySend;
 use serde::{Deserialize, Serialize};
 
-use crate::nets::ACTION_DIM;
-use crate::obs::{PROPRIO_LEN, TEACHER_LEN};
+use nets::Stage;
+use nets::normalize::RunningMeanStd;
+use nets::snapshot::PolicySnapshot;
+use sim::ACTION_LEN;
+use sim::obs::{PROPRIO_LEN, TEACHER_LEN};
 
 /// Layout version of every message defined here; a receiver rejects any other.
 pub const LAYOUT_VERSION: u32 = 1;
@@ -30,24 +33,20 @@ pub const MAX_ACTORS: usize = 64;
 /// assembling a batch; past both the actor waits (backpressure), which bounds its policy lag.
 pub const ROLLOUT_BUFFER: usize = 2;
 
-/// Which training stage a chunk was collected for; it decides the chunk's fields.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[repr(u32)]
-pub enum Stage {
-    /// The state-based teacher trained with PPO.
-    Teacher = 0,
-    /// The depth-based student trained with the variant PPO (or the PPO baseline).
-    Student = 1,
+/// The wire code of a stage, in [`RolloutHeader::stage`].
+pub fn stage_code(stage: Stage) -> u32 {
+    match stage {
+        Stage::Teacher => 0,
+        Stage::Student => 1,
+    }
 }
 
-impl Stage {
-    /// The stage with this wire code, if any.
-    pub fn from_code(code: u32) -> Option<Stage> {
-        match code {
-            0 => Some(Stage::Teacher),
-            1 => Some(Stage::Student),
-            _ => None,
-        }
+/// The stage with this wire code, if any.
+pub fn stage_of_code(code: u32) -> Option<Stage> {
+    match code {
+        0 => Some(Stage::Teacher),
+        1 => Some(Stage::Student),
+        _ => None,
     }
 }
 
@@ -72,7 +71,7 @@ pub struct RolloutHeader {
     pub envs: u32,
     /// Depth pixels per image (0 for the teacher stage).
     pub pixels: u32,
-    /// [`Stage`] code.
+    /// The stage's code ([`stage_code`]).
     pub stage: u32,
     /// Per-step sums of the reward terms over the chunk: visibility, safe distance, occlusion, collision.
     pub reward_term_sums: [f64; 4],
@@ -91,7 +90,7 @@ pub enum Field {
     Depth,
     /// Normalised proprioception, `[steps, envs, PROPRIO_LEN]` (student stage).
     Proprio,
-    /// Executed actions, `[steps, envs, ACTION_DIM]`.
+    /// Executed actions, `[steps, envs, ACTION_LEN]`.
     Actions,
     /// Log-probability of the action under the learner's policy that acted (π_θk).
     LogpBehavior,
@@ -161,7 +160,7 @@ impl RolloutLayout {
                 Field::TeacherObs if !student => samples * TEACHER_LEN,
                 Field::Depth if student => samples * pixels,
                 Field::Proprio if student => samples * PROPRIO_LEN,
-                Field::Actions => samples * ACTION_DIM,
+                Field::Actions => samples * ACTION_LEN,
                 Field::LogpTeacher | Field::ValuesStudent if student => samples,
                 Field::LogpBehavior
                 | Field::Values
@@ -170,7 +169,7 @@ impl RolloutLayout {
                 | Field::EpisodeReturns
                 | Field::EpisodeLengths => samples,
                 Field::NextValues => envs,
-                Field::ObsMoments => 1 + 2 * Self::normalised_features_of(stage),
+                Field::ObsMoments => 1 + 2 * stage.normalised_features(),
                 _ => 0,
             };
             start += len;
@@ -180,17 +179,19 @@ impl RolloutLayout {
     }
 
     /// The layout a header describes, if its stage code is known.
-    pub fn of_header(header: &RolloutHeader) -> Option<RolloutLayout> {
-        let stage = Stage::from_code(header.stage)?;
+    fn of_header(header: &RolloutHeader) -> Option<RolloutLayout> {
+        let stage = stage_of_code(header.stage)?;
         Some(RolloutLayout::new(stage, header.steps as usize, header.envs as usize, header.pixels as usize))
     }
 
-    /// Features the actor normalises with running statistics: the whole state for the teacher,
-    /// the proprioception for the student.
-    pub fn normalised_features_of(stage: Stage) -> usize {
-        match stage {
-            Stage::Teacher => TEACHER_LEN,
-            Stage::Student => PROPRIO_LEN,
+    /// The observation moments a payload carries ([`Field::ObsMoments`]).
+    pub fn moments(&self, payload: &[f32]) -> RunningMeanStd {
+        let moments = self.field(payload, Field::ObsMoments);
+        let d = self.stage.normalised_features();
+        RunningMeanStd {
+            count: f64::from(moments[0]),
+            mean: moments[1..1 + d].iter().map(|&x| f64::from(x)).collect(),
+            var: moments[1 + d..1 + 2 * d].iter().map(|&x| f64::from(x)).collect(),
         }
     }
 
@@ -265,6 +266,19 @@ pub struct ChunkFields<'a> {
     pub obs_moments: &'a mut [f32],
 }
 
+impl ChunkFields<'_> {
+    /// Writes the moments of the raw normalised features seen in the chunk into
+    /// [`Field::ObsMoments`]: `[count, mean[d], var[d]]`, read back by [`RolloutLayout::moments`].
+    pub fn write_moments(&mut self, moments: &RunningMeanStd) {
+        let d = moments.features();
+        self.obs_moments[0] = moments.count as f32;
+        for j in 0..d {
+            self.obs_moments[1 + j] = moments.mean[j] as f32;
+            self.obs_moments[1 + d + j] = moments.var[j] as f32;
+        }
+    }
+}
+
 /// The user header of a weights message.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
 #[repr(C)]
@@ -285,22 +299,6 @@ pub struct WeightsHeader {
 
 /// Set in [`WeightsHeader::flags`] by a learner that has finished its run.
 pub const WEIGHTS_FINAL: u32 = 1;
-
-/// What a weights message carries: the policy's weights and the observation statistics the
-/// actors normalise with.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct PolicySnapshot {
-    /// The policy network as a burn `ModuleRecord` in burnpack bytes (encoded as one byte
-    /// string, not byte by byte).
-    #[serde(with = "serde_bytes")]
-    pub model: Vec<u8>,
-    /// Mean of each normalised feature.
-    pub obs_mean: Vec<f64>,
-    /// Variance of each normalised feature.
-    pub obs_var: Vec<f64>,
-    /// Samples behind the statistics.
-    pub obs_count: f64,
-}
 
 /// Why a message could not be encoded or was rejected.
 #[derive(Debug, thiserror::Error, PartialEq)]
@@ -341,23 +339,36 @@ pub enum WireError {
     /// The weights' bytes do not decode.
     #[error("weights payload does not decode: {0}")]
     Decode(String),
+    /// A field holds a NaN or infinity where only numbers belong.
+    #[error("non-finite values in {0:?}")]
+    NonFinite(Field),
 }
 
-/// Checks a received rollout chunk against the layout the learner expects.
-pub fn check_rollout(header: &RolloutHeader, payload_len: usize, expected: &RolloutLayout) -> Result<(), WireError> {
+/// Checks a received rollout chunk against the layout the learner expects: layout version,
+/// stage, shape, length, and finite values in every field where only numbers belong (the episode
+/// fields use NaN for "no episode ended here"). Returns the chunk's layout (actors may differ in
+/// their number of environments; everything else must agree).
+pub fn check_rollout(
+    header: &RolloutHeader,
+    payload: &[f32],
+    expected: &RolloutLayout,
+) -> Result<RolloutLayout, WireError> {
     if header.layout_version != LAYOUT_VERSION {
         return Err(WireError::LayoutVersion { found: header.layout_version });
     }
     let layout = RolloutLayout::of_header(header).ok_or(WireError::UnknownStage(header.stage))?;
     let shape = |l: &RolloutLayout| format!("{:?} {} steps x {} envs x {} px", l.stage, l.steps, l.envs, l.pixels);
-    // Actors may differ in their number of environments; everything else must agree.
     if layout.stage != expected.stage || layout.steps != expected.steps || layout.pixels != expected.pixels {
         return Err(WireError::Shape { found: shape(&layout), expected: shape(expected) });
     }
-    if payload_len != layout.len() {
-        return Err(WireError::Length { found: payload_len, expected: layout.len() });
+    if payload.len() != layout.len() {
+        return Err(WireError::Length { found: payload.len(), expected: layout.len() });
     }
-    Ok(())
+    let numbers_only = Field::ALL.into_iter().filter(|f| !matches!(f, Field::EpisodeReturns | Field::EpisodeLengths));
+    if let Some(field) = numbers_only.into_iter().find(|&f| !layout.field(payload, f).iter().all(|x| x.is_finite())) {
+        return Err(WireError::NonFinite(field));
+    }
+    Ok(layout)
 }
 
 /// Encodes a snapshot into a weights payload and the header that goes with it.

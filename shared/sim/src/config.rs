@@ -5,6 +5,8 @@
 //! constraints with an error naming the field; [`crate::SimModel::new`] turns a validated config
 //! into the derived quantities the hot loops use.
 
+use std::path::{Path, PathBuf};
+
 use serde::{Deserialize, Serialize};
 
 /// Everything that defines the tracking task and its physics.
@@ -248,10 +250,10 @@ impl Default for EpisodeConfig {
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
     /// The text is not valid TOML or does not fit the schema (an unknown key, a wrong type).
-    #[error("invalid simulator config: {0}")]
+    #[error("invalid config: {0}")]
     Parse(toml::de::Error),
     /// A value breaks a constraint; names the field, the constraint and the value.
-    #[error("invalid simulator config: `{field}` {constraint} (got {value})")]
+    #[error("invalid config: `{field}` {constraint} (got {value})")]
     Constraint {
         /// Dotted path of the field, as written in TOML.
         field: &'static str,
@@ -271,7 +273,9 @@ impl From<toml::de::Error> for ConfigError {
     }
 }
 
-fn require(
+/// Fails with [`ConfigError::Constraint`] naming `field` unless `ok`: the one way every config of
+/// the workspace reports a broken constraint.
+pub fn require(
     ok: bool,
     field: &'static str,
     constraint: &'static str,
@@ -288,14 +292,55 @@ fn all_positive(xs: &[f64]) -> bool {
     xs.iter().all(|&x| positive(x))
 }
 
-impl SimConfig {
-    /// Parses TOML and validates it; unknown keys are errors.
-    pub fn from_toml_str(text: &str) -> Result<SimConfig, ConfigError> {
-        let config: SimConfig = toml::from_str(text)?;
+/// A config file that could not be read, or whose content was refused.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigFileError {
+    /// The file could not be read.
+    #[error("cannot read config {path}: {error}")]
+    Read {
+        /// The file.
+        path: PathBuf,
+        /// What the OS said.
+        error: std::io::Error,
+    },
+    /// The file's content is not a valid config.
+    #[error("config {path}: {error}")]
+    Invalid {
+        /// The file.
+        path: PathBuf,
+        /// Why it was refused.
+        error: ConfigError,
+    },
+}
+
+/// A config that lives in a TOML file: parsed with unknown keys refused, then validated. Every
+/// config file of the workspace is read through [`TomlConfig::read`].
+pub trait TomlConfig: Sized + serde::de::DeserializeOwned {
+    /// Checks every constraint, reporting the first broken one.
+    fn validate(&self) -> Result<(), ConfigError>;
+
+    /// Parses TOML and validates it.
+    fn from_toml_str(text: &str) -> Result<Self, ConfigError> {
+        let config: Self = toml::from_str(text)?;
         config.validate()?;
         Ok(config)
     }
 
+    /// Reads, parses and validates the file at `path`.
+    fn read(path: &Path) -> Result<Self, ConfigFileError> {
+        let text =
+            std::fs::read_to_string(path).map_err(|error| ConfigFileError::Read { path: path.to_path_buf(), error })?;
+        Self::from_toml_str(&text).map_err(|error| ConfigFileError::Invalid { path: path.to_path_buf(), error })
+    }
+}
+
+impl TomlConfig for SimConfig {
+    fn validate(&self) -> Result<(), ConfigError> {
+        SimConfig::validate(self)
+    }
+}
+
+impl SimConfig {
     /// Checks every constraint, reporting the first broken one.
     pub fn validate(&self) -> Result<(), ConfigError> {
         let q = &self.quadrotor;

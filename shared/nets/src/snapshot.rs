@@ -1,11 +1,28 @@
-//! Policies as weights messages: what the learner broadcasts and actors take up.
+//! Policies as plain data: what the learner broadcasts and actors take up. The bytes of a
+//! snapshot on the wire are `link`'s business; this module only turns a network and its
+//! statistics into a [`PolicySnapshot`] and back.
 
 use burn::module::Module;
 use burn::store::ModuleRecord;
 use burn::tensor::Bytes;
-use shared::wire::PolicySnapshot;
+use serde::{Deserialize, Serialize};
 
 use crate::normalize::RunningMeanStd;
+
+/// A policy's weights and the observation statistics the actors normalise with.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PolicySnapshot {
+    /// The policy network as a burn `ModuleRecord` in burnpack bytes (encoded as one byte
+    /// string, not byte by byte).
+    #[serde(with = "serde_bytes")]
+    pub model: Vec<u8>,
+    /// Mean of each normalised feature.
+    pub obs_mean: Vec<f64>,
+    /// Variance of each normalised feature.
+    pub obs_var: Vec<f64>,
+    /// Samples behind the statistics.
+    pub obs_count: f64,
+}
 
 /// Why a snapshot could not be made or applied.
 #[derive(Debug, thiserror::Error)]

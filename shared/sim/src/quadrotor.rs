@@ -7,6 +7,13 @@
 use crate::config::QuadrotorConfig;
 use crate::math::{Mat3, Mat4, Quat, Real, Vec3, Vec4, rotation_matrix};
 
+/// Floats per action: (f_T, w_x, w_y, w_z) in [-1, 1]. The one definition of the action's size;
+/// the networks' heads, the wire layout and the batch buffers are all sized by it.
+pub const ACTION_LEN: usize = 4;
+
+/// One policy action, as [`QuadrotorModel::command_from_action`] reads it.
+pub type Action = [f32; ACTION_LEN];
+
 /// Derived quadrotor constants, computed once from a validated [`QuadrotorConfig`].
 #[derive(Debug, Clone)]
 pub struct QuadrotorModel {
@@ -130,7 +137,7 @@ impl QuadrotorModel {
     ///
     /// Components outside the box are clamped; a non-finite component counts as 0, so a diverged
     /// policy cannot poison the physics with NaN.
-    pub fn command_from_action(&self, action: &[f32; 4]) -> Command {
+    pub fn command_from_action(&self, action: &Action) -> Command {
         let a = action.map(|x| if x.is_finite() { x.clamp(-1.0, 1.0) as Real } else { 0.0 });
         Command {
             collective_m_s2: 0.5 * (a[0] + 1.0) * self.collective_max_m_s2,
@@ -141,6 +148,12 @@ impl QuadrotorModel {
     /// The action that commands `collective_m_s2` and zero body rates (the inverse map of thrust).
     pub fn action_for_collective(&self, collective_m_s2: Real) -> f32 {
         (2.0 * collective_m_s2 / self.collective_max_m_s2 - 1.0) as f32
+    }
+
+    /// The action that hovers: gravity's collective thrust and no body rate. The policies' mean
+    /// starts there, so early episodes last long enough to learn from.
+    pub fn hover_action(&self) -> Action {
+        [self.action_for_collective(self.gravity_m_s2), 0.0, 0.0, 0.0]
     }
 
     /// The body-rate controller and mixer: desired per-motor thrusts for the current body rate.

@@ -1,10 +1,11 @@
-//! The runtime's transport: the two small interfaces actor and learner logic are written against
-//! ([`ActorLink`], [`LearnerLink`]), and their iceoryx2 implementation for one machine.
+//! The iceoryx2 links for one machine: [`IpcActorLink`], [`IpcLearnerLink`], the orchestrator's
+//! [`IpcMonitor`], and [`Scope`], one run's iceoryx2 world.
 //!
-//! A network transport (zenoh) implements the same two traits; nothing in the actor's or the
-//! learner's loop names iceoryx2. Every run lives in its own [`Scope`]: an iceoryx2 config with a
-//! per-run file prefix and root directory, so two runs on one machine never see each other's
-//! services, and a killed run's leftovers can be found and removed.
+//! Every run lives in its own scope: an iceoryx2 config with a per-run file prefix and root
+//! directory, so two runs on one machine never see each other's services, and a killed run's
+//! leftovers can be found and removed. Stop requests come from SIGINT/SIGTERM (caught by
+//! iceoryx2's handler) and are latched here; an actor learns of them through
+//! [`ActorLink::stop_requested`], the learner through [`LearnerLink::wait`].
 
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -24,43 +25,11 @@ use iceoryx2::service::port_factory::{event, publish_subscribe};
 use iceoryx2::waitset::WaitSetRunResult;
 use iceoryx2_bb_posix::signal::SignalHandler;
 
-use crate::wire::services::{self, ServiceError};
+use crate::wire::services;
 use crate::wire::{
-    ActorMetrics, Heartbeat, LAYOUT_VERSION, LearnerMetrics, PolicySnapshot, Role, RolloutHeader, WeightsHeader,
-    WireError, decode_weights,
+    ActorMetrics, Heartbeat, LAYOUT_VERSION, LearnerMetrics, Role, RolloutHeader, WeightsHeader, decode_weights,
 };
-
-/// Why the transport failed.
-#[derive(Debug, thiserror::Error)]
-pub enum TransportError {
-    /// A service could not be created or opened.
-    #[error(transparent)]
-    Service(#[from] ServiceError),
-    /// The run name cannot name files.
-    #[error("run name {name:?} is not valid: {reason}")]
-    RunName {
-        /// The name given.
-        name: String,
-        /// What is wrong with it.
-        reason: &'static str,
-    },
-    /// iceoryx2 refused an operation (node, port, loan, send, receive, wait).
-    #[error("{operation} failed: {reason}")]
-    Ipc {
-        /// What was attempted.
-        operation: &'static str,
-        /// What iceoryx2 said.
-        reason: String,
-    },
-    /// A filesystem operation of the scope failed.
-    #[error("{path}: {error}")]
-    Io {
-        /// The path.
-        path: PathBuf,
-        /// What the OS said.
-        error: std::io::Error,
-    },
-}
+use crate::{ActorLink, ChunkMut, ChunkRef, LearnerLink, ReceivedWeights, TransportError, Wake};
 
 fn ipc(operation: &'static str) -> impl Fn(&dyn std::fmt::Debug) -> TransportError {
     move |e| TransportError::Ipc { operation, reason: format!("{e:?}") }
@@ -243,70 +212,6 @@ fn not_found_is_fine(error: std::io::Error) -> std::io::Result<()> {
     if error.kind() == std::io::ErrorKind::NotFound { Ok(()) } else { Err(error) }
 }
 
-/// A rollout chunk being written.
-pub trait ChunkMut {
-    /// Its header.
-    fn header_mut(&mut self) -> &mut RolloutHeader;
-    /// Its payload.
-    fn payload_mut(&mut self) -> &mut [f32];
-}
-
-/// A received rollout chunk.
-pub trait ChunkRef {
-    /// Its header.
-    fn header(&self) -> &RolloutHeader;
-    /// Its payload.
-    fn payload(&self) -> &[f32];
-}
-
-/// Weights as received: the header and the decoded snapshot, or why it did not decode.
-pub struct ReceivedWeights {
-    /// The header.
-    pub header: WeightsHeader,
-    /// The snapshot.
-    pub snapshot: Result<PolicySnapshot, WireError>,
-}
-
-/// What an actor needs from the transport.
-pub trait ActorLink {
-    /// A chunk being written.
-    type Chunk: ChunkMut;
-    /// A chunk of `len` floats to write into; in shared memory where the transport has it.
-    fn loan_chunk(&mut self, len: usize) -> Result<Self::Chunk, TransportError>;
-    /// Publishes a written chunk and wakes the learner. Waits while the learner's queue for this
-    /// actor is full, unless a stop is requested.
-    fn send_chunk(&mut self, chunk: Self::Chunk) -> Result<(), TransportError>;
-    /// The newest weights published since the previous call, if any.
-    fn newest_weights(&mut self) -> Result<Option<ReceivedWeights>, TransportError>;
-    /// Publishes the actor's counters and a heartbeat.
-    fn report(&mut self, metrics: &ActorMetrics) -> Result<(), TransportError>;
-}
-
-/// Why [`LearnerLink::wait`] returned.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Wake {
-    /// An actor published something.
-    Ready,
-    /// The timeout passed.
-    Timeout,
-    /// A stop was requested.
-    Stop,
-}
-
-/// What the learner needs from the transport.
-pub trait LearnerLink {
-    /// A received chunk.
-    type Chunk: ChunkRef;
-    /// Sleeps until an actor publishes, the timeout passes or a stop is requested.
-    fn wait(&mut self, timeout: Duration) -> Result<Wake, TransportError>;
-    /// The next received chunk, if any.
-    fn receive_chunk(&mut self) -> Result<Option<Self::Chunk>, TransportError>;
-    /// Publishes weights to every actor (and to any that joins later).
-    fn publish_weights(&mut self, header: &WeightsHeader, bytes: &[u8]) -> Result<(), TransportError>;
-    /// Publishes the learner's counters and a heartbeat.
-    fn report(&mut self, metrics: &LearnerMetrics) -> Result<(), TransportError>;
-}
-
 /// Sends one heartbeat; `beats` counts them.
 fn beat(publisher: &Publisher<ipc::Service, Heartbeat, ()>, role: Role, id: u32, beats: &mut u64) {
     let heartbeat =
@@ -415,6 +320,10 @@ impl ActorLink for IpcActorLink {
         self.metrics.send_copy(*metrics).map_err(|e| ipc("sending metrics")(&e))?;
         beat(&self.heartbeat, Role::Actor, self.id, &mut self.beats);
         Ok(())
+    }
+
+    fn stop_requested(&self) -> bool {
+        stop_requested()
     }
 }
 

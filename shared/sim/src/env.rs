@@ -7,7 +7,7 @@ use crate::config::{ConfigError, SimConfig};
 use crate::math::{Real, Vec2, Vec3};
 use crate::obs::{self, OBSTACLE_SLOT_LEN, OBSTACLE_SLOTS, ProprioInputs, TEACHER_OBSTACLES, TEACHER_PROPRIO};
 use crate::obstacles::{self, Sphere};
-use crate::quadrotor::{QuadState, QuadrotorModel};
+use crate::quadrotor::{Action, QuadState, QuadrotorModel};
 use crate::reward::{self, RewardTerms, StepGeometry};
 use crate::target::{self, Blocker, TargetState};
 
@@ -141,7 +141,7 @@ impl Env {
     }
 
     /// Applies `action` for one control step and scores the result. Does not reset.
-    pub fn step(&mut self, model: &SimModel, action: &[f32; 4]) -> StepOutcome {
+    pub fn step(&mut self, model: &SimModel, action: &Action) -> StepOutcome {
         let c = &model.config;
         let command = model.quadrotor.command_from_action(action);
         model.quadrotor.step(&mut self.quad, &command);

@@ -1,7 +1,7 @@
 //! The policies' networks in burn: the teacher's MLP actor-critic and the student's CNN of the
 //! paper's Fig. 5, each a Gaussian policy with a state-independent log-std and a value head.
 //!
-//! They live here, not in `learner`, because actors run them too. Sampling and log-probabilities
+//! Actors run them as well as the learner. Sampling and log-probabilities
 //! are about the *unsquashed* Gaussian: the environment clamps actions to [-1, 1] as part of its
 //! dynamics, so the density the learner corrects with is the density the sample was drawn from.
 
@@ -12,8 +12,7 @@ use burn::tensor::activation::relu;
 use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 
-/// Actions per step: (f_T, w_x, w_y, w_z).
-pub const ACTION_DIM: usize = 4;
+use sim::ACTION_LEN;
 
 /// Hidden-layer nonlinearity.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -82,7 +81,7 @@ impl Default for CnnConfig {
 }
 
 /// Why a network config does not fit its input.
-#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[derive(Debug, thiserror::Error)]
 pub enum NetConfigError {
     /// The convolutions shrink the image to nothing.
     #[error("the convolutions {conv:?} do not fit a {height} x {width} image")]
@@ -97,12 +96,15 @@ pub enum NetConfigError {
     /// A width, channel count, kernel or stride is zero.
     #[error("network config `{0}` has a zero size")]
     ZeroSize(&'static str),
+    /// The simulator config the network is built for is invalid.
+    #[error(transparent)]
+    Sim(sim::ConfigError),
 }
 
 /// The policy-mean head: orthogonal init with a small gain, and `bias` as its bias so the initial
 /// policy is centred on a chosen action (the hover thrust, rather than three times gravity).
-fn policy_head(d_in: usize, bias: &[f32; ACTION_DIM], device: &Device) -> Linear {
-    let mut layer = linear(d_in, ACTION_DIM, 0.01, device);
+fn policy_head(d_in: usize, bias: &[f32; ACTION_LEN], device: &Device) -> Linear {
+    let mut layer = linear(d_in, ACTION_LEN, 0.01, device);
     layer.bias = Some(Param::from_tensor(Tensor::from_floats(*bias, device)));
     layer
 }
@@ -123,7 +125,7 @@ fn dense(layer: &Linear, x: Tensor<2>) -> Tensor<2> {
 /// The output of a forward pass.
 #[derive(Debug, Clone)]
 pub struct PolicyOutput {
-    /// Gaussian means, `[batch, ACTION_DIM]`.
+    /// Gaussian means, `[batch, ACTION_LEN]`.
     pub mean: Tensor<2>,
     /// Value estimates, `[batch]`.
     pub value: Tensor<1>,
@@ -135,7 +137,7 @@ pub struct MlpActorCritic {
     trunk: Vec<Linear>,
     policy_head: Linear,
     value_head: Linear,
-    /// State-independent log standard deviation, `[ACTION_DIM]`.
+    /// State-independent log standard deviation, `[ACTION_LEN]`.
     pub log_std: Param<Tensor<1>>,
     #[module(skip)]
     activation: Activation,
@@ -146,7 +148,7 @@ impl MlpConfig {
     pub fn init(
         &self,
         input: usize,
-        mean_bias: &[f32; ACTION_DIM],
+        mean_bias: &[f32; ACTION_LEN],
         device: &Device,
     ) -> Result<MlpActorCritic, NetConfigError> {
         if input == 0 || self.hidden.contains(&0) {
@@ -161,7 +163,7 @@ impl MlpConfig {
             trunk,
             policy_head: policy_head(last, mean_bias, device),
             value_head: linear(last, 1, 1.0, device),
-            log_std: Param::from_tensor(Tensor::full([ACTION_DIM], self.initial_log_std, device)),
+            log_std: Param::from_tensor(Tensor::full([ACTION_LEN], self.initial_log_std, device)),
             activation: self.activation,
         })
     }
@@ -187,10 +189,13 @@ pub struct CnnActorCritic {
     hidden: Vec<Linear>,
     policy_head: Linear,
     value_head: Linear,
-    /// State-independent log standard deviation, `[ACTION_DIM]`.
+    /// State-independent log standard deviation, `[ACTION_LEN]`.
     pub log_std: Param<Tensor<1>>,
     #[module(skip)]
     activation: Activation,
+    /// The depth image's `[height, width]`.
+    #[module(skip)]
+    image: [usize; 2],
 }
 
 impl CnnConfig {
@@ -201,7 +206,7 @@ impl CnnConfig {
         height: usize,
         width: usize,
         proprio: usize,
-        mean_bias: &[f32; ACTION_DIM],
+        mean_bias: &[f32; ACTION_LEN],
         device: &Device,
     ) -> Result<CnnActorCritic, NetConfigError> {
         if self.latent == 0 || self.hidden.contains(&0) || self.conv.iter().flatten().any(|&x| x == 0) {
@@ -232,13 +237,19 @@ impl CnnConfig {
             hidden: widths.windows(2).map(|w| linear(w[0], w[1], sqrt2, device)).collect(),
             policy_head: policy_head(last, mean_bias, device),
             value_head: linear(last, 1, 1.0, device),
-            log_std: Param::from_tensor(Tensor::full([ACTION_DIM], self.initial_log_std, device)),
+            log_std: Param::from_tensor(Tensor::full([ACTION_LEN], self.initial_log_std, device)),
             activation: self.activation,
+            image: [height, width],
         })
     }
 }
 
 impl CnnActorCritic {
+    /// The depth image's `[height, width]`.
+    pub fn image(&self) -> [usize; 2] {
+        self.image
+    }
+
     /// # Shapes
     /// - `depth`: `[batch, 1, height, width]`
     /// - `proprio`: `[batch, proprio]` (may have zero columns)
@@ -283,7 +294,7 @@ const LN_2PI: f64 = 1.837_877_066_409_345_5;
 /// Log-density of `actions` under N(mean, exp(log_std)^2), summed over action dimensions.
 ///
 /// # Shapes
-/// - `mean`, `actions`: `[batch, ACTION_DIM]`; `log_std`: `[ACTION_DIM]`; result `[batch]`
+/// - `mean`, `actions`: `[batch, ACTION_LEN]`; `log_std`: `[ACTION_LEN]`; result `[batch]`
 pub fn gaussian_log_prob(mean: Tensor<2>, log_std: Tensor<1>, actions: Tensor<2>) -> Tensor<1> {
     let dims = mean.dims()[1];
     let log_std = log_std.unsqueeze_dim::<2>(0);

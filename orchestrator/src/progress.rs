@@ -7,15 +7,10 @@ use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use crate::checkpoint::CheckpointError;
-use crate::config::TrainConfig;
-use crate::train::UpdateLog;
-
-/// Writes one line to stderr, ignoring failure: a process whose reader (the orchestrator) is gone
-/// must still reach its checkpoint instead of panicking in `eprintln!`.
-pub fn log_line(line: std::fmt::Arguments<'_>) {
-    let _ = writeln!(std::io::stderr().lock(), "{line}");
-}
+use learner::UpdateLog;
+use learner::checkpoint::CheckpointError;
+use link::log_line;
+use nets::TrainConfig;
 
 /// Why progress could not be recorded.
 #[derive(Debug, thiserror::Error)]

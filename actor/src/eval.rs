@@ -1,18 +1,15 @@
 //! Evaluation of a trained policy, teacher or student: complete episodes on fresh seeds, with
 //! the mean action or sampled ones, and how they ended.
 
-use burn::module::Module;
 use burn::tensor::Device;
-use burn::tensor::{Tensor, TensorData};
+use nets::Stage;
+use nets::normalize::RunningMeanStd;
+use nets::policy::{ActorCritic, ObsRows, sample};
 use rand::SeedableRng;
 use rand_pcg::Pcg64;
-use shared::nets::{ACTION_DIM, CnnActorCritic, MlpActorCritic};
-use shared::obs::{PROPRIO_LEN, TEACHER_LEN};
-use shared::{ObsBuffers, OwnedBuffers, SimConfig, SimModel, VecEnv};
+use sim::{ACTION_LEN, ObsBuffers, OwnedBuffers, SimConfig, SimModel, VecEnv};
 
-use crate::normalize::RunningMeanStd;
-use crate::policy::sample;
-use crate::train::{TrainError, tensor2, to_vec};
+use crate::ActorError;
 
 /// What an evaluation found.
 #[derive(Debug, Clone, serde::Serialize)]
@@ -35,57 +32,41 @@ pub struct EvalReport {
     pub occluded_step_fraction: f64,
 }
 
-/// Runs `episodes` episodes of the teacher in `envs` parallel environments seeded from `seed`.
-pub fn evaluate_teacher(
+/// Runs `episodes` fresh episodes of `model` (either stage) in `envs` parallel environments
+/// seeded from `seed`, normalising its features with `obs_rms` if given; with `deterministic`,
+/// the mean action is executed, else a sample.
+pub fn evaluate<P: ActorCritic>(
     sim: &SimConfig,
-    model: &MlpActorCritic,
+    model: &P,
     obs_rms: Option<&RunningMeanStd>,
     episodes: usize,
     envs: usize,
     deterministic: bool,
     seed: u64,
-) -> Result<EvalReport, TrainError> {
+) -> Result<EvalReport, ActorError> {
     let policy = model.valid();
     let plain = Device::flex();
-    let mut norm = vec![0.0f32; envs * TEACHER_LEN];
     let means = |obs: &OwnedBuffers| {
-        match obs_rms {
-            Some(rms) => rms.normalise(&obs.teacher, &mut norm),
-            None => norm.copy_from_slice(&obs.teacher),
+        let mut features = match P::STAGE {
+            Stage::Teacher => obs.teacher.clone(),
+            Stage::Student => obs.proprio.clone(),
+        };
+        if let Some(rms) = obs_rms {
+            rms.normalise_in_place(&mut features);
         }
-        to_vec(policy.forward(tensor2(norm.clone(), TEACHER_LEN, &plain)).mean)
+        let rows = match P::STAGE {
+            Stage::Teacher => ObsRows { state: &features, depth: &[], proprio: &[] },
+            Stage::Student => ObsRows { state: &[], depth: &obs.depth, proprio: &features },
+        };
+        policy.decide(rows, envs, &plain).means
     };
-    evaluate(sim, (true, false), to_vec(policy.log_std.val()), means, episodes, envs, deterministic, seed)
-}
-
-/// Runs `episodes` episodes of the student (depth image and proprioception) likewise.
-pub fn evaluate_student(
-    sim: &SimConfig,
-    model: &CnnActorCritic,
-    proprio_rms: Option<&RunningMeanStd>,
-    episodes: usize,
-    envs: usize,
-    deterministic: bool,
-    seed: u64,
-) -> Result<EvalReport, TrainError> {
-    let policy = model.valid();
-    let plain = Device::flex();
-    let (height, width) = (sim.camera.height_px as usize, sim.camera.width_px as usize);
-    let mut norm = vec![0.0f32; envs * PROPRIO_LEN];
-    let means = |obs: &OwnedBuffers| {
-        match proprio_rms {
-            Some(rms) => rms.normalise(&obs.proprio, &mut norm),
-            None => norm.copy_from_slice(&obs.proprio),
-        }
-        let depth = Tensor::from_data(TensorData::new(obs.depth.clone(), [envs, 1, height, width]), &plain);
-        to_vec(policy.forward(depth, tensor2(norm.clone(), PROPRIO_LEN, &plain)).mean)
-    };
-    evaluate(sim, (false, true), to_vec(policy.log_std.val()), means, episodes, envs, deterministic, seed)
+    let student = P::STAGE == Stage::Student;
+    evaluate_with(sim, (!student, student), policy.log_std_host(), means, episodes, envs, deterministic, seed)
 }
 
 /// The evaluation loop; `means` maps the batch's observations to the policy's mean actions.
-#[allow(clippy::too_many_arguments)] // private, called from the two entry points above only
-fn evaluate(
+#[allow(clippy::too_many_arguments)] // private, called from `evaluate` only
+fn evaluate_with(
     sim: &SimConfig,
     (teacher, student): (bool, bool),
     log_std: Vec<f32>,
@@ -94,11 +75,11 @@ fn evaluate(
     envs: usize,
     deterministic: bool,
     seed: u64,
-) -> Result<EvalReport, TrainError> {
+) -> Result<EvalReport, ActorError> {
     let mut batch = VecEnv::new(SimModel::new(sim.clone())?, envs, seed);
     let mut rng = Pcg64::seed_from_u64(seed);
     let mut out = OwnedBuffers::new(&batch, teacher, student);
-    let (mut actions, mut logp) = (vec![0.0f32; envs * ACTION_DIM], vec![0.0f32; envs]);
+    let (mut actions, mut logp) = (vec![0.0f32; envs * ACTION_LEN], vec![0.0f32; envs]);
     let (mut returns, mut lengths) = (vec![0.0f64; envs], vec![0usize; envs]);
     let mut done: Vec<(f64, usize)> = Vec::new();
     let (mut truncations, mut collisions, mut distance, mut occluded, mut steps) = (0, 0, 0, 0usize, 0usize);

@@ -10,10 +10,8 @@
 
 use crate::env::{Env, SimModel, StepOutcome};
 use crate::obs::{PROPRIO_LEN, TEACHER_LEN};
+use crate::quadrotor::ACTION_LEN;
 use crate::reward::RewardTerms;
-
-/// Floats per action: (f_T, w_x, w_y, w_z) in [-1, 1].
-pub const ACTION_LEN: usize = 4;
 
 /// Observation buffers for a whole batch; each is empty (not wanted) or exactly batch-sized.
 #[derive(Debug)]

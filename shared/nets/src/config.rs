@@ -1,8 +1,12 @@
-//! The learner's configuration: one struct per concern, TOML, saved beside every checkpoint.
+//! The training configuration every process reads: one struct per concern, TOML, saved beside
+//! every checkpoint. It lives with the networks because it configures them and how they act and
+//! learn; actors and the learner read the same file.
 
 use serde::{Deserialize, Serialize};
-use shared::SimConfig;
-use shared::nets::{CnnConfig, MlpConfig};
+use sim::config::{ConfigError, TomlConfig, require};
+use sim::{SimConfig, SimModel};
+
+use crate::model::{CnnConfig, MlpConfig};
 
 /// PPO hyperparameters, CleanRL's block (`ppo_continuous_action.py`), for many vectorised envs.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -191,54 +195,15 @@ pub struct TrainConfig {
     pub runtime: RuntimeConfig,
 }
 
-/// Why a training config was refused.
-#[derive(Debug, thiserror::Error)]
-pub enum TrainConfigError {
-    /// Not TOML, or not this schema (an unknown key, a wrong type).
-    #[error("invalid training config: {0}")]
-    Parse(toml::de::Error),
-    /// The simulator part is invalid.
-    #[error(transparent)]
-    Sim(#[from] shared::ConfigError),
-    /// A learner value breaks a constraint.
-    #[error("invalid training config: `{field}` {constraint} (got {value})")]
-    Constraint {
-        /// Dotted path of the field.
-        field: &'static str,
-        /// What it must satisfy.
-        constraint: &'static str,
-        /// The offending value.
-        value: String,
-    },
-}
-
-// The TOML error is shown in the message, so it is not also chained as a source (which would
-// print it twice under anyhow's `{:#}`).
-impl From<toml::de::Error> for TrainConfigError {
-    fn from(error: toml::de::Error) -> Self {
-        TrainConfigError::Parse(error)
+impl TomlConfig for TrainConfig {
+    fn validate(&self) -> Result<(), ConfigError> {
+        TrainConfig::validate(self)
     }
-}
-
-fn require(
-    ok: bool,
-    field: &'static str,
-    constraint: &'static str,
-    value: impl std::fmt::Debug,
-) -> Result<(), TrainConfigError> {
-    if ok { Ok(()) } else { Err(TrainConfigError::Constraint { field, constraint, value: format!("{value:?}") }) }
 }
 
 impl TrainConfig {
-    /// Parses and validates TOML; unknown keys are errors.
-    pub fn from_toml_str(text: &str) -> Result<TrainConfig, TrainConfigError> {
-        let config: TrainConfig = toml::from_str(text)?;
-        config.validate()?;
-        Ok(config)
-    }
-
     /// Checks every constraint, reporting the first broken one.
-    pub fn validate(&self) -> Result<(), TrainConfigError> {
+    pub fn validate(&self) -> Result<(), ConfigError> {
         self.sim.validate()?;
         let p = &self.ppo;
         require(p.num_envs >= 1, "ppo.num_envs", "must be >= 1", p.num_envs)?;
@@ -309,5 +274,10 @@ impl TrainConfig {
     /// Rollout-and-update iterations the run takes.
     pub fn num_updates(&self) -> usize {
         (self.ppo.total_timesteps as usize / self.batch_size()).max(1)
+    }
+
+    /// The validated simulator of this config.
+    pub fn sim_model(&self) -> Result<SimModel, ConfigError> {
+        SimModel::new(self.sim.clone())
     }
 }

@@ -1,0 +1,83 @@
+//! Flow control of an actor process: how far it may run ahead of the learner.
+
+use std::time::{Duration, Instant};
+
+use link::ActorLink;
+use nets::TrainConfig;
+use nets::policy::ActorCritic;
+
+use crate::{Actor, ActorError};
+
+/// The learner trains on about `share` chunks per actor per update (one, when the environments
+/// are split evenly), so chunk k waits for version base + k / share - run_ahead, which bounds the
+/// policy lag of what is sent. If the wait lasts much longer than the learner's usual update
+/// cycle, the learner is short of data (a peer died): the actor takes a larger share, up to
+/// enough chunks to fill a batch alone, and rebases.
+pub(crate) struct Flow {
+    ahead: u64,
+    max_share: u64,
+    share: u64,
+    base_version: u64,
+    /// How long the last chunk took to collect.
+    pub(crate) chunk_time: Duration,
+    /// Mean time between new policy versions (exponential moving average).
+    update_interval: Duration,
+    last_version: Instant,
+}
+
+impl Flow {
+    pub(crate) fn new(config: &TrainConfig, envs: usize, first_version: u64) -> Flow {
+        Flow {
+            ahead: config.runtime.actor_run_ahead,
+            max_share: config.ppo.num_envs.div_ceil(envs).max(1) as u64,
+            share: 1,
+            base_version: first_version,
+            chunk_time: Duration::ZERO,
+            update_interval: Duration::ZERO,
+            last_version: Instant::now(),
+        }
+    }
+
+    pub(crate) fn version_arrived(&mut self) {
+        let interval = self.last_version.elapsed();
+        self.update_interval = if self.update_interval.is_zero() {
+            interval
+        } else {
+            self.update_interval.mul_f64(0.8) + interval.mul_f64(0.2)
+        };
+        self.last_version = Instant::now();
+    }
+
+    /// Never less than two seconds: with many processes on few cores (or another job on the
+    /// machine), scheduling alone delays a version by several update cycles now and then, and
+    /// that is no dead peer. A share once raised stays, so a false alarm costs stale chunks.
+    fn patience(&self) -> Duration {
+        (2 * self.chunk_time + 4 * self.update_interval).max(Duration::from_secs(2))
+    }
+
+    /// Waits until the actor's next chunk may be collected; false if the run ends first.
+    pub(crate) fn wait_for_turn<P: ActorCritic, L: ActorLink>(
+        &mut self,
+        actor: &mut Actor<P>,
+        link: &mut L,
+    ) -> Result<bool, ActorError> {
+        let sent = actor.summary().metrics.chunks_sent;
+        let needed = (self.base_version + sent / self.share).saturating_sub(self.ahead);
+        let waiting = Instant::now();
+        while actor.version() < needed {
+            if waiting.elapsed() > self.patience() {
+                self.share = (self.share + 1).min(self.max_share);
+                self.base_version = (actor.version() + self.ahead).saturating_sub(sent / self.share);
+                break;
+            }
+            if actor.take_up_weights(link)? {
+                self.version_arrived();
+            }
+            if link.stop_requested() || actor.learner_finished() {
+                return Ok(false);
+            }
+            std::thread::sleep(Duration::from_micros(200));
+        }
+        Ok(!link.stop_requested() && !actor.learner_finished())
+    }
+}

@@ -1,0 +1,355 @@
+//! The learner: receives rollout chunks from every actor over a [`LearnerLink`], checks and
+//! assembles them into batches, runs PPO (or the variant PPO) on each full batch and publishes
+//! every new policy. The same component serves the multi-process run ([`learn`]) and the serial
+//! runner, which calls [`Learner::step`] after each chunk its actor collects.
+//!
+//! One step reads as PPO's loop: collect (chunks until a batch is full; GAE is computed per
+//! chunk, since each chunk is one actor's stretch of time), epochs x minibatches, publish, log. A
+//! chunk is refused when its layout is not the run's or it holds a non-finite number (counted as
+//! rejected) and dropped when the policy that collected it is more than
+//! `runtime.max_policy_lag` updates old (counted as stale); chunks lost between an actor and the
+//! learner show as gaps in the actor's sequence numbers (counted as missing).
+
+use std::collections::HashMap;
+use std::ops::ControlFlow;
+use std::time::{Duration, Instant};
+
+use burn::tensor::Device;
+use link::wire::{Field, LearnerMetrics, RolloutHeader, RolloutLayout, WEIGHTS_FINAL, check_rollout, encode_weights};
+use link::{ChunkRef, LearnerLink, TransportError, Wake, log_line};
+use nets::config::{BehaviorDensity, StudentAlgorithm};
+use nets::snapshot::{SnapshotError, snapshot};
+use nets::{Stage, TrainConfig};
+use rand::SeedableRng;
+use rand_pcg::Pcg64;
+
+use crate::gae::gae;
+use crate::update::{Batch, EpisodeLog, EpochStats, Learnable, RunState, UpdateLog, ppo_update};
+
+/// Why the learner stopped with an error.
+#[derive(Debug, thiserror::Error)]
+pub enum LearnerError {
+    /// The link failed.
+    #[error(transparent)]
+    Transport(#[from] TransportError),
+    /// Weights could not be serialised.
+    #[error(transparent)]
+    Snapshot(#[from] SnapshotError),
+}
+
+/// What the learner did.
+#[derive(Debug, Clone, Copy, Default, serde::Serialize)]
+pub struct LearnerSummary {
+    /// Counters at the end.
+    pub metrics: LearnerMetrics,
+    /// Whether the run reached its `total_timesteps` (else it was stopped).
+    pub completed: bool,
+}
+
+/// Whether the learner trains.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Mode {
+    /// PPO on every batch.
+    Train,
+    /// Batches are assembled and discarded; the same weights go out under a new version
+    /// (`bench scaling`).
+    CollectOnly,
+}
+
+/// After the last update, the learner reads chunks until none arrives for this long.
+const DRAIN_QUIET: Duration = Duration::from_millis(300);
+
+/// How often the learner reports its counters.
+pub const REPORT_EVERY: Duration = Duration::from_millis(500);
+
+/// The multi-process learner's loop: trains `state` on chunks from `link` until
+/// `ppo.total_timesteps` or a stop request, calling `on_update` after each update (which may stop
+/// the run). `device` must have autodiff.
+pub fn learn<M: Learnable, L: LearnerLink>(
+    config: &TrainConfig,
+    state: RunState<M>,
+    device: &Device,
+    link: &mut L,
+    mode: Mode,
+    mut on_update: impl FnMut(&UpdateLog, &RunState<M>) -> ControlFlow<()>,
+) -> Result<(RunState<M>, LearnerSummary), LearnerError> {
+    let mut learner = Learner::new(config, state, device, mode, link)?;
+    while !learner.done() {
+        if link.wait(REPORT_EVERY)? == Wake::Stop {
+            break;
+        }
+        if learner.step(link, &mut on_update)?.is_break() {
+            break;
+        }
+    }
+    learner.finish(link)
+}
+
+/// The learner component: the run's state, the batch being assembled and the chunks held.
+pub struct Learner<M, C> {
+    config: TrainConfig,
+    /// Always there, but for the moment an update takes it over.
+    state: Option<RunState<M>>,
+    device: Device,
+    mode: Mode,
+    expected: RolloutLayout,
+    variant: bool,
+    rng: Pcg64,
+    summary: LearnerSummary,
+    batch: Batch,
+    episodes: EpisodeLog,
+    /// The next sequence number expected from each actor process (an actor restarted by the
+    /// orchestrator starts again at 0 under a new pid).
+    next_sequence: HashMap<(u32, u32), u64>,
+    /// Checked chunks held in place (zero-copy, at most a few per actor: the transport's borrow
+    /// limit, then backpressure, bounds how far actors run ahead).
+    staged: Vec<(C, RolloutLayout)>,
+    last_report: Instant,
+}
+
+impl<M: Learnable, C: ChunkRef> Learner<M, C> {
+    /// Takes over `state` and publishes its policy as the first version.
+    pub fn new<L: LearnerLink<Chunk = C>>(
+        config: &TrainConfig,
+        state: RunState<M>,
+        device: &Device,
+        mode: Mode,
+        link: &mut L,
+    ) -> Result<Learner<M, C>, LearnerError> {
+        let pixels = (config.sim.camera.width_px * config.sim.camera.height_px) as usize;
+        let mut summary = LearnerSummary::default();
+        reset_lag(&mut summary.metrics);
+        summary.metrics.global_step = state.global_step;
+        summary.metrics.mean_return = f64::NAN;
+        summary.metrics.policy_version = state.updates_done as u64;
+        let learner = Learner {
+            config: config.clone(),
+            expected: RolloutLayout::new(M::STAGE, config.ppo.num_steps, 1, pixels),
+            variant: M::STAGE == Stage::Student && config.student.algorithm == StudentAlgorithm::VariantPpo,
+            rng: Pcg64::seed_from_u64(config.run.seed ^ 0x2545_f491_4f6c_dd1d ^ state.updates_done as u64),
+            state: Some(state),
+            device: device.clone(),
+            mode,
+            summary,
+            batch: Batch::default(),
+            episodes: EpisodeLog::default(),
+            next_sequence: HashMap::new(),
+            staged: Vec::new(),
+            last_report: Instant::now(),
+        };
+        learner.publish(link, 0)?;
+        Ok(learner)
+    }
+
+    /// Whether the run's updates are all done.
+    pub fn done(&self) -> bool {
+        self.state().updates_done >= self.config.num_updates()
+    }
+
+    /// The run's state.
+    pub fn state(&self) -> &RunState<M> {
+        self.state.as_ref().expect("an update gives the state back")
+    }
+
+    fn state_mut(&mut self) -> &mut RunState<M> {
+        self.state.as_mut().expect("an update gives the state back")
+    }
+
+    /// Receives and checks every chunk that arrived, takes the oldest policy's first into the
+    /// batch, and when the batch is full updates, publishes and calls `on_update`.
+    pub fn step<L: LearnerLink<Chunk = C>>(
+        &mut self,
+        link: &mut L,
+        on_update: &mut impl FnMut(&UpdateLog, &RunState<M>) -> ControlFlow<()>,
+    ) -> Result<ControlFlow<()>, LearnerError> {
+        // Collect.
+        while let Some(chunk) = link.receive_chunk()? {
+            let header = *chunk.header();
+            match check_rollout(&header, chunk.payload(), &self.expected) {
+                Ok(layout) => {
+                    self.count_sequence(&header);
+                    self.staged.push((chunk, layout));
+                }
+                Err(reason) => {
+                    self.summary.metrics.chunks_rejected += 1;
+                    log_line(format_args!(
+                        "learner: rejected a chunk from actor {} (pid {}): {reason}",
+                        header.actor_id, header.pid
+                    ));
+                }
+            }
+        }
+        // The oldest policy's chunks first, so no actor is starved and fewer go stale; the batch
+        // takes whole chunks until it is full, the rest wait for the next update.
+        self.staged.sort_by_key(|(c, _)| c.header().policy_version);
+        let mut taken = 0;
+        let staged = std::mem::take(&mut self.staged);
+        for (chunk, layout) in &staged {
+            if self.batch.samples() >= self.config.batch_size() {
+                break;
+            }
+            taken += 1;
+            self.take_chunk(chunk.header(), chunk.payload(), layout);
+        }
+        // Releasing the chunks hands their memory back to the actors.
+        self.staged = staged.into_iter().skip(taken).collect();
+        if self.last_report.elapsed() >= REPORT_EVERY {
+            link.report(&self.summary.metrics)?;
+            reset_lag(&mut self.summary.metrics);
+            self.last_report = Instant::now();
+        }
+        if self.batch.samples() < self.config.batch_size() {
+            return Ok(ControlFlow::Continue(()));
+        }
+
+        // Epochs x minibatches.
+        let p = &self.config.ppo;
+        let update = self.state().updates_done;
+        let frac = 1.0 - update as f64 / self.config.num_updates() as f64;
+        let learning_rate = if p.anneal_lr { p.learning_rate * frac } else { p.learning_rate };
+        let mut stats = EpochStats::default();
+        if self.mode == Mode::Train {
+            let state = self.state.take().expect("an update gives the state back");
+            let (state, epoch_stats) =
+                ppo_update(&self.config, state, &self.batch, learning_rate, &mut self.rng, &self.device);
+            (self.state, stats) = (Some(state), epoch_stats);
+        }
+        self.state_mut().updates_done = update + 1;
+        let metrics = &mut self.summary.metrics;
+        metrics.updates += 1;
+        metrics.samples_trained += self.batch.samples() as u64;
+        self.batch.clear();
+
+        // Publish, then log.
+        self.publish(link, if self.done() { WEIGHTS_FINAL } else { 0 })?;
+        let log = self.episodes.update_log(self.state(), learning_rate, &stats);
+        self.summary.metrics.mean_return = log.mean_return.unwrap_or(f64::NAN);
+        self.episodes = EpisodeLog::default();
+        Ok(on_update(&log, self.state()))
+    }
+
+    /// Ends the run: tells the actors (the final flag, also on a stopped run), reads and counts
+    /// the chunks they were writing, so every chunk sent is accounted for, and reports.
+    pub fn finish<L: LearnerLink<Chunk = C>>(
+        mut self,
+        link: &mut L,
+    ) -> Result<(RunState<M>, LearnerSummary), LearnerError> {
+        self.summary.completed = self.done();
+        self.publish(link, WEIGHTS_FINAL)?;
+        self.summary.metrics.chunks_unused += self.staged.len() as u64;
+        self.staged.clear();
+        while link.wait(DRAIN_QUIET)? == Wake::Ready {
+            while let Some(chunk) = link.receive_chunk()? {
+                let header = *chunk.header();
+                self.count_sequence(&header);
+                self.summary.metrics.chunks_unused += 1;
+            }
+        }
+        link.report(&self.summary.metrics)?;
+        let state = self.state.take().expect("an update gives the state back");
+        Ok((state, self.summary))
+    }
+
+    /// Counts the chunks missing before this one from its actor.
+    fn count_sequence(&mut self, header: &RolloutHeader) {
+        let next = self.next_sequence.entry((header.actor_id, header.pid)).or_insert(0);
+        self.summary.metrics.chunks_missing += header.sequence.saturating_sub(*next);
+        *next = header.sequence + 1;
+    }
+
+    /// Adds a checked chunk to the batch, or counts it stale.
+    fn take_chunk(&mut self, header: &RolloutHeader, payload: &[f32], layout: &RolloutLayout) {
+        let updates_done = self.state().updates_done as u64;
+        let metrics = &mut self.summary.metrics;
+        let lag = updates_done.saturating_sub(header.policy_version);
+        if lag > self.config.runtime.max_policy_lag {
+            metrics.chunks_stale += 1;
+            return;
+        }
+        metrics.lag_min = metrics.lag_min.min(lag);
+        metrics.lag_max = metrics.lag_max.max(lag);
+        metrics.lag_sum += lag;
+        metrics.lag_count += 1;
+        metrics.chunks_received += 1;
+        metrics.bytes_received += std::mem::size_of_val(payload) as u64;
+        // The ε of the update that collected the chunk, for the mixture density.
+        let eps = self.variant.then(|| self.config.eps_at(header.policy_version as usize));
+        add_chunk(&self.config, layout, payload, header.reward_term_sums, eps, &mut self.batch, &mut self.episodes);
+        let normalize = self.config.ppo.normalize_obs;
+        let state = self.state_mut();
+        if normalize {
+            state.obs_rms.merge(&layout.moments(payload));
+        }
+        state.global_step += layout.samples() as u64;
+        self.summary.metrics.global_step = self.state().global_step;
+    }
+
+    /// Publishes the policy of the state as version `updates_done`.
+    fn publish<L: LearnerLink>(&self, link: &mut L, flags: u32) -> Result<(), LearnerError> {
+        let state = self.state();
+        let snapshot = snapshot(&state.model.valid(), &state.obs_rms)?;
+        let (header, bytes) = encode_weights(&snapshot, state.updates_done as u64, flags);
+        link.publish_weights(&header, &bytes)?;
+        Ok(())
+    }
+}
+
+/// Lag statistics since the previous report.
+fn reset_lag(metrics: &mut LearnerMetrics) {
+    (metrics.lag_min, metrics.lag_max, metrics.lag_sum, metrics.lag_count) = (u64::MAX, 0, 0, 0);
+}
+
+/// Appends one chunk's samples to the batch, with its advantages and returns (and, for the
+/// variant PPO, collected with `eps`, its importance weights), and its finished episodes and
+/// reward terms to the log.
+fn add_chunk(
+    config: &TrainConfig,
+    layout: &RolloutLayout,
+    payload: &[f32],
+    term_sums: [f64; 4],
+    eps: Option<f64>,
+    batch: &mut Batch,
+    episodes: &mut EpisodeLog,
+) {
+    let p = &config.ppo;
+    let field = |f| layout.field(payload, f);
+    let dones: Vec<u8> = field(Field::Dones).iter().map(|&d| u8::from(d != 0.0)).collect();
+    let values = field(Field::Values);
+    let (advantages, returns) =
+        gae(field(Field::Rewards), values, &dones, field(Field::NextValues), p.gamma as f32, p.gae_lambda as f32);
+    batch.state.extend_from_slice(field(Field::TeacherObs));
+    batch.depth.extend_from_slice(field(Field::Depth));
+    batch.proprio.extend_from_slice(field(Field::Proprio));
+    batch.actions.extend_from_slice(field(Field::Actions));
+    batch.logp_behavior.extend_from_slice(field(Field::LogpBehavior));
+    // The trained network's own values at collection: the student's where the advantages use the
+    // teacher's.
+    let own_values = if layout.stage == Stage::Student { field(Field::ValuesStudent) } else { values };
+    batch.values_old.extend_from_slice(own_values);
+    batch.advantages.extend_from_slice(&advantages);
+    batch.returns.extend_from_slice(&returns);
+    if let Some(eps) = eps {
+        let pairs = field(Field::LogpBehavior).iter().zip(field(Field::LogpTeacher));
+        batch.is_weight.extend(pairs.map(|(&lb, &lt)| is_weight(config, eps, lb, lt)));
+    }
+    for (&r, &l) in field(Field::EpisodeReturns).iter().zip(field(Field::EpisodeLengths)) {
+        if !r.is_nan() {
+            episodes.record_finished(f64::from(r), f64::from(l));
+        }
+    }
+    episodes.add_term_sums(term_sums, layout.samples());
+}
+
+/// The clipped importance weight of one sample (Eq. 6; the weight is held constant): π_θk / π_ξ,
+/// or π_θk over the true behaviour density with [`BehaviorDensity::Mixture`].
+pub fn is_weight(config: &TrainConfig, eps: f64, logp_behavior: f32, logp_teacher: f32) -> f32 {
+    let s = &config.student;
+    let w = match s.behavior_density {
+        BehaviorDensity::Teacher => ((logp_behavior - logp_teacher) as f64).exp(),
+        BehaviorDensity::Mixture => {
+            let (pb, pt) = ((logp_behavior as f64).exp(), (logp_teacher as f64).exp());
+            pb / (eps * pt + (1.0 - eps) * pb).max(f64::MIN_POSITIVE)
+        }
+    };
+    w.min(s.is_weight_max) as f32
+}

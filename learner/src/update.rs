@@ -1,0 +1,332 @@
+//! One PPO update for either network: epochs x minibatches over an assembled [`Batch`], each
+//! minibatch's loss built by the network's [`Learnable::minibatch_loss`], one optimiser step per
+//! minibatch. Also what a run carries ([`RunState`]) and what an update reports ([`UpdateLog`]).
+
+use burn::module::Module;
+use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::tensor::{Device, Tensor, TensorData};
+use nets::model::{gaussian_entropy, gaussian_log_prob};
+use nets::normalize::{RewardScaler, RunningMeanStd};
+use nets::policy::{ActorCritic, clip_grad_norm};
+use nets::{CnnActorCritic, MlpActorCritic, TrainConfig};
+use rand::seq::SliceRandom;
+use rand_pcg::Pcg64;
+use sim::ACTION_LEN;
+use sim::obs::{PROPRIO_LEN, TEACHER_LEN};
+
+use crate::loss::{LossCoefficients, LossInputs, LossTerms, ppo_loss};
+
+/// Everything a run carries from update to update, and what a checkpoint holds.
+pub struct RunState<M> {
+    /// The network, on the training (autodiff) device.
+    pub model: M,
+    /// Adam's state.
+    pub optimizer: ModuleOptimizer,
+    /// Statistics of the normalised observation features ([`nets::Stage::normalised_features`]).
+    pub obs_rms: RunningMeanStd,
+    /// Reward scaling statistics.
+    pub reward_scaler: RewardScaler,
+    /// Environment steps taken so far, over all environments.
+    pub global_step: u64,
+    /// Updates done so far.
+    pub updates_done: usize,
+}
+
+impl<M: Learnable> RunState<M> {
+    /// A fresh run: initial weights from the run seed on `device` (with autodiff), empty
+    /// statistics.
+    pub fn init(config: &TrainConfig, device: &Device) -> Result<RunState<M>, nets::model::NetConfigError> {
+        device.seed(config.run.seed);
+        Ok(RunState {
+            model: M::init(config, device)?,
+            optimizer: adam(config),
+            obs_rms: RunningMeanStd::new(M::STAGE.normalised_features()),
+            reward_scaler: RewardScaler::new(config.ppo.num_envs, config.ppo.gamma),
+            global_step: 0,
+            updates_done: 0,
+        })
+    }
+}
+
+/// Adam as the config asks.
+pub fn adam(config: &TrainConfig) -> ModuleOptimizer {
+    AdamConfig::new().with_epsilon(config.ppo.adam_epsilon as f32).init()
+}
+
+/// What one update reports.
+#[derive(Debug, Clone, Default, serde::Serialize)]
+pub struct UpdateLog {
+    /// Updates done, this one included.
+    pub update: usize,
+    /// Environment steps so far.
+    pub global_step: u64,
+    /// Mean undiscounted, unscaled return of the episodes that ended in this batch.
+    pub mean_return: Option<f64>,
+    /// Mean length of those episodes, in control steps.
+    pub mean_length: Option<f64>,
+    /// How many episodes ended in this batch.
+    pub episodes: usize,
+    /// Learning rate used.
+    pub learning_rate: f64,
+    /// Mean policy loss over the minibatches of the last epoch.
+    pub policy_loss: f64,
+    /// Mean value loss over the minibatches of the last epoch.
+    pub value_loss: f64,
+    /// Policy entropy.
+    pub entropy: f64,
+    /// Mean approximate KL over the last epoch.
+    pub approx_kl: f64,
+    /// Mean clip fraction over the last epoch.
+    pub clipfrac: f64,
+    /// Mean global gradient norm before clipping.
+    pub grad_norm: f64,
+    /// Per-step means of the reward terms over the batch: visibility, safe distance, occlusion, collision.
+    pub reward_terms: [f64; 4],
+}
+
+/// One update's training samples, flat and sample-major, assembled from whole chunks; the
+/// fields of the other stage stay empty.
+#[derive(Default)]
+pub struct Batch {
+    /// Normalised state observations, `[samples, TEACHER_LEN]` (teacher stage).
+    pub state: Vec<f32>,
+    /// Depth images, `[samples, pixels]` (student stage).
+    pub depth: Vec<f32>,
+    /// Normalised proprioception, `[samples, PROPRIO_LEN]` (student stage).
+    pub proprio: Vec<f32>,
+    /// Executed actions, `[samples, ACTION_LEN]`.
+    pub actions: Vec<f32>,
+    /// Log-probabilities of the actions under the policy that acted (π_θk).
+    pub logp_behavior: Vec<f32>,
+    /// The trained policy's values at collection, for value clipping.
+    pub values_old: Vec<f32>,
+    /// GAE advantages.
+    pub advantages: Vec<f32>,
+    /// Returns (advantages + the values they were computed from).
+    pub returns: Vec<f32>,
+    /// The variant PPO's clipped importance weights (Eq. 6); empty otherwise.
+    pub is_weight: Vec<f32>,
+}
+
+impl Batch {
+    /// Samples in the batch.
+    pub fn samples(&self) -> usize {
+        self.advantages.len()
+    }
+
+    /// Empties it, keeping its memory.
+    pub fn clear(&mut self) {
+        for v in [
+            &mut self.state,
+            &mut self.depth,
+            &mut self.proprio,
+            &mut self.actions,
+            &mut self.logp_behavior,
+            &mut self.values_old,
+            &mut self.advantages,
+            &mut self.returns,
+            &mut self.is_weight,
+        ] {
+            v.clear();
+        }
+    }
+}
+
+/// A network the learner trains: how it reads a minibatch of the batch.
+pub trait Learnable: ActorCritic {
+    /// Its outputs and the log-densities of the minibatch's actions, for rows `mb` of `batch`.
+    fn evaluate(&self, batch: &Batch, mb: &[usize], device: &Device) -> (Tensor<1>, Tensor<1>);
+
+    /// Its state-independent log standard deviation.
+    fn log_std(&self) -> Tensor<1>;
+}
+
+impl Learnable for MlpActorCritic {
+    fn evaluate(&self, batch: &Batch, mb: &[usize], device: &Device) -> (Tensor<1>, Tensor<1>) {
+        let out = self.forward(tensor2(gather(&batch.state, TEACHER_LEN, mb), TEACHER_LEN, device));
+        let actions = tensor2(gather(&batch.actions, ACTION_LEN, mb), ACTION_LEN, device);
+        (gaussian_log_prob(out.mean, self.log_std.val(), actions), out.value)
+    }
+
+    fn log_std(&self) -> Tensor<1> {
+        self.log_std.val()
+    }
+}
+
+impl Learnable for CnnActorCritic {
+    fn evaluate(&self, batch: &Batch, mb: &[usize], device: &Device) -> (Tensor<1>, Tensor<1>) {
+        let [height, width] = self.image();
+        let depth = gather(&batch.depth, height * width, mb);
+        let depth = Tensor::from_data(TensorData::new(depth, [mb.len(), 1, height, width]), device);
+        let out = self.forward(depth, tensor2(gather(&batch.proprio, PROPRIO_LEN, mb), PROPRIO_LEN, device));
+        let actions = tensor2(gather(&batch.actions, ACTION_LEN, mb), ACTION_LEN, device);
+        (gaussian_log_prob(out.mean, self.log_std.val(), actions), out.value)
+    }
+
+    fn log_std(&self) -> Tensor<1> {
+        self.log_std.val()
+    }
+}
+
+/// PPO's epochs x minibatches over one batch, on `device` (with autodiff): each epoch shuffles
+/// the samples, each minibatch (samples / `ppo.num_minibatches`; a remainder is left out) gets
+/// its advantages, normalised if the config says so, its loss (with the importance weights when
+/// the batch has them) and one optimiser step. The statistics are the last epoch's.
+pub fn ppo_update<M: Learnable>(
+    config: &TrainConfig,
+    mut state: RunState<M>,
+    batch: &Batch,
+    learning_rate: f64,
+    rng: &mut Pcg64,
+    device: &Device,
+) -> (RunState<M>, EpochStats) {
+    let p = &config.ppo;
+    let coefficients =
+        LossCoefficients { clip_coef: p.clip_coef, clip_vloss: p.clip_vloss, ent_coef: p.ent_coef, vf_coef: p.vf_coef };
+    let samples = batch.samples();
+    let minibatch = (samples / p.num_minibatches).max(1);
+    let mut indices: Vec<usize> = (0..samples).collect();
+    let mut stats = EpochStats::default();
+    for _epoch in 0..p.update_epochs {
+        indices.shuffle(rng);
+        stats = EpochStats::default();
+        for mb in indices.chunks_exact(minibatch) {
+            let mut advantages = gather(&batch.advantages, 1, mb);
+            if p.norm_adv {
+                normalise_in_place(&mut advantages);
+            }
+            let (logp, values) = state.model.evaluate(batch, mb, device);
+            let terms = ppo_loss(
+                &coefficients,
+                LossInputs {
+                    logp,
+                    logp_behavior: tensor1(gather(&batch.logp_behavior, 1, mb), device),
+                    advantages: tensor1(advantages, device),
+                    values,
+                    values_old: tensor1(gather(&batch.values_old, 1, mb), device),
+                    returns: tensor1(gather(&batch.returns, 1, mb), device),
+                    entropy: gaussian_entropy(state.model.log_std()),
+                    is_weight: (!batch.is_weight.is_empty()).then(|| tensor1(gather(&batch.is_weight, 1, mb), device)),
+                },
+            );
+            state.model =
+                optimise(state.model, &mut state.optimizer, terms, learning_rate, p.max_grad_norm, &mut stats);
+        }
+    }
+    (state, stats)
+}
+
+/// Loss statistics summed over the minibatches of an epoch.
+#[derive(Default)]
+pub struct EpochStats {
+    sums: [f64; 5],
+    count: usize,
+}
+
+impl EpochStats {
+    fn add(&mut self, terms: LossTerms, grad_norm: f64) {
+        let values = [
+            terms.policy.into_scalar::<f32>() as f64,
+            terms.value.into_scalar::<f32>() as f64,
+            terms.approx_kl.into_scalar::<f32>() as f64,
+            terms.clipfrac.into_scalar::<f32>() as f64,
+            grad_norm,
+        ];
+        for (sum, x) in self.sums.iter_mut().zip(values) {
+            *sum += x;
+        }
+        self.count += 1;
+    }
+
+    fn mean(&self, i: usize) -> f64 {
+        self.sums[i] / self.count.max(1) as f64
+    }
+}
+
+/// One optimiser step on `terms.total`: backward, global gradient-norm clip, Adam; the loss
+/// statistics go into `stats`.
+fn optimise<M: Module>(
+    model: M,
+    optimizer: &mut ModuleOptimizer,
+    terms: LossTerms,
+    learning_rate: f64,
+    max_grad_norm: f64,
+    stats: &mut EpochStats,
+) -> M {
+    let mut grads = GradientsParams::from_grads(terms.total.backward(), &model);
+    let norm = clip_grad_norm(&model, &mut grads, max_grad_norm);
+    let model = optimizer.step(learning_rate, model, grads);
+    stats.add(terms, norm);
+    model
+}
+
+/// Episodes and reward terms of the chunks that went into one batch.
+#[derive(Default)]
+pub struct EpisodeLog {
+    returns: Vec<f64>,
+    lengths: Vec<f64>,
+    term_sums: [f64; 4],
+    steps: usize,
+}
+
+impl EpisodeLog {
+    /// Records an episode that ended in an actor.
+    pub fn record_finished(&mut self, episode_return: f64, length: f64) {
+        self.returns.push(episode_return);
+        self.lengths.push(length);
+    }
+
+    /// Adds per-step sums of the reward terms over `steps` steps.
+    pub fn add_term_sums(&mut self, sums: [f64; 4], steps: usize) {
+        for (sum, x) in self.term_sums.iter_mut().zip(sums) {
+            *sum += x;
+        }
+        self.steps += steps;
+    }
+
+    /// The log line of an update that trained `state` on these episodes.
+    pub fn update_log<M: Learnable>(&self, state: &RunState<M>, learning_rate: f64, stats: &EpochStats) -> UpdateLog {
+        let mean = |xs: &[f64]| (!xs.is_empty()).then(|| xs.iter().sum::<f64>() / xs.len() as f64);
+        UpdateLog {
+            update: state.updates_done,
+            global_step: state.global_step,
+            mean_return: mean(&self.returns),
+            mean_length: mean(&self.lengths),
+            episodes: self.returns.len(),
+            learning_rate,
+            policy_loss: stats.mean(0),
+            value_loss: stats.mean(1),
+            entropy: gaussian_entropy(state.model.log_std()).into_scalar::<f32>() as f64,
+            approx_kl: stats.mean(2),
+            clipfrac: stats.mean(3),
+            grad_norm: stats.mean(4),
+            reward_terms: self.term_sums.map(|x| x / self.steps.max(1) as f64),
+        }
+    }
+}
+
+fn tensor1(data: Vec<f32>, device: &Device) -> Tensor<1> {
+    let n = data.len();
+    Tensor::from_data(TensorData::new(data, [n]), device)
+}
+
+fn tensor2(data: Vec<f32>, cols: usize, device: &Device) -> Tensor<2> {
+    let rows = data.len() / cols;
+    Tensor::from_data(TensorData::new(data, [rows, cols]), device)
+}
+
+/// The rows `indices` of `src`, rows of `width` floats.
+fn gather(src: &[f32], width: usize, indices: &[usize]) -> Vec<f32> {
+    indices.iter().flat_map(|&i| src[i * width..(i + 1) * width].iter().copied()).collect()
+}
+
+/// Subtracts the mean and divides by the standard deviation (plus 1e-8).
+fn normalise_in_place(x: &mut [f32]) {
+    let n = x.len() as f64;
+    let mean = x.iter().map(|&v| v as f64).sum::<f64>() / n;
+    let var = x.iter().map(|&v| (v as f64 - mean).powi(2)).sum::<f64>() / (n - 1.0).max(1.0);
+    let std = var.sqrt() + 1e-8;
+    for v in x.iter_mut() {
+        *v = ((*v as f64 - mean) / std) as f32;
+    }
+}

@@ -1,0 +1,186 @@
+//! The shells of the run's other processes, `quadtrack actor` and `quadtrack learner`, which
+//! `quadtrack train` starts from its own executable: each reads its config, joins the run's
+//! iceoryx2 scope, runs the actor or learner component and writes its summary file.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::Context;
+use burn::module::Module;
+use burn::tensor::Device;
+use learner::checkpoint;
+use learner::{Learnable, LearnerSummary, Mode, RunState};
+use link::ipc::{IpcActorLink, IpcLearnerLink, Scope};
+use link::wire::{RolloutLayout, encode_weights};
+use nets::config::StudentAlgorithm;
+use nets::policy::Teacher;
+use nets::snapshot::snapshot;
+use nets::{CnnActorCritic, MlpActorCritic, Stage, TrainConfig};
+use sim::TomlConfig;
+
+use crate::progress::Progress;
+
+/// Command-line arguments of an actor process.
+#[derive(Debug, Clone, clap::Args)]
+pub struct ActorArgs {
+    /// The run to join (names its iceoryx2 scope).
+    #[arg(long)]
+    pub run: String,
+    /// The run's training config (TOML), as the learner reads it.
+    #[arg(long)]
+    pub config: PathBuf,
+    /// This actor's id, 0-based and unique in the run.
+    #[arg(long)]
+    pub id: u32,
+    /// Environments this actor runs.
+    #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
+    pub envs: u32,
+    /// Which policy the run trains: teacher or student.
+    #[arg(long)]
+    pub stage: Stage,
+    /// The teacher checkpoint the student's variant PPO mixes in.
+    #[arg(long)]
+    pub teacher: Option<PathBuf>,
+    /// Write the final counters to this JSON file.
+    #[arg(long)]
+    pub summary: Option<PathBuf>,
+}
+
+/// Command-line arguments of a learner process.
+#[derive(Debug, Clone, clap::Args)]
+pub struct LearnerArgs {
+    /// The run to serve (names its iceoryx2 scope).
+    #[arg(long)]
+    pub run: String,
+    /// The run's training config (TOML).
+    #[arg(long)]
+    pub config: PathBuf,
+    /// Directory for checkpoints and the learning curve.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Which policy to train: teacher or student (the variant PPO or the PPO baseline, as the
+    /// config says).
+    #[arg(long)]
+    pub stage: Stage,
+    /// Continue from the checkpoint in `--out` instead of starting fresh.
+    #[arg(long)]
+    pub resume: bool,
+    /// Write the final counters to this JSON file.
+    #[arg(long)]
+    pub summary: Option<PathBuf>,
+    /// Receive and discard chunks without training (for `bench scaling`): each full batch still
+    /// counts as an update and publishes a new version, so actors run as in training.
+    #[arg(long)]
+    pub collect_only: bool,
+}
+
+/// The behaviour of a stage's actors: the variant PPO's teacher mixing, or plain PPO.
+pub fn behavior_for(
+    config: &TrainConfig,
+    stage: Stage,
+    teacher: Option<&Path>,
+) -> anyhow::Result<Box<dyn actor::Behavior>> {
+    if stage == Stage::Teacher || config.student.algorithm == StudentAlgorithm::Ppo {
+        return Ok(Box::new(actor::OnPolicy));
+    }
+    let Some(dir) = teacher else {
+        anyhow::bail!(
+            "the variant PPO student stage needs --teacher DIR (or set student.algorithm = \"ppo\" for the baseline)"
+        );
+    };
+    let teacher = load_teacher(dir)?;
+    Ok(Box::new(actor::TeacherMixing::new(teacher, Device::flex())))
+}
+
+/// The frozen teacher saved in `dir`.
+pub fn load_teacher(dir: &Path) -> anyhow::Result<Teacher> {
+    let (config, state) = checkpoint::load::<MlpActorCritic>(dir, &Device::flex())
+        .with_context(|| format!("cannot load the teacher {}", dir.display()))?;
+    Ok(Teacher { model: state.model.valid(), obs_rms: state.obs_rms, normalize_obs: config.ppo.normalize_obs })
+}
+
+/// `quadtrack actor`: acts until the learner finishes or a stop is requested.
+pub fn run_actor(args: &ActorArgs) -> anyhow::Result<actor::ActorSummary> {
+    let config = TrainConfig::read(&args.config)?;
+    let envs = args.envs as usize;
+    let behavior = behavior_for(&config, args.stage, args.teacher.as_deref())?;
+    let pixels = (config.sim.camera.width_px * config.sim.camera.height_px) as usize;
+    let layout = RolloutLayout::new(args.stage, config.ppo.num_steps, envs, pixels);
+    let scope = Scope::new(&args.run)?;
+    let mut link = IpcActorLink::connect(&scope, args.id, layout.len())?;
+    let summary = match args.stage {
+        Stage::Teacher => actor::act::<MlpActorCritic>(&config, args.id, envs, behavior, &mut link)?,
+        Stage::Student => actor::act::<CnnActorCritic>(&config, args.id, envs, behavior, &mut link)?,
+    };
+    if let Some(path) = &args.summary {
+        crate::files::write_json(path, &summary)?;
+    }
+    Ok(summary)
+}
+
+/// `quadtrack learner`: serves the run's scope, trains and checkpoints into `--out`.
+pub fn run_learner(args: &LearnerArgs) -> anyhow::Result<LearnerSummary> {
+    let config = TrainConfig::read(&args.config)?;
+    let summary = match args.stage {
+        Stage::Teacher => serve::<MlpActorCritic>(args, &config)?,
+        Stage::Student => serve::<CnnActorCritic>(args, &config)?,
+    };
+    if let Some(path) = &args.summary {
+        crate::files::write_json(path, &summary)?;
+    }
+    Ok(summary)
+}
+
+fn serve<M: Learnable>(args: &LearnerArgs, config: &TrainConfig) -> anyhow::Result<LearnerSummary> {
+    let device = Device::flex().autodiff();
+    let state = initial_state::<M>(config, args.resume.then_some(&args.out), &device)?;
+    let weights_len = encode_weights(&snapshot(&state.model.valid(), &state.obs_rms)?, 0, 0).1.len();
+    let scope = Scope::new(&args.run)?;
+    // Room to spare in case the encoding of the statistics grows by a few bytes.
+    let mut link = IpcLearnerLink::connect(&scope, weights_len + 4096)?;
+    let mode = if args.collect_only { Mode::CollectOnly } else { Mode::Train };
+    let machine = format!("pid {}", std::process::id());
+    let what = format!("{} (multi-process learner)", args.stage);
+    let (_, summary) = train_with_progress::<M, _>(config, state, &args.out, &what, &machine, |state, on_update| {
+        Ok(learner::learn(config, state, &device, &mut link, mode, on_update)?)
+    })?;
+    Ok(summary)
+}
+
+/// A fresh state for `config`, or the one saved in `resume`.
+pub fn initial_state<M: Learnable>(
+    config: &TrainConfig,
+    resume: Option<&PathBuf>,
+    device: &Device,
+) -> anyhow::Result<RunState<M>> {
+    Ok(match resume {
+        Some(dir) => {
+            checkpoint::load::<M>(dir, device).with_context(|| format!("cannot resume from {}", dir.display()))?.1
+        }
+        None => RunState::<M>::init(config, device)?,
+    })
+}
+
+/// Runs `train` (the multi-process learner's loop or the serial runner) with the per-update
+/// callback that logs, appends to `out/curve.csv` and saves the periodic checkpoints, then saves
+/// the final checkpoint.
+pub fn train_with_progress<M: Learnable, S>(
+    config: &TrainConfig,
+    state: RunState<M>,
+    out: &Path,
+    what: &str,
+    machine: &str,
+    train: impl FnOnce(
+        RunState<M>,
+        &mut dyn FnMut(&learner::UpdateLog, &RunState<M>) -> std::ops::ControlFlow<()>,
+    ) -> anyhow::Result<(RunState<M>, S)>,
+) -> anyhow::Result<(RunState<M>, S)> {
+    let mut progress = Progress::new(out, config, state.global_step, what, machine)?;
+    let every = config.run.checkpoint_every;
+    let (state, summary) = train(state, &mut |log, state| {
+        progress.record(log)?;
+        progress.checkpoint(every > 0 && log.update % every == 0, || checkpoint::save(out, config, state))
+    })?;
+    progress.finish()?;
+    checkpoint::save(out, config, &state)?;
+    Ok((state, summary))
+}

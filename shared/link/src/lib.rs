@@ -1,0 +1,125 @@
+//! What crosses a process boundary, defined once: the wire types ([`wire`]), the two interfaces
+//! the actor and the learner are written against ([`ActorLink`], [`LearnerLink`]), and their
+//! implementations: iceoryx2 shared memory for processes on one machine ([`ipc`]) and an
+//! in-process queue for the serial runner and tests ([`local`]).
+//!
+//! Architecture invariant: the actor and learner crates name no transport library; they see
+//! these traits. A network transport (zenoh) would be two more implementations of them.
+
+pub mod ipc;
+pub mod local;
+pub mod wire;
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use crate::wire::services::ServiceError;
+use crate::wire::{ActorMetrics, LearnerMetrics, RolloutHeader, WeightsHeader, WireError};
+use nets::snapshot::PolicySnapshot;
+
+/// Why the transport failed.
+#[derive(Debug, thiserror::Error)]
+pub enum TransportError {
+    /// A service could not be created or opened.
+    #[error(transparent)]
+    Service(#[from] ServiceError),
+    /// The run name cannot name files.
+    #[error("run name {name:?} is not valid: {reason}")]
+    RunName {
+        /// The name given.
+        name: String,
+        /// What is wrong with it.
+        reason: &'static str,
+    },
+    /// iceoryx2 refused an operation (node, port, loan, send, receive, wait).
+    #[error("{operation} failed: {reason}")]
+    Ipc {
+        /// What was attempted.
+        operation: &'static str,
+        /// What iceoryx2 said.
+        reason: String,
+    },
+    /// A filesystem operation of the scope failed.
+    #[error("{path}: {error}")]
+    Io {
+        /// The path.
+        path: PathBuf,
+        /// What the OS said.
+        error: std::io::Error,
+    },
+}
+
+/// A rollout chunk being written.
+pub trait ChunkMut {
+    /// Its header.
+    fn header_mut(&mut self) -> &mut RolloutHeader;
+    /// Its payload.
+    fn payload_mut(&mut self) -> &mut [f32];
+}
+
+/// A received rollout chunk.
+pub trait ChunkRef {
+    /// Its header.
+    fn header(&self) -> &RolloutHeader;
+    /// Its payload.
+    fn payload(&self) -> &[f32];
+}
+
+/// Weights as received: the header and the decoded snapshot, or why it did not decode.
+pub struct ReceivedWeights {
+    /// The header.
+    pub header: WeightsHeader,
+    /// The snapshot.
+    pub snapshot: Result<PolicySnapshot, WireError>,
+}
+
+/// What an actor needs from the transport.
+pub trait ActorLink {
+    /// A chunk being written.
+    type Chunk: ChunkMut;
+    /// A chunk of `len` floats to write into; in shared memory where the transport has it.
+    fn loan_chunk(&mut self, len: usize) -> Result<Self::Chunk, TransportError>;
+    /// Publishes a written chunk and wakes the learner. Waits while the learner's queue for this
+    /// actor is full, unless a stop is requested.
+    fn send_chunk(&mut self, chunk: Self::Chunk) -> Result<(), TransportError>;
+    /// The newest weights published since the previous call, if any.
+    fn newest_weights(&mut self) -> Result<Option<ReceivedWeights>, TransportError>;
+    /// Publishes the actor's counters and a heartbeat.
+    fn report(&mut self, metrics: &ActorMetrics) -> Result<(), TransportError>;
+    /// Whether the actor was asked to stop (a signal to its process, or the serial runner's
+    /// stop). Latched: once true it stays true.
+    fn stop_requested(&self) -> bool;
+}
+
+/// Why [`LearnerLink::wait`] returned.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Wake {
+    /// An actor published something.
+    Ready,
+    /// The timeout passed.
+    Timeout,
+    /// A stop was requested.
+    Stop,
+}
+
+/// What the learner needs from the transport.
+pub trait LearnerLink {
+    /// A received chunk.
+    type Chunk: ChunkRef;
+    /// Sleeps until an actor publishes, the timeout passes or a stop is requested.
+    fn wait(&mut self, timeout: Duration) -> Result<Wake, TransportError>;
+    /// The next received chunk, if any.
+    fn receive_chunk(&mut self) -> Result<Option<Self::Chunk>, TransportError>;
+    /// Publishes weights to every actor (and to any that joins later).
+    fn publish_weights(&mut self, header: &WeightsHeader, bytes: &[u8]) -> Result<(), TransportError>;
+    /// Publishes the learner's counters and a heartbeat.
+    fn report(&mut self, metrics: &LearnerMetrics) -> Result<(), TransportError>;
+}
+
+/// Writes one line to stderr, ignoring failure: the orchestrator forwards its children's stderr,
+/// and a process whose reader is gone must still reach its checkpoint or final report instead of
+/// panicking in `eprintln!`. Every process logs through this one function.
+pub fn log_line(line: std::fmt::Arguments<'_>) {
+    use std::io::Write;
+    let _ = writeln!(std::io::stderr().lock(), "{line}");
+}

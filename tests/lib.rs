@@ -1,1 +1,0 @@
-//! Helpers shared by the integration tests live in `integration/`; this library is empty on purpose.
