@@ -1,19 +1,7 @@
-//! quadtrack's integration tests: one binary, one module per area, behaviour over internals.
+//! quadtrack's integration tests across crates: one binary, one module per area, behaviour over
+//! internals. The simulator's own tests live in its crate (`shared/sim/src/tests`).
 
-mod config;
-mod depth;
-mod determinism;
-mod geometry;
 mod kernels;
 mod learning;
-mod physics;
-mod reward;
+mod link;
 mod runtime;
-mod vecenv;
-
-use sim::{SimConfig, SimModel};
-
-/// The default model: the spec's reference values.
-fn default_model() -> SimModel {
-    SimModel::new(SimConfig::default()).expect("the default config is valid")
-}

@@ -22,6 +22,9 @@ pub mod reward;
 pub mod target;
 pub mod vecenv;
 
+#[cfg(test)]
+mod tests;
+
 pub use camera::{Camera, CameraPose};
 pub use config::{ConfigError, ConfigFileError, SimConfig, TomlConfig};
 pub use env::{Env, SimModel, StepOutcome};

@@ -1,10 +1,10 @@
 //! Quadrotor dynamics: hover, free fall, the rate controller, torque signs, attitude norm.
 
-use sim::math::Vec3;
-use sim::quadrotor::{Command, QuadState};
-use sim::{SimConfig, SimModel};
+use crate::math::Vec3;
+use crate::quadrotor::{Command, QuadState};
+use crate::{SimConfig, SimModel};
 
-use crate::default_model;
+use super::default_model;
 
 fn hover_start(model: &SimModel) -> QuadState {
     model.quadrotor.hovering(Vec3::new(0.0, 0.0, 2.0), 0.3, true)
@@ -98,7 +98,7 @@ fn mixer_torque_signs_per_axis() {
     // Torque per unit extra thrust on each motor (FR, BL, BR, FL): roll from the left rotors (+y),
     // pitch from the rear rotors (-x), yaw from the BR/FL pair.
     let check = |motor: usize, expected_signs: [f64; 3]| {
-        let mut thrust = sim::math::Vec4::zeros();
+        let mut thrust = crate::math::Vec4::zeros();
         thrust[motor] = 1.0;
         let wrench = model.quadrotor.allocation * thrust;
         for (axis, sign) in expected_signs.iter().enumerate() {

@@ -1,7 +1,7 @@
 //! The reward, Eq. 8-13, on hand-computed cases.
 
-use sim::config::RewardConfig;
-use sim::reward::{self, StepGeometry};
+use crate::config::RewardConfig;
+use crate::reward::{self, StepGeometry};
 use std::f64::consts::{FRAC_PI_2, FRAC_PI_4, PI};
 
 fn close(got: f64, want: f64) -> bool {

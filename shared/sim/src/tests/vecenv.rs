@@ -1,13 +1,13 @@
 //! The batched environment: buffers, auto-reset, final observations, and a seeded random driver
 //! the determinism tests share.
 
-use sim::obs::{PROPRIO_LEN, TEACHER_LEN, TEACHER_PROPRIO};
-use sim::{ObsBuffers, OwnedBuffers, SimConfig, SimModel, VecEnv};
+use crate::obs::{PROPRIO_LEN, TEACHER_LEN, TEACHER_PROPRIO};
+use crate::{ObsBuffers, OwnedBuffers, SimConfig, SimModel, VecEnv};
 
-use crate::default_model;
+use super::default_model;
 
 /// Steps `envs` with `actions` into `buffers`.
-fn step_into(buffers: &mut OwnedBuffers, envs: &mut VecEnv, actions: &[f32]) -> Result<(), sim::BufferError> {
+fn step_into(buffers: &mut OwnedBuffers, envs: &mut VecEnv, actions: &[f32]) -> Result<(), crate::BufferError> {
     envs.step(actions, buffers.step_buffers())
 }
 

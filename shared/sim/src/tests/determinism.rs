@@ -1,6 +1,6 @@
 //! Bit-identical trajectories for the same seed and actions, whatever the number of threads.
 
-use crate::vecenv::{Batch, run_random};
+use super::vecenv::{Batch, run_random};
 
 fn run_with_threads(threads: usize) -> Batch {
     let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();

@@ -1,6 +1,6 @@
 //! Configuration: TOML round trip, and bad values refused with the field and the constraint named.
 
-use sim::{SimConfig, TomlConfig};
+use crate::{SimConfig, TomlConfig};
 
 /// Parses `toml` and expects an error whose message contains each of `needles`.
 fn check_rejected(toml: &str, needles: &[&str]) {

@@ -1,10 +1,10 @@
 //! Occlusion, collision, obstacle placement and the target's obstacle avoidance.
 
-use sim::math::Vec3;
-use sim::obstacles::{self, Sphere};
-use sim::{Env, SimConfig, SimModel};
+use crate::math::Vec3;
+use crate::obstacles::{self, Sphere};
+use crate::{Env, SimConfig, SimModel};
 
-use crate::default_model;
+use super::default_model;
 
 fn sphere(x: f64, y: f64, z: f64, radius: f64) -> Sphere {
     Sphere { centre: Vec3::new(x, y, z), radius }

@@ -1,12 +1,12 @@
 //! The fast depth renderer against the parry3d reference, and a few scenes computed by hand.
 
-use sim::camera::CameraPose;
-use sim::math::{Mat3, Vec3};
-use sim::obstacles::Sphere;
-use sim::render_reference::render_parry;
-use sim::{Env, SimModel};
+use crate::camera::CameraPose;
+use crate::math::{Mat3, Vec3};
+use crate::obstacles::Sphere;
+use crate::render_reference::render_parry;
+use crate::{Env, SimModel};
 
-use crate::default_model;
+use super::default_model;
 
 /// Tolerance on a normalised depth (1e-4 of 10 m is 1 mm): f32 against f64 arithmetic.
 const DEPTH_TOLERANCE: f32 = 1e-4;
