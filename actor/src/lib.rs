@@ -413,7 +413,7 @@ impl ObsAt {
 }
 
 /// Rows `at..at + n` of a per-sample field, or nothing where the chunk has no such field.
-fn rows_of<'a>(field: &'a mut [f32], at: usize, n: usize) -> &'a mut [f32] {
+fn rows_of(field: &mut [f32], at: usize, n: usize) -> &mut [f32] {
     if field.is_empty() { field } else { &mut field[at..at + n] }
 }
 

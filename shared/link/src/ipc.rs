@@ -212,24 +212,54 @@ fn not_found_is_fine(error: std::io::Error) -> std::io::Result<()> {
     if error.kind() == std::io::ErrorKind::NotFound { Ok(()) } else { Err(error) }
 }
 
-/// Sends one heartbeat; `beats` counts them.
-fn beat(publisher: &Publisher<ipc::Service, Heartbeat, ()>, role: Role, id: u32, beats: &mut u64) {
-    let heartbeat =
-        Heartbeat { role: role as u32, id, pid: std::process::id(), layout_version: LAYOUT_VERSION, beat: *beats };
-    // A lost heartbeat is only a late one; the next is a second away.
-    let _ = publisher.send_copy(heartbeat);
-    *beats += 1;
+/// The ports a process reports through: its counters (`M`) and its heartbeat.
+struct Reporter<M: std::fmt::Debug + ZeroCopySend + 'static> {
+    metrics: Publisher<ipc::Service, M, ()>,
+    heartbeat: Publisher<ipc::Service, Heartbeat, ()>,
+    role: Role,
+    id: u32,
+    beats: u64,
+}
+
+impl<M: std::fmt::Debug + ZeroCopySend + Copy + 'static> Reporter<M> {
+    fn connect(
+        node: &Node<ipc::Service>,
+        metrics: &publish_subscribe::PortFactory<ipc::Service, M, ()>,
+        role: Role,
+        id: u32,
+    ) -> Result<Reporter<M>, TransportError> {
+        let metrics =
+            metrics.publisher_builder().create().map_err(|e| ipc("creating the metrics publisher")(&e))?;
+        let heartbeat = services::heartbeat(node)?
+            .publisher_builder()
+            .create()
+            .map_err(|e| ipc("creating the heartbeat publisher")(&e))?;
+        Ok(Reporter { metrics, heartbeat, role, id, beats: 0 })
+    }
+
+    /// Publishes the counters and one heartbeat.
+    fn report(&mut self, metrics: &M) -> Result<(), TransportError> {
+        self.metrics.send_copy(*metrics).map_err(|e| ipc("sending metrics")(&e))?;
+        let heartbeat = Heartbeat {
+            role: self.role as u32,
+            id: self.id,
+            pid: std::process::id(),
+            layout_version: LAYOUT_VERSION,
+            beat: self.beats,
+        };
+        // A lost heartbeat is only a late one; the next is a second away.
+        let _ = self.heartbeat.send_copy(heartbeat);
+        self.beats += 1;
+        Ok(())
+    }
 }
 
 /// An actor's end of the iceoryx2 transport.
 pub struct IpcActorLink {
-    id: u32,
     rollouts: Publisher<ipc::Service, [f32], RolloutHeader>,
     ready: Notifier<ipc::Service>,
     weights: Subscriber<ipc::Service, [u8], WeightsHeader>,
-    metrics: Publisher<ipc::Service, ActorMetrics, ()>,
-    heartbeat: Publisher<ipc::Service, Heartbeat, ()>,
-    beats: u64,
+    reporter: Reporter<ActorMetrics>,
     // Declared last so the ports above are dropped before the node that owns them.
     _node: Node<ipc::Service>,
 }
@@ -263,15 +293,8 @@ impl IpcActorLink {
             .subscriber_builder()
             .create()
             .map_err(|e| ipc("creating the weights subscriber")(&e))?;
-        let metrics = services::actor_metrics(&node)?
-            .publisher_builder()
-            .create()
-            .map_err(|e| ipc("creating the metrics publisher")(&e))?;
-        let heartbeat = services::heartbeat(&node)?
-            .publisher_builder()
-            .create()
-            .map_err(|e| ipc("creating the heartbeat publisher")(&e))?;
-        Ok(IpcActorLink { id, rollouts, ready, weights, metrics, heartbeat, beats: 0, _node: node })
+        let reporter = Reporter::connect(&node, &services::actor_metrics(&node)?, Role::Actor, id)?;
+        Ok(IpcActorLink { rollouts, ready, weights, reporter, _node: node })
     }
 }
 
@@ -317,9 +340,7 @@ impl ActorLink for IpcActorLink {
     }
 
     fn report(&mut self, metrics: &ActorMetrics) -> Result<(), TransportError> {
-        self.metrics.send_copy(*metrics).map_err(|e| ipc("sending metrics")(&e))?;
-        beat(&self.heartbeat, Role::Actor, self.id, &mut self.beats);
-        Ok(())
+        self.reporter.report(metrics)
     }
 
     fn stop_requested(&self) -> bool {
@@ -333,9 +354,7 @@ pub struct IpcLearnerLink {
     ready: Listener<ipc::Service>,
     waitset: WaitSet<ipc::Service>,
     weights: Publisher<ipc::Service, [u8], WeightsHeader>,
-    metrics: Publisher<ipc::Service, LearnerMetrics, ()>,
-    heartbeat: Publisher<ipc::Service, Heartbeat, ()>,
-    beats: u64,
+    reporter: Reporter<LearnerMetrics>,
     _node: Node<ipc::Service>,
 }
 
@@ -361,15 +380,8 @@ impl IpcLearnerLink {
             .max_loaned_samples(1)
             .create()
             .map_err(|e| ipc("creating the weights publisher")(&e))?;
-        let metrics = services::learner_metrics(&node)?
-            .publisher_builder()
-            .create()
-            .map_err(|e| ipc("creating the metrics publisher")(&e))?;
-        let heartbeat = services::heartbeat(&node)?
-            .publisher_builder()
-            .create()
-            .map_err(|e| ipc("creating the heartbeat publisher")(&e))?;
-        Ok(IpcLearnerLink { rollouts, ready, waitset, weights, metrics, heartbeat, beats: 0, _node: node })
+        let reporter = Reporter::connect(&node, &services::learner_metrics(&node)?, Role::Learner, 0)?;
+        Ok(IpcLearnerLink { rollouts, ready, waitset, weights, reporter, _node: node })
     }
 }
 
@@ -443,9 +455,7 @@ impl LearnerLink for IpcLearnerLink {
     }
 
     fn report(&mut self, metrics: &LearnerMetrics) -> Result<(), TransportError> {
-        self.metrics.send_copy(*metrics).map_err(|e| ipc("sending metrics")(&e))?;
-        beat(&self.heartbeat, Role::Learner, 0, &mut self.beats);
-        Ok(())
+        self.reporter.report(metrics)
     }
 }
 

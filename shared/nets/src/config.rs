@@ -154,7 +154,8 @@ impl Default for RunConfig {
     }
 }
 
-/// The multi-process runtime (ignored by the single-process trainer).
+/// The multi-process runtime (the serial runner needs none of it: its one actor collects right
+/// after each update).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct RuntimeConfig {
@@ -163,7 +164,7 @@ pub struct RuntimeConfig {
     pub max_policy_lag: u64,
     /// Chunks an actor may collect beyond the learner's newest policy: its chunk k waits for
     /// policy version (first version + k - this). 1 overlaps collection with training; 0 is
-    /// synchronous, like the reference trainer.
+    /// synchronous, like the serial runner.
     pub actor_run_ahead: u64,
     /// Restarts allowed per actor before the orchestrator gives up on it.
     pub actor_restarts: u32,

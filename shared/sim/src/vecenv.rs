@@ -271,7 +271,7 @@ fn step_all(model: &SimModel, envs: &mut [Env], actions: &[f32], out: StepBuffer
 }
 
 /// Owned buffers for a whole batch, for callers that keep results in ordinary memory (tests,
-/// benchmarks, the single-process trainers) rather than in a shared-memory sample.
+/// benchmarks, evaluation, the actor's current step) rather than in a shared-memory sample.
 #[derive(Debug, Clone)]
 pub struct OwnedBuffers {
     /// Teacher states (empty unless asked for).
