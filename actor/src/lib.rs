@@ -258,11 +258,10 @@ impl<P: ActorCritic> Actor<P> {
                 },
                 &mut self.rng,
             );
-            rows_of(f.values_student, at, n).copy_from_slice(if P::STAGE == Stage::Student {
-                &decision.values
-            } else {
-                &[]
-            });
+            // The student's own values, for value clipping where the advantages use the teacher's.
+            if P::STAGE == Stage::Student {
+                f.values_student[at..at + n].copy_from_slice(&decision.values);
+            }
             f.actions[at * ACTION_LEN..(at + n) * ACTION_LEN].copy_from_slice(&self.actions);
             self.envs.step(&self.actions, self.buffers.step_buffers())?;
             f.rewards[at..at + n].copy_from_slice(&self.buffers.reward);

@@ -233,13 +233,19 @@ fn tiny_student_run_with_a_teacher_improves_its_return() {
     // The student's advantages come from the teacher's value function, so the teacher must track
     // well: after 60k steps the tiny teachers of some seeds still leave the distance band in a
     // fifth of their episodes (mean-action returns -3 to -9 for seeds 2, 3 and 5), after 120k
-    // steps those three evaluate between -0.48 and -0.35.
+    // steps those three evaluate between -0.48 and -0.35 (both with reward scaling). Here rewards
+    // are not scaled: with scaling, the teacher's value function is fitted to rewards divided by
+    // its own running return scale while the student's are divided by a fresh one, and with that
+    // mismatch this student learned on 3 of 6 seeds tried (without it, on all 4 tried:
+    // -7.1..-6.1 -> -1.1..-0.4).
     let mut teacher_config = tiny_config();
     teacher_config.ppo.total_timesteps = 120_000;
+    teacher_config.ppo.scale_rewards = false;
     let (teacher, _) = train_serial::<MlpActorCritic>(&teacher_config, Box::new(OnPolicy));
     let teacher =
         Teacher { model: burn::module::Module::valid(&teacher.model), obs_rms: teacher.obs_rms, normalize_obs: true };
-    let config = tiny_student_config();
+    let mut config = tiny_student_config();
+    config.ppo.scale_rewards = false;
     let mixing = Box::new(TeacherMixing::new(teacher, Device::flex()));
     let (_, returns) = train_serial::<CnnActorCritic>(&config, mixing);
     let k = 6;

@@ -228,8 +228,7 @@ impl<M: std::fmt::Debug + ZeroCopySend + Copy + 'static> Reporter<M> {
         role: Role,
         id: u32,
     ) -> Result<Reporter<M>, TransportError> {
-        let metrics =
-            metrics.publisher_builder().create().map_err(|e| ipc("creating the metrics publisher")(&e))?;
+        let metrics = metrics.publisher_builder().create().map_err(|e| ipc("creating the metrics publisher")(&e))?;
         let heartbeat = services::heartbeat(node)?
             .publisher_builder()
             .create()
