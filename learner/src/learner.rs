@@ -346,10 +346,10 @@ pub fn is_weight(config: &TrainConfig, eps: f64, logp_behavior: f32, logp_teache
     let s = &config.student;
     let w = match s.behavior_density {
         BehaviorDensity::Teacher => ((logp_behavior - logp_teacher) as f64).exp(),
-        BehaviorDensity::Mixture => {
-            let (pb, pt) = ((logp_behavior as f64).exp(), (logp_teacher as f64).exp());
-            pb / (eps * pt + (1.0 - eps) * pb).max(f64::MIN_POSITIVE)
-        }
+        // π_θk / (ε π_ξ + (1 - ε) π_θk) = 1 / (ε exp(log π_ξ - log π_θk) + 1 - ε): from the
+        // difference of the log-densities, so densities too small for an f64 (log below about
+        // -745) still give the weight instead of 0 / 0.
+        BehaviorDensity::Mixture => 1.0 / (eps * ((logp_teacher - logp_behavior) as f64).exp() + (1.0 - eps)),
     };
     w.min(s.is_weight_max) as f32
 }

@@ -72,6 +72,29 @@ fn importance_weights_scale_each_sample_of_the_surrogate() {
 }
 
 #[test]
+fn mixture_importance_weights_hold_for_densities_too_small_for_an_f64() {
+    let mut config = TrainConfig::default();
+    config.student.behavior_density = nets::config::BehaviorDensity::Mixture;
+    let weight = |eps: f64, d: f64| 1.0 / (eps * d.exp() + 1.0 - eps);
+    // (ε, log π_θk, log π_ξ, π_θk / (ε π_ξ + (1 - ε) π_θk) clipped at `is_weight_max` = 5).
+    let cases = [
+        (0.3, -2.0, -2.0, 1.0),
+        (0.3, -800.0, -800.0, 1.0),
+        (0.3, -800.0, -801.0, weight(0.3, -1.0)),
+        (0.5, -900.0, -1000.0, 2.0),
+        (0.5, -1000.0, -900.0, 0.0),
+        (1.0, -10.0, -20.0, 5.0),
+    ];
+    for (eps, logp_behavior, logp_teacher, want) in cases {
+        let got = learner::learner::is_weight(&config, eps, logp_behavior, logp_teacher) as f64;
+        assert!(
+            (got - want).abs() < 1e-6,
+            "ε {eps}, log π_θk {logp_behavior}, log π_ξ {logp_teacher}: {got} != {want}"
+        );
+    }
+}
+
+#[test]
 fn gaussian_log_prob_and_entropy_match_the_closed_form() {
     let device = Device::flex();
     let mean = Tensor::<2>::from_data(TensorData::new(vec![0.0f32, 1.0, -1.0, 0.5], [1, 4]), &device);
