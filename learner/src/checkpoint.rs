@@ -8,6 +8,7 @@ use std::path::{Path, PathBuf};
 use burn::store::ModuleRecord;
 use burn::tensor::Device;
 use nets::normalize::{RewardScaler, RunningMeanStd};
+use nets::snapshot::is_finite;
 use nets::{Stage, TrainConfig};
 use serde::{Deserialize, Serialize};
 use sim::TomlConfig;
@@ -35,6 +36,18 @@ pub enum CheckpointError {
         path: PathBuf,
         /// What is wrong.
         reason: String,
+    },
+    /// The policy to be saved, or the one saved, holds a NaN or an infinity.
+    #[error("checkpoint {path}: the policy holds a NaN or an infinity (nothing was written)")]
+    NonFiniteSave {
+        /// The checkpoint directory.
+        path: PathBuf,
+    },
+    /// The saved policy holds a NaN or an infinity.
+    #[error("checkpoint {path} holds a NaN or an infinity in its weights or statistics")]
+    NonFinite {
+        /// The checkpoint directory.
+        path: PathBuf,
     },
     /// The checkpoint is of another kind or version, or does not fit its own config.
     #[error("checkpoint {path} does not match: {reason}")]
@@ -77,6 +90,10 @@ fn write_atomically(
 
 /// Saves a run's state and config into `dir` (created if needed); the stage is the network's.
 pub fn save<M: Learnable>(dir: &Path, config: &TrainConfig, state: &RunState<M>) -> Result<(), CheckpointError> {
+    // A diverged policy must not replace a good checkpoint.
+    if !is_finite(&state.model, &state.obs_rms) {
+        return Err(CheckpointError::NonFiniteSave { path: dir.to_path_buf() });
+    }
     std::fs::create_dir_all(dir).map_err(io(dir))?;
     let config_path = dir.join("config.toml");
     let text = toml::to_string(config).map_err(|e| corrupt(&config_path, e))?;
@@ -142,6 +159,9 @@ pub fn load<M: Learnable>(dir: &Path, device: &Device) -> Result<(TrainConfig, R
     let model = model
         .try_load_record(record)
         .map_err(|e| corrupt(&model_path, format!("weights do not fit the config's network: {e}")))?;
+    if !is_finite(&model, &file.obs_rms) {
+        return Err(CheckpointError::NonFinite { path: dir.to_path_buf() });
+    }
     let optimizer_path = dir.join("optimizer.bpk");
     let optimizer = adam(&config).load(&optimizer_path).map_err(|e| corrupt(&optimizer_path, e))?;
     let state = RunState {

@@ -324,3 +324,57 @@ fn evaluation_counts_whole_episodes_and_how_they_ended() {
         assert!(report.mean_return <= 0.0, "every reward term is a penalty: {report:?}");
     }
 }
+
+/// Multiplies every float parameter of a module by NaN: a diverged update, as a mapper.
+struct Poison;
+
+impl burn::module::ModuleMapper for Poison {
+    fn map_float<const D: usize>(&mut self, param: burn::module::Param<Tensor<D>>) -> burn::module::Param<Tensor<D>> {
+        param.map(|t| t.mul_scalar(f32::NAN))
+    }
+}
+
+#[test]
+fn non_finite_policies_are_never_published_taken_up_saved_or_loaded() {
+    use burn::module::Module;
+    use nets::snapshot::{PolicySnapshot, SnapshotError, apply, snapshot};
+    let config = tiny_config();
+    let device = Device::flex().autodiff();
+    let mut state = RunState::<MlpActorCritic>::init(&config, &device).unwrap();
+    let dir = std::env::temp_dir().join(format!("quadtrack-nan-{}", std::process::id()));
+    save(&dir, &config, &state).unwrap();
+    let features = nets::Stage::Teacher.normalised_features();
+    fn non_finite<T>(result: Result<T, SnapshotError>) -> bool {
+        matches!(result, Err(SnapshotError::NonFinite))
+    }
+
+    // Published: a snapshot is refused for NaN weights or NaN statistics.
+    let poisoned = state.model.clone().map(&mut Poison);
+    assert!(non_finite(snapshot(&poisoned.valid(), &state.obs_rms)));
+    let mut bad_rms = state.obs_rms.clone();
+    bad_rms.var[3] = f64::INFINITY;
+    assert!(non_finite(snapshot(&state.model.valid(), &bad_rms)));
+
+    // Taken up: a snapshot holding NaN weights (as bytes from another process) is refused.
+    let good = snapshot(&state.model.valid(), &state.obs_rms).unwrap();
+    let bytes = poisoned.valid().into_record().into_bytes().unwrap().to_vec();
+    let nan_weights = PolicySnapshot { model: bytes, ..good.clone() };
+    assert!(non_finite(apply(state.model.valid(), &nan_weights, features)));
+    let nan_stats = PolicySnapshot { obs_mean: vec![f64::NAN; features], ..good.clone() };
+    assert!(non_finite(apply(state.model.valid(), &nan_stats, features)));
+    assert!(apply(state.model.valid(), &good, features).is_ok());
+
+    // Saved: refused, and the good checkpoint stays.
+    let good_model = state.model.clone();
+    state.model = poisoned.clone();
+    let err = save(&dir, &config, &state).expect_err("NaN weights are not saved").to_string();
+    assert!(err.contains("NaN or an infinity") && err.contains("nothing was written"), "{err}");
+    assert!(load::<MlpActorCritic>(&dir, &device).is_ok(), "the good checkpoint is still there");
+
+    // Loaded (for eval, export or resume): a checkpoint whose weights are NaN is refused.
+    poisoned.valid().into_record().save(dir.join("model.bpk")).unwrap();
+    let err = load::<MlpActorCritic>(&dir, &device).err().expect("NaN weights are not loaded").to_string();
+    assert!(err.contains("holds a NaN or an infinity"), "{err}");
+    state.model = good_model;
+    std::fs::remove_dir_all(&dir).unwrap();
+}

@@ -2,9 +2,9 @@
 //! snapshot on the wire are `link`'s business; this module only turns a network and its
 //! statistics into a [`PolicySnapshot`] and back.
 
-use burn::module::Module;
+use burn::module::{Module, ModuleVisitor, Param};
 use burn::store::ModuleRecord;
-use burn::tensor::Bytes;
+use burn::tensor::{Bytes, Tensor};
 use serde::{Deserialize, Serialize};
 
 use crate::normalize::RunningMeanStd;
@@ -33,10 +33,33 @@ pub enum SnapshotError {
     /// The weights do not decode, or do not fit the network.
     #[error("weights do not fit the network: {0}")]
     Mismatch(String),
+    /// A weight or statistic is NaN or infinite.
+    #[error("the policy holds a NaN or an infinity")]
+    NonFinite,
+}
+
+/// Whether every parameter of `model` and every observation statistic is a finite number. A
+/// policy that fails this is never published, taken up, saved or evaluated.
+pub fn is_finite<M: Module>(model: &M, obs_rms: &RunningMeanStd) -> bool {
+    struct Finite(bool);
+    impl ModuleVisitor for Finite {
+        fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+            if self.0 {
+                self.0 = param.val().is_finite().all().into_scalar::<bool>();
+            }
+        }
+    }
+    let mut finite = Finite(true);
+    model.visit(&mut finite);
+    let stats_finite = obs_rms.mean.iter().chain(&obs_rms.var).all(|x| x.is_finite()) && obs_rms.count.is_finite();
+    finite.0 && stats_finite
 }
 
 /// The snapshot of a policy (taken without autodiff) and its observation statistics.
 pub fn snapshot<M: Module>(model: &M, obs_rms: &RunningMeanStd) -> Result<PolicySnapshot, SnapshotError> {
+    if !is_finite(model, obs_rms) {
+        return Err(SnapshotError::NonFinite);
+    }
     let bytes = model.clone().into_record().into_bytes().map_err(|e| SnapshotError::Encode(e.to_string()))?;
     Ok(PolicySnapshot {
         model: bytes.to_vec(),
@@ -47,7 +70,8 @@ pub fn snapshot<M: Module>(model: &M, obs_rms: &RunningMeanStd) -> Result<Policy
 }
 
 /// Loads a snapshot into `model` (which gives the architecture) and returns it with the
-/// statistics, which must cover `features` features.
+/// statistics, which must cover `features` features; a snapshot with a NaN or an infinity is
+/// refused.
 pub fn apply<M: Module>(
     model: M,
     snapshot: &PolicySnapshot,
@@ -64,5 +88,8 @@ pub fn apply<M: Module>(
     let model = model.try_load_record(record).map_err(|e| SnapshotError::Mismatch(e.to_string()))?;
     let rms =
         RunningMeanStd { mean: snapshot.obs_mean.clone(), var: snapshot.obs_var.clone(), count: snapshot.obs_count };
+    if !is_finite(&model, &rms) {
+        return Err(SnapshotError::NonFinite);
+    }
     Ok((model, rms))
 }
