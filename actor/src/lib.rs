@@ -31,7 +31,7 @@ use nets::{Stage, TrainConfig};
 use rand::SeedableRng;
 use rand_pcg::Pcg64;
 use sim::obs::{PROPRIO_LEN, TEACHER_LEN};
-use sim::{ACTION_LEN, OwnedBuffers, RewardTerms, VecEnv};
+use sim::{ACTION_LEN, ObsBuffers, OwnedBuffers, RewardTerms, StepBuffers, VecEnv};
 
 pub use behavior::{Behavior, Choice, OnPolicy, TeacherMixing};
 
@@ -52,6 +52,10 @@ pub enum ActorError {
     /// A simulator buffer did not fit (a bug, reported rather than panicking).
     #[error(transparent)]
     Buffer(#[from] sim::BufferError),
+    /// A behaviour that reads the state was given to a teacher-stage actor (only the student
+    /// mixes in a teacher).
+    #[error("actor {0}: only the student stage mixes in a teacher")]
+    StateReadingTeacher(u32),
     /// A chunk was to be collected before any weights arrived.
     #[error("actor {0} has no policy yet: no weights arrived")]
     NoPolicy(u32),
@@ -143,6 +147,10 @@ impl<P: ActorCritic> Actor<P> {
         let seed = actor_seed(config.run.seed, id);
         let envs = VecEnv::new(sim, n, seed);
         let student = P::STAGE == Stage::Student;
+        // A teacher-stage chunk holds the state itself, normalised in place: no raw copy is kept.
+        if !student && behavior.reads_state() {
+            return Err(ActorError::StateReadingTeacher(id));
+        }
         let mut buffers = OwnedBuffers::new(&envs, !student || behavior.reads_state(), student);
         envs.observe(obs_buffers(&mut buffers))?;
         let device = Device::flex();
@@ -230,7 +238,18 @@ impl<P: ActorCritic> Actor<P> {
         let mut moments = RunningMeanStd::empty(P::STAGE.normalised_features());
         self.book.term_sums = [0.0; 4];
         let layout = self.layout.clone();
+        let pixels = layout.pixels;
         let mut f = layout.fields_mut(chunk.payload_mut());
+        // The environments' current observation opens the chunk; every step then writes the next
+        // one straight into the chunk, the last step into `buffers`, where the next chunk starts.
+        let first = ObsAt { at: 0, n, pixels };
+        match P::STAGE {
+            Stage::Teacher => f.teacher_obs[first.state()].copy_from_slice(&self.buffers.teacher),
+            Stage::Student => {
+                f.depth[first.depth()].copy_from_slice(&self.buffers.depth);
+                f.proprio[first.proprio()].copy_from_slice(&self.buffers.proprio);
+            }
+        }
         for t in 0..steps {
             // The statistics the actor adds to become the learner's newest too.
             if self.take_up_weights(link)? {
@@ -240,7 +259,8 @@ impl<P: ActorCritic> Actor<P> {
                 return Ok(false);
             }
             let at = t * n;
-            let obs = self.observation_into_chunk(&mut f, at, &mut moments);
+            let obs = ObsAt { at, n, pixels };
+            self.normalise_in_chunk(&mut f, obs, &mut moments);
             let reads_state = self.behavior.reads_state();
             let policy = self.policy.as_ref().expect("a policy was there at the start");
             let decision = policy.model.decide(obs.rows(&f), n, &self.device);
@@ -263,8 +283,33 @@ impl<P: ActorCritic> Actor<P> {
                 f.values_student[at..at + n].copy_from_slice(&decision.values);
             }
             f.actions[at * ACTION_LEN..(at + n) * ACTION_LEN].copy_from_slice(&self.actions);
-            self.envs.step(&self.actions, self.buffers.step_buffers())?;
-            f.rewards[at..at + n].copy_from_slice(&self.buffers.reward);
+            let b = &mut self.buffers;
+            let next = ObsAt { at: at + n, n, pixels };
+            let obs = match (P::STAGE, t + 1 == steps) {
+                (_, true) => ObsBuffers { teacher: &mut b.teacher, proprio: &mut b.proprio, depth: &mut b.depth },
+                (Stage::Teacher, false) => {
+                    ObsBuffers { teacher: &mut f.teacher_obs[next.state()], proprio: &mut [], depth: &mut [] }
+                }
+                // The state (for the teacher's mixing, if any) is not stored in student chunks.
+                (Stage::Student, false) => ObsBuffers {
+                    teacher: &mut b.teacher,
+                    proprio: &mut f.proprio[next.proprio()],
+                    depth: &mut f.depth[next.depth()],
+                },
+            };
+            let step = StepBuffers {
+                obs,
+                final_obs: ObsBuffers {
+                    teacher: &mut b.final_teacher,
+                    proprio: &mut b.final_proprio,
+                    depth: &mut b.final_depth,
+                },
+                reward: &mut f.rewards[at..at + n],
+                reward_terms: &mut b.reward_terms,
+                terminated: &mut b.terminated,
+                truncated: &mut b.truncated,
+            };
+            self.envs.step(&self.actions, step)?;
             self.book.record(&mut f, at, &self.buffers, self.config.ppo.scale_rewards, &mut self.summary);
             // Bootstrap truncated episodes from the value of their final observation, under the
             // value function the advantages use.
@@ -314,24 +359,12 @@ impl<P: ActorCritic> Actor<P> {
         Ok(self.summary)
     }
 
-    /// Copies the current raw observation into the chunk's rows of step `at / n`, adds its
-    /// normalised features to `moments` and to the policy's statistics, and normalises them in
-    /// place (the chunk holds what the policy saw).
-    fn observation_into_chunk(&mut self, f: &mut ChunkFields<'_>, at: usize, moments: &mut RunningMeanStd) -> ObsAt {
-        let n = self.n;
-        let obs = ObsAt { at, n, pixels: self.layout.pixels };
+    /// Adds the raw normalised features of the step at `obs` to `moments` and to the policy's
+    /// statistics, and normalises them in place (the chunk holds what the policy saw).
+    fn normalise_in_chunk(&mut self, f: &mut ChunkFields<'_>, obs: ObsAt, moments: &mut RunningMeanStd) {
         let features = match P::STAGE {
-            Stage::Teacher => {
-                let state = &mut f.teacher_obs[obs.state()];
-                state.copy_from_slice(&self.buffers.teacher);
-                state
-            }
-            Stage::Student => {
-                f.depth[obs.depth()].copy_from_slice(&self.buffers.depth);
-                let proprio = &mut f.proprio[obs.proprio()];
-                proprio.copy_from_slice(&self.buffers.proprio);
-                proprio
-            }
+            Stage::Teacher => &mut f.teacher_obs[obs.state()],
+            Stage::Student => &mut f.proprio[obs.proprio()],
         };
         moments.update(features);
         if self.config.ppo.normalize_obs {
@@ -339,7 +372,6 @@ impl<P: ActorCritic> Actor<P> {
             policy.obs_rms.update(features);
             policy.obs_rms.normalise_in_place(features);
         }
-        obs
     }
 
     /// The values the advantages use for the environments `envs`, of their final observations
@@ -422,8 +454,8 @@ fn gather(src: &[f32], width: usize, envs: &[usize]) -> Vec<f32> {
 }
 
 /// The observation views of owned buffers, for [`VecEnv::observe`].
-fn obs_buffers(b: &mut OwnedBuffers) -> sim::ObsBuffers<'_> {
-    sim::ObsBuffers { teacher: &mut b.teacher, proprio: &mut b.proprio, depth: &mut b.depth }
+fn obs_buffers(b: &mut OwnedBuffers) -> ObsBuffers<'_> {
+    ObsBuffers { teacher: &mut b.teacher, proprio: &mut b.proprio, depth: &mut b.depth }
 }
 
 /// Per-environment episode bookkeeping and reward scaling.

@@ -183,7 +183,7 @@ impl<M: Learnable, C: ChunkRef> Learner<M, C> {
         // takes whole chunks until it is full, the rest wait for the next update.
         self.staged.sort_by_key(|(c, _)| c.header().policy_version);
         let mut taken = 0;
-        let staged = std::mem::take(&mut self.staged);
+        let mut staged = std::mem::take(&mut self.staged);
         for (chunk, layout) in &staged {
             if self.batch.samples() >= self.config.batch_size() {
                 break;
@@ -192,7 +192,8 @@ impl<M: Learnable, C: ChunkRef> Learner<M, C> {
             self.take_chunk(chunk.header(), chunk.payload(), layout);
         }
         // Releasing the chunks hands their memory back to the actors.
-        self.staged = staged.into_iter().skip(taken).collect();
+        staged.drain(..taken);
+        self.staged = staged;
         if self.last_report.elapsed() >= REPORT_EVERY {
             link.report(&self.summary.metrics)?;
             reset_lag(&mut self.summary.metrics);

@@ -86,8 +86,8 @@ pub trait ActorLink {
     fn newest_weights(&mut self) -> Result<Option<ReceivedWeights>, TransportError>;
     /// Publishes the actor's counters and a heartbeat.
     fn report(&mut self, metrics: &ActorMetrics) -> Result<(), TransportError>;
-    /// Whether the actor was asked to stop (a signal to its process, or the serial runner's
-    /// stop). Latched: once true it stays true.
+    /// Whether the actor was asked to stop (a signal to its process; an in-process actor's
+    /// caller simply stops calling). Latched: once true it stays true.
     fn stop_requested(&self) -> bool;
 }
 

@@ -52,9 +52,6 @@ struct Queues {
     /// it has seen, so every actor takes up each newest version once).
     weights: Option<(WeightsHeader, Vec<u8>)>,
     weights_published: u64,
-    actor_metrics: Vec<ActorMetrics>,
-    learner_metrics: Vec<LearnerMetrics>,
-    stop: bool,
 }
 
 /// The shared state of one in-process run; hands out its ends.
@@ -77,22 +74,6 @@ impl LocalLink {
     /// The learner's end.
     pub fn learner(&self) -> LocalLearnerLink {
         LocalLearnerLink { link: self.clone() }
-    }
-
-    /// Asks every end to stop, as a signal does for processes.
-    pub fn request_stop(&self) {
-        self.lock().stop = true;
-        self.queues.1.notify_all();
-    }
-
-    /// Every actor report received so far, oldest first.
-    pub fn actor_reports(&self) -> Vec<ActorMetrics> {
-        self.lock().actor_metrics.clone()
-    }
-
-    /// Every learner report received so far, oldest first.
-    pub fn learner_reports(&self) -> Vec<LearnerMetrics> {
-        self.lock().learner_metrics.clone()
     }
 
     /// Queues a chunk for the learner, as an actor's send does; also how tests hand the learner
@@ -138,13 +119,14 @@ impl ActorLink for LocalActorLink {
             .map(|(header, bytes)| ReceivedWeights { header: *header, snapshot: decode_weights(header, bytes) }))
     }
 
-    fn report(&mut self, metrics: &ActorMetrics) -> Result<(), TransportError> {
-        self.link.lock().actor_metrics.push(*metrics);
+    // Nobody watches an in-process run: its caller has each component's counters directly.
+    fn report(&mut self, _metrics: &ActorMetrics) -> Result<(), TransportError> {
         Ok(())
     }
 
+    // An in-process run has no other process to ask it to stop: its caller stops calling.
     fn stop_requested(&self) -> bool {
-        self.link.lock().stop
+        false
     }
 }
 
@@ -161,9 +143,6 @@ impl LearnerLink for LocalLearnerLink {
         let (_, ready) = &*self.link.queues;
         let mut queues = self.link.lock();
         loop {
-            if queues.stop {
-                return Ok(Wake::Stop);
-            }
             if !queues.chunks.is_empty() {
                 return Ok(Wake::Ready);
             }
@@ -186,8 +165,7 @@ impl LearnerLink for LocalLearnerLink {
         Ok(())
     }
 
-    fn report(&mut self, metrics: &LearnerMetrics) -> Result<(), TransportError> {
-        self.link.lock().learner_metrics.push(*metrics);
+    fn report(&mut self, _metrics: &LearnerMetrics) -> Result<(), TransportError> {
         Ok(())
     }
 }
