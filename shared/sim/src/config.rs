@@ -61,6 +61,10 @@ pub struct QuadrotorConfig {
     pub collision_radius_m: f64,
     /// Start every episode with the motors at hover speed (true) or at rest, as Flightmare does.
     pub spawn_motors_at_hover: bool,
+    /// Apply each action one control step late, with no thrust and no body rate at an episode's
+    /// first step, as Flightmare's `VisionEnv` (the env the paper trained in) does; false applies
+    /// it at once, as Flightmare's `QuadrotorEnv`.
+    pub action_one_step_late: bool,
 }
 
 impl Default for QuadrotorConfig {
@@ -81,6 +85,7 @@ impl Default for QuadrotorConfig {
             rate_gain_per_s: [20.0, 20.0, 40.0],
             collision_radius_m: 0.2,
             spawn_motors_at_hover: true,
+            action_one_step_late: true,
         }
     }
 }

@@ -7,7 +7,7 @@ use crate::config::{ConfigError, SimConfig};
 use crate::math::{Real, Vec2, Vec3};
 use crate::obs::{self, OBSTACLE_SLOT_LEN, OBSTACLE_SLOTS, ProprioInputs, TEACHER_OBSTACLES, TEACHER_PROPRIO};
 use crate::obstacles::{self, Sphere};
-use crate::quadrotor::{Action, QuadState, QuadrotorModel};
+use crate::quadrotor::{Action, Command, QuadState, QuadrotorModel};
 use crate::reward::{self, RewardTerms, StepGeometry};
 use crate::target::{self, Blocker, TargetState};
 
@@ -76,6 +76,9 @@ pub struct Env {
     /// This episode's obstacles.
     pub obstacles: Vec<Sphere>,
     blockers: Vec<Blocker>,
+    /// The command the next step applies when actions act one step late
+    /// ([`crate::config::QuadrotorConfig::action_one_step_late`]): the previous step's action.
+    pending_command: Command,
     /// Control steps taken in this episode.
     pub step_count: u32,
     /// Index of the current episode of this environment, from 0.
@@ -99,6 +102,7 @@ impl Env {
             },
             obstacles: Vec::with_capacity(count),
             blockers: Vec::with_capacity(count),
+            pending_command: model.quadrotor.zero_command(),
             step_count: 0,
             episode: 0,
             run_seed,
@@ -137,13 +141,19 @@ impl Env {
         target::plan(&c.target, model.control_dt_s(), c.obstacles.arena_size_m, &self.blockers, rng, &mut self.target);
         let yaw = (-offset.y).atan2(-offset.x);
         self.quad = model.quadrotor.hovering(tracker, yaw, c.quadrotor.spawn_motors_at_hover);
+        self.pending_command = model.quadrotor.zero_command();
         self.step_count = 0;
     }
 
     /// Applies `action` for one control step and scores the result. Does not reset.
     pub fn step(&mut self, model: &SimModel, action: &Action) -> StepOutcome {
         let c = &model.config;
-        let command = model.quadrotor.command_from_action(action);
+        let wanted = model.quadrotor.command_from_action(action);
+        let command = if c.quadrotor.action_one_step_late {
+            std::mem::replace(&mut self.pending_command, wanted)
+        } else {
+            wanted
+        };
         model.quadrotor.step(&mut self.quad, &command);
         if target::wants_new_goal(&c.target, &self.target) {
             target::plan(

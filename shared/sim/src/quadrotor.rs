@@ -1,8 +1,11 @@
 //! Quadrotor rigid body, first-order motors and Flightmare's body-rate controller and mixer.
 //!
-//! One [`QuadrotorModel::step`] is one control step: the action is mapped to a command once, then
-//! each RK4 sub-step runs the rate controller on the current body rate, the motor lag, the mixer,
-//! and integrates with the resulting wrench held constant (the order of the spec).
+//! One [`QuadrotorModel::step`] is one control step, computed as Flightmare's `Quadrotor::run`
+//! computes it (the order of `../shared/spec/sim.md`): the control period is cut into sub-steps as
+//! Flightmare's loop cuts it, and each sub-step runs the rate controller on the current body rate,
+//! clamps the desired motor speeds, lags the motors, mixes, and integrates with RK4 while the world
+//! acceleration and the body torque found at the start of the sub-step are held constant. The
+//! trajectories of `shared/sim/testdata/flightmare/`, written by Flightmare's own code, check it.
 
 use crate::config::QuadrotorConfig;
 use crate::math::{Mat3, Mat4, Quat, Real, Vec3, Vec4, rotation_matrix};
@@ -19,8 +22,10 @@ pub type Action = [f32; ACTION_LEN];
 pub struct QuadrotorModel {
     /// Sub-steps per control step.
     pub substeps: u32,
-    /// Length of one sub-step.
+    /// Length of a full sub-step (the last one of a control step may be shorter).
     pub substep_s: Real,
+    /// The sub-steps of one control step, in order.
+    schedule: Vec<Substep>,
     /// Gravitational acceleration.
     pub gravity_m_s2: Real,
     /// Total mass.
@@ -30,7 +35,6 @@ pub struct QuadrotorModel {
     /// Maps motor thrusts (FR, BL, BR, FL) to [collective force, torque x, y, z].
     pub allocation: Mat4,
     allocation_inv: Mat4,
-    motor_decay: Real,
     motor_speed_min_rad_s: Real,
     motor_speed_max_rad_s: Real,
     thrust_coefficient: Real,
@@ -70,6 +74,13 @@ pub struct Command {
     pub body_rate_rad_s: Vec3,
 }
 
+/// One integration sub-step: its length and the motors' first-order decay over it.
+#[derive(Debug, Clone, Copy)]
+struct Substep {
+    length_s: Real,
+    motor_decay: Real,
+}
+
 /// Time derivative of the rigid-body part of the state.
 struct Derivative {
     velocity: Vec3,
@@ -81,8 +92,15 @@ struct Derivative {
 impl QuadrotorModel {
     /// Derives the constants; `config` must have been validated.
     pub fn new(config: &QuadrotorConfig) -> QuadrotorModel {
-        let substeps = (config.control_dt_s / config.max_substep_s - 1e-9).ceil().max(1.0) as u32;
-        let substep_s = config.control_dt_s / substeps as Real;
+        // Flightmare's loop: full sub-steps while time remains, the last one what is left (in
+        // floating point, so 0.02 s in 2.5 ms steps ends with one of 2.4999999999999988 ms).
+        let mut schedule = Vec::new();
+        let mut remaining = config.control_dt_s;
+        while remaining > 0.0 {
+            let length_s = remaining.min(config.max_substep_s);
+            schedule.push(Substep { length_s, motor_decay: (-length_s / config.motor_time_constant_s).exp() });
+            remaining -= length_s;
+        }
         let [fr, bl, br, fl] = config.rotor_xy_m;
         let k = config.yaw_torque_per_thrust_m;
         #[rustfmt::skip]
@@ -100,15 +118,15 @@ impl QuadrotorModel {
         let rotor_thrust_max_n = config.thrust_coefficient_n_s2 * config.motor_speed_max_rad_s.powi(2);
         let hover_thrust = config.mass_kg * config.gravity_m_s2 / 4.0;
         QuadrotorModel {
-            substeps,
-            substep_s,
+            substeps: schedule.len() as u32,
+            substep_s: config.max_substep_s.min(config.control_dt_s),
+            schedule,
             gravity_m_s2: config.gravity_m_s2,
             mass_kg: config.mass_kg,
             inertia,
             inertia_inv: inertia.map(|j| 1.0 / j),
             allocation,
             allocation_inv,
-            motor_decay: (-substep_s / config.motor_time_constant_s).exp(),
             motor_speed_min_rad_s: config.motor_speed_min_rad_s,
             motor_speed_max_rad_s: config.motor_speed_max_rad_s,
             thrust_coefficient: config.thrust_coefficient_n_s2,
@@ -133,16 +151,25 @@ impl QuadrotorModel {
         }
     }
 
-    /// Maps a policy action in [-1, 1]^4, (f_T, w_x, w_y, w_z), to a command.
+    /// Maps a policy action in [-1, 1]^4, (f_T, w_x, w_y, w_z), to a command as Flightmare's
+    /// `VisionEnv` does: the thrust's mean and scale are both half the largest collective thrust,
+    /// the rates scale with their limits.
     ///
-    /// Components outside the box are clamped; a non-finite component counts as 0, so a diverged
-    /// policy cannot poison the physics with NaN.
+    /// Components outside the box are clamped (the command's clamps would give the same); a
+    /// non-finite component counts as 0, so a diverged policy cannot poison the physics with NaN.
     pub fn command_from_action(&self, action: &Action) -> Command {
         let a = action.map(|x| if x.is_finite() { x.clamp(-1.0, 1.0) as Real } else { 0.0 });
+        let half = self.collective_max_m_s2 / 2.0;
         Command {
-            collective_m_s2: 0.5 * (a[0] + 1.0) * self.collective_max_m_s2,
+            collective_m_s2: a[0] * half + half,
             body_rate_rad_s: Vec3::new(a[1], a[2], a[3]).component_mul(&self.body_rate_max),
         }
+    }
+
+    /// The command of an episode's first step when actions act one step late: no thrust, no rate
+    /// (`VisionEnv` holds a zero action before the first one arrives).
+    pub fn zero_command(&self) -> Command {
+        Command { collective_m_s2: 0.0, body_rate_rad_s: Vec3::zeros() }
     }
 
     /// The action that commands `collective_m_s2` and zero body rates (the inverse map of thrust).
@@ -167,41 +194,61 @@ impl QuadrotorModel {
         (self.allocation_inv * wrench).map(|t| t.clamp(0.0, self.rotor_thrust_max_n))
     }
 
-    /// Advances one control step: `substeps` sub-steps, then renormalises the attitude.
+    /// Advances one control step: the sub-steps of the schedule, then renormalises the attitude.
     pub fn step(&self, state: &mut QuadState, command: &Command) {
-        for _ in 0..self.substeps {
-            self.substep(state, command);
+        for substep in &self.schedule {
+            self.advance(state, command, substep);
         }
         state.attitude = state.attitude.normalize();
     }
 
-    /// One sub-step: controller at the current body rate, motor lag, mixer, then RK4.
+    /// One full-length sub-step, as [`QuadrotorModel::step`] runs them (for benchmarks and tests).
     pub fn substep(&self, state: &mut QuadState, command: &Command) {
-        let thrust_desired = self.desired_motor_thrusts(&state.body_rate, command);
-        let (c, k1) = (self.motor_decay, self.thrust_coefficient);
-        let (lo, hi) = (self.motor_speed_min_rad_s, self.motor_speed_max_rad_s);
-        state.motor_speed = state
-            .motor_speed
-            .zip_map(&thrust_desired, |speed, thrust| (c * speed + (1.0 - c) * (thrust / k1).sqrt()).clamp(lo, hi));
-        let thrust = state.motor_speed.map(|w| (k1 * w * w).clamp(0.0, self.rotor_thrust_max_n));
-        let wrench = self.allocation * thrust;
-        let force = wrench.x;
-        let torque = Vec3::new(wrench.y, wrench.z, wrench.w);
-        self.integrate_rk4(state, force, &torque);
+        self.advance(state, command, &self.schedule[0]);
     }
 
-    fn derivative(&self, attitude: &Quat, velocity: &Vec3, body_rate: &Vec3, force: Real, torque: &Vec3) -> Derivative {
-        let rotation: Mat3 = rotation_matrix(attitude);
-        let acceleration = rotation.column(2) * (force / self.mass_kg) - Vec3::new(0.0, 0.0, self.gravity_m_s2);
+    /// One sub-step: controller at the current body rate, clamped desired motor speeds, motor lag,
+    /// mixer, then RK4 with the world acceleration and body torque of the sub-step's start.
+    fn advance(&self, state: &mut QuadState, command: &Command, substep: &Substep) {
+        let thrust_desired = self.desired_motor_thrusts(&state.body_rate, command);
+        let (c, k1) = (substep.motor_decay, self.thrust_coefficient);
+        let (lo, hi) = (self.motor_speed_min_rad_s, self.motor_speed_max_rad_s);
+        // Flightmare inverts its thrust polynomial (k1 w^2 + 0 w + 0) by the quadratic formula;
+        // written the same way, the speeds agree to the last bit.
+        let inverse_scale = 1.0 / (2.0 * k1);
+        state.motor_speed = state.motor_speed.zip_map(&thrust_desired, |speed, thrust| {
+            let desired = ((4.0 * k1) * thrust).sqrt() * inverse_scale;
+            c * speed + (1.0 - c) * desired.clamp(lo, hi)
+        });
+        let thrust = state.motor_speed.map(|w| (w * w * k1).clamp(0.0, self.rotor_thrust_max_n));
+        let wrench = self.allocation * thrust;
+        let acceleration = rotate(&state.attitude, &Vec3::new(0.0, 0.0, wrench.x)) / self.mass_kg
+            - Vec3::new(0.0, 0.0, self.gravity_m_s2);
+        let torque = Vec3::new(wrench.y, wrench.z, wrench.w);
+        self.integrate_rk4(state, &acceleration, &torque, substep.length_s);
+    }
+
+    fn derivative(
+        &self,
+        attitude: &Quat,
+        velocity: &Vec3,
+        body_rate: &Vec3,
+        acceleration: &Vec3,
+        torque: &Vec3,
+    ) -> Derivative {
         let j_omega = self.inertia.component_mul(body_rate);
         let angular_acceleration = self.inertia_inv.component_mul(&(torque - body_rate.cross(&j_omega)));
         let omega = Quat::new(0.0, body_rate.x, body_rate.y, body_rate.z);
-        Derivative { velocity: *velocity, attitude: (attitude * omega) * 0.5, acceleration, angular_acceleration }
+        Derivative {
+            velocity: *velocity,
+            attitude: (attitude * omega) * 0.5,
+            acceleration: *acceleration,
+            angular_acceleration,
+        }
     }
 
-    fn integrate_rk4(&self, s: &mut QuadState, force: Real, torque: &Vec3) {
-        let h = self.substep_s;
-        let k1 = self.derivative(&s.attitude, &s.velocity, &s.body_rate, force, torque);
+    fn integrate_rk4(&self, s: &mut QuadState, acceleration: &Vec3, torque: &Vec3, h: Real) {
+        let k1 = self.derivative(&s.attitude, &s.velocity, &s.body_rate, acceleration, torque);
         let stage = |k: &Derivative, f: Real| {
             (
                 s.attitude + k.attitude * (h * f),
@@ -210,11 +257,11 @@ impl QuadrotorModel {
             )
         };
         let (q2, v2, w2) = stage(&k1, 0.5);
-        let k2 = self.derivative(&q2, &v2, &w2, force, torque);
+        let k2 = self.derivative(&q2, &v2, &w2, acceleration, torque);
         let (q3, v3, w3) = stage(&k2, 0.5);
-        let k3 = self.derivative(&q3, &v3, &w3, force, torque);
+        let k3 = self.derivative(&q3, &v3, &w3, acceleration, torque);
         let (q4, v4, w4) = stage(&k3, 1.0);
-        let k4 = self.derivative(&q4, &v4, &w4, force, torque);
+        let k4 = self.derivative(&q4, &v4, &w4, acceleration, torque);
         let sixth = h / 6.0;
         s.position += (k1.velocity + (k2.velocity + k3.velocity) * 2.0 + k4.velocity) * sixth;
         s.attitude += (k1.attitude + (k2.attitude + k3.attitude) * 2.0 + k4.attitude) * sixth;
@@ -224,6 +271,14 @@ impl QuadrotorModel {
             + k4.angular_acceleration)
             * sixth;
     }
+}
+
+/// Rotates `v` by the quaternion `q` as Eigen's `Quaternion * Vector3` does (Flightmare's
+/// `state_.q() * force`), on the raw quaternion of the sub-step's start.
+fn rotate(q: &Quat, v: &Vec3) -> Vec3 {
+    let u = Vec3::new(q.i, q.j, q.k);
+    let uv = u.cross(v) * 2.0;
+    v + uv * q.w + u.cross(&uv)
 }
 
 impl QuadState {

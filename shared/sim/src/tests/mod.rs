@@ -4,6 +4,7 @@
 mod config;
 mod depth;
 mod determinism;
+mod flightmare;
 mod geometry;
 mod physics;
 mod reward;
