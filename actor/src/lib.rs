@@ -11,9 +11,10 @@
 //! ([`TeacherMixing`]).
 //!
 //! Per step the actor does what PPO's rollout does for its share of the environments: it
-//! normalises observations with the learner's statistics updated by what it sees itself, scales
-//! rewards, and adds γ V(final observation) to the rewards of truncated episodes. It sends the
-//! raw observations' moments so the learner's statistics cover every actor.
+//! normalises observations and scales rewards with the learner's statistics updated by what it
+//! sees itself (the reward scale only where the stage learns one), and adds γ V(final
+//! observation) to the rewards of truncated episodes. It sends the moments of the raw
+//! observations and of the returns, so the learner's statistics cover every actor.
 
 mod behavior;
 pub mod eval;
@@ -26,7 +27,7 @@ use link::wire::{ActorMetrics, ChunkFields, LAYOUT_VERSION, RolloutHeader, Rollo
 use link::{ActorLink, ChunkMut, TransportError, log_line};
 use nets::normalize::{RewardScaler, RunningMeanStd};
 use nets::policy::{ActorCritic, ObsRows, sample};
-use nets::snapshot::{SnapshotError, apply};
+use nets::snapshot::{Applied, SnapshotError, apply};
 use nets::{Stage, TrainConfig};
 use rand::SeedableRng;
 use rand_pcg::Pcg64;
@@ -85,6 +86,7 @@ struct Policy<P> {
     model: P,
     log_std: Vec<f32>,
     obs_rms: RunningMeanStd,
+    return_rms: RunningMeanStd,
     version: u64,
 }
 
@@ -154,7 +156,9 @@ impl<P: ActorCritic> Actor<P> {
         let mut buffers = OwnedBuffers::new(&envs, !student || behavior.reads_state(), student);
         envs.observe(obs_buffers(&mut buffers))?;
         let device = Device::flex();
-        let template = P::init(config, &device)?;
+        // Only the architecture matters (weights arrive before the first step), but drawing its
+        // weights must not disturb another network's seeded initialisation in this process.
+        let template = nets::model::seeded_init(&device, seed, || P::init(config, &device))?;
         let mut summary = ActorSummary::default();
         summary.metrics.actor_id = id;
         summary.metrics.envs = n as u32;
@@ -205,9 +209,10 @@ impl<P: ActorCritic> Actor<P> {
             apply(model, &snapshot, P::STAGE.normalised_features())
         });
         match applied {
-            Ok((model, obs_rms)) => {
+            Ok(Applied { model, obs_rms, return_rms }) => {
                 let log_std = model.log_std_host();
-                self.policy = Some(Policy { model, log_std, obs_rms, version: received.header.policy_version });
+                let version = received.header.policy_version;
+                self.policy = Some(Policy { model, log_std, obs_rms, return_rms, version });
                 self.summary.metrics.weights_taken += 1;
                 Ok(true)
             }
@@ -236,6 +241,7 @@ impl<P: ActorCritic> Actor<P> {
         let mut chunk = link.loan_chunk(self.layout.len())?;
         self.behavior.start_chunk(self.config.eps_at(oldest_version as usize));
         let mut moments = RunningMeanStd::empty(P::STAGE.normalised_features());
+        let mut return_moments = RunningMeanStd::empty(1);
         self.book.term_sums = [0.0; 4];
         let layout = self.layout.clone();
         let pixels = layout.pixels;
@@ -310,7 +316,13 @@ impl<P: ActorCritic> Actor<P> {
                 truncated: &mut b.truncated,
             };
             self.envs.step(&self.actions, step)?;
-            self.book.record(&mut f, at, &self.buffers, self.config.ppo.scale_rewards, &mut self.summary);
+            let policy = self.policy.as_mut().expect("a policy was there at the start");
+            let scale = self.config.ppo.scale_rewards.then_some(ScaleWith {
+                stats: &mut policy.return_rms,
+                moments: &mut return_moments,
+                learn: P::STAGE.learns_reward_scale(),
+            });
+            self.book.record(&mut f, at, &self.buffers, scale, &mut self.summary);
             // Bootstrap truncated episodes from the value of their final observation, under the
             // value function the advantages use.
             let cut: Vec<usize> = (0..n).filter(|&e| self.buffers.truncated[e] == 1).collect();
@@ -324,7 +336,7 @@ impl<P: ActorCritic> Actor<P> {
         }
         let everyone: Vec<usize> = (0..n).collect();
         f.next_values.copy_from_slice(&self.advantage_values(Rows::Current, &everyone));
-        f.write_moments(&moments);
+        f.write_moments(&moments, &return_moments);
         let newest_version = self.version();
         *chunk.header_mut() = RolloutHeader {
             layout_version: LAYOUT_VERSION,
@@ -458,6 +470,13 @@ fn obs_buffers(b: &mut OwnedBuffers) -> ObsBuffers<'_> {
     ObsBuffers { teacher: &mut b.teacher, proprio: &mut b.proprio, depth: &mut b.depth }
 }
 
+/// The return statistics a step's rewards are scaled with, and where its returns go.
+struct ScaleWith<'a> {
+    stats: &'a mut RunningMeanStd,
+    moments: &'a mut RunningMeanStd,
+    learn: bool,
+}
+
 /// Per-environment episode bookkeeping and reward scaling.
 struct Bookkeeping {
     dones: Vec<u8>,
@@ -485,7 +504,7 @@ impl Bookkeeping {
         f: &mut ChunkFields<'_>,
         at: usize,
         step: &OwnedBuffers,
-        scale: bool,
+        scale: Option<ScaleWith<'_>>,
         summary: &mut ActorSummary,
     ) {
         let n = self.dones.len();
@@ -509,8 +528,8 @@ impl Bookkeeping {
                 f.episode_lengths[at + e] = f32::NAN;
             }
         }
-        if scale {
-            self.scaler.scale(rewards, &self.dones);
+        if let Some(with) = scale {
+            self.scaler.scale(rewards, &self.dones, with.stats, with.moments, with.learn);
         }
     }
 }

@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 
 use burn::store::ModuleRecord;
 use burn::tensor::Device;
-use nets::normalize::{RewardScaler, RunningMeanStd};
+use nets::normalize::RunningMeanStd;
 use nets::snapshot::is_finite;
 use nets::{Stage, TrainConfig};
 use serde::{Deserialize, Serialize};
@@ -16,7 +16,7 @@ use sim::TomlConfig;
 use crate::update::{Learnable, RunState, adam};
 
 /// Layout version of `state.json`; a reader refuses versions it does not know.
-pub const CHECKPOINT_VERSION: u32 = 1;
+pub const CHECKPOINT_VERSION: u32 = 2;
 
 /// Why a checkpoint could not be written or read.
 #[derive(Debug, thiserror::Error)]
@@ -67,7 +67,7 @@ struct StateFile {
     global_step: u64,
     updates_done: usize,
     obs_rms: RunningMeanStd,
-    reward_scaler: RewardScaler,
+    return_rms: RunningMeanStd,
 }
 
 fn io(path: &Path) -> impl FnOnce(std::io::Error) -> CheckpointError + '_ {
@@ -91,7 +91,7 @@ fn write_atomically(
 /// Saves a run's state and config into `dir` (created if needed); the stage is the network's.
 pub fn save<M: Learnable>(dir: &Path, config: &TrainConfig, state: &RunState<M>) -> Result<(), CheckpointError> {
     // A diverged policy must not replace a good checkpoint.
-    if !is_finite(&state.model, &state.obs_rms) {
+    if !is_finite(&state.model, &state.obs_rms, &state.return_rms) {
         return Err(CheckpointError::NonFiniteSave { path: dir.to_path_buf() });
     }
     std::fs::create_dir_all(dir).map_err(io(dir))?;
@@ -109,7 +109,7 @@ pub fn save<M: Learnable>(dir: &Path, config: &TrainConfig, state: &RunState<M>)
         global_step: state.global_step,
         updates_done: state.updates_done,
         obs_rms: state.obs_rms.clone(),
-        reward_scaler: state.reward_scaler.clone(),
+        return_rms: state.return_rms.clone(),
     };
     let json = serde_json::to_string_pretty(&file).map_err(|e| corrupt(&state_path, e))?;
     write_atomically(&state_path, |tmp| std::fs::write(tmp, json).map_err(io(tmp)))
@@ -149,17 +149,20 @@ pub fn load<M: Learnable>(dir: &Path, device: &Device) -> Result<(TrainConfig, R
         return Err(mismatch(format!("it holds a {} policy, not a {}", file.kind, M::STAGE)));
     }
     if file.obs_rms.features() != M::STAGE.normalised_features()
-        || file.reward_scaler.returns.len() != config.ppo.num_envs
+        || file.obs_rms.var.len() != file.obs_rms.features()
+        || file.return_rms.features() != 1
+        || file.return_rms.var.len() != 1
     {
         return Err(mismatch("its statistics do not fit its config".into()));
     }
     let model_path = dir.join("model.bpk");
     let record = ModuleRecord::load(&model_path).map_err(|e| corrupt(&model_path, e))?;
-    let model = M::init(&config, device).map_err(|e| mismatch(e.to_string()))?;
+    let model = nets::model::seeded_init(device, config.run.seed, || M::init(&config, device))
+        .map_err(|e| mismatch(e.to_string()))?;
     let model = model
         .try_load_record(record)
         .map_err(|e| corrupt(&model_path, format!("weights do not fit the config's network: {e}")))?;
-    if !is_finite(&model, &file.obs_rms) {
+    if !is_finite(&model, &file.obs_rms, &file.return_rms) {
         return Err(CheckpointError::NonFinite { path: dir.to_path_buf() });
     }
     let optimizer_path = dir.join("optimizer.bpk");
@@ -168,7 +171,7 @@ pub fn load<M: Learnable>(dir: &Path, device: &Device) -> Result<(TrainConfig, R
         model,
         optimizer,
         obs_rms: file.obs_rms,
-        reward_scaler: file.reward_scaler,
+        return_rms: file.return_rms,
         global_step: file.global_step,
         updates_done: file.updates_done,
     };

@@ -218,6 +218,7 @@ impl<M: Learnable, C: ChunkRef> Learner<M, C> {
         self.state_mut().updates_done = update + 1;
         let metrics = &mut self.summary.metrics;
         metrics.updates += 1;
+        metrics.policy_version = (update + 1) as u64;
         metrics.samples_trained += self.batch.samples() as u64;
         self.batch.clear();
 
@@ -277,9 +278,13 @@ impl<M: Learnable, C: ChunkRef> Learner<M, C> {
         let eps = self.variant.then(|| self.config.eps_at(header.policy_version as usize));
         add_chunk(&self.config, layout, payload, header.reward_term_sums, eps, &mut self.batch, &mut self.episodes);
         let normalize = self.config.ppo.normalize_obs;
+        let learn_scale = self.config.ppo.scale_rewards && M::STAGE.learns_reward_scale();
         let state = self.state_mut();
         if normalize {
             state.obs_rms.merge(&layout.moments(payload));
+        }
+        if learn_scale {
+            state.return_rms.merge(&layout.return_moments(payload));
         }
         state.global_step += layout.samples() as u64;
         self.summary.metrics.global_step = self.state().global_step;
@@ -288,7 +293,7 @@ impl<M: Learnable, C: ChunkRef> Learner<M, C> {
     /// Publishes the policy of the state as version `updates_done`.
     fn publish<L: LearnerLink>(&self, link: &mut L, flags: u32) -> Result<(), LearnerError> {
         let state = self.state();
-        let snapshot = snapshot(&state.model.valid(), &state.obs_rms)?;
+        let snapshot = snapshot(&state.model.valid(), &state.obs_rms, &state.return_rms)?;
         let (header, bytes) = encode_weights(&snapshot, state.updates_done as u64, flags);
         link.publish_weights(&header, &bytes)?;
         Ok(())

@@ -6,7 +6,7 @@ use burn::module::Module;
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::tensor::{Device, Tensor, TensorData};
 use nets::model::{gaussian_entropy, gaussian_log_prob};
-use nets::normalize::{RewardScaler, RunningMeanStd};
+use nets::normalize::RunningMeanStd;
 use nets::policy::{ActorCritic, clip_grad_norm};
 use nets::{CnnActorCritic, MlpActorCritic, TrainConfig};
 use rand::seq::SliceRandom;
@@ -24,8 +24,10 @@ pub struct RunState<M> {
     pub optimizer: ModuleOptimizer,
     /// Statistics of the normalised observation features ([`nets::Stage::normalised_features`]).
     pub obs_rms: RunningMeanStd,
-    /// Reward scaling statistics.
-    pub reward_scaler: RewardScaler,
+    /// Statistics of the discounted return, which rewards are divided by (one feature): merged
+    /// from every actor's chunks for the teacher, the teacher's own for the student
+    /// ([`nets::Stage::learns_reward_scale`]).
+    pub return_rms: RunningMeanStd,
     /// Environment steps taken so far, over all environments.
     pub global_step: u64,
     /// Updates done so far.
@@ -36,12 +38,11 @@ impl<M: Learnable> RunState<M> {
     /// A fresh run: initial weights from the run seed on `device` (with autodiff), empty
     /// statistics.
     pub fn init(config: &TrainConfig, device: &Device) -> Result<RunState<M>, nets::model::NetConfigError> {
-        device.seed(config.run.seed);
         Ok(RunState {
-            model: M::init(config, device)?,
+            model: nets::model::seeded_init(device, config.run.seed, || M::init(config, device))?,
             optimizer: adam(config),
             obs_rms: RunningMeanStd::new(M::STAGE.normalised_features()),
-            reward_scaler: RewardScaler::new(config.ppo.num_envs, config.ppo.gamma),
+            return_rms: RunningMeanStd::new(1),
             global_step: 0,
             updates_done: 0,
         })

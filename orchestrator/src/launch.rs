@@ -37,7 +37,8 @@ pub struct LaunchOptions {
     pub collect_only: bool,
     /// Which policy the run trains.
     pub stage: Stage,
-    /// The teacher checkpoint the student's variant PPO mixes in.
+    /// The student's teacher checkpoint: its reward scale (the learner) and, for the variant
+    /// PPO, the policy the actors mix in.
     pub teacher: Option<PathBuf>,
 }
 
@@ -248,6 +249,9 @@ fn supervise(
     ];
     if options.resume {
         learner_args.push("--resume".into());
+    }
+    if let Some(dir) = &options.teacher {
+        learner_args.extend(["--teacher".to_string(), dir.display().to_string()]);
     }
     if options.collect_only {
         learner_args.push("--collect-only".into());

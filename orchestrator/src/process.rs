@@ -64,6 +64,9 @@ pub struct LearnerArgs {
     /// Continue from the checkpoint in `--out` instead of starting fresh.
     #[arg(long)]
     pub resume: bool,
+    /// The student's teacher checkpoint, whose reward scale a fresh student run takes.
+    #[arg(long)]
+    pub teacher: Option<PathBuf>,
     /// Write the final counters to this JSON file.
     #[arg(long)]
     pub summary: Option<PathBuf>,
@@ -132,8 +135,8 @@ pub fn run_learner(args: &LearnerArgs) -> anyhow::Result<LearnerSummary> {
 
 fn serve<M: Learnable>(args: &LearnerArgs, config: &TrainConfig) -> anyhow::Result<LearnerSummary> {
     let device = Device::flex().autodiff();
-    let state = initial_state::<M>(config, args.resume.then_some(&args.out), &device)?;
-    let weights_len = encode_weights(&snapshot(&state.model.valid(), &state.obs_rms)?, 0, 0).1.len();
+    let state = initial_state::<M>(config, args.resume.then_some(&args.out), args.teacher.as_deref(), &device)?;
+    let weights_len = encode_weights(&snapshot(&state.model.valid(), &state.obs_rms, &state.return_rms)?, 0, 0).1.len();
     let scope = Scope::new(&args.run)?;
     // Room to spare in case the encoding of the statistics grows by a few bytes.
     let mut link = IpcLearnerLink::connect(&scope, weights_len + 4096)?;
@@ -146,18 +149,42 @@ fn serve<M: Learnable>(args: &LearnerArgs, config: &TrainConfig) -> anyhow::Resu
     Ok(summary)
 }
 
-/// A fresh state for `config`, or the one saved in `resume`.
+/// The state saved in `resume`, or a fresh one for `config`; a fresh student takes the reward
+/// scale of its `teacher` (required), frozen, so that V_ξ and its rewards share one scale.
 pub fn initial_state<M: Learnable>(
     config: &TrainConfig,
     resume: Option<&PathBuf>,
+    teacher: Option<&Path>,
     device: &Device,
 ) -> anyhow::Result<RunState<M>> {
-    Ok(match resume {
-        Some(dir) => {
-            checkpoint::load::<M>(dir, device).with_context(|| format!("cannot resume from {}", dir.display()))?.1
-        }
-        None => RunState::<M>::init(config, device)?,
-    })
+    if let Some(dir) = resume {
+        return Ok(checkpoint::load::<M>(dir, device)
+            .with_context(|| format!("cannot resume from {}", dir.display()))?
+            .1);
+    }
+    let mut state = RunState::<M>::init(config, device)?;
+    if M::STAGE == Stage::Student {
+        let Some(dir) = teacher else {
+            anyhow::bail!("the student stage needs --teacher DIR: its rewards are scaled as its teacher's were");
+        };
+        state.return_rms = teacher_reward_scale(config, dir)?;
+    }
+    Ok(state)
+}
+
+/// The return statistics of the teacher saved in `dir`, which a student's rewards are divided
+/// by; the student must scale rewards if and only if its teacher did.
+pub fn teacher_reward_scale(config: &TrainConfig, dir: &Path) -> anyhow::Result<nets::normalize::RunningMeanStd> {
+    let (teacher_config, teacher) = checkpoint::load::<MlpActorCritic>(dir, &Device::flex())
+        .with_context(|| format!("cannot load the teacher {}", dir.display()))?;
+    anyhow::ensure!(
+        teacher_config.ppo.scale_rewards == config.ppo.scale_rewards,
+        "ppo.scale_rewards is {} but the teacher in {} was trained with {}: the student's rewards must be on its teacher's scale",
+        config.ppo.scale_rewards,
+        dir.display(),
+        teacher_config.ppo.scale_rewards
+    );
+    Ok(teacher.return_rms)
 }
 
 /// Runs `train` (the multi-process learner's loop or the serial runner) with the per-update

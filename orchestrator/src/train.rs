@@ -9,7 +9,6 @@ use anyhow::Context;
 use burn::tensor::Device;
 use learner::Learnable;
 use learner::checkpoint::load_config;
-use nets::config::StudentAlgorithm;
 use nets::{CnnActorCritic, MlpActorCritic, Stage, TrainConfig};
 use sim::TomlConfig;
 
@@ -87,7 +86,6 @@ fn run_multi_process(args: &TrainArgs, config: &TrainConfig, out: PathBuf) -> an
         args.report_every.is_finite() && args.report_every > 0.0,
         "--report-every must be a positive number of seconds"
     );
-    let uses_teacher = args.stage == Stage::Student && config.student.algorithm == StudentAlgorithm::VariantPpo;
     let options = crate::launch::LaunchOptions {
         run: args.run.clone().unwrap_or_else(run_name),
         exe: std::env::current_exe().context("cannot find this executable to start the actors and the learner")?,
@@ -98,7 +96,7 @@ fn run_multi_process(args: &TrainArgs, config: &TrainConfig, out: PathBuf) -> an
         quiet: false,
         collect_only: false,
         stage: args.stage,
-        teacher: args.teacher.clone().filter(|_| uses_teacher),
+        teacher: args.teacher.clone().filter(|_| args.stage == Stage::Student),
     };
     eprintln!(
         "training the {} over {} actor processes: {} envs x {} steps per update, {} steps; machine: {}",
@@ -133,7 +131,7 @@ fn run_serial<M: Learnable>(
     behavior: Box<dyn actor::Behavior>,
 ) -> anyhow::Result<()> {
     let device = Device::flex().autodiff();
-    let state = crate::process::initial_state::<M>(config, args.resume.as_ref(), &device)?;
+    let state = crate::process::initial_state::<M>(config, args.resume.as_ref(), args.teacher.as_deref(), &device)?;
     let machine = crate::machine::Machine::current().to_string();
     let what = format!("{} (serial runner)", args.stage);
     crate::process::train_with_progress::<M, _>(config, state, out, &what, &machine, |state, on_update| {

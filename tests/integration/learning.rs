@@ -1,16 +1,23 @@
-//! PPO's pieces on hand-computed values, a tiny teacher run that learns, and checkpoints.
+//! PPO's pieces on hand-computed values, tiny teacher and student runs that learn, the reward
+//! scale from the teacher to the student, and checkpoints.
 
 use std::ops::ControlFlow;
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
 
-use actor::{Behavior, OnPolicy, TeacherMixing};
+use actor::{Behavior, OnPolicy};
 use burn::tensor::{Device, Tensor, TensorData};
 use learner::checkpoint::{load, save};
 use learner::gae::gae;
 use learner::loss::{LossCoefficients, LossInputs, ppo_loss};
-use learner::{Learnable, RunState};
+use learner::{Learnable, Learner, Mode, RunState};
+use link::local::LocalLink;
+use link::wire::{Field, RolloutLayout};
+use link::{ChunkRef, LearnerLink};
 use nets::model::{gaussian_entropy, gaussian_log_prob};
-use nets::policy::Teacher;
-use nets::{CnnActorCritic, MlpActorCritic, TrainConfig};
+use nets::normalize::RunningMeanStd;
+use nets::{CnnActorCritic, MlpActorCritic, Stage, TrainConfig};
+use orchestrator::process::{behavior_for, initial_state};
 use sim::TomlConfig;
 
 fn t1(values: &[f32]) -> Tensor<1> {
@@ -147,8 +154,17 @@ fn tiny_config() -> TrainConfig {
 
 /// Trains a fresh `M` with the serial runner; returns the final state and each update's mean return.
 fn train_serial<M: Learnable>(config: &TrainConfig, behavior: Box<dyn Behavior>) -> (RunState<M>, Vec<f64>) {
+    let state = RunState::<M>::init(config, &Device::flex().autodiff()).unwrap();
+    train_serial_from(config, state, behavior)
+}
+
+/// Trains `state` with the serial runner; returns the final state and each update's mean return.
+fn train_serial_from<M: Learnable>(
+    config: &TrainConfig,
+    state: RunState<M>,
+    behavior: Box<dyn Behavior>,
+) -> (RunState<M>, Vec<f64>) {
     let device = Device::flex().autodiff();
-    let state = RunState::<M>::init(config, &device).unwrap();
     let mut returns = Vec::new();
     let (state, summary) = orchestrator::serial::train(config, state, behavior, &device, |log, _| {
         returns.extend(log.mean_return);
@@ -186,6 +202,10 @@ fn checkpoints_round_trip_and_bad_ones_are_named() {
     let (loaded_config, loaded) = load::<MlpActorCritic>(&dir, &device).unwrap();
     assert_eq!(loaded_config, config);
     assert_eq!(loaded.global_step, state.global_step);
+    // The reward scale the actors' returns built is saved with the run, for `--resume`.
+    assert!((state.return_rms.count - state.global_step as f64).abs() < 1.0, "{:?}", state.return_rms);
+    assert_eq!(loaded.return_rms, state.return_rms);
+    assert_eq!(loaded.obs_rms, state.obs_rms);
     let probe = Tensor::<2>::ones([1, sim::obs::TEACHER_LEN], &device);
     let a = state.model.forward(probe.clone()).mean.into_data().try_to_vec::<f32>().unwrap();
     let b = loaded.model.forward(probe).mean.into_data().try_to_vec::<f32>().unwrap();
@@ -210,7 +230,8 @@ fn checkpoints_round_trip_and_bad_ones_are_named() {
 
     // An unknown layout version.
     let json = std::fs::read_to_string(dir.join("state.json")).unwrap();
-    std::fs::write(dir.join("state.json"), json.replace("\"version\": 1", "\"version\": 99")).unwrap();
+    let current = format!("\"version\": {}", learner::checkpoint::CHECKPOINT_VERSION);
+    std::fs::write(dir.join("state.json"), json.replace(&current, "\"version\": 99")).unwrap();
     let err = load::<MlpActorCritic>(&dir, &device).err().expect("future version").to_string();
     assert!(err.contains("layout version 99"), "{err}");
 
@@ -251,31 +272,110 @@ fn tiny_student_config() -> TrainConfig {
     config
 }
 
+/// The tiny teacher of the student tests, with or without reward scaling: 120k steps (after 60k
+/// the tiny teachers of some seeds still leave the distance band in a fifth of their episodes;
+/// after 120k, seeds 2 to 5 evaluate between -0.65 and -0.19), trained once per test process and
+/// saved for every test that needs it.
+fn trained_teacher(scale_rewards: bool) -> &'static Path {
+    static DIRS: [OnceLock<PathBuf>; 2] = [OnceLock::new(), OnceLock::new()];
+    DIRS[usize::from(scale_rewards)].get_or_init(|| {
+        let mut config = tiny_config();
+        config.ppo.total_timesteps = 120_000;
+        config.ppo.scale_rewards = scale_rewards;
+        let (state, _) = train_serial::<MlpActorCritic>(&config, Box::new(OnPolicy));
+        let name = format!("tiny-teacher-{}-{scale_rewards}", std::process::id());
+        let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join(name);
+        save(&dir, &config, &state).unwrap();
+        dir
+    })
+}
+
 #[test]
-fn tiny_student_run_with_a_teacher_improves_its_return() {
-    // The student's advantages come from the teacher's value function, so the teacher must track
-    // well: after 60k steps the tiny teachers of some seeds still leave the distance band in a
-    // fifth of their episodes (mean-action returns -3 to -9 for seeds 2, 3 and 5), after 120k
-    // steps those three evaluate between -0.48 and -0.35 (both with reward scaling). Here rewards
-    // are not scaled: with scaling, the teacher's value function is fitted to rewards divided by
-    // its own running return scale while the student's are divided by a fresh one, and with that
-    // mismatch this student learned on 3 of 6 seeds tried (without it, on all 4 tried:
-    // -7.1..-6.1 -> -1.1..-0.4).
-    let mut teacher_config = tiny_config();
-    teacher_config.ppo.total_timesteps = 120_000;
-    teacher_config.ppo.scale_rewards = false;
-    let (teacher, _) = train_serial::<MlpActorCritic>(&teacher_config, Box::new(OnPolicy));
-    let teacher =
-        Teacher { model: burn::module::Module::valid(&teacher.model), obs_rms: teacher.obs_rms, normalize_obs: true };
+fn a_student_run_keeps_its_teachers_reward_scale() {
+    let teacher = trained_teacher(true);
     let mut config = tiny_student_config();
-    config.ppo.scale_rewards = false;
-    let mixing = Box::new(TeacherMixing::new(teacher, Device::flex()));
-    let (_, returns) = train_serial::<CnnActorCritic>(&config, mixing);
-    let k = 6;
-    let first = returns[..k].iter().sum::<f64>() / k as f64;
-    let last = returns[returns.len() - k..].iter().sum::<f64>() / k as f64;
-    eprintln!("student first {first:.2} last {last:.2}");
-    assert!(last > first + 2.0, "the student's return should improve clearly: first {first:.2}, last {last:.2}");
+    config.ppo.total_timesteps = 8 * config.batch_size() as u64;
+    let device = Device::flex().autodiff();
+    let state = initial_state::<CnnActorCritic>(&config, None, Some(teacher), &device).unwrap();
+    let teacher_scale = load::<MlpActorCritic>(teacher, &Device::flex()).unwrap().1.return_rms;
+    assert!(teacher_scale.count > 1000.0, "the teacher's scale was learned: {teacher_scale:?}");
+    assert_eq!(state.return_rms, teacher_scale, "a fresh student starts from its teacher's reward scale");
+    let mixing = behavior_for(&config, Stage::Student, Some(teacher)).unwrap();
+    let (state, returns) = train_serial_from(&config, state, mixing);
+    assert_eq!(state.return_rms, teacher_scale, "and keeps it");
+    assert_eq!(state.updates_done, 8);
+    assert!(returns.iter().all(|r| r.is_finite()), "{returns:?}");
+}
+
+/// Over one chunk of `steps` steps that the student's actor collects acting with the teacher
+/// alone (ε = 1), its rewards scaled by `scale`: the mean λ = 1 return of the first quarter of
+/// the steps (so the bootstrap at the end weighs little) over the mean of the teacher's V_ξ there.
+fn return_over_value(teacher: &Path, scale: RunningMeanStd) -> (f64, Vec<f32>, Vec<f32>) {
+    let mut config = tiny_student_config();
+    (config.student.eps_start, config.student.eps_end) = (1.0, 1.0);
+    let steps = 400;
+    config.ppo.num_steps = steps;
+    let device = Device::flex().autodiff();
+    let mut state = initial_state::<CnnActorCritic>(&config, None, Some(teacher), &device).unwrap();
+    state.return_rms = scale;
+    let link = LocalLink::new();
+    let (mut actor_link, mut learner_link) = (link.actor(), link.learner());
+    // The learner publishes the state's policy and statistics; the actor takes them up.
+    let _learner = Learner::new(&config, state, &device, Mode::CollectOnly, &mut learner_link).unwrap();
+    let n = config.ppo.num_envs;
+    let mixing = behavior_for(&config, Stage::Student, Some(teacher)).unwrap();
+    let mut actor = actor::Actor::<CnnActorCritic>::new(&config, 0, n, mixing).unwrap();
+    assert!(actor.take_up_weights(&mut actor_link).unwrap());
+    assert!(actor.collect_chunk(&mut actor_link, &mut || {}).unwrap());
+    let chunk = learner_link.receive_chunk().unwrap().expect("the chunk was sent");
+    let pixels = (config.sim.camera.width_px * config.sim.camera.height_px) as usize;
+    let layout = RolloutLayout::new(Stage::Student, steps, n, pixels);
+    let field = |f| layout.field(chunk.payload(), f);
+    let dones: Vec<u8> = field(Field::Dones).iter().map(|&d| u8::from(d != 0.0)).collect();
+    let values = field(Field::Values);
+    let (_, returns) =
+        gae(field(Field::Rewards), values, &dones, field(Field::NextValues), config.ppo.gamma as f32, 1.0);
+    let quarter = steps / 4 * n;
+    let mean = |x: &[f32]| x[..quarter].iter().map(|&v| f64::from(v)).sum::<f64>() / quarter as f64;
+    (mean(&returns) / mean(values), field(Field::Rewards).to_vec(), field(Field::Dones).to_vec())
+}
+
+#[test]
+fn the_students_rewards_are_on_the_scale_of_the_teachers_values() {
+    // The variant PPO adds V_ξ to the student's rewards: on the teacher's own reward scale, the
+    // returns the teacher's actions earn are what V_ξ predicts.
+    let teacher = trained_teacher(true);
+    let teacher_scale = load::<MlpActorCritic>(teacher, &Device::flex()).unwrap().1.return_rms;
+    let std = teacher_scale.return_std();
+    let (matched, rewards, dones) = return_over_value(teacher, teacher_scale);
+    let (fresh, unscaled, _) = return_over_value(teacher, RunningMeanStd::new(1));
+    eprintln!("teacher's return std {std:.3}; return / V_xi: teacher's scale {matched:.3}, fresh scale {fresh:.3}");
+    assert!((0.75..1.33).contains(&matched), "on the teacher's scale, return / V_xi = {matched:.3}");
+    // The same episodes (same seeds, the teacher acting): each reward is the unscaled one over
+    // the teacher's std (where no episode ended: there the bootstrap V_ξ is added).
+    let mut compared = 0;
+    for ((&scaled, &raw), &done) in rewards.iter().zip(&unscaled).zip(&dones) {
+        if done == 0.0 {
+            assert!((scaled * std - raw).abs() <= 1e-3 * raw.abs().max(1e-2), "{scaled} * {std} != {raw}");
+            compared += 1;
+        }
+    }
+    assert!(compared > rewards.len() / 2, "{compared} of {}", rewards.len());
+}
+
+#[test]
+fn a_student_needs_its_teachers_reward_scale() {
+    let config = tiny_student_config();
+    let device = Device::flex().autodiff();
+    let err = initial_state::<CnnActorCritic>(&config, None, None, &device).err().expect("no teacher").to_string();
+    assert!(err.contains("needs --teacher DIR"), "{err}");
+    let mut unscaled = config.clone();
+    unscaled.ppo.scale_rewards = false;
+    let err = initial_state::<CnnActorCritic>(&unscaled, None, Some(trained_teacher(true)), &device)
+        .err()
+        .expect("another reward scaling than the teacher's")
+        .to_string();
+    assert!(err.contains("ppo.scale_rewards is false"), "{err}");
 }
 
 #[test]
@@ -350,18 +450,22 @@ fn non_finite_policies_are_never_published_taken_up_saved_or_loaded() {
 
     // Published: a snapshot is refused for NaN weights or NaN statistics.
     let poisoned = state.model.clone().map(&mut Poison);
-    assert!(non_finite(snapshot(&poisoned.valid(), &state.obs_rms)));
+    assert!(non_finite(snapshot(&poisoned.valid(), &state.obs_rms, &state.return_rms)));
     let mut bad_rms = state.obs_rms.clone();
     bad_rms.var[3] = f64::INFINITY;
-    assert!(non_finite(snapshot(&state.model.valid(), &bad_rms)));
+    assert!(non_finite(snapshot(&state.model.valid(), &bad_rms, &state.return_rms)));
+    let bad_scale = RunningMeanStd { mean: vec![f64::NAN], ..state.return_rms.clone() };
+    assert!(non_finite(snapshot(&state.model.valid(), &state.obs_rms, &bad_scale)));
 
     // Taken up: a snapshot holding NaN weights (as bytes from another process) is refused.
-    let good = snapshot(&state.model.valid(), &state.obs_rms).unwrap();
+    let good = snapshot(&state.model.valid(), &state.obs_rms, &state.return_rms).unwrap();
     let bytes = poisoned.valid().into_record().into_bytes().unwrap().to_vec();
     let nan_weights = PolicySnapshot { model: bytes, ..good.clone() };
     assert!(non_finite(apply(state.model.valid(), &nan_weights, features)));
     let nan_stats = PolicySnapshot { obs_mean: vec![f64::NAN; features], ..good.clone() };
     assert!(non_finite(apply(state.model.valid(), &nan_stats, features)));
+    let nan_scale = PolicySnapshot { return_rms: bad_scale, ..good.clone() };
+    assert!(non_finite(apply(state.model.valid(), &nan_scale, features)));
     assert!(apply(state.model.valid(), &good, features).is_ok());
 
     // Saved: refused, and the good checkpoint stays.

@@ -168,10 +168,34 @@ fn two_actors_and_a_learner_account_for_every_chunk() {
     }
     assert_eq!(report["leftovers_before_clean"], Value::Array(vec![]), "every process cleaned up: {report:#}");
     assert_scope_clean(&run);
-    // The learner's checkpoint is there and loads.
+    // The learner's checkpoint is there and loads, with the reward scale it merged from both
+    // actors' returns: one sample per environment step trained on.
     let device = burn::tensor::Device::flex();
     let (_, state) = load::<MlpActorCritic>(&dir.join("out"), &device).unwrap();
     assert_eq!(state.updates_done, 6);
+    let scale = state.return_rms.clone();
+    assert!((scale.count - state.global_step as f64).abs() < 1.0, "{scale:?} after {} steps", state.global_step);
+    assert!(scale.var[0] > 0.0 && scale.var[0] != 1.0, "{scale:?}");
+
+    // `--resume` goes on from that scale: the actors scale with it and the learner adds to it.
+    let out = Joined::spawn(&[
+        "train",
+        "--run",
+        &run,
+        "--resume",
+        dir.join("out").to_str().unwrap(),
+        "--total-timesteps",
+        &(10 * 8 * 16).to_string(),
+        "--report-every",
+        "1",
+    ])
+    .join(Duration::from_secs(120));
+    assert!(out.status.success(), "the resumed run failed:\n{}", String::from_utf8_lossy(&out.stderr));
+    let (_, resumed) = load::<MlpActorCritic>(&dir.join("out"), &device).unwrap();
+    assert_eq!(resumed.updates_done, 10);
+    let added = resumed.return_rms.count - scale.count;
+    assert!((added - (resumed.global_step - state.global_step) as f64).abs() < 1.0, "{:?}", resumed.return_rms);
+    assert_scope_clean(&run);
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
@@ -336,7 +360,9 @@ fn the_student_stage_runs_over_the_runtime_with_a_teacher() {
     // An untrained teacher is enough to exercise the ε-mixing and the importance weights.
     let teacher_dir = dir.join("teacher");
     let device = burn::tensor::Device::flex().autodiff();
-    let teacher = RunState::<MlpActorCritic>::init(&config, &device).unwrap();
+    let mut teacher = RunState::<MlpActorCritic>::init(&config, &device).unwrap();
+    // A reward scale of its own, which the student must take over and keep.
+    teacher.return_rms = nets::normalize::RunningMeanStd { mean: vec![-1.5], var: vec![6.25], count: 4096.0 };
     save(&teacher_dir, &config, &teacher).unwrap();
     let out = dir.join("out");
     let child = Joined::spawn(&[
@@ -367,6 +393,7 @@ fn the_student_stage_runs_over_the_runtime_with_a_teacher() {
     assert_scope_clean(&run);
     let (_, state) = load::<CnnActorCritic>(&out, &burn::tensor::Device::flex()).unwrap();
     assert_eq!(state.updates_done, 4);
+    assert_eq!(state.return_rms, teacher.return_rms, "the student keeps its teacher's reward scale");
     std::fs::remove_dir_all(&dir).unwrap();
 }
 

@@ -245,10 +245,10 @@ fn weights(actors: usize, rounds: usize) -> Result<(usize, f64, f64), IpcBenchEr
     let config = nets::TrainConfig::default();
     let device = Device::flex();
     let teacher = MlpActorCritic::init(&config, &device).map_err(|e| IpcBenchError::Thread(e.to_string()))?;
-    let rms = RunningMeanStd::new(TEACHER_LEN);
+    let (rms, return_rms) = (RunningMeanStd::new(TEACHER_LEN), RunningMeanStd::new(1));
     let scope = bench_scope("weights")?;
     scope.clean()?;
-    let size = encode_weights(&snapshot(&teacher, &rms)?, 0, 0).1.len();
+    let size = encode_weights(&snapshot(&teacher, &rms, &return_rms)?, 0, 0).1.len();
     let mut learner_link = IpcLearnerLink::connect(&scope, size + 4096)?;
     let start_line = Arc::new(Barrier::new(actors + 1));
     let done = Arc::new(AtomicBool::new(false));
@@ -266,7 +266,7 @@ fn weights(actors: usize, rounds: usize) -> Result<(usize, f64, f64), IpcBenchEr
                         let arrived = Instant::now();
                         let snapshot = w.snapshot.map_err(|e| IpcBenchError::Thread(e.to_string()))?;
                         let applying = Instant::now();
-                        model = apply(model, &snapshot, TEACHER_LEN)?.0;
+                        model = apply(model, &snapshot, TEACHER_LEN)?.model;
                         seen.push((w.header.policy_version, arrived, applying.elapsed().as_secs_f64()));
                         if w.header.flags & WEIGHTS_FINAL != 0 {
                             break;
@@ -284,7 +284,7 @@ fn weights(actors: usize, rounds: usize) -> Result<(usize, f64, f64), IpcBenchEr
         // Spaced out so each broadcast is measured on its own, not queued behind the last.
         std::thread::sleep(Duration::from_millis(20));
         let t0 = Instant::now();
-        let snapshot = snapshot(&teacher.valid(), &rms)?;
+        let snapshot = snapshot(&teacher.valid(), &rms, &return_rms)?;
         let flags = if round + 1 == rounds { WEIGHTS_FINAL } else { 0 };
         let (header, bytes) = encode_weights(&snapshot, round as u64 + 1, flags);
         learner_link.publish_weights(&header, &bytes)?;

@@ -24,7 +24,7 @@ use sim::ACTION_LEN;
 use sim::obs::{PROPRIO_LEN, TEACHER_LEN};
 
 /// Layout version of every message defined here; a receiver rejects any other.
-pub const LAYOUT_VERSION: u32 = 1;
+pub const LAYOUT_VERSION: u32 = 2;
 
 /// The most actor processes one run may have (publishers on the rollout service).
 pub const MAX_ACTORS: usize = 64;
@@ -112,11 +112,13 @@ pub enum Field {
     NextValues,
     /// Moments of the raw normalised features seen in the chunk: `[count, mean[d], var[d]]`.
     ObsMoments,
+    /// Moments of the discounted (unscaled) returns seen in the chunk: `[count, mean, var]`.
+    ReturnMoments,
 }
 
 impl Field {
     /// Every field, in payload order.
-    pub const ALL: [Field; 14] = [
+    pub const ALL: [Field; 15] = [
         Field::TeacherObs,
         Field::Depth,
         Field::Proprio,
@@ -131,6 +133,7 @@ impl Field {
         Field::EpisodeLengths,
         Field::NextValues,
         Field::ObsMoments,
+        Field::ReturnMoments,
     ];
 }
 
@@ -170,6 +173,7 @@ impl RolloutLayout {
                 | Field::EpisodeLengths => samples,
                 Field::NextValues => envs,
                 Field::ObsMoments => 1 + 2 * stage.normalised_features(),
+                Field::ReturnMoments => 3,
                 _ => 0,
             };
             start += len;
@@ -186,13 +190,12 @@ impl RolloutLayout {
 
     /// The observation moments a payload carries ([`Field::ObsMoments`]).
     pub fn moments(&self, payload: &[f32]) -> RunningMeanStd {
-        let moments = self.field(payload, Field::ObsMoments);
-        let d = self.stage.normalised_features();
-        RunningMeanStd {
-            count: f64::from(moments[0]),
-            mean: moments[1..1 + d].iter().map(|&x| f64::from(x)).collect(),
-            var: moments[1 + d..1 + 2 * d].iter().map(|&x| f64::from(x)).collect(),
-        }
+        decode_moments(self.field(payload, Field::ObsMoments))
+    }
+
+    /// The return moments a payload carries ([`Field::ReturnMoments`]).
+    pub fn return_moments(&self, payload: &[f32]) -> RunningMeanStd {
+        decode_moments(self.field(payload, Field::ReturnMoments))
     }
 
     /// Floats in the whole payload.
@@ -243,6 +246,7 @@ impl RolloutLayout {
             episode_lengths: take(Field::EpisodeLengths),
             next_values: take(Field::NextValues),
             obs_moments: take(Field::ObsMoments),
+            return_moments: take(Field::ReturnMoments),
         }
     }
 }
@@ -264,18 +268,36 @@ pub struct ChunkFields<'a> {
     pub episode_lengths: &'a mut [f32],
     pub next_values: &'a mut [f32],
     pub obs_moments: &'a mut [f32],
+    pub return_moments: &'a mut [f32],
 }
 
 impl ChunkFields<'_> {
-    /// Writes the moments of the raw normalised features seen in the chunk into
-    /// [`Field::ObsMoments`]: `[count, mean[d], var[d]]`, read back by [`RolloutLayout::moments`].
-    pub fn write_moments(&mut self, moments: &RunningMeanStd) {
-        let d = moments.features();
-        self.obs_moments[0] = moments.count as f32;
-        for j in 0..d {
-            self.obs_moments[1 + j] = moments.mean[j] as f32;
-            self.obs_moments[1 + d + j] = moments.var[j] as f32;
-        }
+    /// Writes the moments of the raw normalised features and of the returns seen in the chunk
+    /// into [`Field::ObsMoments`] and [`Field::ReturnMoments`], read back by
+    /// [`RolloutLayout::moments`] and [`RolloutLayout::return_moments`].
+    pub fn write_moments(&mut self, obs: &RunningMeanStd, returns: &RunningMeanStd) {
+        encode_moments(obs, self.obs_moments);
+        encode_moments(returns, self.return_moments);
+    }
+}
+
+/// Moments as floats: `[count, mean[d], var[d]]`.
+fn encode_moments(moments: &RunningMeanStd, out: &mut [f32]) {
+    let d = moments.features();
+    out[0] = moments.count as f32;
+    for j in 0..d {
+        out[1 + j] = moments.mean[j] as f32;
+        out[1 + d + j] = moments.var[j] as f32;
+    }
+}
+
+/// The moments [`encode_moments`] wrote.
+fn decode_moments(floats: &[f32]) -> RunningMeanStd {
+    let d = (floats.len() - 1) / 2;
+    RunningMeanStd {
+        count: f64::from(floats[0]),
+        mean: floats[1..1 + d].iter().map(|&x| f64::from(x)).collect(),
+        var: floats[1 + d..1 + 2 * d].iter().map(|&x| f64::from(x)).collect(),
     }
 }
 

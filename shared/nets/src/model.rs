@@ -101,6 +101,18 @@ pub enum NetConfigError {
     Sim(sim::ConfigError),
 }
 
+/// Runs `init`, which draws initial weights from burn's random number generator, right after
+/// seeding that generator with `seed`, with no other initialisation in this process in between.
+/// Burn's generator is global: without the lock, two threads initialising networks at once (the
+/// tests, an actor's template beside a learner's network) would interleave their draws, and a
+/// run would no longer be a function of its seed.
+pub fn seeded_init<T>(device: &Device, seed: u64, init: impl FnOnce() -> T) -> T {
+    static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    let _guard = LOCK.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
+    device.seed(seed);
+    init()
+}
+
 /// The policy-mean head: orthogonal init with a small gain, and `bias` as its bias so the initial
 /// policy is centred on a chosen action (the hover thrust, rather than three times gravity).
 fn policy_head(d_in: usize, bias: &[f32; ACTION_LEN], device: &Device) -> Linear {

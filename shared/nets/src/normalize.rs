@@ -97,26 +97,47 @@ impl RunningMeanStd {
     }
 }
 
-/// Reward scaling: rewards divided by the running standard deviation of the discounted return
-/// (gymnasium's `NormalizeReward`).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+impl RunningMeanStd {
+    /// Whether every statistic is a finite number.
+    pub fn is_finite(&self) -> bool {
+        self.mean.iter().chain(&self.var).all(|x| x.is_finite()) && self.count.is_finite()
+    }
+
+    /// The scale rewards are divided by when these are the statistics of the discounted return.
+    pub fn return_std(&self) -> f32 {
+        (self.var[0] + 1e-8).sqrt() as f32
+    }
+}
+
+/// Reward scaling (gymnasium's `NormalizeReward`): rewards divided by the standard deviation of
+/// the discounted return. The statistics are not the scaler's: the learner owns them (it merges
+/// the moments every actor sends and publishes them with the weights), so every actor and a
+/// resumed run scale alike; the scaler keeps only each environment's running return.
+#[derive(Debug, Clone, PartialEq)]
 pub struct RewardScaler {
-    /// Running statistics of the discounted return.
-    pub stats: RunningMeanStd,
     /// The discounted return of each environment's current episode.
-    pub returns: Vec<f64>,
+    returns: Vec<f64>,
     /// Discount used for the return.
-    pub gamma: f64,
+    gamma: f64,
 }
 
 impl RewardScaler {
     /// A scaler for `envs` environments.
     pub fn new(envs: usize, gamma: f64) -> RewardScaler {
-        RewardScaler { stats: RunningMeanStd::new(1), returns: vec![0.0; envs], gamma }
+        RewardScaler { returns: vec![0.0; envs], gamma }
     }
 
-    /// Scales one step's rewards in place; `dones` resets the returns of ended episodes.
-    pub fn scale(&mut self, rewards: &mut [f32], dones: &[u8]) {
+    /// Scales one step's rewards in place by `stats` (the return statistics acted with), adds
+    /// the step's returns to `moments` (and to `stats` too if `learn`), and resets the returns
+    /// of the episodes `dones` ends.
+    pub fn scale(
+        &mut self,
+        rewards: &mut [f32],
+        dones: &[u8],
+        stats: &mut RunningMeanStd,
+        moments: &mut RunningMeanStd,
+        learn: bool,
+    ) {
         let returns: Vec<f32> = self
             .returns
             .iter_mut()
@@ -126,8 +147,11 @@ impl RewardScaler {
                 *g as f32
             })
             .collect();
-        self.stats.update(&returns);
-        let std = (self.stats.var[0] + 1e-8).sqrt() as f32;
+        moments.update(&returns);
+        if learn {
+            stats.update(&returns);
+        }
+        let std = stats.return_std();
         for ((r, g), &done) in rewards.iter_mut().zip(self.returns.iter_mut()).zip(dones) {
             *r /= std;
             if done == 1 {

@@ -32,6 +32,14 @@ impl Stage {
             Stage::Student => PROPRIO_LEN,
         }
     }
+
+    /// Whether the run learns its reward scale. The teacher's return statistics grow from what
+    /// its actors see; the student keeps its teacher's, frozen, so that its rewards are on the
+    /// scale the teacher's value V_ξ was fitted to (the variant PPO adds V_ξ to them), and the
+    /// PPO baseline trains on the same rewards as the variant it is compared with.
+    pub fn learns_reward_scale(self) -> bool {
+        self == Stage::Teacher
+    }
 }
 
 impl std::fmt::Display for Stage {

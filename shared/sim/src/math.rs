@@ -18,8 +18,6 @@ pub type Mat4 = nalgebra::Matrix4<Real>;
 pub type Quat = nalgebra::Quaternion<Real>;
 
 /// The rotation matrix of a quaternion, assuming it is (close to) unit norm.
-///
-/// Used on the raw quaternion of an RK4 stage, as Flightmare does, rather than normalising it first.
 pub fn rotation_matrix(q: &Quat) -> Mat3 {
     let (w, x, y, z) = (q.w, q.i, q.j, q.k);
     Mat3::new(
