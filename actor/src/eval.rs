@@ -1,10 +1,11 @@
 //! Evaluation of a trained policy, teacher or student: complete episodes on fresh seeds, with
-//! the mean action or sampled ones, and how they ended.
+//! the mean action or sampled ones, and how they ended. `quadtrack eval` and the evaluation
+//! during training ([`evaluate_trained`]) are the same function of the weights and the seed.
 
 use burn::tensor::Device;
-use nets::Stage;
 use nets::normalize::RunningMeanStd;
 use nets::policy::{ActorCritic, ObsRows, sample};
+use nets::{Stage, TrainConfig};
 use rand::SeedableRng;
 use rand_pcg::Pcg64;
 use sim::{ACTION_LEN, ObsBuffers, OwnedBuffers, SimConfig, SimModel, VecEnv};
@@ -32,9 +33,36 @@ pub struct EvalReport {
     pub occluded_step_fraction: f64,
 }
 
-/// Runs `episodes` fresh episodes of `model` (either stage) in `envs` parallel environments
-/// seeded from `seed`, normalising its features with `obs_rms` if given; with `deterministic`,
-/// the mean action is executed, else a sample.
+/// The seed of evaluation episodes unless told otherwise (its streams are not training's).
+pub const EVAL_SEED: u64 = 1_000_003;
+
+/// Environments evaluated side by side for a stage: the batch the network sees per step.
+pub fn eval_envs(stage: Stage) -> usize {
+    match stage {
+        Stage::Teacher => 64,
+        Stage::Student => 32,
+    }
+}
+
+/// Evaluates a trained policy as the run's config says it acts: its observation statistics if
+/// the config normalises, [`eval_envs`] environments, `episodes` episodes seeded from `seed`.
+pub fn evaluate_trained<P: ActorCritic>(
+    config: &TrainConfig,
+    model: &P,
+    obs_rms: &RunningMeanStd,
+    episodes: usize,
+    deterministic: bool,
+    seed: u64,
+) -> Result<EvalReport, ActorError> {
+    let rms = config.ppo.normalize_obs.then_some(obs_rms);
+    evaluate(&config.sim, model, rms, episodes, eval_envs(P::STAGE), deterministic, seed)
+}
+
+/// Runs `episodes` fresh episodes of `model` (either stage) in at most `envs` parallel
+/// environments seeded from `seed`, normalising its features with `obs_rms` if given; with
+/// `deterministic`, the mean action is executed, else a sample. Each environment contributes its
+/// first episodes, as many as the others (one more for the first `episodes % envs`), so that
+/// short episodes are not over-counted by finishing first.
 pub fn evaluate<P: ActorCritic>(
     sim: &SimConfig,
     model: &P,
@@ -44,6 +72,7 @@ pub fn evaluate<P: ActorCritic>(
     deterministic: bool,
     seed: u64,
 ) -> Result<EvalReport, ActorError> {
+    let envs = envs.clamp(1, episodes.max(1));
     let policy = model.valid();
     let plain = Device::flex();
     let means = |obs: &OwnedBuffers| {
@@ -76,6 +105,8 @@ fn evaluate_with(
     deterministic: bool,
     seed: u64,
 ) -> Result<EvalReport, ActorError> {
+    let quota: Vec<usize> = (0..envs).map(|e| episodes / envs + usize::from(e < episodes % envs)).collect();
+    let mut counted = vec![0usize; envs];
     let mut batch = VecEnv::new(SimModel::new(sim.clone())?, envs, seed);
     let mut rng = Pcg64::seed_from_u64(seed);
     let mut out = OwnedBuffers::new(&batch, teacher, student);
@@ -94,17 +125,20 @@ fn evaluate_with(
         batch.step(&actions, out.step_buffers())?;
         let (reward, terms, terminated, truncated) = (&out.reward, &out.reward_terms, &out.terminated, &out.truncated);
         for e in 0..envs {
+            // An environment that has run its share steps on, unrecorded.
+            if counted[e] == quota[e] {
+                continue;
+            }
             returns[e] += reward[e] as f64;
             lengths[e] += 1;
             steps += 1;
             occluded += (terms[e].occlusion < 0.0) as usize;
             if terminated[e] == 1 || truncated[e] == 1 {
-                if done.len() < episodes {
-                    done.push((returns[e], lengths[e]));
-                    truncations += truncated[e] as usize;
-                    collisions += (terms[e].collision < 0.0) as usize;
-                    distance += (terms[e].safe_distance < 0.0) as usize;
-                }
+                counted[e] += 1;
+                done.push((returns[e], lengths[e]));
+                truncations += truncated[e] as usize;
+                collisions += (terms[e].collision < 0.0) as usize;
+                distance += (terms[e].safe_distance < 0.0) as usize;
                 (returns[e], lengths[e]) = (0.0, 0);
             }
         }

@@ -24,7 +24,7 @@ use rand::SeedableRng;
 use rand_pcg::Pcg64;
 
 use crate::gae::gae;
-use crate::update::{Batch, EpisodeLog, EpochStats, Learnable, RunState, UpdateLog, ppo_update};
+use crate::update::{Batch, EpisodeLog, EpochStats, Learnable, RunState, UpdateLog, WeightStats, ppo_update};
 
 /// Why the learner stopped with an error.
 #[derive(Debug, thiserror::Error)]
@@ -220,11 +220,13 @@ impl<M: Learnable, C: ChunkRef> Learner<M, C> {
         metrics.updates += 1;
         metrics.policy_version = (update + 1) as u64;
         metrics.samples_trained += self.batch.samples() as u64;
+        let weights = WeightStats::of(&self.batch.is_weight, self.config.student.is_weight_max);
         self.batch.clear();
 
         // Publish, then log.
         self.publish(link, if self.done() { WEIGHTS_FINAL } else { 0 })?;
-        let log = self.episodes.update_log(self.state(), learning_rate, &stats);
+        let mut log = self.episodes.update_log(self.state(), learning_rate, &stats);
+        log.is_weight = weights;
         self.summary.metrics.mean_return = log.mean_return.unwrap_or(f64::NAN);
         self.episodes = EpisodeLog::default();
         Ok(on_update(&log, self.state()))

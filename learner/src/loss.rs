@@ -7,6 +7,8 @@ use burn::tensor::Tensor;
 pub struct LossCoefficients {
     /// Surrogate clipping ε.
     pub clip_coef: f64,
+    /// Dual clip c for negative advantages (0: off).
+    pub dual_clip: f64,
     /// Clip the value loss around the old values.
     pub clip_vloss: bool,
     /// Entropy bonus coefficient.
@@ -51,15 +53,28 @@ pub struct LossTerms {
     pub clipfrac: Tensor<1>,
 }
 
+/// Largest log-ratio the loss exponentiates: e^20 = 4.9e8 is far past any clip, and f32's exp
+/// overflows at about 88, which would turn the loss and every gradient into NaN.
+const MAX_LOG_RATIO: f64 = 20.0;
+
 /// The clipped surrogate L of Eq. 2 per sample (to be maximised), times the importance weight.
 ///
-/// `ratio = π_θ / π_θk`; `L = min(ratio A, clip(ratio, 1 - ε, 1 + ε) A)`.
+/// `ratio = π_θ / π_θk`; `L = min(ratio A, clip(ratio, 1 - ε, 1 + ε) A)`, and with a dual clip c,
+/// `max(L, c A)` where A < 0. Without it nothing bounds L for a negative advantage: it is
+/// `ratio A` once the ratio passes 1 + ε, and the variant PPO's teacher-executed actions, which
+/// the student found unlikely when it collected them (log π_θk far below log π_θ after a few
+/// minibatches), make ratios of e^10 and more.
 pub fn ppo_loss(c: &LossCoefficients, x: LossInputs) -> LossTerms {
-    let log_ratio = x.logp - x.logp_behavior;
+    let log_ratio = (x.logp - x.logp_behavior).clamp(-MAX_LOG_RATIO, MAX_LOG_RATIO);
     let ratio = log_ratio.clone().exp();
     let unclipped = ratio.clone() * x.advantages.clone();
-    let clipped = ratio.clone().clamp(1.0 - c.clip_coef, 1.0 + c.clip_coef) * x.advantages;
+    let clipped = ratio.clone().clamp(1.0 - c.clip_coef, 1.0 + c.clip_coef) * x.advantages.clone();
     let mut surrogate = unclipped.min_pair(clipped);
+    if c.dual_clip > 0.0 {
+        let negative = x.advantages.clone().lower_elem(0.0);
+        let floor = x.advantages.mul_scalar(c.dual_clip);
+        surrogate = surrogate.clone().mask_where(negative, surrogate.max_pair(floor));
+    }
     if let Some(w) = x.is_weight {
         surrogate = surrogate * w.detach();
     }

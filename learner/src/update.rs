@@ -83,6 +83,35 @@ pub struct UpdateLog {
     pub grad_norm: f64,
     /// Per-step means of the reward terms over the batch: visibility, safe distance, occlusion, collision.
     pub reward_terms: [f64; 4],
+    /// The variant PPO's importance weights over the batch (None for plain PPO).
+    pub is_weight: Option<WeightStats>,
+}
+
+/// Statistics of a batch's clipped importance weights.
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+pub struct WeightStats {
+    /// Mean weight.
+    pub mean: f64,
+    /// Largest weight.
+    pub max: f64,
+    /// Share of the samples whose weight was clipped at `student.is_weight_max`.
+    pub clipped: f64,
+}
+
+impl WeightStats {
+    /// The statistics of `weights` clipped at `clip`, or None for no weights.
+    pub fn of(weights: &[f32], clip: f64) -> Option<WeightStats> {
+        if weights.is_empty() {
+            return None;
+        }
+        let n = weights.len() as f64;
+        let clip = clip as f32;
+        Some(WeightStats {
+            mean: weights.iter().map(|&w| f64::from(w)).sum::<f64>() / n,
+            max: weights.iter().fold(0.0f32, |m, &w| m.max(w)).into(),
+            clipped: weights.iter().filter(|&&w| w >= clip).count() as f64 / n,
+        })
+    }
 }
 
 /// One update's training samples, flat and sample-major, assembled from whole chunks; the
@@ -171,8 +200,8 @@ impl Learnable for CnnActorCritic {
 
 /// PPO's epochs x minibatches over one batch, on `device` (with autodiff): each epoch shuffles
 /// the samples, each minibatch (samples / `ppo.num_minibatches`; a remainder is left out) gets
-/// its advantages, normalised if the config says so, its loss (with the importance weights when
-/// the batch has them) and one optimiser step. The statistics are the last epoch's.
+/// its advantages, normalised if the config says so, its loss (with the importance weights and
+/// the dual clip when the batch has weights) and one optimiser step. The statistics are the last epoch's.
 pub fn ppo_update<M: Learnable>(
     config: &TrainConfig,
     mut state: RunState<M>,
@@ -182,8 +211,16 @@ pub fn ppo_update<M: Learnable>(
     device: &Device,
 ) -> (RunState<M>, EpochStats) {
     let p = &config.ppo;
-    let coefficients =
-        LossCoefficients { clip_coef: p.clip_coef, clip_vloss: p.clip_vloss, ent_coef: p.ent_coef, vf_coef: p.vf_coef };
+    // A batch with importance weights is the variant PPO's, whose teacher-executed samples need
+    // the dual clip.
+    let variant = !batch.is_weight.is_empty();
+    let coefficients = LossCoefficients {
+        clip_coef: p.clip_coef,
+        dual_clip: if variant { config.student.dual_clip } else { 0.0 },
+        clip_vloss: p.clip_vloss,
+        ent_coef: p.ent_coef,
+        vf_coef: p.vf_coef,
+    };
     let samples = batch.samples();
     let minibatch = (samples / p.num_minibatches).max(1);
     let mut indices: Vec<usize> = (0..samples).collect();
@@ -302,6 +339,7 @@ impl EpisodeLog {
             clipfrac: stats.mean(3),
             grad_norm: stats.mean(4),
             reward_terms: self.term_sums.map(|x| x / self.steps.max(1) as f64),
+            is_weight: None,
         }
     }
 }

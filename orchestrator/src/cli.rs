@@ -51,7 +51,7 @@ pub enum Command {
         #[arg(long)]
         stochastic: bool,
         /// Seed of the evaluation episodes (different from training's by default).
-        #[arg(long, default_value_t = 1_000_003)]
+        #[arg(long, default_value_t = actor::eval::EVAL_SEED)]
         seed: u64,
         /// Also write the report to this JSON file.
         #[arg(long)]
@@ -184,8 +184,8 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Eval { checkpoint, episodes, stochastic, seed, json } => {
             let (episodes, deterministic) = (episodes as usize, !stochastic);
             let report = match checkpoint::load_stage(&checkpoint)? {
-                Stage::Teacher => evaluate::<MlpActorCritic>(&checkpoint, episodes, 64, deterministic, seed)?,
-                Stage::Student => evaluate::<CnnActorCritic>(&checkpoint, episodes, 32, deterministic, seed)?,
+                Stage::Teacher => evaluate::<MlpActorCritic>(&checkpoint, episodes, deterministic, seed)?,
+                Stage::Student => evaluate::<CnnActorCritic>(&checkpoint, episodes, deterministic, seed)?,
             };
             println!(
                 "{} episodes ({} actions, seed {seed}): return {:.2} ± {:.2}, length {:.0}, truncated {:.0}%, collisions {:.0}%, left the distance band {:.0}%, occluded steps {:.1}%",
@@ -300,15 +300,13 @@ fn export<M: Learnable>(dir: &Path) -> anyhow::Result<Vec<u8>> {
 }
 
 /// Evaluates the policy saved in `dir` on fresh episodes.
-fn evaluate<M: Learnable>(
+pub fn evaluate<M: Learnable>(
     dir: &Path,
     episodes: usize,
-    envs: usize,
     deterministic: bool,
     seed: u64,
 ) -> anyhow::Result<actor::eval::EvalReport> {
     let (config, state) = checkpoint::load::<M>(dir, &Device::flex().autodiff())
         .with_context(|| format!("cannot load {}", dir.display()))?;
-    let rms = config.ppo.normalize_obs.then_some(&state.obs_rms);
-    Ok(actor::eval::evaluate(&config.sim, &state.model, rms, episodes, envs, deterministic, seed)?)
+    Ok(actor::eval::evaluate_trained(&config, &state.model, &state.obs_rms, episodes, deterministic, seed)?)
 }

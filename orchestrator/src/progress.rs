@@ -1,5 +1,6 @@
 //! Progress of a training run, for either stage and either trainer: a log line per update on
-//! stderr and a row per update in `curve.csv`, and periodic checkpoints.
+//! stderr and a row per update in `curve.csv` (with the policy's own evaluation every
+//! `run.eval_every` updates), and periodic checkpoints.
 
 use std::fs::File;
 use std::io::Write;
@@ -7,6 +8,8 @@ use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
+use actor::ActorError;
+use actor::eval::EvalReport;
 use learner::UpdateLog;
 use learner::checkpoint::CheckpointError;
 use link::log_line;
@@ -26,6 +29,9 @@ pub enum ProgressError {
     /// A periodic checkpoint could not be saved.
     #[error(transparent)]
     Checkpoint(#[from] CheckpointError),
+    /// The evaluation of the policy alone failed.
+    #[error("evaluation during training: {0}")]
+    Eval(ActorError),
 }
 
 /// Prints, appends to the curve and saves periodic checkpoints, for either stage.
@@ -58,7 +64,7 @@ impl Progress {
         if curve.metadata().map(|m| m.len() == 0).unwrap_or(true) {
             writeln!(
                 curve,
-                "update,global_step,wall_s,mean_return,mean_length,episodes,policy_loss,value_loss,entropy,approx_kl,clipfrac,r_visibility,r_safe_distance,r_occlusion,r_collision"
+                "update,global_step,wall_s,mean_return,mean_length,episodes,policy_loss,value_loss,entropy,approx_kl,clipfrac,r_visibility,r_safe_distance,r_occlusion,r_collision,is_weight_mean,is_weight_max,is_weight_clipped,eval_return,eval_length"
             )
             .map_err(io(&curve_path))?;
         }
@@ -80,15 +86,31 @@ impl Progress {
         })
     }
 
-    /// Prints (every `run.log_every` updates) and appends one update; stops the run if the curve cannot be written.
-    pub fn record(&mut self, log: &UpdateLog) -> ControlFlow<()> {
+    /// Prints (every `run.log_every` updates) and appends one update with the evaluation of its
+    /// policy alone, if one was made; stops the run if the curve cannot be written or the
+    /// evaluation failed.
+    pub fn record(&mut self, log: &UpdateLog, eval: Option<Result<EvalReport, ActorError>>) -> ControlFlow<()> {
+        let eval = match eval.transpose() {
+            Ok(eval) => eval,
+            Err(e) => {
+                self.error = Some(ProgressError::Eval(e));
+                return ControlFlow::Break(());
+            }
+        };
+        if let Some(e) = &eval {
+            log_line(format_args!(
+                "update {:5} evaluation, policy alone: return {:.2} ± {:.2}, length {:.0} ({} episodes)",
+                log.update, e.mean_return, e.std_return, e.mean_length, e.episodes
+            ));
+        }
         let wall = self.start.elapsed().as_secs_f64();
         let sps = (log.global_step - self.start_step) as f64 / wall.max(1e-9);
         if log.update.is_multiple_of(self.log_every) {
+            let weights = log.is_weight.map_or(String::new(), |w| format!(" w {:.2}/{:.2}", w.mean, w.clipped));
             let ret = log.mean_return.map_or("     n/a".into(), |r| format!("{r:8.2}"));
             let len = log.mean_length.map_or("  n/a".into(), |l| format!("{l:5.0}"));
             log_line(format_args!(
-                "update {:5} step {:9} return {ret} len {len} eps {:4} pi {:+.4} v {:.4} ent {:.3} kl {:.4} clip {:.3} | {:6.0} steps/s",
+                "update {:5} step {:9} return {ret} len {len} eps {:4} pi {:+.4} v {:.4} ent {:.3} kl {:.4} clip {:.3}{weights} | {:6.0} steps/s",
                 log.update,
                 log.global_step,
                 log.episodes,
@@ -102,8 +124,11 @@ impl Progress {
         }
         let opt = |x: Option<f64>| x.map_or(String::new(), |v| v.to_string());
         let [rv, rs, ro, rc] = log.reward_terms;
+        let w = log.is_weight;
+        let (wm, wx, wc) = (opt(w.map(|w| w.mean)), opt(w.map(|w| w.max)), opt(w.map(|w| w.clipped)));
+        let (er, el) = (opt(eval.as_ref().map(|e| e.mean_return)), opt(eval.as_ref().map(|e| e.mean_length)));
         let line = format!(
-            "{},{},{:.3},{},{},{},{},{},{},{},{},{rv},{rs},{ro},{rc}",
+            "{},{},{:.3},{},{},{},{},{},{},{},{},{rv},{rs},{ro},{rc},{wm},{wx},{wc},{er},{el}",
             log.update,
             log.global_step,
             wall,

@@ -33,7 +33,7 @@ fn close(got: f64, want: f64, what: &str) {
 }
 
 fn coefficients(clip_vloss: bool) -> LossCoefficients {
-    LossCoefficients { clip_coef: 0.2, clip_vloss, ent_coef: 0.01, vf_coef: 0.5 }
+    LossCoefficients { clip_coef: 0.2, dual_clip: 0.0, clip_vloss, ent_coef: 0.01, vf_coef: 0.5 }
 }
 
 /// Two samples: ratio e^0.5 = 1.6487 with A = +1 (clipped to 1.2), ratio e^-0.5 = 0.6065 with
@@ -76,6 +76,42 @@ fn clipped_value_loss_takes_the_worse_of_both() {
 fn importance_weights_scale_each_sample_of_the_surrogate() {
     let terms = ppo_loss(&coefficients(false), inputs(Some(&[2.0, 0.5])));
     close(scalar(terms.policy), -(2.0 * 1.2 + 0.5 * -1.6) / 2.0, "weighted policy loss");
+}
+
+/// The gradient of the policy loss with respect to log π_θ of one sample with advantage -1 whose
+/// action had log-density `logp_behavior` under the policy that acted and has `logp` now.
+fn policy_gradient(dual_clip: f64, logp: f32, logp_behavior: f32) -> f64 {
+    let device = Device::flex().autodiff();
+    let logp = Tensor::<1>::from_data(TensorData::new(vec![logp], [1]), &device).require_grad();
+    let one = |x: f32| Tensor::<1>::from_data(TensorData::new(vec![x], [1]), &device);
+    let inputs = LossInputs {
+        logp: logp.clone(),
+        logp_behavior: one(logp_behavior),
+        advantages: one(-1.0),
+        values: one(0.0),
+        values_old: one(0.0),
+        returns: one(0.0),
+        entropy: one(0.0),
+        is_weight: Some(one(1.0)),
+    };
+    let terms = ppo_loss(&LossCoefficients { dual_clip, ..coefficients(false) }, inputs);
+    let grads = terms.policy.backward();
+    f64::from(logp.grad(&grads).expect("logp has a gradient").into_scalar::<f32>())
+}
+
+#[test]
+fn a_teacher_action_the_student_found_unlikely_cannot_blow_up_the_update() {
+    // A teacher-executed action at log π_θk = -20 whose log-density the update has raised to -5:
+    // without the dual clip its term pulls with the ratio e^15 = 3.3e6 (a minibatch of such terms
+    // is the KL spike of a diverging run), with it the term is the constant 3 A and pulls not at
+    // all.
+    let unbounded = policy_gradient(0.0, -5.0, -20.0);
+    assert!((unbounded / 15f64.exp() - 1.0).abs() < 1e-3, "without the dual clip: {unbounded:e}");
+    assert_eq!(policy_gradient(3.0, -5.0, -20.0), 0.0);
+    // Where the ratio is below c, the dual clip changes nothing.
+    let ratio = 2.5f64;
+    assert!((policy_gradient(3.0, ratio.ln() as f32, 0.0) - ratio).abs() < 1e-4);
+    assert_eq!(policy_gradient(3.0, ratio.ln() as f32, 0.0), policy_gradient(0.0, ratio.ln() as f32, 0.0));
 }
 
 #[test]
@@ -480,5 +516,33 @@ fn non_finite_policies_are_never_published_taken_up_saved_or_loaded() {
     let err = load::<MlpActorCritic>(&dir, &device).err().expect("NaN weights are not loaded").to_string();
     assert!(err.contains("holds a NaN or an infinity"), "{err}");
     state.model = good_model;
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn the_evaluation_during_training_is_quadtrack_eval_of_the_same_weights() {
+    let mut config = tiny_config();
+    config.ppo.total_timesteps = 4 * config.batch_size() as u64;
+    (config.run.eval_every, config.run.eval_episodes) = (2, 8);
+    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("eval-during-training-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let device = Device::flex().autodiff();
+    let state = RunState::<MlpActorCritic>::init(&config, &device).unwrap();
+    orchestrator::process::train_with_progress::<MlpActorCritic, _>(&config, state, &dir, "teacher", "test", |s, f| {
+        Ok(orchestrator::serial::train(&config, s, Box::new(OnPolicy), &device, f)?)
+    })
+    .unwrap();
+    let curve = std::fs::read_to_string(dir.join("curve.csv")).unwrap();
+    let mut lines = curve.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let column = |name: &str| header.iter().position(|&h| h == name).unwrap();
+    let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
+    let evaluated: Vec<&str> = rows.iter().map(|r| r[column("eval_return")]).collect();
+    assert_eq!(evaluated.iter().filter(|e| !e.is_empty()).count(), 2, "updates 2 and 4: {evaluated:?}");
+    // The last evaluation is of the saved weights: `quadtrack eval` finds the same.
+    let last: f64 = evaluated[3].parse().unwrap();
+    let length: f64 = rows[3][column("eval_length")].parse().unwrap();
+    let eval = orchestrator::cli::evaluate::<MlpActorCritic>(&dir, 8, true, actor::eval::EVAL_SEED).unwrap();
+    assert_eq!((last, length), (eval.mean_return, eval.mean_length));
     std::fs::remove_dir_all(&dir).unwrap();
 }

@@ -153,7 +153,8 @@ fn train_rate(make: &dyn Fn(&Device) -> Net, shape: Shape, minibatch: usize, on:
     let actions = uniform(minibatch * ACTION_LEN, 2);
     let old_logp: Vec<f32> = uniform(minibatch, 3).iter().map(|v| v - 4.0).collect();
     let (adv, ret) = (uniform(minibatch, 4), uniform(minibatch, 5));
-    let coefficients = LossCoefficients { clip_coef: 0.2, clip_vloss: false, ent_coef: 0.0, vf_coef: 0.5 };
+    let coefficients =
+        LossCoefficients { clip_coef: 0.2, dual_clip: 0.0, clip_vloss: false, ent_coef: 0.0, vf_coef: 0.5 };
     best_rate(budget, minibatch as u64, || {
         let current = net.take().expect("the network is put back after every step");
         let out = current.forward(&x, minibatch, shape, &device);

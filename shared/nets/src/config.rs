@@ -110,6 +110,11 @@ pub struct StudentConfig {
     /// Importance weights are clipped to at most this. The paper gives no value; without a clip
     /// one sample the teacher would rarely take can dominate a minibatch.
     pub is_weight_max: f64,
+    /// The variant PPO's dual clip c (Ye et al., 2020): a sample with a negative advantage
+    /// contributes at least c A to the surrogate, however far its ratio π_θ / π_θk has grown
+    /// (teacher-executed actions the student found unlikely make huge ratios); 0 turns it off,
+    /// otherwise it must be > 1. Plain PPO, on its own samples, has no such ratios and no dual clip.
+    pub dual_clip: f64,
     /// The weight's denominator.
     pub behavior_density: BehaviorDensity,
 }
@@ -121,6 +126,7 @@ impl Default for StudentConfig {
             eps_start: 0.5,
             eps_end: 0.5,
             is_weight_max: 5.0,
+            dual_clip: 3.0,
             behavior_density: BehaviorDensity::Teacher,
         }
     }
@@ -146,11 +152,16 @@ pub struct RunConfig {
     pub log_every: usize,
     /// Save a checkpoint every this many updates (and at the end); 0 saves only at the end.
     pub checkpoint_every: usize,
+    /// Evaluate the policy alone (mean action, no teacher) every this many updates, as
+    /// `quadtrack eval` does, into `curve.csv`'s `eval_*` columns; 0 never.
+    pub eval_every: usize,
+    /// Episodes of each evaluation during training.
+    pub eval_episodes: usize,
 }
 
 impl Default for RunConfig {
     fn default() -> Self {
-        RunConfig { seed: 1, log_every: 1, checkpoint_every: 0 }
+        RunConfig { seed: 1, log_every: 1, checkpoint_every: 0, eval_every: 50, eval_episodes: 32 }
     }
 }
 
@@ -226,6 +237,7 @@ impl TrainConfig {
         require((0.0..=1.0).contains(&p.gamma), "ppo.gamma", "must be in [0, 1]", p.gamma)?;
         require((0.0..=1.0).contains(&p.gae_lambda), "ppo.gae_lambda", "must be in [0, 1]", p.gae_lambda)?;
         require(p.clip_coef.is_finite() && p.clip_coef > 0.0, "ppo.clip_coef", "must be > 0", p.clip_coef)?;
+
         for (field, value) in [("ppo.ent_coef", p.ent_coef), ("ppo.vf_coef", p.vf_coef)] {
             require(value.is_finite() && value >= 0.0, field, "must be >= 0", value)?;
         }
@@ -240,12 +252,19 @@ impl TrainConfig {
         require((0.0..=1.0).contains(&st.eps_start), "student.eps_start", "must be in [0, 1]", st.eps_start)?;
         require((0.0..=1.0).contains(&st.eps_end), "student.eps_end", "must be in [0, 1]", st.eps_end)?;
         require(
+            st.dual_clip == 0.0 || (st.dual_clip.is_finite() && st.dual_clip > 1.0),
+            "student.dual_clip",
+            "must be 0 (off) or > 1",
+            st.dual_clip,
+        )?;
+        require(
             st.is_weight_max.is_finite() && st.is_weight_max > 0.0,
             "student.is_weight_max",
             "must be > 0",
             st.is_weight_max,
         )?;
         require(self.run.log_every >= 1, "run.log_every", "must be >= 1", self.run.log_every)?;
+        require(self.run.eval_episodes >= 1, "run.eval_episodes", "must be >= 1", self.run.eval_episodes)?;
         let rt = &self.runtime;
         require(
             rt.heartbeat_timeout_s.is_finite() && rt.heartbeat_timeout_s > 0.0,
