@@ -2,6 +2,7 @@
 //! student's variant PPO differs from plain PPO on the actor's side.
 
 use burn::tensor::Device;
+use nets::config::AdvantageValues;
 use nets::policy::{Decision, Teacher, log_prob, sample};
 use rand::Rng;
 use rand_pcg::Pcg64;
@@ -66,9 +67,11 @@ impl Behavior for OnPolicy {
 
 /// The paper's variant PPO (Algorithm 1): each environment executes the frozen teacher's sampled
 /// action with probability ε, else the student's; both log-densities of the executed action are
-/// recorded, and the advantages come from the teacher's value function V_ξ.
+/// recorded, and the advantages come from the teacher's value function V_ξ (or, with
+/// [`AdvantageValues::Student`], from the student's own).
 pub struct TeacherMixing {
     teacher: Teacher,
+    advantage_values: AdvantageValues,
     log_std: Vec<f32>,
     eps: f64,
     device: Device,
@@ -77,10 +80,18 @@ pub struct TeacherMixing {
 }
 
 impl TeacherMixing {
-    /// Mixes in `teacher`, run on `device`.
-    pub fn new(teacher: Teacher, device: Device) -> TeacherMixing {
+    /// Mixes in `teacher`, run on `device`; the advantages use `advantage_values`.
+    pub fn new(teacher: Teacher, advantage_values: AdvantageValues, device: Device) -> TeacherMixing {
         let log_std = nets::policy::ActorCritic::log_std_host(&teacher.model);
-        TeacherMixing { teacher, log_std, eps: 0.0, device, teacher_actions: Vec::new(), teacher_logp: Vec::new() }
+        TeacherMixing {
+            teacher,
+            advantage_values,
+            log_std,
+            eps: 0.0,
+            device,
+            teacher_actions: Vec::new(),
+            teacher_logp: Vec::new(),
+        }
     }
 }
 
@@ -107,10 +118,16 @@ impl Behavior for TeacherMixing {
             c.logp_behavior[e] = log_prob(&c.policy.means[a.clone()], c.log_std, &c.actions[a.clone()]);
             c.logp_teacher[e] = log_prob(&teacher.means[a.clone()], &self.log_std, &c.actions[a]);
         }
-        c.values.copy_from_slice(&teacher.values);
+        c.values.copy_from_slice(match self.advantage_values {
+            AdvantageValues::Teacher => &teacher.values,
+            AdvantageValues::Student => &c.policy.values,
+        });
     }
 
     fn values(&self, state: &[f32]) -> Option<Vec<f32>> {
-        Some(self.teacher.decide(state, &self.device).values)
+        match self.advantage_values {
+            AdvantageValues::Teacher => Some(self.teacher.decide(state, &self.device).values),
+            AdvantageValues::Student => None,
+        }
     }
 }

@@ -75,7 +75,15 @@ pub fn learn<M: Learnable, L: LearnerLink>(
 ) -> Result<(RunState<M>, LearnerSummary), LearnerError> {
     let mut learner = Learner::new(config, state, device, mode, link)?;
     while !learner.done() {
-        if link.wait(REPORT_EVERY)? == Wake::Stop {
+        // Chunks already held may fill the next batch: then there is nothing to wait for.
+        if !learner.holds_a_batch() {
+            let waiting = Instant::now();
+            let wake = link.wait(REPORT_EVERY)?;
+            learner.summary.metrics.wait_s += waiting.elapsed().as_secs_f64();
+            if wake == Wake::Stop {
+                break;
+            }
+        } else if link.wait(Duration::ZERO)? == Wake::Stop {
             break;
         }
         if learner.step(link, &mut on_update)?.is_break() {
@@ -104,6 +112,11 @@ pub struct Learner<M, C> {
     /// Checked chunks held in place (zero-copy, at most a few per actor: the transport's borrow
     /// limit, then backpressure, bounds how far actors run ahead).
     staged: Vec<(C, RolloutLayout)>,
+    started: Instant,
+    /// The actors whose chunks are in the batch being assembled.
+    batch_actors: Vec<u32>,
+    /// How many actors fed the last update, published with its version.
+    contributors: u32,
     last_report: Instant,
 }
 
@@ -135,10 +148,19 @@ impl<M: Learnable, C: ChunkRef> Learner<M, C> {
             episodes: EpisodeLog::default(),
             next_sequence: HashMap::new(),
             staged: Vec::new(),
+            started: Instant::now(),
+            batch_actors: Vec::new(),
+            contributors: 0,
             last_report: Instant::now(),
         };
         learner.publish(link, 0)?;
         Ok(learner)
+    }
+
+    /// Whether the chunks held, with the batch being assembled, fill a batch.
+    fn holds_a_batch(&self) -> bool {
+        let held: usize = self.staged.iter().map(|(_, layout)| layout.samples()).sum();
+        self.batch.samples() + held >= self.config.batch_size()
     }
 
     /// Whether the run's updates are all done.
@@ -195,6 +217,7 @@ impl<M: Learnable, C: ChunkRef> Learner<M, C> {
         staged.drain(..taken);
         self.staged = staged;
         if self.last_report.elapsed() >= REPORT_EVERY {
+            self.summary.metrics.run_s = self.started.elapsed().as_secs_f64();
             link.report(&self.summary.metrics)?;
             reset_lag(&mut self.summary.metrics);
             self.last_report = Instant::now();
@@ -222,6 +245,8 @@ impl<M: Learnable, C: ChunkRef> Learner<M, C> {
         metrics.samples_trained += self.batch.samples() as u64;
         let weights = WeightStats::of(&self.batch.is_weight, self.config.student.is_weight_max);
         self.batch.clear();
+        self.contributors = self.batch_actors.len() as u32;
+        self.batch_actors.clear();
 
         // Publish, then log.
         self.publish(link, if self.done() { WEIGHTS_FINAL } else { 0 })?;
@@ -249,6 +274,7 @@ impl<M: Learnable, C: ChunkRef> Learner<M, C> {
                 self.summary.metrics.chunks_unused += 1;
             }
         }
+        self.summary.metrics.run_s = self.started.elapsed().as_secs_f64();
         link.report(&self.summary.metrics)?;
         let state = self.state.take().expect("an update gives the state back");
         Ok((state, self.summary))
@@ -276,6 +302,9 @@ impl<M: Learnable, C: ChunkRef> Learner<M, C> {
         metrics.lag_count += 1;
         metrics.chunks_received += 1;
         metrics.bytes_received += std::mem::size_of_val(payload) as u64;
+        if !self.batch_actors.contains(&header.actor_id) {
+            self.batch_actors.push(header.actor_id);
+        }
         // The ε of the update that collected the chunk, for the mixture density.
         let eps = self.variant.then(|| self.config.eps_at(header.policy_version as usize));
         add_chunk(&self.config, layout, payload, header.reward_term_sums, eps, &mut self.batch, &mut self.episodes);
@@ -296,7 +325,8 @@ impl<M: Learnable, C: ChunkRef> Learner<M, C> {
     fn publish<L: LearnerLink>(&self, link: &mut L, flags: u32) -> Result<(), LearnerError> {
         let state = self.state();
         let snapshot = snapshot(&state.model.valid(), &state.obs_rms, &state.return_rms)?;
-        let (header, bytes) = encode_weights(&snapshot, state.updates_done as u64, flags);
+        let (mut header, bytes) = encode_weights(&snapshot, state.updates_done as u64, flags);
+        header.contributors = self.contributors;
         link.publish_weights(&header, &bytes)?;
         Ok(())
     }

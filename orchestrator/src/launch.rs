@@ -59,6 +59,8 @@ pub struct Throughput {
     pub lag: Option<(u64, f64, u64)>,
     /// Rollout payload received by the learner, MB/s.
     pub ipc_mb_per_s: f64,
+    /// Share of the interval the learner waited for chunks.
+    pub learner_wait_fraction: f64,
 }
 
 /// What a finished run did: written to `out/runtime-summary.json`.
@@ -86,6 +88,8 @@ pub struct LaunchReport {
     pub mean_steps_per_s: f64,
     /// The last throughput report.
     pub last_throughput: Throughput,
+    /// Share of its run the learner waited for chunks with its batch not yet full.
+    pub learner_wait_fraction: f64,
 }
 
 /// One child process being watched.
@@ -410,6 +414,7 @@ fn supervise(
         }
     }
     report.wall_s = start.elapsed().as_secs_f64();
+    report.learner_wait_fraction = report.learner.map_or(0.0, |m| m.wait_fraction());
     let steps: u64 = report.actor_processes.iter().map(|m| m.env_steps).sum();
     report.mean_steps_per_s = steps as f64 / report.wall_s.max(1e-9);
     let status = learner_status.expect("the loop ends after the learner");
@@ -445,6 +450,8 @@ fn throughput(
         updates_per_s: learner.updates.saturating_sub(before.updates) as f64 / dt,
         lag: (lag.3 > 0).then(|| (lag.0, lag.2 as f64 / lag.3 as f64, lag.1)),
         ipc_mb_per_s: learner.bytes_received.saturating_sub(before.bytes_received) as f64 / dt / 1e6,
+        learner_wait_fraction: ((learner.wait_s - before.wait_s) / (learner.run_s - before.run_s).max(1e-9))
+            .clamp(0.0, 1.0),
     }
 }
 
@@ -453,13 +460,14 @@ fn print_throughput(t: &Throughput, learner: &LearnerMetrics) {
     let lag = t.lag.map_or("n/a".into(), |(min, mean, max)| format!("{min}/{mean:.1}/{max}"));
     let ret = if learner.mean_return.is_nan() { "n/a".into() } else { format!("{:.2}", learner.mean_return) };
     eprintln!(
-        "[quadtrack] {:6.0} s | env steps/s {:.0} (actors {}) | learner {:.0} samples/s, {:.2} updates/s, v{} | lag min/avg/max {lag} | IPC {:.1} MB/s | return {ret} | stale {} rejected {} missing {}",
+        "[quadtrack] {:6.0} s | env steps/s {:.0} (actors {}) | learner {:.0} samples/s, {:.2} updates/s, v{}, waits {:.0}% | lag min/avg/max {lag} | IPC {:.1} MB/s | return {ret} | stale {} rejected {} missing {}",
         t.wall_s,
         t.total_steps_per_s,
         per_actor.join(" + "),
         t.learner_samples_per_s,
         t.updates_per_s,
         learner.policy_version,
+        100.0 * t.learner_wait_fraction,
         t.ipc_mb_per_s,
         learner.chunks_stale,
         learner.chunks_rejected,

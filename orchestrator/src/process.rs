@@ -91,7 +91,7 @@ pub fn behavior_for(
         );
     };
     let teacher = load_teacher(dir)?;
-    Ok(Box::new(actor::TeacherMixing::new(teacher, Device::flex())))
+    Ok(Box::new(actor::TeacherMixing::new(teacher, config.student.advantage_values, Device::flex())))
 }
 
 /// The frozen teacher saved in `dir`.

@@ -546,3 +546,13 @@ fn the_evaluation_during_training_is_quadtrack_eval_of_the_same_weights() {
     assert_eq!((last, length), (eval.mean_return, eval.mean_length));
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn the_shipped_teacher_loads_and_tracks() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/teacher");
+    let report = orchestrator::cli::evaluate::<MlpActorCritic>(&dir, 8, true, actor::eval::EVAL_SEED).unwrap();
+    assert_eq!(report.episodes, 8);
+    // Eight episodes of a policy that evaluates at -0.92 over 256: a broken load would lose the
+    // target within a few dozen steps (about -10).
+    assert!(report.mean_return > -5.0 && report.mean_length > 300.0, "{report:?}");
+}

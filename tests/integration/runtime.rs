@@ -352,11 +352,18 @@ fn sigterm_stops_the_run_saves_the_checkpoint_and_leaves_no_shared_memory() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
+/// Updates of the runtime student test.
+const STUDENT_UPDATES: u64 = 10;
+
 #[test]
-fn the_student_stage_runs_over_the_runtime_with_a_teacher() {
+fn the_student_stage_runs_over_the_runtime_with_a_teacher_and_no_chunk_goes_stale() {
     let (run, dir) = unique("student");
-    let config_path = tiny_config(&dir, 4, 0);
-    let config = TrainConfig::read(&config_path).unwrap();
+    let config_path = tiny_config(&dir, STUDENT_UPDATES, 0);
+    // A learner slower than the actors, with a first update slower than the rest (as the CNN's
+    // is): the actors must wait for it, not produce chunks that go stale.
+    let mut config = TrainConfig::read(&config_path).unwrap();
+    config.ppo.update_epochs = 16;
+    std::fs::write(&config_path, toml::to_string(&config).unwrap()).unwrap();
     // An untrained teacher is enough to exercise the ε-mixing and the importance weights.
     let teacher_dir = dir.join("teacher");
     let device = burn::tensor::Device::flex().autodiff();
@@ -385,14 +392,17 @@ fn the_student_stage_runs_over_the_runtime_with_a_teacher() {
     assert!(output.status.success(), "the student run failed:\n{stderr}");
     let report = json(&out.join("runtime-summary.json"));
     let learner = &report["learner"];
-    assert_eq!(u(&learner["updates"]), 4, "{report:#}");
+    assert_eq!(u(&learner["updates"]), STUDENT_UPDATES, "{report:#}");
     assert_eq!(u(&learner["chunks_rejected"]), 0, "{report:#}");
+    assert_eq!(u(&learner["chunks_stale"]), 0, "{report:#}\n{stderr}");
+    let waited = report["learner_wait_fraction"].as_f64().unwrap();
+    assert!((0.0..0.5).contains(&waited), "the slow learner hardly waits for data: {waited}");
     let sent: u64 = report["actor_processes"].as_array().unwrap().iter().map(|a| u(&a["chunks_sent"])).sum();
     let accounted = u(&learner["chunks_received"]) + u(&learner["chunks_stale"]) + u(&learner["chunks_unused"]);
     assert_eq!(sent, accounted, "{report:#}");
     assert_scope_clean(&run);
     let (_, state) = load::<CnnActorCritic>(&out, &burn::tensor::Device::flex()).unwrap();
-    assert_eq!(state.updates_done, 4);
+    assert_eq!(state.updates_done as u64, STUDENT_UPDATES);
     assert_eq!(state.return_rms, teacher.return_rms, "the student keeps its teacher's reward scale");
     std::fs::remove_dir_all(&dir).unwrap();
 }

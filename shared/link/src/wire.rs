@@ -315,8 +315,10 @@ pub struct WeightsHeader {
     pub len: u64,
     /// CRC-32 (IEEE) of the payload bytes.
     pub checksum: u32,
-    /// Reserved, zero.
-    pub reserved: u32,
+    /// Actors whose chunks went into the update that made this version (0 for the first one):
+    /// fewer than the run has means the learner is short of producers, and the others take a
+    /// larger share.
+    pub contributors: u32,
 }
 
 /// Set in [`WeightsHeader::flags`] by a learner that has finished its run.
@@ -403,7 +405,7 @@ pub fn encode_weights(snapshot: &PolicySnapshot, policy_version: u64, flags: u32
         policy_version,
         len: bytes.len() as u64,
         checksum: crc32fast::hash(&bytes),
-        reserved: 0,
+        contributors: 0,
     };
     (header, bytes)
 }
@@ -512,6 +514,17 @@ pub struct LearnerMetrics {
     /// Mean return of the episodes in the last update, NaN if none ended (`null` in JSON).
     #[serde(deserialize_with = "nan_for_null")]
     pub mean_return: f64,
+    /// Seconds since the learner started.
+    pub run_s: f64,
+    /// Of those, seconds it waited for chunks with its batch not yet full.
+    pub wait_s: f64,
+}
+
+impl LearnerMetrics {
+    /// The share of its time the learner waited for data.
+    pub fn wait_fraction(&self) -> f64 {
+        if self.run_s > 0.0 { self.wait_s / self.run_s } else { 0.0 }
+    }
 }
 
 /// Reads JSON's `null` (which serde writes for NaN) back as NaN.

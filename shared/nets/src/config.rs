@@ -75,6 +75,16 @@ impl Default for PpoConfig {
     }
 }
 
+/// Which value function the variant PPO's advantages are computed from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum AdvantageValues {
+    /// The frozen teacher's V_ξ, as Algorithm 1 (line 10) says.
+    Teacher,
+    /// The student's own value head, trained on the student's returns, as plain PPO.
+    Student,
+}
+
 /// How the student stage learns (paper Algorithm 1, and the baselines it is compared with).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -115,6 +125,8 @@ pub struct StudentConfig {
     /// (teacher-executed actions the student found unlikely make huge ratios); 0 turns it off,
     /// otherwise it must be > 1. Plain PPO, on its own samples, has no such ratios and no dual clip.
     pub dual_clip: f64,
+    /// The value function the variant PPO's advantages (and its value targets) come from.
+    pub advantage_values: AdvantageValues,
     /// The weight's denominator.
     pub behavior_density: BehaviorDensity,
 }
@@ -127,6 +139,7 @@ impl Default for StudentConfig {
             eps_end: 0.5,
             is_weight_max: 5.0,
             dual_clip: 3.0,
+            advantage_values: AdvantageValues::Teacher,
             behavior_density: BehaviorDensity::Teacher,
         }
     }
