@@ -548,6 +548,16 @@ fn the_evaluation_during_training_is_quadtrack_eval_of_the_same_weights() {
 }
 
 #[test]
+fn the_shipped_student_loads_and_flies_on_its_own() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/student");
+    let report = orchestrator::cli::evaluate::<CnnActorCritic>(&dir, 4, true, actor::eval::EVAL_SEED).unwrap();
+    assert_eq!(report.episodes, 4);
+    // It evaluates at -4.55 over 256 episodes, 445 steps long; an untrained student leaves the
+    // distance band within about 50 steps.
+    assert!(report.mean_length > 150.0, "{report:?}");
+}
+
+#[test]
 fn the_shipped_teacher_loads_and_tracks() {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/teacher");
     let report = orchestrator::cli::evaluate::<MlpActorCritic>(&dir, 8, true, actor::eval::EVAL_SEED).unwrap();
