@@ -10,19 +10,14 @@ use crate::{Actor, ActorError};
 
 /// The learner trains on about `share` chunks per actor per update (one, when the environments
 /// are split evenly), so chunk k waits for version base + k / share - run_ahead, which bounds the
-/// policy lag of what is sent. Each version says how many actors fed the update that made it:
-/// with all of them the share is one, with fewer (a peer died and is not back) enough to fill
-/// the batch. A wait much longer than the learner's usual update cycle may mean the learner is
-/// starved (a peer died, so no update can complete to say so): the actor then takes one more
-/// chunk per version until the next version tells it how many fed the learner; a learner that
-/// was only slow (evaluating, saving) then says all of them did, and the share falls back.
+/// policy lag of what is sent. If the wait lasts much longer than the learner's usual update
+/// cycle, the learner is short of data (a peer died): the actor takes a larger share, up to
+/// enough chunks to fill a batch alone, and rebases.
 pub(crate) struct Flow {
     ahead: u64,
     max_share: u64,
     share: u64,
     base_version: u64,
-    /// The version whose contributor count the share was last set from.
-    followed_version: u64,
     /// How long the last chunk took to collect.
     pub(crate) chunk_time: Duration,
     /// Mean time between new policy versions (exponential moving average).
@@ -37,7 +32,6 @@ impl Flow {
             max_share: config.ppo.num_envs.div_ceil(envs).max(1) as u64,
             share: 1,
             base_version: first_version,
-            followed_version: first_version,
             chunk_time: Duration::ZERO,
             update_interval: Duration::ZERO,
             last_version: Instant::now(),
@@ -61,19 +55,6 @@ impl Flow {
         (2 * self.chunk_time + 4 * self.update_interval).max(Duration::from_secs(2))
     }
 
-    /// Sets the share from how many actors fed the learner's last update.
-    fn follow_contributors(&mut self, contributors: u32, version: u64, sent: u64) {
-        if contributors == 0 || version == self.followed_version {
-            return;
-        }
-        self.followed_version = version;
-        let share = self.max_share.div_ceil(u64::from(contributors)).clamp(1, self.max_share);
-        if share != self.share {
-            self.share = share;
-            self.base_version = (version + self.ahead).saturating_sub(sent / share);
-        }
-    }
-
     /// Waits until the actor's next chunk may be collected; false if the run ends first.
     pub(crate) fn wait_for_turn<P: ActorCritic, L: ActorLink>(
         &mut self,
@@ -81,7 +62,6 @@ impl Flow {
         link: &mut L,
     ) -> Result<bool, ActorError> {
         let sent = actor.summary().metrics.chunks_sent;
-        self.follow_contributors(actor.contributors(), actor.version(), sent);
         let needed = (self.base_version + sent / self.share).saturating_sub(self.ahead);
         let waiting = Instant::now();
         while actor.version() < needed {

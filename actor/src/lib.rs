@@ -139,7 +139,6 @@ pub struct Actor<P: ActorCritic> {
     logp: Vec<f32>,
     summary: ActorSummary,
     last_report: Instant,
-    contributors: u32,
 }
 
 impl<P: ActorCritic> Actor<P> {
@@ -180,7 +179,6 @@ impl<P: ActorCritic> Actor<P> {
             logp: vec![0.0; n],
             summary,
             last_report: Instant::now(),
-            contributors: 0,
         })
     }
 
@@ -192,11 +190,6 @@ impl<P: ActorCritic> Actor<P> {
     /// Whether the learner has said it finished.
     pub fn learner_finished(&self) -> bool {
         self.summary.learner_finished
-    }
-
-    /// How many actors fed the update that made its newest policy (0 before the first update).
-    pub fn contributors(&self) -> u32 {
-        self.contributors
     }
 
     /// What it has done so far.
@@ -220,7 +213,6 @@ impl<P: ActorCritic> Actor<P> {
                 let log_std = model.log_std_host();
                 let version = received.header.policy_version;
                 self.policy = Some(Policy { model, log_std, obs_rms, return_rms, version });
-                self.contributors = received.header.contributors;
                 self.summary.metrics.weights_taken += 1;
                 Ok(true)
             }

@@ -75,15 +75,10 @@ pub fn learn<M: Learnable, L: LearnerLink>(
 ) -> Result<(RunState<M>, LearnerSummary), LearnerError> {
     let mut learner = Learner::new(config, state, device, mode, link)?;
     while !learner.done() {
-        // Chunks already held may fill the next batch: then there is nothing to wait for.
-        if !learner.holds_a_batch() {
-            let waiting = Instant::now();
-            let wake = link.wait(REPORT_EVERY)?;
-            learner.summary.metrics.wait_s += waiting.elapsed().as_secs_f64();
-            if wake == Wake::Stop {
-                break;
-            }
-        } else if link.wait(Duration::ZERO)? == Wake::Stop {
+        let waiting = Instant::now();
+        let wake = link.wait(REPORT_EVERY)?;
+        learner.summary.metrics.wait_s += waiting.elapsed().as_secs_f64();
+        if wake == Wake::Stop {
             break;
         }
         if learner.step(link, &mut on_update)?.is_break() {
@@ -113,10 +108,6 @@ pub struct Learner<M, C> {
     /// limit, then backpressure, bounds how far actors run ahead).
     staged: Vec<(C, RolloutLayout)>,
     started: Instant,
-    /// The actors whose chunks are in the batch being assembled.
-    batch_actors: Vec<u32>,
-    /// How many actors fed the last update, published with its version.
-    contributors: u32,
     last_report: Instant,
 }
 
@@ -149,18 +140,10 @@ impl<M: Learnable, C: ChunkRef> Learner<M, C> {
             next_sequence: HashMap::new(),
             staged: Vec::new(),
             started: Instant::now(),
-            batch_actors: Vec::new(),
-            contributors: 0,
             last_report: Instant::now(),
         };
         learner.publish(link, 0)?;
         Ok(learner)
-    }
-
-    /// Whether the chunks held, with the batch being assembled, fill a batch.
-    fn holds_a_batch(&self) -> bool {
-        let held: usize = self.staged.iter().map(|(_, layout)| layout.samples()).sum();
-        self.batch.samples() + held >= self.config.batch_size()
     }
 
     /// Whether the run's updates are all done.
@@ -245,8 +228,6 @@ impl<M: Learnable, C: ChunkRef> Learner<M, C> {
         metrics.samples_trained += self.batch.samples() as u64;
         let weights = WeightStats::of(&self.batch.is_weight, self.config.student.is_weight_max);
         self.batch.clear();
-        self.contributors = self.batch_actors.len() as u32;
-        self.batch_actors.clear();
 
         // Publish, then log.
         self.publish(link, if self.done() { WEIGHTS_FINAL } else { 0 })?;
@@ -302,9 +283,6 @@ impl<M: Learnable, C: ChunkRef> Learner<M, C> {
         metrics.lag_count += 1;
         metrics.chunks_received += 1;
         metrics.bytes_received += std::mem::size_of_val(payload) as u64;
-        if !self.batch_actors.contains(&header.actor_id) {
-            self.batch_actors.push(header.actor_id);
-        }
         // The ε of the update that collected the chunk, for the mixture density.
         let eps = self.variant.then(|| self.config.eps_at(header.policy_version as usize));
         add_chunk(&self.config, layout, payload, header.reward_term_sums, eps, &mut self.batch, &mut self.episodes);
@@ -325,8 +303,7 @@ impl<M: Learnable, C: ChunkRef> Learner<M, C> {
     fn publish<L: LearnerLink>(&self, link: &mut L, flags: u32) -> Result<(), LearnerError> {
         let state = self.state();
         let snapshot = snapshot(&state.model.valid(), &state.obs_rms, &state.return_rms)?;
-        let (mut header, bytes) = encode_weights(&snapshot, state.updates_done as u64, flags);
-        header.contributors = self.contributors;
+        let (header, bytes) = encode_weights(&snapshot, state.updates_done as u64, flags);
         link.publish_weights(&header, &bytes)?;
         Ok(())
     }

@@ -315,10 +315,8 @@ pub struct WeightsHeader {
     pub len: u64,
     /// CRC-32 (IEEE) of the payload bytes.
     pub checksum: u32,
-    /// Actors whose chunks went into the update that made this version (0 for the first one):
-    /// fewer than the run has means the learner is short of producers, and the others take a
-    /// larger share.
-    pub contributors: u32,
+    /// Reserved, zero.
+    pub reserved: u32,
 }
 
 /// Set in [`WeightsHeader::flags`] by a learner that has finished its run.
@@ -405,7 +403,7 @@ pub fn encode_weights(snapshot: &PolicySnapshot, policy_version: u64, flags: u32
         policy_version,
         len: bytes.len() as u64,
         checksum: crc32fast::hash(&bytes),
-        contributors: 0,
+        reserved: 0,
     };
     (header, bytes)
 }
