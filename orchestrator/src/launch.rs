@@ -88,7 +88,7 @@ pub struct LaunchReport {
     pub mean_steps_per_s: f64,
     /// The last throughput report.
     pub last_throughput: Throughput,
-    /// Share of its run the learner waited for chunks with its batch not yet full.
+    /// Share of its run the learner spent waiting for chunks to arrive.
     pub learner_wait_fraction: f64,
 }
 

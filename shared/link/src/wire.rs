@@ -514,7 +514,7 @@ pub struct LearnerMetrics {
     pub mean_return: f64,
     /// Seconds since the learner started.
     pub run_s: f64,
-    /// Of those, seconds it waited for chunks with its batch not yet full.
+    /// Of those, seconds it spent waiting for chunks to arrive.
     pub wait_s: f64,
 }
 

@@ -49,6 +49,16 @@ impl RunningMeanStd {
         self.mean.len()
     }
 
+    /// Whether every statistic is a finite number.
+    pub fn is_finite(&self) -> bool {
+        self.mean.iter().chain(&self.var).all(|x| x.is_finite()) && self.count.is_finite()
+    }
+
+    /// The scale rewards are divided by when these are the statistics of the discounted return.
+    pub fn return_std(&self) -> f32 {
+        (self.var[0] + 1e-8).sqrt() as f32
+    }
+
     /// Folds in a batch of samples, row-major `[n, features]`.
     pub fn update(&mut self, batch: &[f32]) {
         let d = self.features();
@@ -94,18 +104,6 @@ impl RunningMeanStd {
                 row_out[j] = ((row_in[j] - mean[j]) * scale[j]).clamp(-OBS_CLIP, OBS_CLIP);
             }
         }
-    }
-}
-
-impl RunningMeanStd {
-    /// Whether every statistic is a finite number.
-    pub fn is_finite(&self) -> bool {
-        self.mean.iter().chain(&self.var).all(|x| x.is_finite()) && self.count.is_finite()
-    }
-
-    /// The scale rewards are divided by when these are the statistics of the discounted return.
-    pub fn return_std(&self) -> f32 {
-        (self.var[0] + 1e-8).sqrt() as f32
     }
 }
 
