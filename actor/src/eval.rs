@@ -1,6 +1,7 @@
 //! Evaluation of a trained policy, teacher or student: complete episodes on fresh seeds, with
 //! the mean action or sampled ones, and how they ended. `quadtrack eval` and the evaluation
-//! during training ([`evaluate_trained`]) are the same function of the weights and the seed.
+//! during training ([`evaluate_trained`]) are the same function of the weights and the seed;
+//! [`record_episode`] keeps one episode's every moment for pictures.
 
 use burn::tensor::Device;
 use nets::normalize::RunningMeanStd;
@@ -8,12 +9,14 @@ use nets::policy::{ActorCritic, ObsRows, sample};
 use nets::{Stage, TrainConfig};
 use rand::SeedableRng;
 use rand_pcg::Pcg64;
-use sim::{ACTION_LEN, ObsBuffers, OwnedBuffers, SimConfig, SimModel, VecEnv};
+use sim::math::{Vec2, Vec3};
+use sim::obstacles::Sphere;
+use sim::{ACTION_LEN, Env, ObsBuffers, OwnedBuffers, RewardTerms, SimConfig, SimModel, VecEnv};
 
 use crate::ActorError;
 
 /// What an evaluation found.
-#[derive(Debug, Clone, serde::Serialize)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct EvalReport {
     /// Episodes completed.
     pub episodes: usize,
@@ -31,6 +34,8 @@ pub struct EvalReport {
     pub distance_fraction: f64,
     /// Fraction of steps with the line of sight occluded.
     pub occluded_step_fraction: f64,
+    /// Every episode's return, in the order the episodes ended.
+    pub returns: Vec<f64>,
 }
 
 /// The seed of evaluation episodes unless told otherwise (its streams are not training's).
@@ -74,23 +79,31 @@ pub fn evaluate<P: ActorCritic>(
 ) -> Result<EvalReport, ActorError> {
     let envs = envs.clamp(1, episodes.max(1));
     let policy = model.valid();
-    let plain = Device::flex();
-    let means = |obs: &OwnedBuffers| {
-        let mut features = match P::STAGE {
-            Stage::Teacher => obs.teacher.clone(),
-            Stage::Student => obs.proprio.clone(),
-        };
-        if let Some(rms) = obs_rms {
-            rms.normalise_in_place(&mut features);
-        }
-        let rows = match P::STAGE {
-            Stage::Teacher => ObsRows { state: &features, depth: &[], proprio: &[] },
-            Stage::Student => ObsRows { state: &[], depth: &obs.depth, proprio: &features },
-        };
-        policy.decide(rows, envs, &plain).means
-    };
+    let means = |obs: &OwnedBuffers| mean_actions(&policy, obs_rms, obs, envs);
     let student = P::STAGE == Stage::Student;
     evaluate_with(sim, (!student, student), policy.log_std_host(), means, episodes, envs, deterministic, seed)
+}
+
+/// The mean actions of `policy` for the `envs` observations in `obs`, its features normalised
+/// with `obs_rms` if given: what the policy does when it acts deterministically.
+fn mean_actions<P: ActorCritic>(
+    policy: &P,
+    obs_rms: Option<&RunningMeanStd>,
+    obs: &OwnedBuffers,
+    envs: usize,
+) -> Vec<f32> {
+    let mut features = match P::STAGE {
+        Stage::Teacher => obs.teacher.clone(),
+        Stage::Student => obs.proprio.clone(),
+    };
+    if let Some(rms) = obs_rms {
+        rms.normalise_in_place(&mut features);
+    }
+    let rows = match P::STAGE {
+        Stage::Teacher => ObsRows { state: &features, depth: &[], proprio: &[] },
+        Stage::Student => ObsRows { state: &[], depth: &obs.depth, proprio: &features },
+    };
+    policy.decide(rows, envs, &Device::flex()).means
 }
 
 /// The evaluation loop; `means` maps the batch's observations to the policy's mean actions.
@@ -136,9 +149,11 @@ fn evaluate_with(
             if terminated[e] == 1 || truncated[e] == 1 {
                 counted[e] += 1;
                 done.push((returns[e], lengths[e]));
-                truncations += truncated[e] as usize;
-                collisions += (terms[e].collision < 0.0) as usize;
-                distance += (terms[e].safe_distance < 0.0) as usize;
+                match Ending::of(&terms[e], truncated[e] == 1) {
+                    Ending::TimeLimit => truncations += 1,
+                    Ending::Collision => collisions += 1,
+                    Ending::DistanceBand => distance += 1,
+                }
                 (returns[e], lengths[e]) = (0.0, 0);
             }
         }
@@ -154,5 +169,132 @@ fn evaluate_with(
         collision_fraction: collisions as f64 / n,
         distance_fraction: distance as f64 / n,
         occluded_step_fraction: occluded as f64 / steps.max(1) as f64,
+        returns: done.iter().map(|d| d.0).collect(),
     })
+}
+
+/// How an episode ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Ending {
+    /// It reached the time limit.
+    TimeLimit,
+    /// The tracker hit an obstacle or the ground.
+    Collision,
+    /// The tracker left the distance band around the target.
+    DistanceBand,
+}
+
+impl Ending {
+    /// The ending of an episode whose last step scored `terms`, `truncated` if by the time limit.
+    pub fn of(terms: &RewardTerms, truncated: bool) -> Ending {
+        if truncated {
+            Ending::TimeLimit
+        } else if terms.collision < 0.0 {
+            Ending::Collision
+        } else {
+            Ending::DistanceBand
+        }
+    }
+}
+
+impl std::fmt::Display for Ending {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Ending::TimeLimit => "reached the time limit",
+            Ending::Collision => "collided",
+            Ending::DistanceBand => "left the distance band",
+        })
+    }
+}
+
+/// Where things were at one moment of a recorded episode.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Moment {
+    /// The tracker's position.
+    pub tracker: Vec3,
+    /// The target's centre.
+    pub target: Vec3,
+    /// Where the target was driving to.
+    pub goal: Vec2,
+}
+
+/// One episode of a trained policy, step by step: what `quadtrack render` draws.
+#[derive(Debug, Clone)]
+pub struct EpisodeRecord {
+    /// The episode's obstacles.
+    pub obstacles: Vec<Sphere>,
+    /// The moment before the first step, then the one after every step.
+    pub moments: Vec<Moment>,
+    /// Every step's reward, term by term.
+    pub rewards: Vec<RewardTerms>,
+    /// For a student, the depth image (normalised, row-major) each step acted on; empty for a teacher.
+    pub depth: Vec<Vec<f32>>,
+    /// How it ended.
+    pub ending: Ending,
+}
+
+impl EpisodeRecord {
+    /// The undiscounted return.
+    pub fn episode_return(&self) -> f64 {
+        self.rewards.iter().map(|r| r.total() as f64).sum()
+    }
+}
+
+/// Records the first episode of environment 0 of an evaluation seeded with `seed` (the episode
+/// `quadtrack eval --seed` starts with), the policy acting as `evaluate_trained` lets it.
+pub fn record_episode<P: ActorCritic>(
+    config: &TrainConfig,
+    model: &P,
+    obs_rms: &RunningMeanStd,
+    deterministic: bool,
+    seed: u64,
+) -> Result<EpisodeRecord, ActorError> {
+    let rms = config.ppo.normalize_obs.then_some(obs_rms);
+    let policy = model.valid();
+    let log_std = policy.log_std_host();
+    let student = P::STAGE == Stage::Student;
+    let mut batch = VecEnv::new(SimModel::new(config.sim.clone())?, 1, seed);
+    let mut out = OwnedBuffers::new(&batch, !student, student);
+    let mut rng = Pcg64::seed_from_u64(seed);
+    let (mut actions, mut logp) = ([0.0f32; ACTION_LEN], [0.0f32]);
+    batch.observe(ObsBuffers { teacher: &mut out.teacher, proprio: &mut out.proprio, depth: &mut out.depth })?;
+    let moment = |env: &Env, model: &SimModel| Moment {
+        tracker: env.quad.position,
+        target: env.target_position(model),
+        goal: env.target.goal,
+    };
+    let first = &batch.envs()[0];
+    let mut record = EpisodeRecord {
+        obstacles: first.obstacles.clone(),
+        moments: vec![moment(first, batch.model())],
+        rewards: Vec::new(),
+        depth: Vec::new(),
+        ending: Ending::TimeLimit,
+    };
+    loop {
+        let means = mean_actions(&policy, rms, &out, 1);
+        if deterministic {
+            actions.copy_from_slice(&means);
+        } else {
+            sample(&means, &log_std, &mut rng, &mut actions, &mut logp);
+        }
+        if student {
+            record.depth.push(out.depth.clone());
+        }
+        let before = batch.envs()[0].clone();
+        batch.step(&actions, out.step_buffers())?;
+        record.rewards.push(out.reward_terms[0]);
+        let (terminated, truncated) = (out.terminated[0] == 1, out.truncated[0] == 1);
+        if terminated || truncated {
+            // The batch has already started the next episode; the simulator is deterministic, so
+            // the step replayed on a copy of the environment gives the episode's last moment.
+            let mut last = before;
+            last.step(batch.model(), &actions);
+            record.moments.push(moment(&last, batch.model()));
+            record.ending = Ending::of(&out.reward_terms[0], truncated);
+            return Ok(record);
+        }
+        record.moments.push(moment(&batch.envs()[0], batch.model()));
+    }
 }

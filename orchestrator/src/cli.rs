@@ -9,8 +9,8 @@ use learner::Learnable;
 use learner::checkpoint;
 use link::ipc::Scope;
 use link::log_line;
-use nets::{CnnActorCritic, MlpActorCritic, Stage};
-use sim::{SimConfig, TomlConfig};
+use nets::{CnnActorCritic, MlpActorCritic, Stage, TrainConfig};
+use sim::{Scenario, SimConfig, TomlConfig};
 
 /// Trains quadrotors to track a moving target through clutter, and measures how fast.
 #[derive(Debug, Parser)]
@@ -56,7 +56,13 @@ pub enum Command {
         /// Also write the report to this JSON file.
         #[arg(long)]
         json: Option<PathBuf>,
+        /// A scenario file (TOML: `[obstacles]`, `[target]`, `[episode]` changes to the task).
+        #[arg(long)]
+        scenario: Option<PathBuf>,
     },
+    /// Draws one test episode of a checkpoint: the paths from above, distance, altitude and
+    /// reward over time, a student's depth images; optionally an animated GIF.
+    Render(crate::render::RenderArgs),
     /// Exports a checkpoint's policy as safetensors for PyTorch users.
     Export {
         /// The checkpoint directory (teacher or student).
@@ -68,6 +74,9 @@ pub enum Command {
     },
     /// Plots learning curves (`curve.csv` of `quadtrack train`) into a PNG.
     Plot(crate::plot::PlotArgs),
+    /// Runs an experiment file (configs over seeds, one run after another with the serial
+    /// runner), then writes its report: a table, a JSON file and a figure.
+    Experiment(crate::experiment::ExperimentArgs),
     /// Runs a benchmark and prints its table (and JSON with --json).
     Bench {
         /// Which benchmark.
@@ -170,6 +179,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             Ok(())
         }
         Command::Plot(args) => crate::plot::run(args),
+        Command::Experiment(args) => crate::experiment::run(args),
         Command::Export { checkpoint, out } => {
             let bytes = match checkpoint::load_stage(&checkpoint)? {
                 Stage::Teacher => export::<MlpActorCritic>(&checkpoint)?,
@@ -181,11 +191,12 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             eprintln!("wrote {}", out.display());
             Ok(())
         }
-        Command::Eval { checkpoint, episodes, stochastic, seed, json } => {
-            let (episodes, deterministic) = (episodes as usize, !stochastic);
+        Command::Render(args) => crate::render::run(args),
+        Command::Eval { checkpoint, episodes, stochastic, seed, json, scenario } => {
+            let (episodes, deterministic, scenario) = (episodes as usize, !stochastic, scenario.as_deref());
             let report = match checkpoint::load_stage(&checkpoint)? {
-                Stage::Teacher => evaluate::<MlpActorCritic>(&checkpoint, episodes, deterministic, seed)?,
-                Stage::Student => evaluate::<CnnActorCritic>(&checkpoint, episodes, deterministic, seed)?,
+                Stage::Teacher => evaluate::<MlpActorCritic>(&checkpoint, episodes, deterministic, seed, scenario)?,
+                Stage::Student => evaluate::<CnnActorCritic>(&checkpoint, episodes, deterministic, seed, scenario)?,
             };
             println!(
                 "{} episodes ({} actions, seed {seed}): return {:.2} ± {:.2}, length {:.0}, truncated {:.0}%, collisions {:.0}%, left the distance band {:.0}%, occluded steps {:.1}%",
@@ -299,14 +310,26 @@ fn export<M: Learnable>(dir: &Path) -> anyhow::Result<Vec<u8>> {
     Ok(learner::export::to_safetensors(&state.model, &state.obs_rms, metadata)?)
 }
 
-/// Evaluates the policy saved in `dir` on fresh episodes.
+/// The task a policy trained on `config` is tested on: its own, or with a scenario's changes.
+pub fn scenario_task(config: &TrainConfig, scenario: Option<&Path>) -> anyhow::Result<SimConfig> {
+    Ok(match scenario {
+        Some(path) => {
+            Scenario::read(path)?.apply(&config.sim).with_context(|| format!("scenario {}", path.display()))?
+        }
+        None => config.sim.clone(),
+    })
+}
+
+/// Evaluates the policy saved in `dir` on fresh episodes, in `scenario` if one is given.
 pub fn evaluate<M: Learnable>(
     dir: &Path,
     episodes: usize,
     deterministic: bool,
     seed: u64,
+    scenario: Option<&Path>,
 ) -> anyhow::Result<actor::eval::EvalReport> {
-    let (config, state) = checkpoint::load::<M>(dir, &Device::flex().autodiff())
+    let (mut config, state) = checkpoint::load::<M>(dir, &Device::flex().autodiff())
         .with_context(|| format!("cannot load {}", dir.display()))?;
+    config.sim = scenario_task(&config, scenario)?;
     Ok(actor::eval::evaluate_trained(&config, &state.model, &state.obs_rms, episodes, deterministic, seed)?)
 }

@@ -542,7 +542,7 @@ fn the_evaluation_during_training_is_quadtrack_eval_of_the_same_weights() {
     // The last evaluation is of the saved weights: `quadtrack eval` finds the same.
     let last: f64 = evaluated[3].parse().unwrap();
     let length: f64 = rows[3][column("eval_length")].parse().unwrap();
-    let eval = orchestrator::cli::evaluate::<MlpActorCritic>(&dir, 8, true, actor::eval::EVAL_SEED).unwrap();
+    let eval = orchestrator::cli::evaluate::<MlpActorCritic>(&dir, 8, true, actor::eval::EVAL_SEED, None).unwrap();
     assert_eq!((last, length), (eval.mean_return, eval.mean_length));
     std::fs::remove_dir_all(&dir).unwrap();
 }
@@ -550,7 +550,7 @@ fn the_evaluation_during_training_is_quadtrack_eval_of_the_same_weights() {
 #[test]
 fn the_shipped_student_loads_and_flies_on_its_own() {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/student");
-    let report = orchestrator::cli::evaluate::<CnnActorCritic>(&dir, 4, true, actor::eval::EVAL_SEED).unwrap();
+    let report = orchestrator::cli::evaluate::<CnnActorCritic>(&dir, 4, true, actor::eval::EVAL_SEED, None).unwrap();
     assert_eq!(report.episodes, 4);
     // It evaluates at -4.55 over 256 episodes, 445 steps long; an untrained student leaves the
     // distance band within about 50 steps.
@@ -560,7 +560,7 @@ fn the_shipped_student_loads_and_flies_on_its_own() {
 #[test]
 fn the_shipped_teacher_loads_and_tracks() {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/teacher");
-    let report = orchestrator::cli::evaluate::<MlpActorCritic>(&dir, 8, true, actor::eval::EVAL_SEED).unwrap();
+    let report = orchestrator::cli::evaluate::<MlpActorCritic>(&dir, 8, true, actor::eval::EVAL_SEED, None).unwrap();
     assert_eq!(report.episodes, 8);
     // Eight episodes of a policy that evaluates at -0.92 over 256: a broken load would lose the
     // target within a few dozen steps (about -10).

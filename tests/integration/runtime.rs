@@ -50,7 +50,7 @@ fn tiny_config(dir: &Path, updates: u64, actor_restarts: u32) -> PathBuf {
 /// binaries for the tests of that package only, so this crate asks cargo for the orchestrator's
 /// (in the same profile and target directory; a no-op when it is up to date) and finds it beside
 /// its own `deps/` directory.
-fn quadtrack() -> &'static Path {
+pub(crate) fn quadtrack() -> &'static Path {
     static EXE: OnceLock<PathBuf> = OnceLock::new();
     EXE.get_or_init(|| {
         let test_exe = std::env::current_exe().expect("the test binary knows its path");

@@ -255,7 +255,7 @@ impl Default for EpisodeConfig {
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
     /// The text is not valid TOML or does not fit the schema (an unknown key, a wrong type).
-    #[error("invalid config: {0}")]
+    #[error("invalid config: {}", one_line(.0))]
     Parse(toml::de::Error),
     /// A value breaks a constraint; names the field, the constraint and the value.
     #[error("invalid config: `{field}` {constraint} (got {value})")]
@@ -267,9 +267,32 @@ pub enum ConfigError {
         /// The offending value, formatted.
         value: String,
     },
+    /// An override names a key the config does not have, or gives a value of the wrong type.
+    #[error("invalid config: `{field}` {problem}")]
+    Override {
+        /// Dotted path of the key, as written in TOML.
+        field: String,
+        /// What is wrong with it.
+        problem: String,
+    },
 }
 
-/// Fails with [`ConfigError::Constraint`] unless `ok`.
+/// A TOML error on one line: its message, where, and the source line it points at (quoted),
+/// without the gutter and caret lines it draws, so that every error of the command line stays one line.
+fn one_line(error: &toml::de::Error) -> String {
+    let text = error.to_string();
+    let parts: Vec<String> = text
+        .lines()
+        .map(str::trim)
+        .filter(|line| !line.is_empty() && !line.starts_with('|'))
+        .map(|line| match line.split_once(" | ") {
+            Some((number, source)) if number.chars().all(|c| c.is_ascii_digit()) => format!("`{}`", source.trim()),
+            _ => line.to_string(),
+        })
+        .collect();
+    parts.join(", ")
+}
+
 // The TOML error is shown in the message, so it is not also chained as a source (which would
 // print it twice under anyhow's `{:#}`).
 impl From<toml::de::Error> for ConfigError {
@@ -336,6 +359,78 @@ pub trait TomlConfig: Sized + serde::de::DeserializeOwned {
         let text =
             std::fs::read_to_string(path).map_err(|error| ConfigFileError::Read { path: path.to_path_buf(), error })?;
         Self::from_toml_str(&text).map_err(|error| ConfigFileError::Invalid { path: path.to_path_buf(), error })
+    }
+}
+
+/// Writes every key of `overrides` into `base`, tables merged key by key: the one way a config is
+/// changed by a partial file (a scenario, an experiment's `set`). Every key must already be in
+/// `base` (which holds a whole config, defaults included) with a value of the same type (an
+/// integer may stand for a float); `prefix` is the dotted path of `base`, for the errors.
+pub fn merge_overrides(base: &mut toml::Table, overrides: &toml::Table, prefix: &str) -> Result<(), ConfigError> {
+    for (key, new) in overrides {
+        let field = if prefix.is_empty() { key.clone() } else { format!("{prefix}.{key}") };
+        let refuse = |problem: String| ConfigError::Override { field: field.clone(), problem };
+        let Some(old) = base.get_mut(key) else { return Err(refuse("is not a key of this config".into())) };
+        match (old, new) {
+            (toml::Value::Table(old), toml::Value::Table(new)) => merge_overrides(old, new, &field)?,
+            (old @ toml::Value::Float(_), toml::Value::Integer(i)) => *old = toml::Value::Float(*i as f64),
+            (old, new) if std::mem::discriminant(old) == std::mem::discriminant(new) => *old = new.clone(),
+            (old, new) => {
+                return Err(refuse(format!("must be {}, not {}", old.type_str(), new.type_str())));
+            }
+        }
+    }
+    Ok(())
+}
+
+/// `config` with `overrides` merged in ([`merge_overrides`]), then validated.
+pub fn with_overrides<C: TomlConfig + Serialize>(config: &C, overrides: &toml::Table) -> Result<C, ConfigError> {
+    let mut table = toml::Table::try_from(config).expect("a config serialises to a TOML table");
+    merge_overrides(&mut table, overrides, "")?;
+    let config: C = toml::Value::Table(table).try_into()?;
+    config.validate()?;
+    Ok(config)
+}
+
+/// A test scenario: changes to the task a trained policy is evaluated or shown on (obstacles,
+/// target, episode), read from a TOML file of `[obstacles]`, `[target]` and `[episode]` keys. The
+/// quadrotor, the camera and the reward stay the policy's own, since the policy was trained for
+/// them.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Scenario {
+    overrides: toml::Table,
+}
+
+impl Scenario {
+    /// The tables a scenario may change.
+    pub const TABLES: [&'static str; 3] = ["obstacles", "target", "episode"];
+
+    /// Parses a scenario; keys are checked against a config when applied.
+    pub fn from_toml_str(text: &str) -> Result<Scenario, ConfigError> {
+        let overrides: toml::Table = toml::from_str(text)?;
+        for (key, value) in &overrides {
+            if !Scenario::TABLES.contains(&key.as_str()) || !value.is_table() {
+                return Err(ConfigError::Override {
+                    field: key.clone(),
+                    problem:
+                        "cannot be set by a scenario, which changes only the [obstacles], [target] and [episode] tables"
+                            .into(),
+                });
+            }
+        }
+        Ok(Scenario { overrides })
+    }
+
+    /// Reads a scenario file.
+    pub fn read(path: &Path) -> Result<Scenario, ConfigFileError> {
+        let text =
+            std::fs::read_to_string(path).map_err(|error| ConfigFileError::Read { path: path.to_path_buf(), error })?;
+        Scenario::from_toml_str(&text).map_err(|error| ConfigFileError::Invalid { path: path.to_path_buf(), error })
+    }
+
+    /// `sim` with this scenario's changes, validated.
+    pub fn apply(&self, sim: &SimConfig) -> Result<SimConfig, ConfigError> {
+        with_overrides(sim, &self.overrides)
     }
 }
 

@@ -26,7 +26,7 @@ pub mod vecenv;
 mod tests;
 
 pub use camera::{Camera, CameraPose};
-pub use config::{ConfigError, ConfigFileError, SimConfig, TomlConfig};
+pub use config::{ConfigError, ConfigFileError, Scenario, SimConfig, TomlConfig};
 pub use env::{Env, SimModel, StepOutcome};
 pub use quadrotor::{ACTION_LEN, Action};
 pub use reward::RewardTerms;

@@ -38,3 +38,32 @@ fn default_config_round_trips_through_toml() {
     assert_eq!(SimConfig::from_toml_str(&text).unwrap(), config);
     assert_eq!(SimConfig::from_toml_str("").unwrap(), config, "every field has a default");
 }
+
+/// Applies the scenario `toml` to the default config and expects an error naming each of `needles`.
+fn check_scenario_rejected(toml: &str, needles: &[&str]) {
+    let err =
+        crate::Scenario::from_toml_str(toml).and_then(|s| s.apply(&SimConfig::default())).expect_err(toml).to_string();
+    for needle in needles {
+        assert!(err.contains(needle), "error for scenario {toml:?} should mention {needle:?}: {err}");
+    }
+}
+
+#[test]
+fn a_scenario_changes_the_task_and_nothing_else() {
+    let scenario = crate::Scenario::from_toml_str("[obstacles]\ncount = 40\n[target]\nspeed_max_m_s = 3\n").unwrap();
+    let changed = scenario.apply(&SimConfig::default()).unwrap();
+    let mut expected = SimConfig::default();
+    expected.obstacles.count = 40;
+    expected.target.speed_max_m_s = 3.0; // an integer stands for a float
+    assert_eq!(changed, expected);
+}
+
+#[test]
+fn bad_scenarios_name_the_field() {
+    check_scenario_rejected("[obstacles]\ncont = 40", &["obstacles.cont", "not a key"]);
+    check_scenario_rejected("[obstacles]\ncount = \"many\"", &["obstacles.count", "must be integer, not string"]);
+    check_scenario_rejected("[obstacles]\nradius_min_m = -1.0", &["obstacles.radius_min_m", "must be > 0"]);
+    check_scenario_rejected("[camera]\nwidth_px = 32", &["camera", "only the [obstacles], [target] and [episode]"]);
+    check_scenario_rejected("obstacles = 3", &["obstacles", "cannot be set"]);
+    check_scenario_rejected("[episode\nmax_steps = 3", &["invalid config"]);
+}

@@ -1,0 +1,605 @@
+//! `quadtrack experiment FILE`: a comparison of training configurations over seeds, such as the
+//! paper's Fig. 9, run one training after another with the serial runner, then reported.
+//!
+//! Each arm is a training config with overrides; each (arm, seed) run trains to the experiment's
+//! step budget in `OUT/ARM-sSEED/` and is then evaluated on the experiment's evaluation task
+//! (`final-eval.json`). Runs already evaluated are skipped, so an interrupted experiment picks up
+//! where it stopped (a run cut short is started again). The report (`report.md`, `report.json`,
+//! `figure.png`) is made from the run directories alone: every figure in it can be redrawn with
+//! `--report-only`.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Context, bail};
+use burn::tensor::Device;
+use learner::Learnable;
+use nets::{CnnActorCritic, MlpActorCritic, Stage, TrainConfig};
+use plotters::prelude::*;
+use rand::{Rng, SeedableRng};
+use rand_pcg::Pcg64;
+use serde::{Deserialize, Serialize};
+use sim::TomlConfig;
+
+/// Arguments of `quadtrack experiment`.
+#[derive(Debug, clap::Args)]
+pub struct ExperimentArgs {
+    /// The experiment file (TOML), for example `configs/experiments/fig9.toml`.
+    pub file: PathBuf,
+    /// Directory of the runs and the report (default: `runs/` and the file's name).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Make the report from the runs already finished; train nothing.
+    #[arg(long)]
+    pub report_only: bool,
+}
+
+/// An experiment file.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Experiment {
+    /// The title of the figure and the report.
+    pub title: String,
+    /// The teacher checkpoint every student run learns from (and takes its reward scale from).
+    pub teacher: Option<PathBuf>,
+    /// Environment steps of every run (`ppo.total_timesteps`).
+    pub total_timesteps: u64,
+    /// Fresh episodes (mean action) of each run's final evaluation.
+    #[serde(default = "default_eval_episodes")]
+    pub eval_episodes: usize,
+    /// A training config whose simulator every final evaluation runs in, so that arms trained
+    /// on different rewards (such as w = 0.1) are scored on one task.
+    pub evaluate_on: PathBuf,
+    /// Pairs [A, B] of arm names: the report gives the probability that A's run beats B's.
+    #[serde(default)]
+    pub compare: Vec<[String; 2]>,
+    /// The configurations compared.
+    pub arms: Vec<Arm>,
+}
+
+fn default_eval_episodes() -> usize {
+    256
+}
+
+/// One configuration of an experiment, run on several seeds.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Arm {
+    /// Short name: the run directories' prefix (letters, digits and '-').
+    pub name: String,
+    /// The legend's label.
+    pub label: String,
+    /// Which policy the arm trains.
+    #[serde(default = "default_stage")]
+    pub stage: Stage,
+    /// The training config the arm starts from.
+    pub config: PathBuf,
+    /// Config values replaced (`{ student.algorithm = "ppo" }`); every key must be one of the config's.
+    #[serde(default)]
+    pub set: toml::Table,
+    /// The seeds (`run.seed`) the arm is run with.
+    pub seeds: Vec<u64>,
+}
+
+fn default_stage() -> Stage {
+    Stage::Student
+}
+
+/// What a finished run left in `final-eval.json`.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct RunResult {
+    /// The arm's name.
+    pub arm: String,
+    /// The run's seed.
+    pub seed: u64,
+    /// Environment steps trained on.
+    pub steps: u64,
+    /// Wall clock of the training (the final evaluation not included), in seconds.
+    pub wall_s: f64,
+    /// The machine it ran on.
+    pub machine: String,
+    /// The final evaluation on the experiment's task.
+    pub eval: actor::eval::EvalReport,
+}
+
+impl Experiment {
+    /// Reads and checks an experiment file; every config it names is read and validated too.
+    pub fn read(path: &Path) -> anyhow::Result<Experiment> {
+        let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+        let experiment: Experiment = toml::from_str(&text).with_context(|| format!("experiment {}", path.display()))?;
+        experiment.check().with_context(|| format!("experiment {}", path.display()))?;
+        Ok(experiment)
+    }
+
+    fn check(&self) -> anyhow::Result<()> {
+        anyhow::ensure!(self.total_timesteps > 0, "total_timesteps must be positive");
+        anyhow::ensure!(self.eval_episodes > 0, "eval_episodes must be positive");
+        anyhow::ensure!(!self.arms.is_empty(), "arms: at least one arm is needed");
+        TrainConfig::read(&self.evaluate_on)?;
+        for (i, arm) in self.arms.iter().enumerate() {
+            anyhow::ensure!(
+                !arm.name.is_empty() && arm.name.chars().all(|c| c.is_ascii_alphanumeric() || c == '-'),
+                "arms[{i}].name {:?}: only letters, digits and '-'",
+                arm.name
+            );
+            anyhow::ensure!(
+                self.arms[..i].iter().all(|other| other.name != arm.name),
+                "arms[{i}].name {:?} is used twice",
+                arm.name
+            );
+            anyhow::ensure!(!arm.seeds.is_empty(), "arms[{i}].seeds: at least one seed");
+            anyhow::ensure!(
+                arm.stage == Stage::Teacher || self.teacher.is_some(),
+                "arms[{i}] trains a student: the experiment needs a teacher"
+            );
+            arm.config(self, arm.seeds[0]).with_context(|| format!("arms[{i}] ({})", arm.name))?;
+        }
+        for (i, pair) in self.compare.iter().enumerate() {
+            for name in pair {
+                anyhow::ensure!(self.arms.iter().any(|a| &a.name == name), "compare[{i}]: no arm named {name:?}");
+            }
+        }
+        Ok(())
+    }
+
+    /// The runs in the order they are trained: every arm's first seed, then every arm's second,
+    /// so that an experiment cut short has as many seeds of each arm as it can.
+    fn runs(&self) -> Vec<(&Arm, u64)> {
+        let most = self.arms.iter().map(|a| a.seeds.len()).max().unwrap_or(0);
+        (0..most).flat_map(|i| self.arms.iter().filter_map(move |a| a.seeds.get(i).map(|&s| (a, s)))).collect()
+    }
+}
+
+impl Arm {
+    /// The arm's training config for `seed`: its file with `set` applied, the experiment's budget.
+    pub fn config(&self, experiment: &Experiment, seed: u64) -> anyhow::Result<TrainConfig> {
+        let base = TrainConfig::read(&self.config)?;
+        let mut config = sim::config::with_overrides(&base, &self.set).context("set")?;
+        config.run.seed = seed;
+        config.ppo.total_timesteps = experiment.total_timesteps;
+        config.validate()?;
+        Ok(config)
+    }
+
+    fn dir(&self, out: &Path, seed: u64) -> PathBuf {
+        out.join(format!("{}-s{seed}", self.name))
+    }
+}
+
+/// Runs `quadtrack experiment`.
+pub fn run(args: ExperimentArgs) -> anyhow::Result<()> {
+    let experiment = Experiment::read(&args.file)?;
+    let stem = args.file.file_stem().map_or("experiment".into(), |s| s.to_string_lossy().into_owned());
+    let out = args.out.unwrap_or_else(|| PathBuf::from("runs").join(stem));
+    std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
+    if !args.report_only {
+        let runs = experiment.runs();
+        for (i, (arm, seed)) in runs.iter().enumerate() {
+            let dir = arm.dir(&out, *seed);
+            if dir.join(RESULT_FILE).is_file() {
+                eprintln!("[{}/{}] {} seed {seed}: done before, kept", i + 1, runs.len(), arm.name);
+                continue;
+            }
+            eprintln!("[{}/{}] {} seed {seed}: training into {}", i + 1, runs.len(), arm.name, dir.display());
+            let result = train_and_evaluate(&experiment, arm, *seed, &dir)?;
+            eprintln!(
+                "[{}/{}] {} seed {seed}: {} steps in {:.0} s, alone {:.2} ± {:.2} over {} episodes",
+                i + 1,
+                runs.len(),
+                arm.name,
+                result.steps,
+                result.wall_s,
+                result.eval.mean_return,
+                result.eval.std_return,
+                result.eval.episodes
+            );
+        }
+    }
+    let report = report(&experiment, &out)?;
+    crate::files::write_json(&out.join("report.json"), &report)?;
+    let table = report.markdown();
+    std::fs::write(out.join("report.md"), &table).with_context(|| format!("cannot write {}", out.display()))?;
+    plot(&experiment, &report, &out.join("figure.png"))?;
+    print!("{table}");
+    eprintln!("wrote {}/report.md, report.json and figure.png", out.display());
+    Ok(())
+}
+
+const RESULT_FILE: &str = "final-eval.json";
+
+/// Trains one run from scratch into `dir` and evaluates it on the experiment's task.
+fn train_and_evaluate(experiment: &Experiment, arm: &Arm, seed: u64, dir: &Path) -> anyhow::Result<RunResult> {
+    if dir.exists() {
+        // A run cut short: its curve would be appended to, so it starts again from nothing.
+        std::fs::remove_dir_all(dir).with_context(|| format!("cannot clear {}", dir.display()))?;
+    }
+    let config = arm.config(experiment, seed)?;
+    match arm.stage {
+        Stage::Teacher => train_one::<MlpActorCritic>(experiment, arm, &config, seed, dir),
+        Stage::Student => train_one::<CnnActorCritic>(experiment, arm, &config, seed, dir),
+    }
+}
+
+fn train_one<M: Learnable>(
+    experiment: &Experiment,
+    arm: &Arm,
+    config: &TrainConfig,
+    seed: u64,
+    dir: &Path,
+) -> anyhow::Result<RunResult> {
+    let teacher = experiment.teacher.as_deref().filter(|_| arm.stage == Stage::Student);
+    let behavior = crate::process::behavior_for(config, arm.stage, teacher)?;
+    let device = Device::flex().autodiff();
+    let state = crate::process::initial_state::<M>(config, None, teacher, &device)?;
+    let machine = crate::machine::Machine::current().to_string();
+    let what = format!("{} ({}, seed {seed}, serial runner)", arm.stage, arm.name);
+    let start = Instant::now();
+    let (state, _) = crate::process::train_with_progress::<M, _>(config, state, dir, &what, &machine, |state, cb| {
+        Ok(crate::serial::train(config, state, behavior, &device, cb)?)
+    })?;
+    let wall_s = start.elapsed().as_secs_f64();
+    let mut task = config.clone();
+    task.sim = TrainConfig::read(&experiment.evaluate_on)?.sim;
+    let eval = actor::eval::evaluate_trained(
+        &task,
+        &state.model,
+        &state.obs_rms,
+        experiment.eval_episodes,
+        true,
+        actor::eval::EVAL_SEED,
+    )?;
+    let result = RunResult { arm: arm.name.clone(), seed, steps: state.global_step, wall_s, machine, eval };
+    crate::files::write_json(&dir.join(RESULT_FILE), &result)?;
+    Ok(result)
+}
+
+/// One learning curve: (environment steps, value) points.
+type Curve = Vec<(f64, f64)>;
+
+/// What the report says about one arm.
+#[derive(Debug, Clone, Serialize)]
+pub struct ArmReport {
+    /// The arm's name.
+    pub name: String,
+    /// The legend's label.
+    pub label: String,
+    /// Its finished runs.
+    pub runs: Vec<RunResult>,
+    /// The mean over runs of each run's mean final return, with a 95% bootstrap interval over runs.
+    pub mean: Estimate,
+    /// The interquartile mean of all final episodes of all runs, with a 95% bootstrap interval
+    /// (runs resampled, then episodes within each).
+    pub iqm: Estimate,
+    /// Each run's ε-mixed training return (per update).
+    #[serde(skip)]
+    pub train_curves: Vec<Curve>,
+    /// Each run's return of the policy alone (every `run.eval_every` updates).
+    #[serde(skip)]
+    pub alone_curves: Vec<Curve>,
+}
+
+/// A point estimate with a 95% interval.
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct Estimate {
+    /// The estimate.
+    pub value: f64,
+    /// The interval's lower end.
+    pub low: f64,
+    /// The interval's upper end.
+    pub high: f64,
+}
+
+/// The probability that a run of arm `a` ends with a higher final return than a run of `b`,
+/// over all pairs of their runs (ties count half).
+#[derive(Debug, Clone, Serialize)]
+pub struct Comparison {
+    /// The first arm.
+    pub a: String,
+    /// The second arm.
+    pub b: String,
+    /// P(a's run > b's run).
+    pub probability: f64,
+    /// Pairs of runs compared.
+    pub pairs: usize,
+}
+
+/// The whole report.
+#[derive(Debug, Clone, Serialize)]
+pub struct Report {
+    /// The experiment's title.
+    pub title: String,
+    /// The step budget of every run.
+    pub total_timesteps: u64,
+    /// The arms with their runs.
+    pub arms: Vec<ArmReport>,
+    /// The comparisons the experiment asked for.
+    pub comparisons: Vec<Comparison>,
+}
+
+const BOOTSTRAP_SAMPLES: usize = 2000;
+
+fn report(experiment: &Experiment, out: &Path) -> anyhow::Result<Report> {
+    let mut rng = Pcg64::seed_from_u64(0x5eed);
+    let mut arms = Vec::new();
+    for arm in &experiment.arms {
+        let (mut runs, mut train_curves, mut alone_curves) = (Vec::new(), Vec::new(), Vec::new());
+        for &seed in &arm.seeds {
+            let dir = arm.dir(out, seed);
+            let path = dir.join(RESULT_FILE);
+            if !path.is_file() {
+                continue;
+            }
+            let text = std::fs::read_to_string(&path).with_context(|| format!("cannot read {}", path.display()))?;
+            runs.push(serde_json::from_str::<RunResult>(&text).with_context(|| format!("{}", path.display()))?);
+            let curve = dir.join("curve.csv");
+            train_curves.push(read_column(&curve, "mean_return")?);
+            alone_curves.push(read_column(&curve, "eval_return")?);
+        }
+        let means: Vec<f64> = runs.iter().map(|r| r.eval.mean_return).collect();
+        let episodes: Vec<&[f64]> = runs.iter().map(|r| r.eval.returns.as_slice()).collect();
+        arms.push(ArmReport {
+            name: arm.name.clone(),
+            label: arm.label.clone(),
+            mean: bootstrap(
+                &mut rng,
+                &means,
+                |_, picks| picks.iter().map(|&i| means[i]).sum::<f64>() / picks.len() as f64,
+                |v| mean(v),
+            ),
+            iqm: bootstrap(
+                &mut rng,
+                &means,
+                |rng, picks| {
+                    let pooled: Vec<f64> = picks
+                        .iter()
+                        .flat_map(|&i| {
+                            let run = episodes[i];
+                            (0..run.len()).map(|_| run[rng.random_range(0..run.len())]).collect::<Vec<_>>()
+                        })
+                        .collect();
+                    iqm(pooled)
+                },
+                |_| iqm(episodes.iter().flat_map(|e| e.iter().copied()).collect()),
+            ),
+            runs,
+            train_curves,
+            alone_curves,
+        });
+    }
+    let comparisons = experiment
+        .compare
+        .iter()
+        .map(|[a, b]| {
+            let finals = |name: &str| -> Vec<f64> {
+                arms.iter()
+                    .find(|r| r.name == name)
+                    .map_or(Vec::new(), |r| r.runs.iter().map(|x| x.eval.mean_return).collect())
+            };
+            let (xs, ys) = (finals(a), finals(b));
+            let wins: f64 = xs
+                .iter()
+                .flat_map(|x| {
+                    ys.iter().map(move |y| {
+                        if x > y {
+                            1.0
+                        } else if x == y {
+                            0.5
+                        } else {
+                            0.0
+                        }
+                    })
+                })
+                .sum();
+            let pairs = xs.len() * ys.len();
+            Comparison { a: a.clone(), b: b.clone(), probability: wins / pairs.max(1) as f64, pairs }
+        })
+        .collect();
+    Ok(Report { title: experiment.title.clone(), total_timesteps: experiment.total_timesteps, arms, comparisons })
+}
+
+fn mean(values: &[f64]) -> f64 {
+    values.iter().sum::<f64>() / values.len().max(1) as f64
+}
+
+/// The mean of the middle half of `values` (sorted; a quarter cut from each end, rounded down).
+fn iqm(mut values: Vec<f64>) -> f64 {
+    values.sort_by(f64::total_cmp);
+    let cut = values.len() / 4;
+    mean(&values[cut..values.len() - cut])
+}
+
+/// `point(values)` with the 2.5% and 97.5% percentiles of `statistic` over bootstrap resamples
+/// of the runs (indices into `values`, drawn with replacement); NaN for no run.
+fn bootstrap(
+    rng: &mut Pcg64,
+    values: &[f64],
+    mut statistic: impl FnMut(&mut Pcg64, &[usize]) -> f64,
+    point: impl Fn(&[f64]) -> f64,
+) -> Estimate {
+    if values.is_empty() {
+        return Estimate { value: f64::NAN, low: f64::NAN, high: f64::NAN };
+    }
+    let mut samples: Vec<f64> = (0..BOOTSTRAP_SAMPLES)
+        .map(|_| {
+            let picks: Vec<usize> = (0..values.len()).map(|_| rng.random_range(0..values.len())).collect();
+            statistic(rng, &picks)
+        })
+        .collect();
+    samples.sort_by(f64::total_cmp);
+    let at = |q: f64| samples[((q * (samples.len() - 1) as f64).round() as usize).min(samples.len() - 1)];
+    Estimate { value: point(values), low: at(0.025), high: at(0.975) }
+}
+
+/// (global_step, column) of every row of a `curve.csv` where the column has a value.
+fn read_column(path: &Path, name: &str) -> anyhow::Result<Curve> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap_or("").split(',').collect();
+    let column = |n: &str| header.iter().position(|h| *h == n);
+    let (Some(step), Some(value)) = (column("global_step"), column(name)) else {
+        bail!("{} has no global_step and {name} columns", path.display());
+    };
+    let mut points = Vec::new();
+    for (number, line) in lines.enumerate() {
+        let fields: Vec<&str> = line.split(',').collect();
+        let parse = |i: usize| fields.get(i).filter(|f| !f.is_empty()).map(|f| f.parse::<f64>());
+        match (parse(step), parse(value)) {
+            (Some(Ok(s)), Some(Ok(v))) => points.push((s, v)),
+            (_, None) => {}
+            _ => bail!("{} line {}: not a number", path.display(), number + 2),
+        }
+    }
+    Ok(points)
+}
+
+impl Report {
+    /// The report as a Markdown page: one row per arm, then the comparisons.
+    pub fn markdown(&self) -> String {
+        let machines: std::collections::BTreeSet<&str> =
+            self.arms.iter().flat_map(|a| a.runs.iter().map(|r| r.machine.as_str())).collect();
+        let mut s = format!(
+            "# {}\n\n{} environment steps per run, serial runner; final evaluation: the policy alone, mean action, {} fresh episodes per run. Machine: {}.\n\n",
+            self.title,
+            self.total_timesteps,
+            self.arms.iter().find_map(|a| a.runs.first()).map_or(0, |r| r.eval.episodes),
+            machines.into_iter().collect::<Vec<_>>().join("; ")
+        );
+        s += "| agent | runs | final return per seed (± std over episodes) | mean [95% CI] | IQM [95% CI] | reach the time limit | wall clock per run |\n|---|---|---|---|---|---|---|\n";
+        for arm in &self.arms {
+            let per_seed: Vec<String> = arm
+                .runs
+                .iter()
+                .map(|r| format!("s{}: {:.2} ± {:.2}", r.seed, r.eval.mean_return, r.eval.std_return))
+                .collect();
+            let truncated = mean(&arm.runs.iter().map(|r| r.eval.truncated_fraction).collect::<Vec<_>>());
+            let wall = mean(&arm.runs.iter().map(|r| r.wall_s).collect::<Vec<_>>());
+            let est = |e: &Estimate| format!("{:.2} [{:.2}, {:.2}]", e.value, e.low, e.high);
+            s += &format!(
+                "| {} | {} | {} | {} | {} | {:.0}% | {:.0} s |\n",
+                arm.label,
+                arm.runs.len(),
+                per_seed.join("; "),
+                est(&arm.mean),
+                est(&arm.iqm),
+                100.0 * truncated,
+                wall
+            );
+        }
+        if !self.comparisons.is_empty() {
+            s += "\n";
+        }
+        for c in &self.comparisons {
+            s += &format!("- P({} beats {}) over {} pairs of runs: {:.2}\n", c.a, c.b, c.pairs, c.probability);
+        }
+        s
+    }
+}
+
+/// Grid points at which the seeds' curves are averaged.
+const GRID: usize = 80;
+
+/// The curve's value at `x` (linear interpolation); none outside the steps it covers.
+fn at_grid(curve: &Curve, x: f64) -> Option<f64> {
+    let (first, last) = (curve.first()?, curve.last()?);
+    if x < first.0 || x > last.0 {
+        return None;
+    }
+    let i = curve.partition_point(|p| p.0 < x);
+    if i == 0 {
+        return Some(first.1);
+    }
+    let (a, b) = (curve[i - 1], curve[i]);
+    Some(a.1 + (b.1 - a.1) * (x - a.0) / (b.0 - a.0).max(1e-9))
+}
+
+/// A moving average over `window` points, so that the training return's noise does not hide the trend.
+fn smooth(curve: &Curve, window: usize) -> Curve {
+    (0..curve.len())
+        .map(|i| {
+            let from = (i + 1).saturating_sub(window);
+            (curve[i].0, mean(&curve[from..=i].iter().map(|p| p.1).collect::<Vec<_>>()))
+        })
+        .collect()
+}
+
+/// Two panels, training return and the policy alone: each seed thin, the mean over seeds thick
+/// with its 95% bootstrap band.
+fn plot(experiment: &Experiment, report: &Report, path: &Path) -> anyhow::Result<()> {
+    crate::plot::register_font()?;
+    let root = BitMapBackend::new(path, (1600, 640)).into_drawing_area();
+    let draw = |e: DrawingAreaErrorKind<_>| anyhow::anyhow!("cannot draw {}: {e:?}", path.display());
+    root.fill(&WHITE).map_err(draw)?;
+    let root = root.titled(&report.title, ("sans-serif", 26)).map_err(draw)?;
+    let panels = root.split_evenly((1, 2));
+    let x_max = experiment.total_timesteps as f64;
+    let mut rng = Pcg64::seed_from_u64(0xf19);
+    let titles = [
+        "training return (the executed, ε-mixed behaviour; 20-update average)",
+        "the policy alone (mean action, no teacher)",
+    ];
+    for (panel, (area, title)) in panels.iter().zip(titles).enumerate() {
+        let curves: Vec<Vec<Curve>> = report
+            .arms
+            .iter()
+            .map(|a| match panel {
+                0 => a.train_curves.iter().map(|c| smooth(c, 20)).collect(),
+                _ => a.alone_curves.clone(),
+            })
+            .collect();
+        let ys = curves.iter().flatten().flatten().map(|p| p.1);
+        let (y_min, y_max) = ys.fold((0.0f64, -1e9f64), |(lo, hi), y| (lo.min(y), hi.max(y)));
+        let mut chart = ChartBuilder::on(area)
+            .caption(title, ("sans-serif", 18))
+            .margin(14)
+            .x_label_area_size(40)
+            .y_label_area_size(56)
+            .build_cartesian_2d(0.0..x_max, y_min.floor()..y_max.max(0.0).ceil())
+            .map_err(draw)?;
+        chart
+            .configure_mesh()
+            .x_desc("environment steps")
+            .y_desc("mean episode return")
+            .x_label_formatter(&|x| if x_max >= 1e6 { format!("{:.1}M", x / 1e6) } else { format!("{:.0}k", x / 1e3) })
+            .draw()
+            .map_err(draw)?;
+        for (i, (arm, seeds)) in report.arms.iter().zip(&curves).enumerate() {
+            let color = Palette99::pick(i).to_rgba();
+            for seed in seeds {
+                chart.draw_series(LineSeries::new(seed.iter().copied(), color.mix(0.3))).map_err(draw)?;
+            }
+            let mut band = Vec::new();
+            for g in 0..=GRID {
+                let x = x_max * g as f64 / GRID as f64;
+                let values: Vec<f64> = seeds.iter().filter_map(|c| at_grid(c, x)).collect();
+                if values.len() == seeds.len() && !values.is_empty() {
+                    let e = bootstrap(
+                        &mut rng,
+                        &values,
+                        |_, picks| mean(&picks.iter().map(|&j| values[j]).collect::<Vec<_>>()),
+                        mean,
+                    );
+                    band.push((x, e));
+                }
+            }
+            let upper = band.iter().map(|(x, e)| (*x, e.high));
+            let lower = band.iter().rev().map(|(x, e)| (*x, e.low));
+            chart
+                .draw_series(std::iter::once(Polygon::new(upper.chain(lower).collect::<Vec<_>>(), color.mix(0.15))))
+                .map_err(draw)?;
+            chart
+                .draw_series(LineSeries::new(band.iter().map(|(x, e)| (*x, e.value)), color.stroke_width(3)))
+                .map_err(draw)?
+                .label(format!("{} ({} seeds)", arm.label, seeds.len()))
+                .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], color.stroke_width(3)));
+        }
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::LowerRight)
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .draw()
+            .map_err(draw)?;
+    }
+    root.present().map_err(draw)?;
+    Ok(())
+}

@@ -1,0 +1,187 @@
+//! Test episodes and experiments as a user meets them: `quadtrack render` pictures of the shipped
+//! policies, scenario files for `eval` and `render`, and `quadtrack experiment` over seeds.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use nets::{MlpActorCritic, TrainConfig};
+use orchestrator::experiment::{ExperimentArgs, RunResult};
+use orchestrator::render::RenderArgs;
+
+fn models(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../models").join(name)
+}
+
+/// A fresh directory for one test.
+fn scratch(name: &str) -> PathBuf {
+    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+/// Pixels of `png` within `tolerance` of `colour` in the left `columns` of the picture.
+fn count_colour(png: &image::RgbImage, colour: [u8; 3], columns: u32, tolerance: i32) -> usize {
+    png.enumerate_pixels()
+        .filter(|(x, _, p)| {
+            *x < columns && p.0.iter().zip(colour).all(|(&a, b)| (a as i32 - b as i32).abs() <= tolerance)
+        })
+        .count()
+}
+
+/// Renders the shipped policy `name` and checks the picture: its size, and the map's pixels show
+/// the obstacles (grey discs), the target's path (blue) and the tracker's (red).
+fn check_render(name: &str, expected_size: (u32, u32)) {
+    let dir = scratch(&format!("render-{name}"));
+    let out = dir.join(format!("{name}.png"));
+    let args = RenderArgs {
+        checkpoint: models(name),
+        seed: actor::eval::EVAL_SEED,
+        scenario: None,
+        stochastic: false,
+        out: out.clone(),
+        gif: name == "teacher",
+    };
+    orchestrator::render::run(args).unwrap();
+    let png = image::open(&out).unwrap().to_rgb8();
+    assert_eq!(png.dimensions(), expected_size);
+    let map = orchestrator::render::SIZE.1; // the map is the square at the left
+    // Obstacles: grey (110, 110, 110) at 55% over white.
+    let obstacle = count_colour(&png, [175, 175, 175], map, 3);
+    let target = count_colour(&png, [30, 90, 220], map, 0);
+    let tracker = count_colour(&png, [220, 40, 40], map, 0);
+    assert!(obstacle > 2000, "obstacle pixels: {obstacle}");
+    // A path of a few metres drawn 3 pixels wide.
+    assert!(target > 300 && tracker > 300, "target {target}, tracker {tracker} pixels");
+    if name == "teacher" {
+        let gif = std::fs::read(out.with_extension("gif")).unwrap();
+        assert_eq!(&gif[..6], b"GIF89a");
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn render_draws_the_teachers_episode() {
+    check_render("teacher", orchestrator::render::SIZE);
+}
+
+#[test]
+fn render_draws_the_students_episode_with_its_depth_images() {
+    let (w, h) = orchestrator::render::SIZE;
+    check_render("student", (w, h + orchestrator::render::DEPTH_ROW));
+}
+
+#[test]
+fn the_shipped_scenarios_change_the_task_and_bad_ones_are_named() {
+    let teacher = models("teacher");
+    let scenarios = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/scenarios");
+    let plain = orchestrator::cli::evaluate::<MlpActorCritic>(&teacher, 4, true, 7, None).unwrap();
+    for name in ["dense-obstacles.toml", "fast-target.toml"] {
+        let path = scenarios.join(name);
+        let report = orchestrator::cli::evaluate::<MlpActorCritic>(&teacher, 4, true, 7, Some(&path)).unwrap();
+        assert_ne!(report.returns, plain.returns, "{name} changes the episodes");
+    }
+    // Through the command line: one line naming the field, exit code 1.
+    let dir = scratch("bad-scenario");
+    for (text, needle) in [
+        ("[obstacles]\ncount = -3\n", "obstacles.count"),
+        ("[target]\nspeed_max = 3.0\n", "target.speed_max"),
+        ("[camera]\nwidth_px = 8\n", "camera"),
+        ("[obstacles]\nradius_max_m = 0.1\n", "obstacles.radius_max_m"),
+    ] {
+        let path = dir.join("bad.toml");
+        std::fs::write(&path, text).unwrap();
+        let out = Command::new(crate::runtime::quadtrack())
+            .args(["eval", "--episodes", "1", "--checkpoint"])
+            .arg(&teacher)
+            .arg("--scenario")
+            .arg(&path)
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(1), "{text}: {stderr}");
+        assert_eq!(stderr.trim().lines().count(), 1, "one line: {stderr}");
+        assert!(stderr.contains(needle) && stderr.contains("bad.toml"), "{text}: {stderr}");
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// A tiny teacher config: no obstacles, short episodes, 2 updates of 512 steps.
+fn tiny_teacher_config() -> TrainConfig {
+    let mut config = TrainConfig::default();
+    config.sim.obstacles.count = 0;
+    config.sim.episode.max_steps = 50;
+    config.model.teacher.hidden = vec![32, 32];
+    (config.ppo.num_envs, config.ppo.num_steps) = (16, 32);
+    (config.run.log_every, config.run.eval_every, config.run.eval_episodes) = (100, 1, 4);
+    config
+}
+
+#[test]
+fn an_experiment_runs_every_arm_and_seed_once_and_reports_them() {
+    let dir = scratch("experiment");
+    let config = dir.join("tiny.toml");
+    std::fs::write(&config, toml::to_string(&tiny_teacher_config()).unwrap()).unwrap();
+    let experiment = |set: &str| {
+        format!(
+            r#"title = "tiny"
+total_timesteps = 1024
+eval_episodes = 8
+evaluate_on = "{config}"
+compare = [["plain", "slow"]]
+[[arms]]
+name = "plain"
+label = "lr 3e-4"
+stage = "teacher"
+config = "{config}"
+seeds = [1, 2]
+[[arms]]
+name = "slow"
+label = "lr 1e-5"
+stage = "teacher"
+config = "{config}"
+set = {{ {set} }}
+seeds = [1]
+"#,
+            config = config.display()
+        )
+    };
+    let file = dir.join("tiny-experiment.toml");
+    let out = dir.join("out");
+    let run = || {
+        orchestrator::experiment::run(ExperimentArgs { file: file.clone(), out: Some(out.clone()), report_only: false })
+    };
+
+    // A misspelt key of `set` is named.
+    std::fs::write(&file, experiment("ppo.learning_rat = 1e-5")).unwrap();
+    let err = format!("{:#}", run().unwrap_err());
+    assert!(err.contains("ppo.learning_rat") && err.contains("arms[1]"), "{err}");
+
+    std::fs::write(&file, experiment("ppo.learning_rate = 1e-5")).unwrap();
+    run().unwrap();
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
+    let runs = |arm: usize| report["arms"][arm]["runs"].as_array().unwrap().len();
+    assert_eq!((runs(0), runs(1)), (2, 1));
+    let pairs = report["comparisons"][0]["pairs"].as_u64();
+    assert_eq!(pairs, Some(2));
+    let slow = learner::checkpoint::load_config(&out.join("slow-s1")).unwrap();
+    assert_eq!((slow.ppo.learning_rate, slow.run.seed, slow.ppo.total_timesteps), (1e-5, 1, 1024));
+    assert_eq!(image::open(out.join("figure.png")).unwrap().width(), 1600);
+    let table = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(table.contains("| lr 3e-4 | 2 | s1: ") && table.contains("| lr 1e-5 | 1 | s1: "), "{table}");
+
+    // The final evaluation is `quadtrack eval` of the saved weights on the experiment's task.
+    let result: RunResult =
+        serde_json::from_str(&std::fs::read_to_string(out.join("plain-s2/final-eval.json")).unwrap()).unwrap();
+    let eval =
+        orchestrator::cli::evaluate::<MlpActorCritic>(&out.join("plain-s2"), 8, true, actor::eval::EVAL_SEED, None)
+            .unwrap();
+    assert_eq!((result.steps, result.eval.returns), (1024, eval.returns));
+
+    // Run again: every run is kept, none trained again.
+    let curve = std::fs::read_to_string(out.join("plain-s1/curve.csv")).unwrap();
+    run().unwrap();
+    assert_eq!(std::fs::read_to_string(out.join("plain-s1/curve.csv")).unwrap(), curve);
+    std::fs::remove_dir_all(&dir).unwrap();
+}
