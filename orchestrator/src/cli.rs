@@ -143,6 +143,13 @@ pub enum BenchCommand {
         /// Directory for the runs' checkpoints and curves.
         #[arg(long)]
         dir: Option<PathBuf>,
+        /// Which stage: the teacher (collect 1-2 actors, train 1-4, against Sample Factory) or
+        /// the student (1 and 2 actors against the learner's own bound).
+        #[arg(long, default_value_t = Stage::Teacher)]
+        stage: Stage,
+        /// The teacher of the student runs.
+        #[arg(long, default_value = "models/teacher")]
+        teacher: PathBuf,
     },
     /// Simulator throughput: physics, environment steps, depth rendering, thread scaling.
     Sim {
@@ -235,7 +242,16 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             }
             Ok(())
         }
-        Command::Bench { which: BenchCommand::Scaling { json, plot, updates, repeats, quick, dir } } => {
+        Command::Bench { which: BenchCommand::Scaling { json, updates, repeats, quick, dir, stage: Stage::Student, teacher, .. } } => {
+            let dir = dir.unwrap_or_else(crate::bench::scaling::default_dir);
+            let report = crate::bench::scaling::run_student(updates as usize, repeats as usize, quick, &dir, &teacher)?;
+            print!("{}", report.table());
+            if let Some(path) = json {
+                save_report(&path, &report)?;
+            }
+            Ok(())
+        }
+        Command::Bench { which: BenchCommand::Scaling { json, plot, updates, repeats, quick, dir, stage: Stage::Teacher, .. } } => {
             let dir = dir.unwrap_or_else(crate::bench::scaling::default_dir);
             let report = crate::bench::scaling::run(updates as usize, repeats as usize, quick, &dir, plot.as_deref())?;
             print!("{}", report.table());

@@ -179,6 +179,13 @@ fn train_rate(make: &dyn Fn(&Device) -> Net, shape: Shape, minibatch: usize, on:
     })
 }
 
+/// Training samples per second of the student network `config` on a `[height, width]` camera,
+/// in minibatches of `minibatch`, on the threads of the current rayon pool: the learner's bound.
+pub(super) fn student_train_rate(config: &CnnConfig, image: [usize; 2], minibatch: usize, budget: Duration) -> f64 {
+    let shape = Shape { features: 0, image, proprio: PROPRIO_LEN };
+    train_rate(&cnn(config.clone(), image, PROPRIO_LEN), shape, minibatch, &Device::flex(), budget)
+}
+
 /// Inference per second at `batch`, with host-side sampling as an actor does it.
 fn infer_rate(make: &dyn Fn(&Device) -> Net, shape: Shape, batch: usize, on: &Device, budget: Duration) -> f64 {
     use rand::SeedableRng;

@@ -5,6 +5,8 @@
 //!
 //! The training config is the default teacher's with the learning work per frame of CleanRL's
 //! PPO (4 epochs x 8 minibatches), the setting of the Sample Factory figure it is compared with.
+//! With `--stage student`: the default student (the teacher's config) with 1 and 2 actors, beside
+//! the learner's bound measured in the same run (the CNN's training rate over the epochs).
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -109,8 +111,28 @@ fn steady_rate(curve: &Path) -> anyhow::Result<f64> {
     Ok((last.0 - first.0) / (last.1 - first.1).max(1e-9))
 }
 
+/// What one benchmark run measured.
+#[derive(Debug, Clone, Copy)]
+struct RunFigures {
+    /// The steady rate, environment steps per second.
+    rate: f64,
+    /// Chunks dropped as stale over chunks the learner received or dropped.
+    stale_fraction: f64,
+}
+
 fn one_run(config: &TrainConfig, actors: usize, collect_only: bool, dir: &Path) -> anyhow::Result<f64> {
-    let out = dir.join(format!("{}-{actors}", if collect_only { "collect" } else { "train" }));
+    Ok(one_run_of(config, Stage::Teacher, None, actors, collect_only, dir)?.rate)
+}
+
+fn one_run_of(
+    config: &TrainConfig,
+    stage: Stage,
+    teacher: Option<&Path>,
+    actors: usize,
+    collect_only: bool,
+    dir: &Path,
+) -> anyhow::Result<RunFigures> {
+    let out = dir.join(format!("{stage}-{}-{actors}", if collect_only { "collect" } else { "train" }));
     let _ = std::fs::remove_dir_all(&out);
     let options = LaunchOptions {
         run: format!("bench-scaling-{}-{actors}-{}", u8::from(collect_only), std::process::id()),
@@ -121,13 +143,19 @@ fn one_run(config: &TrainConfig, actors: usize, collect_only: bool, dir: &Path) 
         report_every: std::time::Duration::from_secs(3600),
         quiet: true,
         collect_only,
-        stage: Stage::Teacher,
-        teacher: None,
+        stage,
+        teacher: teacher.map(Path::to_path_buf),
     };
-    launch(config, &options)?;
+    let report = launch(config, &options)?;
     let rate = steady_rate(&out.join("curve.csv"))?;
-    eprintln!("{} with {actors} actors: {rate:.0} env steps/s", if collect_only { "collect" } else { "train" });
-    Ok(rate)
+    let learner = report.learner.unwrap_or_default();
+    let stale_fraction = learner.chunks_stale as f64 / (learner.chunks_received + learner.chunks_stale).max(1) as f64;
+    eprintln!(
+        "{stage} {} with {actors} actors: {rate:.0} env steps/s, {:.1}% of chunks stale",
+        if collect_only { "collect" } else { "train" },
+        100.0 * stale_fraction
+    );
+    Ok(RunFigures { rate, stale_fraction })
 }
 
 /// Runs the measurements: `updates` updates per run (fewer with `quick`), the best of `repeats`
@@ -239,6 +267,124 @@ fn draw(report: &ScalingReport, path: &Path) -> anyhow::Result<()> {
     root.present().map_err(fail)?;
     eprintln!("wrote {}", path.display());
     Ok(())
+}
+
+/// The figures of `quadtrack bench scaling --stage student`.
+#[derive(Debug, Clone, Serialize)]
+pub struct StudentScalingReport {
+    /// Where it ran.
+    pub machine: Machine,
+    /// The teacher the student learns from.
+    pub teacher: PathBuf,
+    /// Environments in all (split over the actors).
+    pub envs: usize,
+    /// Steps per chunk.
+    pub steps_per_chunk: usize,
+    /// PPO epochs and minibatches per update.
+    pub epochs_x_minibatches: (usize, usize),
+    /// Runs per figure; the best counts.
+    pub repeats: usize,
+    /// The learner alone: training samples per second of the student network on this
+    /// machine's threads, at the run's minibatch size, divided by the epochs: the most env
+    /// steps per second a learner that did nothing else could train on.
+    pub learner_bound_steps_per_s: f64,
+    /// Collect-only environment steps per second, by actor count.
+    pub collect_steps_per_s: BTreeMap<usize, f64>,
+    /// Full training environment steps per second, by actor count.
+    pub train_steps_per_s: BTreeMap<usize, f64>,
+    /// Share of the chunks dropped as stale in the training run counted, by actor count.
+    pub train_stale_fraction: BTreeMap<usize, f64>,
+    /// The best training figure over the learner's bound.
+    pub train_over_bound: f64,
+}
+
+impl StudentScalingReport {
+    /// The table printed by the command.
+    pub fn table(&self) -> String {
+        let mut out = format!(
+            "quadtrack bench scaling --stage student on {}
+teacher {}; {} envs in all, {} steps per chunk; {} epochs x {} minibatches; best of {} runs
+
+",
+            self.machine,
+            self.teacher.display(),
+            self.envs,
+            self.steps_per_chunk,
+            self.epochs_x_minibatches.0,
+            self.epochs_x_minibatches.1,
+            self.repeats
+        );
+        out += &format!("{:<8} {:>18} {:>18} {:>12}\n", "actors", "collect steps/s", "train steps/s", "stale");
+        for (n, train) in &self.train_steps_per_s {
+            let collect = self.collect_steps_per_s.get(n).map_or(String::new(), |x| super::fmt_rate(*x));
+            let stale = self.train_stale_fraction.get(n).map_or(String::new(), |x| format!("{:.1}%", 100.0 * x));
+            out += &format!("{n:<8} {collect:>18} {:>18} {stale:>12}\n", super::fmt_rate(*train));
+        }
+        let rows: [GoalRow; 2] = [
+            ("learner_bound_steps_per_s", super::fmt_rate(self.learner_bound_steps_per_s), "baseline", true),
+            (
+                "train_over_learner_bound",
+                format!("{:.2}x", self.train_over_bound),
+                ">= 0.8x",
+                self.train_over_bound >= 0.8,
+            ),
+        ];
+        out + "\n" + &goal_rows(&rows)
+    }
+}
+
+/// The student's measurements: the learner's bound, then collect-only and training runs with 1
+/// and 2 actors of the default student config (the teacher's), `updates` updates each.
+pub fn run_student(
+    updates: usize,
+    repeats: usize,
+    quick: bool,
+    dir: &Path,
+    teacher: &Path,
+) -> anyhow::Result<StudentScalingReport> {
+    let mut config = learner::checkpoint::load_config(teacher)
+        .with_context(|| format!("cannot read the teacher's config in {}", teacher.display()))?;
+    config.run.log_every = usize::MAX;
+    // The evaluation during training would pause the learner inside the measured window.
+    config.run.eval_every = 0;
+    let updates = if quick { updates.min(6) } else { updates };
+    config.ppo.total_timesteps = (updates * config.batch_size()) as u64;
+    let minibatch = config.batch_size() / config.ppo.num_minibatches;
+    let camera = [config.sim.camera.height_px as usize, config.sim.camera.width_px as usize];
+    let budget = std::time::Duration::from_millis(if quick { 100 } else { 1500 });
+    let samples_per_s = super::learner::student_train_rate(&config.model.student, camera, minibatch, budget);
+    let bound = samples_per_s / config.ppo.update_epochs as f64;
+    eprintln!("learner alone: {samples_per_s:.0} samples/s at minibatch {minibatch}, {bound:.0} env steps/s");
+    let (mut collect, mut train, mut stale) = (BTreeMap::new(), BTreeMap::new(), BTreeMap::new());
+    for actors in [1, 2] {
+        let mut best_collect: f64 = 0.0;
+        let mut best_train: Option<RunFigures> = None;
+        for _ in 0..repeats.max(1) {
+            best_collect = best_collect.max(one_run_of(&config, Stage::Student, Some(teacher), actors, true, dir)?.rate);
+            let figures = one_run_of(&config, Stage::Student, Some(teacher), actors, false, dir)?;
+            if best_train.is_none_or(|b| figures.rate > b.rate) {
+                best_train = Some(figures);
+            }
+        }
+        let best_train = best_train.expect("at least one run");
+        collect.insert(actors, best_collect);
+        train.insert(actors, best_train.rate);
+        stale.insert(actors, best_train.stale_fraction);
+    }
+    let best = train.values().copied().fold(0.0, f64::max);
+    Ok(StudentScalingReport {
+        machine: Machine::current(),
+        teacher: teacher.to_path_buf(),
+        envs: config.ppo.num_envs,
+        steps_per_chunk: config.ppo.num_steps,
+        epochs_x_minibatches: (config.ppo.update_epochs, config.ppo.num_minibatches),
+        repeats: repeats.max(1),
+        learner_bound_steps_per_s: bound,
+        collect_steps_per_s: collect,
+        train_steps_per_s: train,
+        train_stale_fraction: stale,
+        train_over_bound: best / bound,
+    })
 }
 
 /// Where `bench scaling` keeps its run directories by default.
