@@ -214,25 +214,41 @@ impl<M: Learnable, C: ChunkRef> Learner<M, C> {
         let update = self.state().updates_done;
         let frac = 1.0 - update as f64 / self.config.num_updates() as f64;
         let learning_rate = if p.anneal_lr { p.learning_rate * frac } else { p.learning_rate };
-        let mut stats = EpochStats::default();
+        let (mut stats, mut discarded) = (EpochStats::default(), None);
         if self.mode == Mode::Train {
             let state = self.state.take().expect("an update gives the state back");
-            let (state, epoch_stats) =
+            let (state, outcome) =
                 ppo_update(&self.config, state, &self.batch, learning_rate, &mut self.rng, &self.device);
-            (self.state, stats) = (Some(state), epoch_stats);
+            self.state = Some(state);
+            match outcome {
+                Ok(epoch_stats) => stats = epoch_stats,
+                Err(why) => {
+                    log_line(format_args!(
+                        "update {} discarded: {why}; the parameters and the optimiser stay as they were",
+                        update + 1
+                    ));
+                    discarded = Some(why);
+                }
+            }
         }
+        // A discarded update still ends with a new version (of the same weights), so that the
+        // actors, which wait for versions, go on.
         self.state_mut().updates_done = update + 1;
         let metrics = &mut self.summary.metrics;
         metrics.updates += 1;
         metrics.policy_version = (update + 1) as u64;
-        metrics.samples_trained += self.batch.samples() as u64;
+        if discarded.is_some() {
+            metrics.updates_discarded += 1;
+        } else {
+            metrics.samples_trained += self.batch.samples() as u64;
+        }
         let weights = WeightStats::of(&self.batch.is_weight, self.config.student.is_weight_max);
         self.batch.clear();
 
         // Publish, then log.
         self.publish(link, if self.done() { WEIGHTS_FINAL } else { 0 })?;
         let mut log = self.episodes.update_log(self.state(), learning_rate, &stats);
-        log.is_weight = weights;
+        (log.is_weight, log.discarded) = (weights, discarded);
         self.summary.metrics.mean_return = log.mean_return.unwrap_or(f64::NAN);
         self.episodes = EpisodeLog::default();
         Ok(on_update(&log, self.state()))

@@ -85,6 +85,8 @@ pub struct UpdateLog {
     pub reward_terms: [f64; 4],
     /// The variant PPO's importance weights over the batch (None for plain PPO).
     pub is_weight: Option<WeightStats>,
+    /// Set when the update was discarded (the parameters and optimiser kept as before), and why.
+    pub discarded: Option<NonFinite>,
 }
 
 /// Statistics of a batch's clipped importance weights.
@@ -198,18 +200,64 @@ impl Learnable for CnnActorCritic {
     }
 }
 
+/// Why an update was discarded.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum NonFinite {
+    /// A minibatch's loss, or a statistic of it, was NaN or infinite.
+    Loss,
+    /// A minibatch's gradient norm was NaN or infinite.
+    Gradient,
+    /// The parameters after the update held a NaN or an infinity.
+    Parameters,
+}
+
+impl std::fmt::Display for NonFinite {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            NonFinite::Loss => "a non-finite loss",
+            NonFinite::Gradient => "a non-finite gradient",
+            NonFinite::Parameters => "non-finite parameters",
+        })
+    }
+}
+
 /// PPO's epochs x minibatches over one batch, on `device` (with autodiff): each epoch shuffles
 /// the samples, each minibatch (samples / `ppo.num_minibatches`; a remainder is left out) gets
 /// its advantages, normalised if the config says so, its loss (with the importance weights and
-/// the dual clip when the batch has weights) and one optimiser step. The statistics are the last epoch's.
+/// the dual clip when the batch has weights) and one optimiser step. The statistics are the last
+/// epoch's. An update that meets a non-finite loss or gradient, or leaves non-finite parameters,
+/// is discarded whole: the state comes back with the parameters and the optimiser as they were,
+/// and the reason.
 pub fn ppo_update<M: Learnable>(
+    config: &TrainConfig,
+    state: RunState<M>,
+    batch: &Batch,
+    learning_rate: f64,
+    rng: &mut Pcg64,
+    device: &Device,
+) -> (RunState<M>, Result<EpochStats, NonFinite>) {
+    // Parameters and optimiser state are reference-counted tensors: keeping them is cheap.
+    let (model, optimizer) = (state.model.clone(), state.optimizer.clone());
+    let (mut state, outcome) = try_update(config, state, batch, learning_rate, rng, device);
+    let outcome = outcome.and_then(|stats| {
+        let finite = nets::snapshot::is_finite(&state.model, &state.obs_rms, &state.return_rms);
+        if finite { Ok(stats) } else { Err(NonFinite::Parameters) }
+    });
+    if outcome.is_err() {
+        (state.model, state.optimizer) = (model, optimizer);
+    }
+    (state, outcome)
+}
+
+fn try_update<M: Learnable>(
     config: &TrainConfig,
     mut state: RunState<M>,
     batch: &Batch,
     learning_rate: f64,
     rng: &mut Pcg64,
     device: &Device,
-) -> (RunState<M>, EpochStats) {
+) -> (RunState<M>, Result<EpochStats, NonFinite>) {
     let p = &config.ppo;
     // A batch with importance weights is the variant PPO's, whose teacher-executed samples need
     // the dual clip.
@@ -247,11 +295,18 @@ pub fn ppo_update<M: Learnable>(
                     is_weight: (!batch.is_weight.is_empty()).then(|| tensor1(gather(&batch.is_weight, 1, mb), device)),
                 },
             );
-            state.model =
+            let stepped =
                 optimise(state.model, &mut state.optimizer, terms, learning_rate, p.max_grad_norm, &mut stats);
+            match stepped {
+                Ok(model) => state.model = model,
+                Err((model, why)) => {
+                    state.model = model;
+                    return (state, Err(why));
+                }
+            }
         }
     }
-    (state, stats)
+    (state, Ok(stats))
 }
 
 /// Loss statistics summed over the minibatches of an epoch.
@@ -262,7 +317,8 @@ pub struct EpochStats {
 }
 
 impl EpochStats {
-    fn add(&mut self, terms: LossTerms, grad_norm: f64) {
+    /// Adds a minibatch's statistics; false, adding nothing, if one is not finite.
+    fn add(&mut self, terms: LossTerms, grad_norm: f64) -> bool {
         let values = [
             terms.policy.into_scalar::<f32>() as f64,
             terms.value.into_scalar::<f32>() as f64,
@@ -270,10 +326,14 @@ impl EpochStats {
             terms.clipfrac.into_scalar::<f32>() as f64,
             grad_norm,
         ];
+        if !values.iter().all(|x| x.is_finite()) {
+            return false;
+        }
         for (sum, x) in self.sums.iter_mut().zip(values) {
             *sum += x;
         }
         self.count += 1;
+        true
     }
 
     fn mean(&self, i: usize) -> f64 {
@@ -282,7 +342,8 @@ impl EpochStats {
 }
 
 /// One optimiser step on `terms.total`: backward, global gradient-norm clip, Adam; the loss
-/// statistics go into `stats`.
+/// statistics go into `stats`. A non-finite gradient norm stops before the step (Adam's moments
+/// would take it up), and a non-finite loss statistic after it; the caller then restores both.
 fn optimise<M: Module>(
     model: M,
     optimizer: &mut ModuleOptimizer,
@@ -290,12 +351,17 @@ fn optimise<M: Module>(
     learning_rate: f64,
     max_grad_norm: f64,
     stats: &mut EpochStats,
-) -> M {
+) -> Result<M, (M, NonFinite)> {
     let mut grads = GradientsParams::from_grads(terms.total.backward(), &model);
     let norm = clip_grad_norm(&model, &mut grads, max_grad_norm);
+    if !norm.is_finite() {
+        return Err((model, NonFinite::Gradient));
+    }
     let model = optimizer.step(learning_rate, model, grads);
-    stats.add(terms, norm);
-    model
+    if !stats.add(terms, norm) {
+        return Err((model, NonFinite::Loss));
+    }
+    Ok(model)
 }
 
 /// Episodes and reward terms of the chunks that went into one batch.
@@ -340,6 +406,7 @@ impl EpisodeLog {
             grad_norm: stats.mean(4),
             reward_terms: self.term_sums.map(|x| x / self.steps.max(1) as f64),
             is_weight: None,
+            discarded: None,
         }
     }
 }

@@ -242,7 +242,9 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             }
             Ok(())
         }
-        Command::Bench { which: BenchCommand::Scaling { json, updates, repeats, quick, dir, stage: Stage::Student, teacher, .. } } => {
+        Command::Bench {
+            which: BenchCommand::Scaling { json, updates, repeats, quick, dir, stage: Stage::Student, teacher, .. },
+        } => {
             let dir = dir.unwrap_or_else(crate::bench::scaling::default_dir);
             let report = crate::bench::scaling::run_student(updates as usize, repeats as usize, quick, &dir, &teacher)?;
             print!("{}", report.table());
@@ -251,7 +253,9 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             }
             Ok(())
         }
-        Command::Bench { which: BenchCommand::Scaling { json, plot, updates, repeats, quick, dir, stage: Stage::Teacher, .. } } => {
+        Command::Bench {
+            which: BenchCommand::Scaling { json, plot, updates, repeats, quick, dir, stage: Stage::Teacher, .. },
+        } => {
             let dir = dir.unwrap_or_else(crate::bench::scaling::default_dir);
             let report = crate::bench::scaling::run(updates as usize, repeats as usize, quick, &dir, plot.as_deref())?;
             print!("{}", report.table());

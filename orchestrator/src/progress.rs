@@ -64,7 +64,7 @@ impl Progress {
         if curve.metadata().map(|m| m.len() == 0).unwrap_or(true) {
             writeln!(
                 curve,
-                "update,global_step,wall_s,mean_return,mean_length,episodes,policy_loss,value_loss,entropy,approx_kl,clipfrac,r_visibility,r_safe_distance,r_occlusion,r_collision,is_weight_mean,is_weight_max,is_weight_clipped,eval_return,eval_length"
+                "update,global_step,wall_s,mean_return,mean_length,episodes,policy_loss,value_loss,entropy,approx_kl,clipfrac,r_visibility,r_safe_distance,r_occlusion,r_collision,is_weight_mean,is_weight_max,is_weight_clipped,eval_return,eval_length,discarded"
             )
             .map_err(io(&curve_path))?;
         }
@@ -109,8 +109,9 @@ impl Progress {
             let weights = log.is_weight.map_or(String::new(), |w| format!(" w {:.2}/{:.2}", w.mean, w.clipped));
             let ret = log.mean_return.map_or("     n/a".into(), |r| format!("{r:8.2}"));
             let len = log.mean_length.map_or("  n/a".into(), |l| format!("{l:5.0}"));
+            let discarded = log.discarded.map_or(String::new(), |why| format!(" DISCARDED ({why})"));
             log_line(format_args!(
-                "update {:5} step {:9} return {ret} len {len} eps {:4} pi {:+.4} v {:.4} ent {:.3} kl {:.4} clip {:.3}{weights} | {:6.0} steps/s",
+                "update {:5} step {:9} return {ret} len {len} eps {:4} pi {:+.4} v {:.4} ent {:.3} kl {:.4} clip {:.3}{weights}{discarded} | {:6.0} steps/s",
                 log.update,
                 log.global_step,
                 log.episodes,
@@ -127,8 +128,9 @@ impl Progress {
         let w = log.is_weight;
         let (wm, wx, wc) = (opt(w.map(|w| w.mean)), opt(w.map(|w| w.max)), opt(w.map(|w| w.clipped)));
         let (er, el) = (opt(eval.as_ref().map(|e| e.mean_return)), opt(eval.as_ref().map(|e| e.mean_length)));
+        let discarded = log.discarded.map_or(String::new(), |why| format!("{why:?}").to_lowercase());
         let line = format!(
-            "{},{},{:.3},{},{},{},{},{},{},{},{},{rv},{rs},{ro},{rc},{wm},{wx},{wc},{er},{el}",
+            "{},{},{:.3},{},{},{},{},{},{},{},{},{rv},{rs},{ro},{rc},{wm},{wx},{wc},{er},{el},{discarded}",
             log.update,
             log.global_step,
             wall,

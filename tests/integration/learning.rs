@@ -566,3 +566,67 @@ fn the_shipped_teacher_loads_and_tracks() {
     // target within a few dozen steps (about -10).
     assert!(report.mean_return > -5.0 && report.mean_length > 300.0, "{report:?}");
 }
+
+/// A teacher batch of `n` samples, every number 0.1 except `returns[0]`.
+fn flat_batch(n: usize, first_return: f32) -> learner::update::Batch {
+    let mut returns = vec![0.1; n];
+    returns[0] = first_return;
+    learner::update::Batch {
+        state: vec![0.1; n * sim::obs::TEACHER_LEN],
+        actions: vec![0.1; n * sim::ACTION_LEN],
+        logp_behavior: vec![-3.0; n],
+        values_old: vec![0.1; n],
+        advantages: (0..n).map(|i| i as f32 / n as f32 - 0.5).collect(),
+        returns,
+        ..Default::default()
+    }
+}
+
+/// The mean actions of `state`'s policy on a fixed observation: a fingerprint of its parameters.
+fn fingerprint(state: &RunState<MlpActorCritic>) -> Vec<f32> {
+    use burn::module::Module;
+    use nets::policy::{ActorCritic, ObsRows};
+    let obs = vec![0.3; 2 * sim::obs::TEACHER_LEN];
+    state.model.valid().decide(ObsRows { state: &obs, depth: &[], proprio: &[] }, 2, &Device::flex()).means
+}
+
+#[test]
+fn an_update_with_a_non_finite_gradient_is_discarded_whole() {
+    use learner::update::{NonFinite, ppo_update};
+    use rand::SeedableRng;
+    let config = tiny_config();
+    let device = Device::flex().autodiff();
+    let mut rng = rand_pcg::Pcg64::seed_from_u64(1);
+    let state = RunState::<MlpActorCritic>::init(&config, &device).unwrap();
+    let before = fingerprint(&state);
+    // A copy of the fresh state (burn's generator is global, so a second `init` while other
+    // tests draw from it need not give the same weights).
+    let fresh = RunState::<MlpActorCritic> {
+        model: state.model.clone(),
+        optimizer: learner::update::adam(&config),
+        obs_rms: state.obs_rms.clone(),
+        return_rms: state.return_rms.clone(),
+        global_step: 0,
+        updates_done: 0,
+    };
+
+    // An infinite return makes the value loss, and every gradient, non-finite.
+    let (state, outcome) = ppo_update(&config, state, &flat_batch(64, f32::INFINITY), 1e-3, &mut rng, &device);
+    assert!(matches!(outcome, Err(NonFinite::Gradient | NonFinite::Loss)), "{:?}", outcome.err());
+    assert_eq!(fingerprint(&state), before, "the parameters are as they were");
+    assert!(nets::snapshot::is_finite(&state.model, &state.obs_rms, &state.return_rms));
+
+    // The same state then trains on a finite batch, and the optimiser took up nothing of the
+    // discarded update: the result equals one from a state that never saw it.
+    let (state, outcome) = ppo_update(&config, state, &flat_batch(64, 0.1), 1e-3, &mut rng, &device);
+    assert!(outcome.is_ok());
+    let after = fingerprint(&state);
+    assert_ne!(after, before, "a finite update moves the parameters");
+    let mut rng = rand_pcg::Pcg64::seed_from_u64(1);
+    // The discarded update shuffled once per epoch before it stopped at its first minibatch.
+    use rand::seq::SliceRandom;
+    let mut indices: Vec<usize> = (0..64).collect();
+    indices.shuffle(&mut rng);
+    let (fresh, _) = ppo_update(&config, fresh, &flat_batch(64, 0.1), 1e-3, &mut rng, &device);
+    assert_eq!(fingerprint(&fresh), after, "Adam's moments kept nothing of the discarded update");
+}

@@ -360,7 +360,8 @@ pub fn run_student(
         let mut best_collect: f64 = 0.0;
         let mut best_train: Option<RunFigures> = None;
         for _ in 0..repeats.max(1) {
-            best_collect = best_collect.max(one_run_of(&config, Stage::Student, Some(teacher), actors, true, dir)?.rate);
+            best_collect =
+                best_collect.max(one_run_of(&config, Stage::Student, Some(teacher), actors, true, dir)?.rate);
             let figures = one_run_of(&config, Stage::Student, Some(teacher), actors, false, dir)?;
             if best_train.is_none_or(|b| figures.rate > b.rate) {
                 best_train = Some(figures);

@@ -487,6 +487,8 @@ pub struct LearnerMetrics {
     pub updates: u64,
     /// Samples trained on in this process.
     pub samples_trained: u64,
+    /// Updates discarded because their loss, gradient or new parameters were not finite.
+    pub updates_discarded: u64,
     /// Environment steps of the run, over all actors (what `total_timesteps` counts).
     pub global_step: u64,
     /// Chunks accepted.
