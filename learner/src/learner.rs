@@ -35,6 +35,18 @@ pub enum LearnerError {
     /// Weights could not be serialised.
     #[error(transparent)]
     Snapshot(#[from] SnapshotError),
+    /// No chunk was accepted and no update made for `runtime.progress_timeout_s`.
+    #[error(
+        "the learner made no progress for {seconds:.0} s (runtime.progress_timeout_s): no chunk accepted, no update; meanwhile {rejected} chunks were rejected and {stale} dropped as stale"
+    )]
+    NoProgress {
+        /// How long it waited.
+        seconds: f64,
+        /// Chunks rejected in that time.
+        rejected: u64,
+        /// Chunks dropped as stale in that time.
+        stale: u64,
+    },
 }
 
 /// What the learner did.
@@ -74,6 +86,10 @@ pub fn learn<M: Learnable, L: LearnerLink>(
     mut on_update: impl FnMut(&UpdateLog, &RunState<M>) -> ControlFlow<()>,
 ) -> Result<(RunState<M>, LearnerSummary), LearnerError> {
     let mut learner = Learner::new(config, state, device, mode, link)?;
+    let patience = Duration::from_secs_f64(config.runtime.progress_timeout_s);
+    // (when, chunks accepted, updates, chunks rejected, chunks stale) at the last progress.
+    let progress = |m: &LearnerMetrics| (m.chunks_received, m.updates, m.chunks_rejected, m.chunks_stale);
+    let mut last = (Instant::now(), progress(&learner.summary.metrics));
     while !learner.done() {
         let waiting = Instant::now();
         let wake = link.wait(REPORT_EVERY)?;
@@ -83,6 +99,16 @@ pub fn learn<M: Learnable, L: LearnerLink>(
         }
         if learner.step(link, &mut on_update)?.is_break() {
             break;
+        }
+        let now = progress(&learner.summary.metrics);
+        if (now.0, now.1) != (last.1.0, last.1.1) {
+            last = (Instant::now(), now);
+        } else if last.0.elapsed() > patience {
+            return Err(LearnerError::NoProgress {
+                seconds: last.0.elapsed().as_secs_f64(),
+                rejected: now.2 - last.1.2,
+                stale: now.3 - last.1.3,
+            });
         }
     }
     learner.finish(link)

@@ -290,6 +290,7 @@ fn bad_training_configs_name_the_field() {
     check("[ppo]\nlearning_rate = -1.0", "ppo.learning_rate");
     check("[ppo]\nlearnin_rate = 1.0", "unknown field");
     check("[sim.camera]\nwidth_px = 0", "camera.width_px");
+    check("[runtime]\nprogress_timeout_s = 0.0", "runtime.progress_timeout_s");
 }
 
 /// The tiny task with a tiny camera and CNN, for student runs.
@@ -629,4 +630,22 @@ fn an_update_with_a_non_finite_gradient_is_discarded_whole() {
     indices.shuffle(&mut rng);
     let (fresh, _) = ppo_update(&config, fresh, &flat_batch(64, 0.1), 1e-3, &mut rng, &device);
     assert_eq!(fingerprint(&fresh), after, "Adam's moments kept nothing of the discarded update");
+}
+
+#[test]
+fn a_learner_that_gets_nothing_to_train_on_stops_with_a_clear_error() {
+    let mut config = tiny_config();
+    config.runtime.progress_timeout_s = 0.6;
+    let device = Device::flex().autodiff();
+    let state = RunState::<MlpActorCritic>::init(&config, &device).unwrap();
+    let link = LocalLink::new();
+    let (_actor_side, mut learner_side) = (link.actor(), link.learner());
+    let started = std::time::Instant::now();
+    let err = learner::learn(&config, state, &device, &mut learner_side, Mode::Train, |_, _| ControlFlow::Continue(()))
+        .err()
+        .expect("no actor, no progress");
+    let waited = started.elapsed().as_secs_f64();
+    let message = err.to_string();
+    assert!(message.contains("no progress") && message.contains("runtime.progress_timeout_s"), "{message}");
+    assert!((0.6..5.0).contains(&waited), "stopped after {waited:.1} s");
 }

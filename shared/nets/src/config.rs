@@ -194,11 +194,20 @@ pub struct RuntimeConfig {
     pub actor_restarts: u32,
     /// An actor or learner silent (no heartbeat) for this many seconds is treated as hung and restarted or stopped.
     pub heartbeat_timeout_s: f64,
+    /// The learner stops with an error when, for this many seconds, it accepted no chunk and made
+    /// no update (every chunk rejected, or none arriving), instead of waiting for ever.
+    pub progress_timeout_s: f64,
 }
 
 impl Default for RuntimeConfig {
     fn default() -> Self {
-        RuntimeConfig { max_policy_lag: 2, actor_run_ahead: 1, actor_restarts: 3, heartbeat_timeout_s: 60.0 }
+        RuntimeConfig {
+            max_policy_lag: 2,
+            actor_run_ahead: 1,
+            actor_restarts: 3,
+            heartbeat_timeout_s: 60.0,
+            progress_timeout_s: 300.0,
+        }
     }
 }
 
@@ -284,6 +293,12 @@ impl TrainConfig {
             "runtime.heartbeat_timeout_s",
             "must be > 0",
             rt.heartbeat_timeout_s,
+        )?;
+        require(
+            rt.progress_timeout_s.is_finite() && rt.progress_timeout_s > 0.0,
+            "runtime.progress_timeout_s",
+            "must be > 0",
+            rt.progress_timeout_s,
         )?;
         Ok(())
     }
