@@ -202,7 +202,7 @@ pub fn train_with_progress<M: Learnable, S>(
     ) -> anyhow::Result<(RunState<M>, S)>,
 ) -> anyhow::Result<(RunState<M>, S)> {
     let mut progress = Progress::new(out, config, state.global_step, what, machine)?;
-    let (every, eval_every) = (config.run.checkpoint_every, config.run.eval_every);
+    let eval_every = config.run.eval_every;
     let (state, summary) = train(state, &mut |log, state| {
         // The policy alone, as `quadtrack eval` would find the weights of this update.
         let eval = (eval_every > 0 && log.update % eval_every == 0).then(|| {
@@ -210,7 +210,7 @@ pub fn train_with_progress<M: Learnable, S>(
             actor::eval::evaluate_trained(config, &state.model, &state.obs_rms, episodes, true, actor::eval::EVAL_SEED)
         });
         progress.record(log, eval)?;
-        progress.checkpoint(every > 0 && log.update % every == 0, || checkpoint::save(out, config, state))
+        progress.checkpoint(log.update, || checkpoint::save(out, config, state))
     })?;
     progress.finish()?;
     checkpoint::save(out, config, &state)?;

@@ -39,6 +39,9 @@ pub struct Progress {
     start: Instant,
     start_step: u64,
     log_every: usize,
+    checkpoint_every: usize,
+    checkpoint_interval: Option<std::time::Duration>,
+    last_checkpoint: Instant,
     curve: File,
     curve_path: PathBuf,
     error: Option<ProgressError>,
@@ -80,6 +83,10 @@ impl Progress {
             start: Instant::now(),
             start_step,
             log_every: config.run.log_every,
+            checkpoint_every: config.run.checkpoint_every,
+            checkpoint_interval: (config.run.checkpoint_interval_s > 0.0)
+                .then(|| std::time::Duration::from_secs_f64(config.run.checkpoint_interval_s)),
+            last_checkpoint: Instant::now(),
             curve,
             curve_path,
             error: None,
@@ -150,12 +157,19 @@ impl Progress {
         ControlFlow::Continue(())
     }
 
-    /// Saves a periodic checkpoint when one is due; stops the run if saving fails.
-    pub fn checkpoint(&mut self, due: bool, save: impl FnOnce() -> Result<(), CheckpointError>) -> ControlFlow<()> {
-        if due && let Err(e) = save() {
+    /// Saves a periodic checkpoint after `update` when one is due (`run.checkpoint_every`
+    /// updates, or `run.checkpoint_interval_s` since the last save); stops the run if saving fails.
+    pub fn checkpoint(&mut self, update: usize, save: impl FnOnce() -> Result<(), CheckpointError>) -> ControlFlow<()> {
+        let by_count = self.checkpoint_every > 0 && update.is_multiple_of(self.checkpoint_every);
+        let by_time = self.checkpoint_interval.is_some_and(|i| self.last_checkpoint.elapsed() >= i);
+        if !(by_count || by_time) {
+            return ControlFlow::Continue(());
+        }
+        if let Err(e) = save() {
             self.error = Some(e.into());
             return ControlFlow::Break(());
         }
+        self.last_checkpoint = Instant::now();
         ControlFlow::Continue(())
     }
 

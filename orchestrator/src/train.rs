@@ -1,7 +1,7 @@
 //! `quadtrack train`: either stage over the multi-process runtime ([`crate::launch`]), or in this
 //! process with the serial runner ([`crate::serial`]) over the same actor and learner; a log line
 //! per update, a CSV of the learning curve and a checkpoint at the end (and every
-//! `run.checkpoint_every` updates).
+//! `run.checkpoint_every` updates and every `run.checkpoint_interval_s` seconds).
 
 use std::path::PathBuf;
 

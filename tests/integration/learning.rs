@@ -649,3 +649,27 @@ fn a_learner_that_gets_nothing_to_train_on_stops_with_a_clear_error() {
     assert!(message.contains("no progress") && message.contains("runtime.progress_timeout_s"), "{message}");
     assert!((0.6..5.0).contains(&waited), "stopped after {waited:.1} s");
 }
+
+#[test]
+fn checkpoints_are_saved_during_training_by_the_clock() {
+    let mut config = tiny_config();
+    config.ppo.total_timesteps = 3 * config.batch_size() as u64;
+    (config.run.eval_every, config.run.checkpoint_every, config.run.checkpoint_interval_s) = (0, 0, 1e-6);
+    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("checkpoint-clock-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let device = Device::flex().autodiff();
+    let state = RunState::<MlpActorCritic>::init(&config, &device).unwrap();
+    let mut saved = Vec::new();
+    orchestrator::process::train_with_progress::<MlpActorCritic, _>(&config, state, &dir, "teacher", "test", |s, f| {
+        let mut record = |log: &learner::UpdateLog, s: &RunState<MlpActorCritic>| {
+            let flow = f(log, s);
+            // What is on disk right after the callback of update n: update n's checkpoint.
+            saved.push(load::<MlpActorCritic>(&dir, &Device::flex()).map(|(_, st)| st.updates_done).ok());
+            flow
+        };
+        Ok(orchestrator::serial::train(&config, s, Box::new(OnPolicy), &device, &mut record)?)
+    })
+    .unwrap();
+    assert_eq!(saved, vec![Some(1), Some(2), Some(3)]);
+    std::fs::remove_dir_all(&dir).unwrap();
+}

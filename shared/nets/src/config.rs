@@ -163,8 +163,11 @@ pub struct RunConfig {
     pub seed: u64,
     /// Print a log line every this many updates.
     pub log_every: usize,
-    /// Save a checkpoint every this many updates (and at the end); 0 saves only at the end.
+    /// Save a checkpoint every this many updates (and at the end); 0: none by count.
     pub checkpoint_every: usize,
+    /// Also save one whenever this many seconds of wall clock have passed since the last save,
+    /// so a crash loses at most about this much training; 0: none by time.
+    pub checkpoint_interval_s: f64,
     /// Evaluate the policy alone (mean action, no teacher) every this many updates, as
     /// `quadtrack eval` does, into `curve.csv`'s `eval_*` columns; 0 never.
     pub eval_every: usize,
@@ -174,7 +177,14 @@ pub struct RunConfig {
 
 impl Default for RunConfig {
     fn default() -> Self {
-        RunConfig { seed: 1, log_every: 1, checkpoint_every: 0, eval_every: 50, eval_episodes: 32 }
+        RunConfig {
+            seed: 1,
+            log_every: 1,
+            checkpoint_every: 0,
+            checkpoint_interval_s: 60.0,
+            eval_every: 50,
+            eval_episodes: 32,
+        }
     }
 }
 
@@ -287,6 +297,8 @@ impl TrainConfig {
         )?;
         require(self.run.log_every >= 1, "run.log_every", "must be >= 1", self.run.log_every)?;
         require(self.run.eval_episodes >= 1, "run.eval_episodes", "must be >= 1", self.run.eval_episodes)?;
+        let interval = self.run.checkpoint_interval_s;
+        require(interval.is_finite() && interval >= 0.0, "run.checkpoint_interval_s", "must be >= 0", interval)?;
         let rt = &self.runtime;
         require(
             rt.heartbeat_timeout_s.is_finite() && rt.heartbeat_timeout_s > 0.0,
