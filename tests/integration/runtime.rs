@@ -354,6 +354,77 @@ fn sigterm_stops_the_run_saves_the_checkpoint_and_leaves_no_shared_memory() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
+/// Whether process `pid` is gone (reaped, or a zombie nobody has reaped yet).
+fn gone(pid: u32) -> bool {
+    match std::fs::read_to_string(format!("/proc/{pid}/stat")) {
+        // The state follows the command name in parentheses.
+        Ok(stat) => stat.rsplit_once(") ").is_some_and(|(_, rest)| rest.starts_with('Z')),
+        Err(_) => true,
+    }
+}
+
+#[test]
+fn when_the_orchestrator_is_killed_its_children_stop_and_the_run_resumes() {
+    let (run, dir) = unique("orchestrator-killed");
+    let config = tiny_config(&dir, 100_000, 0);
+    let child = train(&run, &dir, &config, "2");
+    let start = Instant::now();
+    let mut monitor = monitor_once_started(&run, &dir);
+    let mut pids = std::collections::BTreeMap::new();
+    loop {
+        assert!(start.elapsed() < Duration::from_secs(60), "no update, or not every process beat: {pids:?}");
+        let poll = monitor.poll().unwrap();
+        for beat in &poll.heartbeats {
+            pids.insert((beat.role, beat.id), beat.pid);
+        }
+        if pids.len() == 3 && poll.learner_metrics.iter().any(|m| m.updates >= 2) {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    drop(monitor);
+    kill(Pid::from_raw(child.pid()), Signal::SIGKILL).unwrap();
+    let killed = Instant::now();
+    let out = child.join(Duration::from_secs(10));
+    assert!(!out.status.success());
+    while !pids.values().all(|&pid| gone(pid)) {
+        assert!(killed.elapsed() < Duration::from_secs(10), "children still running: {pids:?}");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    eprintln!("every child stopped {:.1} s after the orchestrator was killed", killed.elapsed().as_secs_f64());
+
+    // The learner saved its checkpoint on the way out; `quadtrack clean` removes the rest.
+    let out_dir = dir.join("out");
+    let (_, state) = load::<MlpActorCritic>(&out_dir, &burn::tensor::Device::flex()).unwrap();
+    assert!(state.updates_done >= 2, "the checkpoint holds the updates done: {}", state.updates_done);
+    let cleaned = Command::new(quadtrack()).args(["clean", "--run", &run]).output().unwrap();
+    assert!(cleaned.status.success(), "{}", String::from_utf8_lossy(&cleaned.stderr));
+    assert_scope_clean(&run);
+
+    // The run continues from its step counter, appending to its curve.
+    let resumed_updates = state.updates_done as u64 + 3;
+    let total = (resumed_updates * 8 * 16).to_string();
+    let resumed = Joined::spawn(&[
+        "train",
+        "--run",
+        &format!("{run}-resumed"),
+        "--resume",
+        out_dir.to_str().unwrap(),
+        "--total-timesteps",
+        &total,
+    ])
+    .join(Duration::from_secs(120));
+    assert!(resumed.status.success(), "{}", String::from_utf8_lossy(&resumed.stderr));
+    let (_, state) = load::<MlpActorCritic>(&out_dir, &burn::tensor::Device::flex()).unwrap();
+    assert_eq!(state.updates_done as u64, resumed_updates);
+    let curve = std::fs::read_to_string(out_dir.join("curve.csv")).unwrap();
+    let updates: Vec<u64> = curve.lines().skip(1).map(|l| l.split(',').next().unwrap().parse().unwrap()).collect();
+    assert!(updates.windows(2).all(|w| w[1] == w[0] + 1), "one row per update, in order: {updates:?}");
+    assert_eq!(updates.last(), Some(&resumed_updates));
+    assert_scope_clean(&format!("{run}-resumed"));
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
 /// Updates of the runtime student test.
 const STUDENT_UPDATES: u64 = 10;
 
