@@ -11,7 +11,7 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use anyhow::{Context, bail};
+use anyhow::Context;
 use burn::tensor::Device;
 use learner::Learnable;
 use nets::{CnnActorCritic, MlpActorCritic, Stage, TrainConfig};
@@ -332,8 +332,8 @@ fn report(experiment: &Experiment, out: &Path) -> anyhow::Result<Report> {
             let text = std::fs::read_to_string(&path).with_context(|| format!("cannot read {}", path.display()))?;
             runs.push(serde_json::from_str::<RunResult>(&text).with_context(|| format!("{}", path.display()))?);
             let curve = dir.join("curve.csv");
-            train_curves.push(read_column(&curve, "mean_return")?);
-            alone_curves.push(read_column(&curve, "eval_return")?);
+            train_curves.push(crate::plot::read_column(&curve, "mean_return")?);
+            alone_curves.push(crate::plot::read_column(&curve, "eval_return")?);
         }
         let means: Vec<f64> = runs.iter().map(|r| r.eval.mean_return).collect();
         let episodes: Vec<&[f64]> = runs.iter().map(|r| r.eval.returns.as_slice()).collect();
@@ -430,28 +430,6 @@ fn bootstrap(
     Estimate { value: point(values), low: at(0.025), high: at(0.975) }
 }
 
-/// (global_step, column) of every row of a `curve.csv` where the column has a value.
-fn read_column(path: &Path, name: &str) -> anyhow::Result<Curve> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
-    let mut lines = text.lines();
-    let header: Vec<&str> = lines.next().unwrap_or("").split(',').collect();
-    let column = |n: &str| header.iter().position(|h| *h == n);
-    let (Some(step), Some(value)) = (column("global_step"), column(name)) else {
-        bail!("{} has no global_step and {name} columns", path.display());
-    };
-    let mut points = Vec::new();
-    for (number, line) in lines.enumerate() {
-        let fields: Vec<&str> = line.split(',').collect();
-        let parse = |i: usize| fields.get(i).filter(|f| !f.is_empty()).map(|f| f.parse::<f64>());
-        match (parse(step), parse(value)) {
-            (Some(Ok(s)), Some(Ok(v))) => points.push((s, v)),
-            (_, None) => {}
-            _ => bail!("{} line {}: not a number", path.display(), number + 2),
-        }
-    }
-    Ok(points)
-}
-
 impl Report {
     /// The report as a Markdown page: one row per arm, then the comparisons.
     pub fn markdown(&self) -> String {
@@ -512,16 +490,6 @@ fn at_grid(curve: &Curve, x: f64) -> Option<f64> {
     Some(a.1 + (b.1 - a.1) * (x - a.0) / (b.0 - a.0).max(1e-9))
 }
 
-/// A moving average over `window` points, so that the training return's noise does not hide the trend.
-fn smooth(curve: &Curve, window: usize) -> Curve {
-    (0..curve.len())
-        .map(|i| {
-            let from = (i + 1).saturating_sub(window);
-            (curve[i].0, mean(&curve[from..=i].iter().map(|p| p.1).collect::<Vec<_>>()))
-        })
-        .collect()
-}
-
 /// Two panels, training return and the policy alone: each seed thin, the mean over seeds thick
 /// with its 95% bootstrap band.
 fn plot(experiment: &Experiment, report: &Report, path: &Path) -> anyhow::Result<()> {
@@ -542,7 +510,7 @@ fn plot(experiment: &Experiment, report: &Report, path: &Path) -> anyhow::Result
             .arms
             .iter()
             .map(|a| match panel {
-                0 => a.train_curves.iter().map(|c| smooth(c, 20)).collect(),
+                0 => a.train_curves.iter().map(|c| crate::plot::moving_average(c, 20)).collect(),
                 _ => a.alone_curves.clone(),
             })
             .collect();

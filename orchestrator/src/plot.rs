@@ -33,7 +33,6 @@ const FONTS: [&str; 3] = [
     "/usr/share/fonts/TTF/DejaVuSans.ttf",
 ];
 
-/// (environment steps, mean return) of every update with finished episodes.
 /// Registers the system's DejaVu Sans as plotters' "sans-serif" (plotters bundles no font).
 pub(crate) fn register_font() -> anyhow::Result<()> {
     let font =
@@ -42,28 +41,31 @@ pub(crate) fn register_font() -> anyhow::Result<()> {
         .map_err(|_| anyhow::anyhow!("the DejaVuSans.ttf font could not be loaded"))
 }
 
-fn read_curve(path: &Path) -> anyhow::Result<Vec<(f64, f64)>> {
+/// (global_step, value) of every row of a `curve.csv` where the column `name` has a value (an
+/// update in which no episode ended has no mean return, one without an evaluation no eval_return).
+pub(crate) fn read_column(path: &Path, name: &str) -> anyhow::Result<Vec<(f64, f64)>> {
     let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
     let mut lines = text.lines();
     let header: Vec<&str> = lines.next().unwrap_or("").split(',').collect();
-    let column = |name: &str| header.iter().position(|h| *h == name);
-    let (Some(step), Some(ret)) = (column("global_step"), column("mean_return")) else {
-        bail!("{} has no global_step and mean_return columns", path.display());
+    let column = |n: &str| header.iter().position(|h| *h == n);
+    let (Some(step), Some(value)) = (column("global_step"), column(name)) else {
+        bail!("{} has no global_step and {name} columns", path.display());
     };
     let mut points = Vec::new();
     for (number, line) in lines.enumerate() {
         let fields: Vec<&str> = line.split(',').collect();
         let parse = |i: usize| fields.get(i).filter(|f| !f.is_empty()).map(|f| f.parse::<f64>());
-        match (parse(step), parse(ret)) {
-            (Some(Ok(s)), Some(Ok(r))) => points.push((s, r)),
-            (_, None) => {} // an update in which no episode ended
+        match (parse(step), parse(value)) {
+            (Some(Ok(s)), Some(Ok(v))) => points.push((s, v)),
+            (_, None) => {}
             _ => bail!("{} line {}: not a number", path.display(), number + 2),
         }
     }
     Ok(points)
 }
 
-fn moving_average(points: &[(f64, f64)], window: usize) -> Vec<(f64, f64)> {
+/// The mean of each point's last `window` values (fewer at the start), at the point's x.
+pub(crate) fn moving_average(points: &[(f64, f64)], window: usize) -> Vec<(f64, f64)> {
     (0..points.len())
         .map(|i| {
             let from = (i + 1).saturating_sub(window);
@@ -79,7 +81,7 @@ pub fn run(args: PlotArgs) -> anyhow::Result<()> {
     let mut curves = Vec::new();
     for spec in &args.curves {
         let (label, path) = spec.split_once('=').unwrap_or((spec.as_str(), spec.as_str()));
-        let points = read_curve(Path::new(path))?;
+        let points = read_column(Path::new(path), "mean_return")?;
         if points.is_empty() {
             bail!("{path} has no update with a finished episode");
         }

@@ -149,6 +149,15 @@ fn serve<M: Learnable>(args: &LearnerArgs, config: &TrainConfig) -> anyhow::Resu
     Ok(summary)
 }
 
+/// The config of a student without a config of its own: its teacher's world (simulator,
+/// networks, PPO), with the default student settings, since the `[student]` table a teacher was
+/// saved with played no part in its training.
+pub fn student_config_of(teacher: &Path) -> anyhow::Result<TrainConfig> {
+    let config = checkpoint::load_config(teacher)
+        .with_context(|| format!("cannot read the teacher's config in {}", teacher.display()))?;
+    Ok(TrainConfig { student: nets::config::StudentConfig::default(), ..config })
+}
+
 /// The state saved in `resume`, or a fresh one for `config`; a fresh student takes the reward
 /// scale of its `teacher` (required), frozen, so that V_ξ and its rewards share one scale.
 pub fn initial_state<M: Learnable>(

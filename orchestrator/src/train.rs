@@ -54,9 +54,7 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
     let mut config = match (&args.resume, &args.config, &args.teacher) {
         (Some(dir), _, _) => load_config(dir).with_context(|| format!("cannot resume from {}", dir.display()))?,
         (None, Some(path), _) => TrainConfig::read(path)?,
-        // A student without a config of its own learns in its teacher's world.
-        (None, None, Some(teacher)) if student => load_config(teacher)
-            .with_context(|| format!("cannot read the teacher's config in {}", teacher.display()))?,
+        (None, None, Some(teacher)) if student => crate::process::student_config_of(teacher)?,
         (None, None, _) => TrainConfig::default(),
     };
     if let Some(steps) = args.total_timesteps {

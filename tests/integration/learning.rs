@@ -350,6 +350,8 @@ fn a_student_run_keeps_its_teachers_reward_scale() {
 fn return_over_value(teacher: &Path, scale: RunningMeanStd) -> (f64, Vec<f32>, Vec<f32>) {
     let mut config = tiny_student_config();
     (config.student.eps_start, config.student.eps_end) = (1.0, 1.0);
+    // The chunk's values are V_ξ's, as Algorithm 1 takes them.
+    config.student.advantage_values = nets::config::AdvantageValues::Teacher;
     let steps = 400;
     config.ppo.num_steps = steps;
     let device = Device::flex().autodiff();

@@ -342,8 +342,7 @@ pub fn run_student(
     dir: &Path,
     teacher: &Path,
 ) -> anyhow::Result<StudentScalingReport> {
-    let mut config = learner::checkpoint::load_config(teacher)
-        .with_context(|| format!("cannot read the teacher's config in {}", teacher.display()))?;
+    let mut config = crate::process::student_config_of(teacher)?;
     config.run.log_every = usize::MAX;
     // The evaluation during training would pause the learner inside the measured window.
     config.run.eval_every = 0;

@@ -131,16 +131,20 @@ pub struct StudentConfig {
     pub behavior_density: BehaviorDensity,
 }
 
+/// The defaults are the variant PPO that teaches the student on this task: the true mixture
+/// density, the student's own values, ε falling from 0.5 to 0 (README, Fig. 9, and
+/// `docs/student-lab.md`). The paper's Algorithm 1 as written is `advantage_values = "teacher"`,
+/// `behavior_density = "teacher"` and a constant ε.
 impl Default for StudentConfig {
     fn default() -> Self {
         StudentConfig {
             algorithm: StudentAlgorithm::VariantPpo,
             eps_start: 0.5,
-            eps_end: 0.5,
+            eps_end: 0.0,
             is_weight_max: 5.0,
             dual_clip: 3.0,
-            advantage_values: AdvantageValues::Teacher,
-            behavior_density: BehaviorDensity::Teacher,
+            advantage_values: AdvantageValues::Student,
+            behavior_density: BehaviorDensity::Mixture,
         }
     }
 }
