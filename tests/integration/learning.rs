@@ -247,8 +247,16 @@ fn checkpoints_round_trip_and_bad_ones_are_named() {
     let b = loaded.model.forward(probe).mean.into_data().try_to_vec::<f32>().unwrap();
     assert_eq!(a, b, "the loaded policy acts as the saved one");
 
-    // A network of another size than the weights.
+    // Edited files are not the ones saved together.
     let text = std::fs::read_to_string(dir.join("config.toml")).unwrap();
+    std::fs::write(dir.join("config.toml"), text.replace("hidden = [64, 64]", "hidden = [32, 64]")).unwrap();
+    let err = load::<MlpActorCritic>(&dir, &device).err().expect("an edited file").to_string();
+    assert!(err.contains("config.toml") && err.contains("not the file its state.json was saved with"), "{err}");
+    std::fs::write(dir.join("config.toml"), &text).unwrap();
+
+    // The rest as a checkpoint without file sums (written before them, as models/ were) meets it.
+    forget_sums(&dir);
+    // A network of another size than the weights.
     std::fs::write(dir.join("config.toml"), text.replace("hidden = [64, 64]", "hidden = [32, 64]")).unwrap();
     let err = load::<MlpActorCritic>(&dir, &device).err().expect("mismatched weights").to_string();
     assert!(err.contains("model.bpk") && err.contains("do not fit"), "{err}");
@@ -514,8 +522,10 @@ fn non_finite_policies_are_never_published_taken_up_saved_or_loaded() {
     assert!(err.contains("NaN or an infinity") && err.contains("nothing was written"), "{err}");
     assert!(load::<MlpActorCritic>(&dir, &device).is_ok(), "the good checkpoint is still there");
 
-    // Loaded (for eval, export or resume): a checkpoint whose weights are NaN is refused.
+    // Loaded (for eval, export or resume): a checkpoint whose weights are NaN is refused (one
+    // without file sums, so that the weights themselves are what is checked).
     poisoned.valid().into_record().save(dir.join("model.bpk")).unwrap();
+    forget_sums(&dir);
     let err = load::<MlpActorCritic>(&dir, &device).err().expect("NaN weights are not loaded").to_string();
     assert!(err.contains("holds a NaN or an infinity"), "{err}");
     state.model = good_model;
@@ -568,6 +578,64 @@ fn the_shipped_teacher_loads_and_tracks() {
     // Eight episodes of a policy that evaluates at -0.92 over 256: a broken load would lose the
     // target within a few dozen steps (about -10).
     assert!(report.mean_return > -5.0 && report.mean_length > 300.0, "{report:?}");
+}
+
+/// Removes the file sums from a checkpoint's `state.json`, as checkpoints written before them.
+fn forget_sums(dir: &Path) {
+    let path = dir.join("state.json");
+    let mut json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+    json.as_object_mut().unwrap().remove("sums").expect("the checkpoint had sums");
+    std::fs::write(&path, serde_json::to_string_pretty(&json).unwrap()).unwrap();
+}
+
+#[test]
+fn an_interrupted_save_leaves_the_previous_checkpoint_loadable() {
+    let config = tiny_config();
+    let device = Device::flex().autodiff();
+    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("interrupted-save-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let mut state = RunState::<MlpActorCritic>::init(&config, &device).unwrap();
+    state.updates_done = 1;
+    save(&dir, &config, &state).unwrap();
+    state.updates_done = 2;
+    save(&dir, &config, &state).unwrap();
+    assert_eq!(load::<MlpActorCritic>(&dir, &device).unwrap().1.updates_done, 2);
+    let names: Vec<String> =
+        std::fs::read_dir(&dir).unwrap().map(|e| e.unwrap().file_name().into_string().unwrap()).collect();
+    assert!(names.iter().all(|n| !n.ends_with(".prev") && !n.ends_with(".partial")), "{names:?}");
+
+    // A save of other weights cut short after its first renames: links to update 2's files were
+    // made, the new config and weights renamed into place, the optimiser and state.json not.
+    let other = dir.with_extension("other");
+    let mut newer = RunState::<MlpActorCritic>::init(&tiny_config_with_seed(9), &device).unwrap();
+    newer.updates_done = 3;
+    save(&other, &config, &newer).unwrap();
+    for name in ["config.toml", "model.bpk", "optimizer.bpk", "state.json"] {
+        std::fs::hard_link(dir.join(name), dir.join(format!("{name}.prev"))).unwrap();
+    }
+    for name in ["config.toml", "model.bpk"] {
+        // As a save does it: a new file renamed over the name, the linked one left as it was.
+        std::fs::copy(other.join(name), dir.join("incoming")).unwrap();
+        std::fs::rename(dir.join("incoming"), dir.join(name)).unwrap();
+    }
+    let (_, loaded) = load::<MlpActorCritic>(&dir, &device).unwrap();
+    assert_eq!(loaded.updates_done, 2, "the checkpoint before the interrupted save");
+    assert_eq!(fingerprint(&loaded), fingerprint(&state), "with its own weights");
+
+    // Without the previous checkpoint the mismatch is an error naming the file.
+    for name in ["config.toml", "model.bpk", "optimizer.bpk", "state.json"] {
+        std::fs::remove_file(dir.join(format!("{name}.prev"))).unwrap();
+    }
+    let err = load::<MlpActorCritic>(&dir, &device).err().expect("mixed files").to_string();
+    assert!(err.contains("model.bpk") && err.contains("interrupted save"), "{err}");
+    std::fs::remove_dir_all(&dir).unwrap();
+    std::fs::remove_dir_all(&other).unwrap();
+}
+
+fn tiny_config_with_seed(seed: u64) -> TrainConfig {
+    let mut config = tiny_config();
+    config.run.seed = seed;
+    config
 }
 
 /// A teacher batch of `n` samples, every number 0.1 except `returns[0]`.
