@@ -2,10 +2,11 @@
 //! logs forwarded, their throughput printed, dead actors restarted, hung ones killed, and the
 //! scope's shared memory removed at the end, whatever happened.
 
-use std::collections::HashMap;
+use std::collections::{HashMap, VecDeque};
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
@@ -78,6 +79,8 @@ pub struct LaunchReport {
     pub actor_processes: Vec<ActorMetrics>,
     /// Actor restarts.
     pub restarts: u32,
+    /// Processes killed because they sent no heartbeat for `runtime.heartbeat_timeout_s`.
+    pub hung: u32,
     /// Files of the scope that were still there after every process ended, before cleaning
     /// (none when every process cleaned up after itself). iceoryx2's node counter segment
     /// (`*.global_mgmt`), which it keeps on purpose for the life of a domain, is not listed.
@@ -97,20 +100,33 @@ struct Proc {
     label: String,
     id: u32,
     child: Child,
+    /// Its last log lines, for the report on a hung process.
+    tail: Tail,
     summary: PathBuf,
     started: Instant,
     restarts: u32,
+    /// Killed for sending no heartbeat (reported once).
+    hung: bool,
 }
 
-fn forward(label: String, stream: impl std::io::Read + Send + 'static) {
+/// The last [`TAIL_LINES`] lines a child printed.
+type Tail = Arc<Mutex<VecDeque<String>>>;
+const TAIL_LINES: usize = 5;
+
+fn forward(label: String, stream: impl std::io::Read + Send + 'static, tail: Tail) {
     std::thread::spawn(move || {
         for line in BufReader::new(stream).lines().map_while(Result::ok) {
             eprintln!("[{label}] {line}");
+            let mut tail = tail.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
+            if tail.len() == TAIL_LINES {
+                tail.pop_front();
+            }
+            tail.push_back(line);
         }
     });
 }
 
-fn spawn(exe: &Path, args: &[String], label: &str) -> anyhow::Result<Child> {
+fn spawn(exe: &Path, args: &[String], label: &str) -> anyhow::Result<(Child, Tail)> {
     let mut child = Command::new(exe)
         .args(args)
         .stdin(Stdio::null())
@@ -118,9 +134,33 @@ fn spawn(exe: &Path, args: &[String], label: &str) -> anyhow::Result<Child> {
         .stderr(Stdio::piped())
         .spawn()
         .with_context(|| format!("cannot start {label} ({})", exe.display()))?;
-    forward(label.into(), child.stdout.take().expect("piped"));
-    forward(label.into(), child.stderr.take().expect("piped"));
-    Ok(child)
+    let tail = Tail::default();
+    forward(label.into(), child.stdout.take().expect("piped"), tail.clone());
+    forward(label.into(), child.stderr.take().expect("piped"), tail.clone());
+    Ok((child, tail))
+}
+
+/// What a process that sent no heartbeat is doing, from the kernel's view of it: its state and
+/// where it waits (`/proc/PID/stat` and `wchan`), and its last log lines. Tells a hung process
+/// (alive: running, sleeping, stopped) from one that is gone.
+fn describe_silent(p: &Proc) -> String {
+    let pid = p.child.id();
+    let state = std::fs::read_to_string(format!("/proc/{pid}/stat"))
+        .ok()
+        .and_then(|stat| stat.rsplit_once(") ").and_then(|(_, rest)| rest.chars().next()))
+        .map_or("gone", |state| match state {
+            'R' => "running",
+            'S' => "sleeping",
+            'D' => "in uninterruptible sleep",
+            'T' | 't' => "stopped",
+            'Z' => "exited, not yet reaped",
+            _ => "in another state",
+        });
+    let wchan = std::fs::read_to_string(format!("/proc/{pid}/wchan")).unwrap_or_default();
+    let waits = if wchan.is_empty() || wchan == "0" { String::new() } else { format!(", waiting in {wchan}") };
+    let tail = p.tail.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
+    let lines = if tail.is_empty() { "none".to_string() } else { tail.iter().cloned().collect::<Vec<_>>().join(" | ") };
+    format!("{} (pid {pid}) is {state}{waits}; its last lines: {lines}", p.label)
 }
 
 fn signal(child: &Child, signal: Signal) {
@@ -260,21 +300,33 @@ fn supervise(
     if options.collect_only {
         learner_args.push("--collect-only".into());
     }
+    let (child, tail) = spawn(&options.exe, &learner_args, "learner")?;
     let mut learner = Some(Proc {
         label: "learner".into(),
         id: 0,
-        child: spawn(&options.exe, &learner_args, "learner")?,
+        child,
+        tail,
         summary: learner_summary,
         started: Instant::now(),
         restarts: 0,
+        hung: false,
     });
     let mut actors: Vec<Option<Proc>> = Vec::new();
     for id in 0..options.actors {
         let summary = summaries.join(format!("actor-{id}-0.json"));
         let envs = envs_of(config.ppo.num_envs, options.actors, id);
         let label = format!("actor {id}");
-        let child = spawn(&options.exe, &actor_args(options, config_path, id, envs, &summary), &label)?;
-        actors.push(Some(Proc { label, id: id as u32, child, summary, started: Instant::now(), restarts: 0 }));
+        let (child, tail) = spawn(&options.exe, &actor_args(options, config_path, id, envs, &summary), &label)?;
+        actors.push(Some(Proc {
+            label,
+            id: id as u32,
+            child,
+            tail,
+            summary,
+            started: Instant::now(),
+            restarts: 0,
+            hung: false,
+        }));
     }
     eprintln!(
         "[quadtrack] run {}: learner and {} actors ({} envs in all) started; Ctrl-C stops and saves",
@@ -333,8 +385,15 @@ fn supervise(
         for slot in actors.iter_mut() {
             let Some(p) = slot.as_mut() else { continue };
             let beat = last_beat.get(&(Role::Actor as u32, p.id)).copied().unwrap_or(p.started).max(p.started);
-            if stopping.is_none() && beat.elapsed() > timeout {
-                eprintln!("[quadtrack] {} sent no heartbeat for {:.0} s; killing it", p.label, timeout.as_secs_f64());
+            if stopping.is_none() && beat.elapsed() > timeout && !p.hung {
+                eprintln!(
+                    "[quadtrack] {} sent no heartbeat for {:.0} s: {}; killing it",
+                    p.label,
+                    timeout.as_secs_f64(),
+                    describe_silent(p)
+                );
+                p.hung = true;
+                report.hung += 1;
                 signal(&p.child, Signal::SIGKILL);
             }
             let Some(status) = p.child.try_wait()? else { continue };
@@ -353,23 +412,36 @@ fn supervise(
                 let summary = summaries.join(format!("actor-{id}-{restarts}.json"));
                 let envs = envs_of(config.ppo.num_envs, options.actors, id);
                 eprintln!("[quadtrack] restarting {} ({restarts}/{})", p.label, config.runtime.actor_restarts);
-                let child = spawn(&options.exe, &actor_args(options, config_path, id, envs, &summary), &p.label)?;
+                let (child, tail) =
+                    spawn(&options.exe, &actor_args(options, config_path, id, envs, &summary), &p.label)?;
                 report.restarts += 1;
-                *slot =
-                    Some(Proc { label: p.label.clone(), id: p.id, child, summary, started: Instant::now(), restarts });
+                let label = p.label.clone();
+                *slot = Some(Proc {
+                    label,
+                    id: p.id,
+                    child,
+                    tail,
+                    summary,
+                    started: Instant::now(),
+                    restarts,
+                    hung: false,
+                });
             } else {
                 // An actor ends well only when the learner has told it the run is over.
                 actors_done |= status.success();
                 *slot = None;
             }
         }
-        if let Some(p) = learner.as_ref() {
+        if let Some(p) = learner.as_mut() {
             let beat = last_beat.get(&(Role::Learner as u32, 0)).copied().unwrap_or(p.started).max(p.started);
-            if stopping.is_none() && beat.elapsed() > timeout {
+            if stopping.is_none() && beat.elapsed() > timeout && !p.hung {
+                p.hung = true;
                 eprintln!(
-                    "[quadtrack] the learner sent no heartbeat for {:.0} s; stopping the run",
-                    timeout.as_secs_f64()
+                    "[quadtrack] the learner sent no heartbeat for {:.0} s: {}; killing it and stopping the run",
+                    timeout.as_secs_f64(),
+                    describe_silent(p)
                 );
+                report.hung += 1;
                 signal(&p.child, Signal::SIGKILL);
             }
         }

@@ -354,6 +354,43 @@ fn sigterm_stops_the_run_saves_the_checkpoint_and_leaves_no_shared_memory() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
+#[test]
+fn a_hung_actor_is_told_apart_killed_and_restarted() {
+    let (run, dir) = unique("actor-hung");
+    let path = tiny_config(&dir, UPDATES_WITH_A_KILL, 1);
+    let mut config = TrainConfig::read(&path).unwrap();
+    // Long enough that the processes of a busy machine still beat in time.
+    config.runtime.heartbeat_timeout_s = 5.0;
+    std::fs::write(&path, toml::to_string(&config).unwrap()).unwrap();
+    let child = train(&run, &dir, &path, "2");
+    let start = Instant::now();
+    let mut monitor = monitor_once_started(&run, &dir);
+    let (mut victim, mut updated) = (None, false);
+    while !(updated && victim.is_some()) {
+        assert!(start.elapsed() < Duration::from_secs(60), "no update, or no heartbeat from actor 1");
+        let poll = monitor.poll().unwrap();
+        updated |= poll.learner_metrics.iter().any(|m| m.updates >= 1);
+        if let Some(beat) = poll.heartbeats.iter().find(|b| b.role == Role::Actor as u32 && b.id == 1) {
+            victim = Some(beat.pid);
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    drop(monitor);
+    // Stopped, not dead: it holds its shared memory and sends nothing.
+    kill(Pid::from_raw(victim.unwrap() as i32), Signal::SIGSTOP).unwrap();
+    let out = child.join(Duration::from_secs(180));
+    let stderr = String::from_utf8_lossy(&out.stderr).to_string();
+    assert!(out.status.success(), "the run goes on past a hung actor:\n{stderr}");
+    let said = stderr.lines().find(|l| l.contains("sent no heartbeat")).unwrap_or_else(|| panic!("{stderr}"));
+    assert!(said.contains("actor 1") && said.contains("is stopped") && said.contains("its last lines:"), "{said}");
+    assert!(stderr.contains("restarting actor 1"), "{stderr}");
+    let report = json(&dir.join("out/runtime-summary.json"));
+    assert_eq!((u(&report["hung"]), u(&report["restarts"])), (1, 1), "{report:#}");
+    assert_eq!(u(&report["learner"]["updates"]), UPDATES_WITH_A_KILL, "{report:#}");
+    assert_scope_clean(&run);
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
 /// Whether process `pid` is gone (reaped, or a zombie nobody has reaped yet).
 fn gone(pid: u32) -> bool {
     match std::fs::read_to_string(format!("/proc/{pid}/stat")) {
