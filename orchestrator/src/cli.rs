@@ -74,6 +74,8 @@ pub enum Command {
     },
     /// Plots learning curves (`curve.csv` of `quadtrack train`) into a PNG.
     Plot(crate::plot::PlotArgs),
+    /// Lists the runs under a directory: stage, steps, budget, last returns, wall clock, finished.
+    Runs(crate::runs::RunsArgs),
     /// Runs an experiment file (configs over seeds, one run after another with the serial
     /// runner), then writes its report: a table, a JSON file and a figure.
     Experiment(crate::experiment::ExperimentArgs),
@@ -187,6 +189,14 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         }
         Command::Plot(args) => crate::plot::run(args),
         Command::Experiment(args) => crate::experiment::run(args),
+        Command::Runs(args) => {
+            let lines = crate::runs::list(&args.dir);
+            if lines.is_empty() {
+                eprintln!("no runs under {}", args.dir.display());
+            }
+            print!("{}", crate::runs::table(&lines));
+            Ok(())
+        }
         Command::Export { checkpoint, out } => {
             let bytes = match checkpoint::load_stage(&checkpoint)? {
                 Stage::Teacher => export::<MlpActorCritic>(&checkpoint)?,

@@ -14,6 +14,7 @@ pub mod plot;
 pub mod process;
 pub mod progress;
 pub mod render;
+pub mod runs;
 pub mod serial;
 pub mod train;
 

@@ -179,6 +179,13 @@ seeds = [1]
             .unwrap();
     assert_eq!((result.steps, result.eval.returns), (1024, eval.returns));
 
+    // `quadtrack runs` lists the three, finished, from their files.
+    let lines = orchestrator::runs::list(&out);
+    let names: Vec<&str> = lines.iter().map(|l| l.name.as_str()).collect();
+    assert_eq!(names, ["plain-s1", "plain-s2", "slow-s1"]);
+    assert!(lines.iter().all(|l| l.finished() && l.steps == Some(1024) && l.stage == Some(nets::Stage::Teacher)));
+    assert!(lines.iter().all(|l| l.last_eval.is_some()), "{lines:?}");
+
     // Run again: every run is kept, none trained again.
     let curve = std::fs::read_to_string(out.join("plain-s1/curve.csv")).unwrap();
     run().unwrap();
