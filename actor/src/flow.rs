@@ -8,6 +8,9 @@ use nets::policy::ActorCritic;
 
 use crate::{Actor, ActorError};
 
+/// How long an actor waits for the learner's first new version before it takes a peer for dead.
+const FIRST_UPDATE_PATIENCE: Duration = Duration::from_secs(30);
+
 /// The learner trains on about `share` chunks per actor per update (one, when the environments
 /// are split evenly), so chunk k waits for version base + k / share - run_ahead, which bounds the
 /// policy lag of what is sent. If the wait lasts much longer than the learner's usual update
@@ -50,8 +53,15 @@ impl Flow {
 
     /// Never less than two seconds: with many processes on few cores (or another job on the
     /// machine), scheduling alone delays a version by several update cycles now and then, and
-    /// that is no dead peer. A share once raised stays, so a false alarm costs stale chunks.
+    /// that is no dead peer. Until a first new version has arrived the learner's cycle is not
+    /// known, and its first update is its slowest (a student's took longer than two seconds,
+    /// which was read as a dead peer and doubled the actors' output for the rest of the run):
+    /// then the actor waits [`FIRST_UPDATE_PATIENCE`]. A share once raised stays, so a false
+    /// alarm costs stale chunks.
     fn patience(&self) -> Duration {
+        if self.update_interval.is_zero() {
+            return FIRST_UPDATE_PATIENCE;
+        }
         (2 * self.chunk_time + 4 * self.update_interval).max(Duration::from_secs(2))
     }
 
