@@ -344,7 +344,7 @@ fn report(experiment: &Experiment, out: &Path) -> anyhow::Result<Report> {
                 &mut rng,
                 &means,
                 |_, picks| picks.iter().map(|&i| means[i]).sum::<f64>() / picks.len() as f64,
-                |v| mean(v),
+                mean,
             ),
             iqm: bootstrap(
                 &mut rng,

@@ -211,6 +211,9 @@ fn circle(x: f64, y: f64, radius: f64) -> Vec<(f64, f64)> {
         .collect()
 }
 
+/// One strip: its caption, its (time, value) series and the levels drawn dashed across it.
+type Strip = (&'static str, Vec<(f64, f64)>, Vec<f64>);
+
 /// Distance, altitude and reward against time.
 fn draw_strips<DB: DrawingBackend>(
     area: &DrawingArea<DB, Shift>,
@@ -226,7 +229,7 @@ fn draw_strips<DB: DrawingBackend>(
     let reward: Vec<(f64, f64)> =
         record.rewards.iter().enumerate().map(|(i, r)| (time(i + 1), r.total() as f64)).collect();
     let band = [sim.reward.distance_min_m, sim.reward.distance_max_m];
-    let strips: [(&str, Vec<(f64, f64)>, Vec<f64>); 3] = [
+    let strips: [Strip; 3] = [
         ("distance to the target (m), the band dashed", distance, band.to_vec()),
         ("altitude (m), the target's dashed", altitude, vec![sim.target.altitude_m]),
         ("reward per step", reward, vec![0.0]),
