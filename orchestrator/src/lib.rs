@@ -16,6 +16,7 @@ pub mod progress;
 pub mod render;
 pub mod runs;
 pub mod serial;
+pub mod tensorboard;
 pub mod train;
 
 /// The `quadtrack` command: parses the command line, runs it, and maps the outcome to an exit

@@ -1,6 +1,7 @@
 //! Progress of a training run, for either stage and either trainer: a log line per update on
 //! stderr and a row per update in `curve.csv` (with the policy's own evaluation every
-//! `run.eval_every` updates), and periodic checkpoints.
+//! `run.eval_every` updates), the same scalars as TensorBoard events in `tb/`, and periodic
+//! checkpoints.
 
 use std::fs::File;
 use std::io::Write;
@@ -44,6 +45,7 @@ pub struct Progress {
     last_checkpoint: Instant,
     curve: File,
     curve_path: PathBuf,
+    events: crate::tensorboard::EventWriter,
     error: Option<ProgressError>,
 }
 
@@ -71,6 +73,8 @@ impl Progress {
             )
             .map_err(io(&curve_path))?;
         }
+        let tb = out.join("tb");
+        let events = crate::tensorboard::EventWriter::create(&tb).map_err(io(&tb))?;
         log_line(format_args!(
             "training the {what}: {} envs x {} steps, {} updates, {} steps; machine: {}",
             config.ppo.num_envs,
@@ -89,6 +93,7 @@ impl Progress {
             last_checkpoint: Instant::now(),
             curve,
             curve_path,
+            events,
             error: None,
         })
     }
@@ -154,7 +159,37 @@ impl Progress {
             self.error = Some(ProgressError::Io { path: self.curve_path.clone(), error: e });
             return ControlFlow::Break(());
         }
+        if let Err(e) = self.write_events(log, eval.as_ref(), sps) {
+            self.error = Some(ProgressError::Io { path: self.events.path().to_path_buf(), error: e });
+            return ControlFlow::Break(());
+        }
         ControlFlow::Continue(())
+    }
+
+    /// The update's scalars as TensorBoard events, tagged as CleanRL and Sample Factory tag
+    /// theirs, at the update's environment step.
+    fn write_events(&mut self, log: &UpdateLog, eval: Option<&EvalReport>, sps: f64) -> std::io::Result<()> {
+        let scalars = [
+            ("charts/episodic_return", log.mean_return),
+            ("charts/episodic_length", log.mean_length),
+            ("charts/eval_return", eval.map(|e| e.mean_return)),
+            ("charts/eval_length", eval.map(|e| e.mean_length)),
+            ("charts/learning_rate", Some(log.learning_rate)),
+            ("charts/is_weight_mean", log.is_weight.map(|w| w.mean)),
+            ("charts/is_weight_clipped", log.is_weight.map(|w| w.clipped)),
+            ("losses/policy_loss", Some(log.policy_loss)),
+            ("losses/value_loss", Some(log.value_loss)),
+            ("losses/entropy", Some(log.entropy)),
+            ("losses/approx_kl", Some(log.approx_kl)),
+            ("losses/clipfrac", Some(log.clipfrac)),
+            ("perf/env_steps_per_s", Some(sps)),
+        ];
+        for (tag, value) in scalars {
+            if let Some(value) = value {
+                self.events.scalar(tag, log.global_step, value)?;
+            }
+        }
+        self.events.flush()
     }
 
     /// Saves a periodic checkpoint after `update` when one is due (`run.checkpoint_every`

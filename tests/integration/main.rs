@@ -6,3 +6,4 @@ mod kernels;
 mod learning;
 mod link;
 mod runtime;
+mod tensorboard;
