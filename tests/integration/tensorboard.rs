@@ -70,9 +70,11 @@ fn fields(data: &[u8]) -> Vec<(u64, Vec<u8>, u64)> {
     out
 }
 
-/// Every record of an event file, its checksums checked: (step, [(tag, value)]), and the file
-/// version of the first.
-fn read_events(path: &Path) -> (String, Vec<(u64, Vec<(String, f32)>)>) {
+/// The scalar events of a file: (step, [(tag, value)]) each.
+type Events = Vec<(u64, Vec<(String, f32)>)>;
+
+/// Every record of an event file, its checksums checked, and the file version of the first.
+fn read_events(path: &Path) -> (String, Events) {
     let bytes = std::fs::read(path).unwrap();
     let (mut at, mut version, mut events) = (0, String::new(), Vec::new());
     while at < bytes.len() {
