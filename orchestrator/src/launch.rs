@@ -253,6 +253,32 @@ pub fn launch(config: &TrainConfig, options: &LaunchOptions) -> anyhow::Result<L
     Ok(report)
 }
 
+/// One throughput report as TensorBoard scalars at the learner's environment step.
+fn write_throughput(
+    events: &mut crate::tensorboard::EventWriter,
+    t: &Throughput,
+    learner: &LearnerMetrics,
+) -> std::io::Result<()> {
+    let step = learner.global_step;
+    let mut scalars = vec![
+        ("perf/env_steps_per_s_all_actors", t.total_steps_per_s),
+        ("perf/learner_samples_per_s", t.learner_samples_per_s),
+        ("perf/updates_per_s", t.updates_per_s),
+        ("perf/ipc_mb_per_s", t.ipc_mb_per_s),
+        ("perf/learner_wait_fraction", t.learner_wait_fraction),
+        ("chunks/stale", learner.chunks_stale as f64),
+        ("chunks/rejected", learner.chunks_rejected as f64),
+        ("chunks/missing", learner.chunks_missing as f64),
+    ];
+    if let Some((min, avg, max)) = t.lag {
+        scalars.extend([("perf/lag_min", min as f64), ("perf/lag_avg", avg), ("perf/lag_max", max as f64)]);
+    }
+    for (tag, value) in scalars {
+        events.scalar(tag, step, value)?;
+    }
+    events.flush()
+}
+
 fn read_summary<T: serde::de::DeserializeOwned>(path: &Path) -> Option<T> {
     let text = std::fs::read_to_string(path).ok()?;
     serde_json::from_str(&text).ok()
@@ -333,6 +359,16 @@ fn supervise(
         options.run, options.actors, config.ppo.num_envs
     );
 
+    // The runtime's own scalars, beside the learner's in the same TensorBoard directory.
+    let tb = options.out.join("tb");
+    let mut events = if options.quiet {
+        None
+    } else {
+        Some(
+            crate::tensorboard::EventWriter::create(&tb)
+                .with_context(|| format!("cannot write in {}", tb.display()))?,
+        )
+    };
     let timeout = Duration::from_secs_f64(config.runtime.heartbeat_timeout_s);
     let mut last_beat: HashMap<(u32, u32), Instant> = HashMap::new();
     let mut latest_actor: HashMap<u32, ActorMetrics> = HashMap::new();
@@ -450,6 +486,10 @@ fn supervise(
             report.last_throughput = throughput(&previous, &latest_actor, &latest_learner, lag_window, start);
             if !options.quiet {
                 print_throughput(&report.last_throughput, &latest_learner);
+            }
+            if let Some(events) = events.as_mut() {
+                write_throughput(events, &report.last_throughput, &latest_learner)
+                    .with_context(|| format!("cannot write {}", events.path().display()))?;
             }
             previous =
                 (Instant::now(), latest_actor.iter().map(|(&id, m)| (id, m.env_steps)).collect(), latest_learner);

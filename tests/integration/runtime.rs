@@ -197,6 +197,9 @@ fn two_actors_and_a_learner_account_for_every_chunk() {
     assert_eq!(resumed.updates_done, 10);
     let added = resumed.return_rms.count - scale.count;
     assert!((added - (resumed.global_step - state.global_step) as f64).abs() < 1.0, "{:?}", resumed.return_rms);
+    // TensorBoard events: the orchestrator's and the learner's file of each of the two runs.
+    let event_files = std::fs::read_dir(dir.join("out/tb")).unwrap().count();
+    assert_eq!(event_files, 4, "two runs, each an orchestrator and a learner");
     assert_scope_clean(&run);
     std::fs::remove_dir_all(&dir).unwrap();
 }
