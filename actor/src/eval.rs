@@ -264,10 +264,12 @@ pub fn record_episode<P: ActorCritic>(
         target: env.target_position(model),
         goal: env.target.goal,
     };
-    let first = &batch.envs()[0];
+    // A copy of the environment stepped in lockstep (the simulator is deterministic) keeps the
+    // episode's last moment, which the batch replaces with the next episode's start.
+    let mut shadow = batch.envs()[0].clone();
     let mut record = EpisodeRecord {
-        obstacles: first.obstacles.clone(),
-        moments: vec![moment(first, batch.model())],
+        obstacles: shadow.obstacles.clone(),
+        moments: vec![moment(&shadow, batch.model())],
         rewards: Vec::new(),
         depth: Vec::new(),
         ending: Ending::TimeLimit,
@@ -282,19 +284,14 @@ pub fn record_episode<P: ActorCritic>(
         if student {
             record.depth.push(out.depth.clone());
         }
-        let before = batch.envs()[0].clone();
         batch.step(&actions, out.step_buffers())?;
+        shadow.step(batch.model(), &actions);
         record.rewards.push(out.reward_terms[0]);
+        record.moments.push(moment(&shadow, batch.model()));
         let (terminated, truncated) = (out.terminated[0] == 1, out.truncated[0] == 1);
         if terminated || truncated {
-            // The batch has already started the next episode; the simulator is deterministic, so
-            // the step replayed on a copy of the environment gives the episode's last moment.
-            let mut last = before;
-            last.step(batch.model(), &actions);
-            record.moments.push(moment(&last, batch.model()));
             record.ending = Ending::of(&out.reward_terms[0], truncated);
             return Ok(record);
         }
-        record.moments.push(moment(&batch.envs()[0], batch.model()));
     }
 }

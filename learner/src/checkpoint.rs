@@ -159,8 +159,11 @@ pub fn save<M: Learnable>(dir: &Path, config: &TrainConfig, state: &RunState<M>)
 
 /// Reads the config saved in a checkpoint directory.
 pub fn load_config(dir: &Path) -> Result<TrainConfig, CheckpointError> {
-    let path = dir.join("config.toml");
-    TrainConfig::read(&path).map_err(|e| match e {
+    read_config(&dir.join("config.toml"))
+}
+
+fn read_config(path: &Path) -> Result<TrainConfig, CheckpointError> {
+    TrainConfig::read(path).map_err(|e| match e {
         sim::ConfigFileError::Read { path, error } => CheckpointError::Io { path, error },
         sim::ConfigFileError::Invalid { path, error } => corrupt(&path, error),
     })
@@ -220,10 +223,7 @@ fn load_set<M: Learnable>(
             }
         }
     }
-    let config = TrainConfig::read(&config_path).map_err(|e| match e {
-        sim::ConfigFileError::Read { path, error } => CheckpointError::Io { path, error },
-        sim::ConfigFileError::Invalid { path, error } => corrupt(&path, error),
-    })?;
+    let config = read_config(&config_path)?;
     let mismatch = |reason: String| CheckpointError::Mismatch { path: dir.to_path_buf(), reason };
     if file.kind != M::STAGE {
         return Err(mismatch(format!("it holds a {} policy, not a {}", file.kind, M::STAGE)));

@@ -87,9 +87,8 @@ pub fn learn<M: Learnable, L: LearnerLink>(
 ) -> Result<(RunState<M>, LearnerSummary), LearnerError> {
     let mut learner = Learner::new(config, state, device, mode, link)?;
     let patience = Duration::from_secs_f64(config.runtime.progress_timeout_s);
-    // (when, chunks accepted, updates, chunks rejected, chunks stale) at the last progress.
-    let progress = |m: &LearnerMetrics| (m.chunks_received, m.updates, m.chunks_rejected, m.chunks_stale);
-    let mut last = (Instant::now(), progress(&learner.summary.metrics));
+    // The counters at the last progress (a chunk accepted or an update made), and when.
+    let mut last = (Instant::now(), learner.summary.metrics);
     while !learner.done() {
         let waiting = Instant::now();
         let wake = link.wait(REPORT_EVERY)?;
@@ -100,14 +99,14 @@ pub fn learn<M: Learnable, L: LearnerLink>(
         if learner.step(link, &mut on_update)?.is_break() {
             break;
         }
-        let now = progress(&learner.summary.metrics);
-        if (now.0, now.1) != (last.1.0, last.1.1) {
-            last = (Instant::now(), now);
+        let (now, before) = (&learner.summary.metrics, &last.1);
+        if (now.chunks_received, now.updates) != (before.chunks_received, before.updates) {
+            last = (Instant::now(), *now);
         } else if last.0.elapsed() > patience {
             return Err(LearnerError::NoProgress {
                 seconds: last.0.elapsed().as_secs_f64(),
-                rejected: now.2 - last.1.2,
-                stale: now.3 - last.1.3,
+                rejected: now.chunks_rejected - before.chunks_rejected,
+                stale: now.chunks_stale - before.chunks_stale,
             });
         }
     }

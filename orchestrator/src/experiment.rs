@@ -55,6 +55,9 @@ pub struct Experiment {
     pub compare: Vec<[String; 2]>,
     /// The configurations compared.
     pub arms: Vec<Arm>,
+    /// `evaluate_on`'s simulator, read with the file.
+    #[serde(skip)]
+    pub task: sim::SimConfig,
 }
 
 fn default_eval_episodes() -> usize {
@@ -106,7 +109,10 @@ impl Experiment {
     /// Reads and checks an experiment file; every config it names is read and validated too.
     pub fn read(path: &Path) -> anyhow::Result<Experiment> {
         let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
-        let experiment: Experiment = toml::from_str(&text).with_context(|| format!("experiment {}", path.display()))?;
+        let mut experiment: Experiment =
+            toml::from_str(&text).with_context(|| format!("experiment {}", path.display()))?;
+        experiment.task =
+            TrainConfig::read(&experiment.evaluate_on).with_context(|| format!("experiment {}", path.display()))?.sim;
         experiment.check().with_context(|| format!("experiment {}", path.display()))?;
         Ok(experiment)
     }
@@ -115,7 +121,6 @@ impl Experiment {
         anyhow::ensure!(self.total_timesteps > 0, "total_timesteps must be positive");
         anyhow::ensure!(self.eval_episodes > 0, "eval_episodes must be positive");
         anyhow::ensure!(!self.arms.is_empty(), "arms: at least one arm is needed");
-        TrainConfig::read(&self.evaluate_on)?;
         for (i, arm) in self.arms.iter().enumerate() {
             anyhow::ensure!(
                 !arm.name.is_empty() && arm.name.chars().all(|c| c.is_ascii_alphanumeric() || c == '-'),
@@ -239,7 +244,7 @@ fn train_one<M: Learnable>(
     })?;
     let wall_s = start.elapsed().as_secs_f64();
     let mut task = config.clone();
-    task.sim = TrainConfig::read(&experiment.evaluate_on)?.sim;
+    task.sim = experiment.task.clone();
     let eval = actor::eval::evaluate_trained(
         &task,
         &state.model,

@@ -283,25 +283,32 @@ fn monitor_once_started(run: &str, dir: &Path) -> IpcMonitor {
 /// Long enough (a few seconds) for the test to kill an actor mid-run.
 const UPDATES_WITH_A_KILL: u64 = 3000;
 
+/// The pid of actor 1 of a started run, once the learner has updated.
+fn actor_1_once_updated(run: &str, dir: &Path) -> i32 {
+    let start = Instant::now();
+    let mut monitor = monitor_once_started(run, dir);
+    let (mut victim, mut updated) = (None, false);
+    loop {
+        assert!(start.elapsed() < Duration::from_secs(60), "no update, or no heartbeat from actor 1");
+        let poll = monitor.poll().unwrap();
+        updated |= poll.learner_metrics.iter().any(|m| m.updates >= 1);
+        if let Some(beat) = poll.heartbeats.iter().find(|b| b.role == Role::Actor as u32 && b.id == 1) {
+            victim = Some(beat.pid as i32);
+        }
+        if let (true, Some(pid)) = (updated, victim) {
+            return pid;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
 /// Starts a run, kills actor 1 once the learner has updated, and returns the run's report.
 fn run_killing_actor_1(name: &str, actor_restarts: u32) -> (Value, String) {
     let (run, dir) = unique(name);
     let config = tiny_config(&dir, UPDATES_WITH_A_KILL, actor_restarts);
     let child = train(&run, &dir, &config, "2");
-    let start = Instant::now();
-    let mut monitor = monitor_once_started(&run, &dir);
-    let (mut victim, mut updated) = (None, false);
-    while !(updated && victim.is_some()) {
-        assert!(start.elapsed() < Duration::from_secs(60), "no update, or no heartbeat from actor 1");
-        let poll = monitor.poll().unwrap();
-        updated |= poll.learner_metrics.iter().any(|m| m.updates >= 1);
-        if let Some(beat) = poll.heartbeats.iter().find(|b| b.role == Role::Actor as u32 && b.id == 1) {
-            victim = Some(beat.pid);
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    drop(monitor);
-    kill(Pid::from_raw(victim.unwrap() as i32), Signal::SIGKILL).unwrap();
+    let victim = actor_1_once_updated(&run, &dir);
+    kill(Pid::from_raw(victim), Signal::SIGKILL).unwrap();
     let out = child.join(Duration::from_secs(120));
     let stderr = String::from_utf8_lossy(&out.stderr).to_string();
     assert!(out.status.success(), "the run fails when an actor dies:\n{stderr}");
@@ -366,21 +373,9 @@ fn a_hung_actor_is_told_apart_killed_and_restarted() {
     config.runtime.heartbeat_timeout_s = 5.0;
     std::fs::write(&path, toml::to_string(&config).unwrap()).unwrap();
     let child = train(&run, &dir, &path, "2");
-    let start = Instant::now();
-    let mut monitor = monitor_once_started(&run, &dir);
-    let (mut victim, mut updated) = (None, false);
-    while !(updated && victim.is_some()) {
-        assert!(start.elapsed() < Duration::from_secs(60), "no update, or no heartbeat from actor 1");
-        let poll = monitor.poll().unwrap();
-        updated |= poll.learner_metrics.iter().any(|m| m.updates >= 1);
-        if let Some(beat) = poll.heartbeats.iter().find(|b| b.role == Role::Actor as u32 && b.id == 1) {
-            victim = Some(beat.pid);
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    drop(monitor);
+    let victim = actor_1_once_updated(&run, &dir);
     // Stopped, not dead: it holds its shared memory and sends nothing.
-    kill(Pid::from_raw(victim.unwrap() as i32), Signal::SIGSTOP).unwrap();
+    kill(Pid::from_raw(victim), Signal::SIGSTOP).unwrap();
     let out = child.join(Duration::from_secs(180));
     let stderr = String::from_utf8_lossy(&out.stderr).to_string();
     assert!(out.status.success(), "the run goes on past a hung actor:\n{stderr}");
