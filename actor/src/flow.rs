@@ -3,6 +3,7 @@
 use std::time::{Duration, Instant};
 
 use link::ActorLink;
+use link::wire::PolicyId;
 use nets::TrainConfig;
 use nets::policy::ActorCritic;
 
@@ -15,12 +16,17 @@ const FIRST_UPDATE_PATIENCE: Duration = Duration::from_secs(30);
 /// are split evenly), so chunk k waits for version base + k / share - run_ahead, which bounds the
 /// policy lag of what is sent. If the wait lasts much longer than the learner's usual update
 /// cycle, the learner is short of data (a peer died): the actor takes a larger share, up to
-/// enough chunks to fill a batch alone, and rebases.
+/// enough chunks to fill a batch alone, and rebases. A policy of a new learner generation (the
+/// learner was restarted from its checkpoint) starts the count afresh, at a share of one.
 pub(crate) struct Flow {
     ahead: u64,
     max_share: u64,
     share: u64,
+    /// The learner generation the count is of.
+    generation: u32,
     base_version: u64,
+    /// Chunks the actor had sent when the count was based.
+    sent_at_base: u64,
     /// How long the last chunk took to collect.
     pub(crate) chunk_time: Duration,
     /// Mean time between new policy versions (exponential moving average).
@@ -29,16 +35,28 @@ pub(crate) struct Flow {
 }
 
 impl Flow {
-    pub(crate) fn new(config: &TrainConfig, envs: usize, first_version: u64) -> Flow {
-        Flow {
+    /// Flow control from the policy `first` on, when `sent` chunks were sent before.
+    pub(crate) fn new(config: &TrainConfig, envs: usize, first: PolicyId, sent: u64) -> Flow {
+        let mut flow = Flow {
             ahead: config.runtime.actor_run_ahead,
             max_share: config.ppo.num_envs.div_ceil(envs).max(1) as u64,
             share: 1,
-            base_version: first_version,
+            generation: 0,
+            base_version: 0,
+            sent_at_base: 0,
             chunk_time: Duration::ZERO,
             update_interval: Duration::ZERO,
             last_version: Instant::now(),
-        }
+        };
+        flow.start_count(first, sent);
+        flow
+    }
+
+    /// Counts from the policy `first` on, at a share of one, as for a learner not yet seen.
+    fn start_count(&mut self, first: PolicyId, sent: u64) {
+        (self.share, self.generation, self.base_version, self.sent_at_base) =
+            (1, first.generation, first.version, sent);
+        (self.update_interval, self.last_version) = (Duration::ZERO, Instant::now());
     }
 
     pub(crate) fn version_arrived(&mut self) {
@@ -72,12 +90,16 @@ impl Flow {
         link: &mut L,
     ) -> Result<bool, ActorError> {
         let sent = actor.summary().metrics.chunks_sent;
-        let needed = (self.base_version + sent / self.share).saturating_sub(self.ahead);
+        if actor.policy().generation != self.generation {
+            // A restarted learner: its versions start again from its checkpoint's.
+            self.start_count(actor.policy(), sent);
+        }
+        let needed = (self.base_version + (sent - self.sent_at_base) / self.share).saturating_sub(self.ahead);
         let waiting = Instant::now();
-        while actor.version() < needed {
+        while actor.version() < needed && actor.policy().generation == self.generation {
             if waiting.elapsed() > self.patience() {
                 self.share = (self.share + 1).min(self.max_share);
-                self.base_version = (actor.version() + self.ahead).saturating_sub(sent / self.share);
+                (self.base_version, self.sent_at_base) = (actor.version() + self.ahead, sent);
                 break;
             }
             if actor.take_up_weights(link)? {

@@ -23,7 +23,9 @@ mod flow;
 use std::time::{Duration, Instant};
 
 use burn::tensor::Device;
-use link::wire::{ActorMetrics, ChunkFields, LAYOUT_VERSION, RolloutHeader, RolloutLayout, WEIGHTS_FINAL, stage_code};
+use link::wire::{
+    ActorMetrics, ChunkFields, LAYOUT_VERSION, PolicyId, RolloutHeader, RolloutLayout, WEIGHTS_FINAL, stage_code,
+};
 use link::{ActorLink, ChunkMut, TransportError, log_line};
 use nets::normalize::{RewardScaler, RunningMeanStd};
 use nets::policy::{ActorCritic, ObsRows, sample};
@@ -87,7 +89,7 @@ struct Policy<P> {
     log_std: Vec<f32>,
     obs_rms: RunningMeanStd,
     return_rms: RunningMeanStd,
-    version: u64,
+    id: PolicyId,
 }
 
 /// The actor process's loop over any link: waits for the learner's first weights, then collects
@@ -109,7 +111,7 @@ pub fn act<P: ActorCritic>(
         }
         std::thread::sleep(Duration::from_millis(2));
     }
-    let mut flow = Flow::new(config, envs, actor.version());
+    let mut flow = Flow::new(config, envs, actor.policy(), 0);
     while flow.wait_for_turn(&mut actor, link)? {
         let collecting = Instant::now();
         if !actor.collect_chunk(link, &mut || flow.version_arrived())? {
@@ -184,7 +186,12 @@ impl<P: ActorCritic> Actor<P> {
 
     /// The version of the policy it acts with (0 before any).
     pub fn version(&self) -> u64 {
-        self.policy.as_ref().map_or(0, |p| p.version)
+        self.policy().version
+    }
+
+    /// The policy it acts with (generation 0, version 0 before any).
+    pub fn policy(&self) -> PolicyId {
+        self.policy.as_ref().map_or_else(PolicyId::default, |p| p.id)
     }
 
     /// Whether the learner has said it finished.
@@ -198,11 +205,23 @@ impl<P: ActorCritic> Actor<P> {
     }
 
     /// Takes up the newest weights, if any arrived; returns whether a new policy was taken up.
-    /// Weights that do not fit are counted, logged and ignored.
+    /// Weights that do not fit are counted, logged and ignored, and so are weights of a policy
+    /// older than the one held (the learner's last message repeats its newest policy, with the
+    /// final flag).
     pub fn take_up_weights(&mut self, link: &mut impl ActorLink) -> Result<bool, ActorError> {
         let Some(received) = link.newest_weights()? else { return Ok(false) };
         if received.header.flags & WEIGHTS_FINAL != 0 {
             self.summary.learner_finished = true;
+        }
+        let id = received.header.policy();
+        if let Some(held) = &self.policy
+            && id <= held.id
+        {
+            if id < held.id {
+                self.summary.metrics.weights_out_of_order += 1;
+                log_line(format_args!("actor {}: ignored weights {id:?}, older than {:?}", self.id, held.id));
+            }
+            return Ok(false);
         }
         let applied = received.snapshot.map_err(|e| SnapshotError::Mismatch(e.to_string())).and_then(|snapshot| {
             let model = self.policy.as_ref().map_or_else(|| self.template.clone(), |p| p.model.clone());
@@ -211,9 +230,9 @@ impl<P: ActorCritic> Actor<P> {
         match applied {
             Ok(Applied { model, obs_rms, return_rms }) => {
                 let log_std = model.log_std_host();
-                let version = received.header.policy_version;
-                self.policy = Some(Policy { model, log_std, obs_rms, return_rms, version });
+                self.policy = Some(Policy { model, log_std, obs_rms, return_rms, id });
                 self.summary.metrics.weights_taken += 1;
+                self.summary.metrics.generation = u64::from(id.generation);
                 Ok(true)
             }
             Err(error) => {
@@ -237,7 +256,8 @@ impl<P: ActorCritic> Actor<P> {
     ) -> Result<bool, ActorError> {
         let (n, steps) = (self.n, self.config.ppo.num_steps);
         let Some(first) = &self.policy else { return Err(ActorError::NoPolicy(self.id)) };
-        let oldest_version = first.version;
+        let oldest = first.id;
+        let oldest_version = oldest.version;
         let mut chunk = link.loan_chunk(self.layout.len())?;
         self.behavior.start_chunk(self.config.eps_at(oldest_version as usize));
         let mut moments = RunningMeanStd::empty(P::STAGE.normalised_features());
@@ -350,7 +370,7 @@ impl<P: ActorCritic> Actor<P> {
             stage: stage_code(layout.stage),
             reward_term_sums: self.book.term_sums,
             pid: std::process::id(),
-            flags: 0,
+            generation: oldest.generation,
         };
         link.send_chunk(chunk)?;
         let metrics = &mut self.summary.metrics;

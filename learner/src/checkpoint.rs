@@ -174,6 +174,11 @@ pub fn load_stage(dir: &Path) -> Result<Stage, CheckpointError> {
     Ok(read_state_file(dir)?.kind)
 }
 
+/// The environment steps a checkpoint directory's run had trained on, read from its `state.json`.
+pub fn load_global_step(dir: &Path) -> Result<u64, CheckpointError> {
+    Ok(read_state_file(dir)?.global_step)
+}
+
 fn read_state_file(dir: &Path) -> Result<StateFile, CheckpointError> {
     read_state_file_at(dir, &dir.join("state.json"))
 }

@@ -15,7 +15,9 @@ use std::ops::ControlFlow;
 use std::time::{Duration, Instant};
 
 use burn::tensor::Device;
-use link::wire::{Field, LearnerMetrics, RolloutHeader, RolloutLayout, WEIGHTS_FINAL, check_rollout, encode_weights};
+use link::wire::{
+    Field, LearnerMetrics, PolicyId, RolloutHeader, RolloutLayout, WEIGHTS_FINAL, check_rollout, encode_weights,
+};
 use link::{ChunkRef, LearnerLink, TransportError, Wake, log_line};
 use nets::config::{BehaviorDensity, StudentAlgorithm};
 use nets::snapshot::{SnapshotError, snapshot};
@@ -76,16 +78,18 @@ pub const REPORT_EVERY: Duration = Duration::from_millis(500);
 
 /// The multi-process learner's loop: trains `state` on chunks from `link` until
 /// `ppo.total_timesteps` or a stop request, calling `on_update` after each update (which may stop
-/// the run). `device` must have autodiff.
+/// the run). `device` must have autodiff; `generation` is this learner process's
+/// ([`Learner::new`]).
 pub fn learn<M: Learnable, L: LearnerLink>(
     config: &TrainConfig,
     state: RunState<M>,
     device: &Device,
     link: &mut L,
     mode: Mode,
+    generation: u32,
     mut on_update: impl FnMut(&UpdateLog, &RunState<M>) -> ControlFlow<()>,
 ) -> Result<(RunState<M>, LearnerSummary), LearnerError> {
-    let mut learner = Learner::new(config, state, device, mode, link)?;
+    let mut learner = Learner::new(config, state, device, mode, generation, link)?;
     let patience = Duration::from_secs_f64(config.runtime.progress_timeout_s);
     // The counters at the last progress (a chunk accepted or an update made), and when.
     let mut last = (Instant::now(), learner.summary.metrics);
@@ -121,13 +125,17 @@ pub struct Learner<M, C> {
     device: Device,
     mode: Mode,
     expected: RolloutLayout,
+    /// Which learner process of the run this is: the first of a run's policy names.
+    generation: u32,
     variant: bool,
     rng: Pcg64,
     summary: LearnerSummary,
     batch: Batch,
     episodes: EpisodeLog,
     /// The next sequence number expected from each actor process (an actor restarted by the
-    /// orchestrator starts again at 0 under a new pid).
+    /// orchestrator starts again at 0 under a new pid; a restarted learner takes up each actor's
+    /// numbering where it finds it, the chunks lost with its predecessor being the orchestrator's
+    /// to count).
     next_sequence: HashMap<(u32, u32), u64>,
     /// Checked chunks held in place (zero-copy, at most a few per actor: the transport's borrow
     /// limit, then backpressure, bounds how far actors run ahead).
@@ -137,12 +145,16 @@ pub struct Learner<M, C> {
 }
 
 impl<M: Learnable, C: ChunkRef> Learner<M, C> {
-    /// Takes over `state` and publishes its policy as the first version.
+    /// Takes over `state` and publishes its policy as the first version. `generation` is 0 for a
+    /// run's first learner process and one more for each restart: chunks collected under an
+    /// earlier generation's policies are dropped (`chunks_orphaned`), since the restart went
+    /// back to the checkpoint, before the updates those policies came from.
     pub fn new<L: LearnerLink<Chunk = C>>(
         config: &TrainConfig,
         state: RunState<M>,
         device: &Device,
         mode: Mode,
+        generation: u32,
         link: &mut L,
     ) -> Result<Learner<M, C>, LearnerError> {
         let pixels = (config.sim.camera.width_px * config.sim.camera.height_px) as usize;
@@ -151,9 +163,11 @@ impl<M: Learnable, C: ChunkRef> Learner<M, C> {
         summary.metrics.global_step = state.global_step;
         summary.metrics.mean_return = f64::NAN;
         summary.metrics.policy_version = state.updates_done as u64;
+        summary.metrics.generation = u64::from(generation);
         let learner = Learner {
             config: config.clone(),
             expected: RolloutLayout::new(M::STAGE, config.ppo.num_steps, 1, pixels),
+            generation,
             variant: M::STAGE == Stage::Student && config.student.algorithm == StudentAlgorithm::VariantPpo,
             rng: Pcg64::seed_from_u64(config.run.seed ^ 0x2545_f491_4f6c_dd1d ^ state.updates_done as u64),
             state: Some(state),
@@ -273,7 +287,7 @@ impl<M: Learnable, C: ChunkRef> Learner<M, C> {
         // Publish, then log.
         self.publish(link, if self.done() { WEIGHTS_FINAL } else { 0 })?;
         let mut log = self.episodes.update_log(self.state(), learning_rate, &stats);
-        (log.is_weight, log.discarded) = (weights, discarded);
+        (log.is_weight, log.discarded, log.generation) = (weights, discarded, self.generation);
         self.summary.metrics.mean_return = log.mean_return.unwrap_or(f64::NAN);
         self.episodes = EpisodeLog::default();
         Ok(on_update(&log, self.state()))
@@ -304,7 +318,8 @@ impl<M: Learnable, C: ChunkRef> Learner<M, C> {
 
     /// Counts the chunks missing before this one from its actor.
     fn count_sequence(&mut self, header: &RolloutHeader) {
-        let next = self.next_sequence.entry((header.actor_id, header.pid)).or_insert(0);
+        let first = if self.generation == 0 { 0 } else { header.sequence };
+        let next = self.next_sequence.entry((header.actor_id, header.pid)).or_insert(first);
         self.summary.metrics.chunks_missing += header.sequence.saturating_sub(*next);
         *next = header.sequence + 1;
     }
@@ -313,6 +328,10 @@ impl<M: Learnable, C: ChunkRef> Learner<M, C> {
     fn take_chunk(&mut self, header: &RolloutHeader, payload: &[f32], layout: &RolloutLayout) {
         let updates_done = self.state().updates_done as u64;
         let metrics = &mut self.summary.metrics;
+        if header.generation != self.generation {
+            metrics.chunks_orphaned += 1;
+            return;
+        }
         let lag = updates_done.saturating_sub(header.policy_version);
         if lag > self.config.runtime.max_policy_lag {
             metrics.chunks_stale += 1;
@@ -340,11 +359,12 @@ impl<M: Learnable, C: ChunkRef> Learner<M, C> {
         self.summary.metrics.global_step = self.state().global_step;
     }
 
-    /// Publishes the policy of the state as version `updates_done`.
+    /// Publishes the policy of the state as version `updates_done` of its generation.
     fn publish<L: LearnerLink>(&self, link: &mut L, flags: u32) -> Result<(), LearnerError> {
         let state = self.state();
         let snapshot = snapshot(&state.model.valid(), &state.obs_rms, &state.return_rms)?;
-        let (header, bytes) = encode_weights(&snapshot, state.updates_done as u64, flags);
+        let policy = PolicyId { generation: self.generation, version: state.updates_done as u64 };
+        let (header, bytes) = encode_weights(&snapshot, policy, flags);
         link.publish_weights(&header, &bytes)?;
         Ok(())
     }

@@ -87,6 +87,8 @@ pub struct UpdateLog {
     pub is_weight: Option<WeightStats>,
     /// Set when the update was discarded (the parameters and optimiser kept as before), and why.
     pub discarded: Option<NonFinite>,
+    /// The learner process that made it: 0 for a run's first, one more for each restart.
+    pub generation: u32,
 }
 
 /// Statistics of a batch's clipped importance weights.
@@ -407,6 +409,7 @@ impl EpisodeLog {
             reward_terms: self.term_sums.map(|x| x / self.steps.max(1) as f64),
             is_weight: None,
             discarded: None,
+            generation: 0,
         }
     }
 }

@@ -73,8 +73,19 @@ pub struct LaunchReport {
     pub actors: usize,
     /// Wall-clock seconds from launch to the end of the learner.
     pub wall_s: f64,
-    /// The learner's final counters.
+    /// The final counters of the learner process that ended the run.
     pub learner: Option<LearnerMetrics>,
+    /// Learner restarts (`runtime.learner_restarts`).
+    pub learner_restarts: u32,
+    /// The last counters heard from each learner process that died and was restarted, in order.
+    pub dead_learners: Vec<LearnerMetrics>,
+    /// Environment steps a dead learner had counted beyond the checkpoint its successor started
+    /// from (trained on, or in its unfinished batch), summed over restarts: training lost.
+    pub steps_lost_in_restarts: u64,
+    /// Chunks the actors sent that no learner process counted (in a dead learner's queue, or
+    /// sent while there was none), beside the new learners' `chunks_orphaned` (collected under a
+    /// dead learner's policy, dropped). 0 in a run without learner restarts.
+    pub chunks_lost_in_restarts: u64,
     /// Each actor process's final counters (restarted actors appear once per process).
     pub actor_processes: Vec<ActorMetrics>,
     /// Actor restarts.
@@ -294,6 +305,59 @@ struct LearnerSummaryFile {
     metrics: LearnerMetrics,
 }
 
+/// Starts learner process `generation` (0 first, one more per restart), resuming from the
+/// checkpoint in the run directory if `resume`.
+fn spawn_learner(
+    options: &LaunchOptions,
+    config_path: &Path,
+    summaries: &Path,
+    generation: u32,
+    resume: bool,
+) -> anyhow::Result<Proc> {
+    let summary =
+        summaries.join(if generation == 0 { "learner.json".to_string() } else { format!("learner-{generation}.json") });
+    let mut args = vec![
+        "learner".to_string(),
+        "--run".into(),
+        options.run.clone(),
+        "--config".into(),
+        config_path.display().to_string(),
+        "--out".into(),
+        options.out.display().to_string(),
+        "--summary".into(),
+        summary.display().to_string(),
+        "--stage".into(),
+        options.stage.to_string(),
+        "--generation".into(),
+        generation.to_string(),
+    ];
+    if resume {
+        args.push("--resume".into());
+    }
+    if let Some(dir) = &options.teacher {
+        args.extend(["--teacher".to_string(), dir.display().to_string()]);
+    }
+    if options.collect_only {
+        args.push("--collect-only".into());
+    }
+    let (child, tail) = spawn(&options.exe, &args, "learner")?;
+    Ok(Proc {
+        label: "learner".into(),
+        id: 0,
+        child,
+        tail,
+        summary,
+        started: Instant::now(),
+        restarts: generation,
+        hung: false,
+    })
+}
+
+/// Whether the run directory holds a checkpoint saved since `since` (by this launch's learner).
+fn checkpoint_saved_since(out: &Path, since: std::time::SystemTime) -> bool {
+    std::fs::metadata(out.join("state.json")).and_then(|m| m.modified()).is_ok_and(|saved| saved >= since)
+}
+
 fn supervise(
     config: &TrainConfig,
     options: &LaunchOptions,
@@ -303,40 +367,8 @@ fn supervise(
     start: Instant,
 ) -> anyhow::Result<LaunchReport> {
     let mut report = LaunchReport { run: options.run.clone(), actors: options.actors, ..LaunchReport::default() };
-    let learner_summary = summaries.join("learner.json");
-    let mut learner_args = vec![
-        "learner".to_string(),
-        "--run".into(),
-        options.run.clone(),
-        "--config".into(),
-        config_path.display().to_string(),
-        "--out".into(),
-        options.out.display().to_string(),
-        "--summary".into(),
-        learner_summary.display().to_string(),
-        "--stage".into(),
-        options.stage.to_string(),
-    ];
-    if options.resume {
-        learner_args.push("--resume".into());
-    }
-    if let Some(dir) = &options.teacher {
-        learner_args.extend(["--teacher".to_string(), dir.display().to_string()]);
-    }
-    if options.collect_only {
-        learner_args.push("--collect-only".into());
-    }
-    let (child, tail) = spawn(&options.exe, &learner_args, "learner")?;
-    let mut learner = Some(Proc {
-        label: "learner".into(),
-        id: 0,
-        child,
-        tail,
-        summary: learner_summary,
-        started: Instant::now(),
-        restarts: 0,
-        hung: false,
-    });
+    let launched = std::time::SystemTime::now();
+    let mut learner = Some(spawn_learner(options, config_path, summaries, 0, options.resume)?);
     let mut actors: Vec<Option<Proc>> = Vec::new();
     for id in 0..options.actors {
         let summary = summaries.join(format!("actor-{id}-0.json"));
@@ -406,22 +438,57 @@ fn supervise(
             }
         }
 
-        // The learner's end is the run's end.
+        // The learner's end is the run's end, unless it failed and may be restarted.
         if let Some(p) = learner.as_mut()
             && let Some(status) = p.child.try_wait()?
         {
-            learner_status = Some(status);
-            report.learner = read_summary::<LearnerSummaryFile>(&p.summary).map(|s| s.metrics);
-            learner = None;
-            if stopping.is_none() {
-                stopping = Some(Instant::now());
+            let summary = read_summary::<LearnerSummaryFile>(&p.summary).map(|s| s.metrics);
+            if stopping.is_none() && !status.success() && p.restarts < config.runtime.learner_restarts {
+                let generation = p.restarts + 1;
+                // What it last said, if it said anything as this generation.
+                let last = summary.unwrap_or(if latest_learner.generation == u64::from(p.restarts) {
+                    latest_learner
+                } else {
+                    LearnerMetrics::default()
+                });
+                let resume = options.resume || checkpoint_saved_since(&options.out, launched);
+                let from = if resume { learner::checkpoint::load_global_step(&options.out).unwrap_or(0) } else { 0 };
+                eprintln!(
+                    "[quadtrack] the learner exited ({status}) at step {}; restarting it ({generation}/{}) from {}",
+                    last.global_step,
+                    config.runtime.learner_restarts,
+                    if resume {
+                        format!("the checkpoint at step {from}")
+                    } else {
+                        "scratch (no checkpoint yet)".into()
+                    }
+                );
+                report.steps_lost_in_restarts += last.global_step.saturating_sub(from);
+                report.dead_learners.push(last);
+                report.learner_restarts += 1;
+                // Its iceoryx2 resources must go before a new learner takes its place.
+                monitor.cleanup_dead_nodes();
+                *p = spawn_learner(options, config_path, summaries, generation, resume)?;
+            } else {
+                learner_status = Some(status);
+                report.learner = summary;
+                learner = None;
+                if stopping.is_none() {
+                    stopping = Some(Instant::now());
+                }
             }
         }
 
+        // An actor waits (sending no heartbeat) while the learner's queue is full; a silent
+        // learner explains a silent actor, and it is the learner that is killed.
+        let learner_beat = learner
+            .as_ref()
+            .map(|p| last_beat.get(&(Role::Learner as u32, 0)).copied().unwrap_or(p.started).max(p.started));
+        let learner_heard = learner_beat.is_some_and(|beat| beat.elapsed() < Duration::from_secs(5));
         for slot in actors.iter_mut() {
             let Some(p) = slot.as_mut() else { continue };
             let beat = last_beat.get(&(Role::Actor as u32, p.id)).copied().unwrap_or(p.started).max(p.started);
-            if stopping.is_none() && beat.elapsed() > timeout && !p.hung {
+            if stopping.is_none() && learner_heard && beat.elapsed() > timeout && !p.hung {
                 eprintln!(
                     "[quadtrack] {} sent no heartbeat for {:.0} s: {}; killing it",
                     p.label,
@@ -473,7 +540,7 @@ fn supervise(
             if stopping.is_none() && beat.elapsed() > timeout && !p.hung {
                 p.hung = true;
                 eprintln!(
-                    "[quadtrack] the learner sent no heartbeat for {:.0} s: {}; killing it and stopping the run",
+                    "[quadtrack] the learner sent no heartbeat for {:.0} s: {}; killing it",
                     timeout.as_secs_f64(),
                     describe_silent(p)
                 );
@@ -529,6 +596,16 @@ fn supervise(
     report.learner_wait_fraction = report.learner.map_or(0.0, |m| m.wait_fraction());
     let steps: u64 = report.actor_processes.iter().map(|m| m.env_steps).sum();
     report.mean_steps_per_s = steps as f64 / report.wall_s.max(1e-9);
+    if report.learner_restarts > 0 {
+        let sent: u64 = report.actor_processes.iter().map(|m| m.chunks_sent).sum();
+        let counted: u64 = report
+            .dead_learners
+            .iter()
+            .chain(&report.learner)
+            .map(|m| m.chunks_received + m.chunks_stale + m.chunks_rejected + m.chunks_unused + m.chunks_orphaned)
+            .sum();
+        report.chunks_lost_in_restarts = sent.saturating_sub(counted);
+    }
     let status = learner_status.expect("the loop ends after the learner");
     if !status.success() {
         anyhow::bail!("the learner failed ({status}); its log is above");

@@ -10,7 +10,7 @@ use burn::tensor::Device;
 use learner::checkpoint;
 use learner::{Learnable, LearnerSummary, Mode, RunState};
 use link::ipc::{IpcActorLink, IpcLearnerLink, Scope};
-use link::wire::{RolloutLayout, encode_weights};
+use link::wire::{PolicyId, RolloutLayout, encode_weights};
 use nets::config::StudentAlgorithm;
 use nets::policy::Teacher;
 use nets::snapshot::snapshot;
@@ -74,6 +74,11 @@ pub struct LearnerArgs {
     /// counts as an update and publishes a new version, so actors run as in training.
     #[arg(long)]
     pub collect_only: bool,
+    /// Which learner process of the run this is: 0 for the first, one more for each restart
+    /// (the first of its policies' names, so the actors tell a restarted learner's versions
+    /// from the earlier ones).
+    #[arg(long, default_value_t = 0)]
+    pub generation: u32,
 }
 
 /// The behaviour of a stage's actors: the variant PPO's teacher mixing, or plain PPO.
@@ -136,7 +141,10 @@ pub fn run_learner(args: &LearnerArgs) -> anyhow::Result<LearnerSummary> {
 fn serve<M: Learnable>(args: &LearnerArgs, config: &TrainConfig) -> anyhow::Result<LearnerSummary> {
     let device = Device::flex().autodiff();
     let state = initial_state::<M>(config, args.resume.then_some(&args.out), args.teacher.as_deref(), &device)?;
-    let weights_len = encode_weights(&snapshot(&state.model.valid(), &state.obs_rms, &state.return_rms)?, 0, 0).1.len();
+    let weights_len =
+        encode_weights(&snapshot(&state.model.valid(), &state.obs_rms, &state.return_rms)?, PolicyId::default(), 0)
+            .1
+            .len();
     let scope = Scope::new(&args.run)?;
     // Room to spare in case the encoding of the statistics grows by a few bytes.
     let mut link = IpcLearnerLink::connect(&scope, weights_len + 4096)?;
@@ -144,7 +152,7 @@ fn serve<M: Learnable>(args: &LearnerArgs, config: &TrainConfig) -> anyhow::Resu
     let machine = format!("pid {}", std::process::id());
     let what = format!("{} (multi-process learner)", args.stage);
     let (_, summary) = train_with_progress::<M, _>(config, state, &args.out, &what, &machine, |state, on_update| {
-        Ok(learner::learn(config, state, &device, &mut link, mode, on_update)?)
+        Ok(learner::learn(config, state, &device, &mut link, mode, args.generation, on_update)?)
     })?;
     Ok(summary)
 }

@@ -33,6 +33,55 @@ pub enum ProgressError {
     /// The evaluation of the policy alone failed.
     #[error("evaluation during training: {0}")]
     Eval(ActorError),
+    /// The run directory's curve was written with other columns.
+    #[error(
+        "{path} has other columns than this build writes (an older build's?): move it aside to go on with this run"
+    )]
+    CurveColumns {
+        /// The curve.
+        path: PathBuf,
+    },
+}
+
+/// The first line of `curve.csv`.
+const CURVE_HEADER: &str = "update,global_step,wall_s,mean_return,mean_length,episodes,policy_loss,value_loss,entropy,approx_kl,clipfrac,r_visibility,r_safe_distance,r_occlusion,r_collision,is_weight_mean,is_weight_max,is_weight_clipped,eval_return,eval_length,discarded,learner_generation";
+
+/// Where the rows of a curve beyond the checkpoint a run went on from are kept.
+const SUPERSEDED: &str = "curve.superseded.csv";
+
+fn io_at(path: &Path) -> impl FnOnce(std::io::Error) -> ProgressError + '_ {
+    move |error| ProgressError::Io { path: path.to_path_buf(), error }
+}
+
+/// Cuts the curve at `path` back to the rows of at most `start_step` environment steps, the
+/// checkpoint a run goes on from (after a learner restart or `--resume`), so that its steps
+/// only grow; the rows cut off (training lost with a dead learner) are appended, with their
+/// header, to [`SUPERSEDED`] beside it.
+fn cut_curve(path: &Path, start_step: u64) -> Result<(), ProgressError> {
+    let text = match std::fs::read_to_string(path) {
+        Ok(text) => text,
+        Err(error) if error.kind() == std::io::ErrorKind::NotFound => return Ok(()),
+        Err(error) => return Err(ProgressError::Io { path: path.to_path_buf(), error }),
+    };
+    let mut lines = text.lines();
+    match lines.next() {
+        None => return Ok(()),
+        Some(header) if header != CURVE_HEADER => return Err(ProgressError::CurveColumns { path: path.to_path_buf() }),
+        Some(_) => {}
+    }
+    let step_of = |line: &str| line.split(',').nth(1).and_then(|s| s.parse::<u64>().ok());
+    let (kept, cut): (Vec<&str>, Vec<&str>) = lines.partition(|line| step_of(line).is_some_and(|s| s <= start_step));
+    if cut.is_empty() {
+        return Ok(());
+    }
+    let superseded = path.with_file_name(SUPERSEDED);
+    let mut file =
+        std::fs::OpenOptions::new().create(true).append(true).open(&superseded).map_err(io_at(&superseded))?;
+    writeln!(file, "{CURVE_HEADER}\n{}", cut.join("\n")).map_err(io_at(&superseded))?;
+    let partial = path.with_extension("csv.partial");
+    std::fs::write(&partial, format!("{CURVE_HEADER}\n{}", kept.iter().map(|l| format!("{l}\n")).collect::<String>()))
+        .map_err(io_at(&partial))?;
+    std::fs::rename(&partial, path).map_err(io_at(path))
 }
 
 /// Prints, appends to the curve and saves periodic checkpoints, for either stage.
@@ -58,23 +107,16 @@ impl Progress {
         what: &str,
         machine: &str,
     ) -> Result<Progress, ProgressError> {
-        let io = |path: &Path| {
-            let path = path.to_path_buf();
-            move |error| ProgressError::Io { path, error }
-        };
-        std::fs::create_dir_all(out).map_err(io(out))?;
+        std::fs::create_dir_all(out).map_err(io_at(out))?;
         let curve_path = out.join("curve.csv");
+        cut_curve(&curve_path, start_step)?;
         let mut curve =
-            std::fs::OpenOptions::new().create(true).append(true).open(&curve_path).map_err(io(&curve_path))?;
+            std::fs::OpenOptions::new().create(true).append(true).open(&curve_path).map_err(io_at(&curve_path))?;
         if curve.metadata().map(|m| m.len() == 0).unwrap_or(true) {
-            writeln!(
-                curve,
-                "update,global_step,wall_s,mean_return,mean_length,episodes,policy_loss,value_loss,entropy,approx_kl,clipfrac,r_visibility,r_safe_distance,r_occlusion,r_collision,is_weight_mean,is_weight_max,is_weight_clipped,eval_return,eval_length,discarded"
-            )
-            .map_err(io(&curve_path))?;
+            writeln!(curve, "{CURVE_HEADER}").map_err(io_at(&curve_path))?;
         }
         let tb = out.join("tb");
-        let events = crate::tensorboard::EventWriter::create(&tb).map_err(io(&tb))?;
+        let events = crate::tensorboard::EventWriter::create(&tb).map_err(io_at(&tb))?;
         log_line(format_args!(
             "training the {what}: {} envs x {} steps, {} updates, {} steps; machine: {}",
             config.ppo.num_envs,
@@ -142,7 +184,7 @@ impl Progress {
         let (er, el) = (opt(eval.as_ref().map(|e| e.mean_return)), opt(eval.as_ref().map(|e| e.mean_length)));
         let discarded = log.discarded.map_or(String::new(), |why| format!("{why:?}").to_lowercase());
         let line = format!(
-            "{},{},{:.3},{},{},{},{},{},{},{},{},{rv},{rs},{ro},{rc},{wm},{wx},{wc},{er},{el},{discarded}",
+            "{},{},{:.3},{},{},{},{},{},{},{},{},{rv},{rs},{ro},{rc},{wm},{wx},{wc},{er},{el},{discarded},{}",
             log.update,
             log.global_step,
             wall,
@@ -153,7 +195,8 @@ impl Progress {
             log.value_loss,
             log.entropy,
             log.approx_kl,
-            log.clipfrac
+            log.clipfrac,
+            log.generation
         );
         if let Err(e) = writeln!(self.curve, "{line}") {
             self.error = Some(ProgressError::Io { path: self.curve_path.clone(), error: e });

@@ -37,7 +37,7 @@ pub fn train<M: Learnable>(
     let link = LocalLink::new();
     let (mut actor_link, mut learner_link) = (link.actor(), link.learner());
     let mut actor = actor::Actor::<M>::new(config, 0, config.ppo.num_envs, behavior)?;
-    let mut learner = Learner::new(config, state, device, Mode::Train, &mut learner_link)?;
+    let mut learner = Learner::new(config, state, device, Mode::Train, 0, &mut learner_link)?;
     while !learner.done() {
         actor.take_up_weights(&mut actor_link)?;
         actor.collect_chunk(&mut actor_link, &mut || {})?;

@@ -368,7 +368,7 @@ fn return_over_value(teacher: &Path, scale: RunningMeanStd) -> (f64, Vec<f32>, V
     let link = LocalLink::new();
     let (mut actor_link, mut learner_link) = (link.actor(), link.learner());
     // The learner publishes the state's policy and statistics; the actor takes them up.
-    let _learner = Learner::new(&config, state, &device, Mode::CollectOnly, &mut learner_link).unwrap();
+    let _learner = Learner::new(&config, state, &device, Mode::CollectOnly, 0, &mut learner_link).unwrap();
     let n = config.ppo.num_envs;
     let mixing = behavior_for(&config, Stage::Student, Some(teacher)).unwrap();
     let mut actor = actor::Actor::<CnnActorCritic>::new(&config, 0, n, mixing).unwrap();
@@ -711,9 +711,10 @@ fn a_learner_that_gets_nothing_to_train_on_stops_with_a_clear_error() {
     let link = LocalLink::new();
     let (_actor_side, mut learner_side) = (link.actor(), link.learner());
     let started = std::time::Instant::now();
-    let err = learner::learn(&config, state, &device, &mut learner_side, Mode::Train, |_, _| ControlFlow::Continue(()))
-        .err()
-        .expect("no actor, no progress");
+    let err =
+        learner::learn(&config, state, &device, &mut learner_side, Mode::Train, 0, |_, _| ControlFlow::Continue(()))
+            .err()
+            .expect("no actor, no progress");
     let waited = started.elapsed().as_secs_f64();
     let message = err.to_string();
     assert!(message.contains("no progress") && message.contains("runtime.progress_timeout_s"), "{message}");

@@ -50,7 +50,7 @@ fn learner_counts(chunks: Vec<LocalChunk>) -> LearnerMetrics {
     let state = RunState::<MlpActorCritic>::init(&config, &device).unwrap();
     let link = LocalLink::new();
     let mut learner_link = link.learner();
-    let mut learner = Learner::new(&config, state, &device, Mode::CollectOnly, &mut learner_link).unwrap();
+    let mut learner = Learner::new(&config, state, &device, Mode::CollectOnly, 0, &mut learner_link).unwrap();
     for chunk in chunks {
         link.push_chunk(chunk);
         let flow = learner.step(&mut learner_link, &mut |_, _| ControlFlow::Continue(())).unwrap();

@@ -389,6 +389,76 @@ fn a_hung_actor_is_told_apart_killed_and_restarted() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
+#[test]
+fn a_killed_learner_is_restarted_from_its_checkpoint_and_the_run_finishes() {
+    let (run, dir) = unique("learner-killed");
+    let path = tiny_config(&dir, UPDATES_WITH_A_KILL, 0);
+    let mut config = TrainConfig::read(&path).unwrap();
+    config.run.checkpoint_every = 50;
+    config.runtime.learner_restarts = 1;
+    std::fs::write(&path, toml::to_string(&config).unwrap()).unwrap();
+    let child = train(&run, &dir, &path, "2");
+    // The learner's pid, once it is past its first checkpoint.
+    let start = Instant::now();
+    let mut monitor = monitor_once_started(&run, &dir);
+    let (mut learner, mut past_checkpoint) = (None, false);
+    while !(past_checkpoint && learner.is_some()) {
+        assert!(start.elapsed() < Duration::from_secs(60), "the learner did not get past update 60");
+        let poll = monitor.poll().unwrap();
+        past_checkpoint |= poll.learner_metrics.iter().any(|m| m.updates >= 60);
+        if let Some(beat) = poll.heartbeats.iter().find(|b| b.role == Role::Learner as u32) {
+            learner = Some(beat.pid as i32);
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    drop(monitor);
+    kill(Pid::from_raw(learner.unwrap()), Signal::SIGKILL).unwrap();
+    let out = child.join(Duration::from_secs(180));
+    let stderr = String::from_utf8_lossy(&out.stderr).to_string();
+    assert!(out.status.success(), "the run goes on past a dead learner:\n{stderr}");
+    assert!(stderr.contains("restarting it (1/1) from the checkpoint at step"), "{stderr}");
+
+    let report = json(&dir.join("out/runtime-summary.json"));
+    assert_eq!(u(&report["learner_restarts"]), 1, "{report:#}");
+    let last = &report["learner"];
+    assert_eq!((u(&last["generation"]), u(&last["policy_version"])), (1, UPDATES_WITH_A_KILL), "{report:#}");
+    assert_eq!(u(&last["chunks_missing"]), 0, "the new learner takes up each actor's numbering: {report:#}");
+    let dead = &report["dead_learners"][0];
+    assert!(u(&dead["updates"]) >= 60, "{report:#}");
+    // It died past update 60 and its successor started from a checkpoint at a multiple of 50.
+    let lost = u(&report["steps_lost_in_restarts"]);
+    assert!(lost > 0 && lost <= u(&dead["global_step"]), "{report:#}");
+    for actor in report["actor_processes"].as_array().unwrap() {
+        // The actors lived through it, acting with the new learner's policies, whose names only grew.
+        assert_eq!((u(&actor["generation"]), u(&actor["weights_out_of_order"])), (1, 0), "{actor}");
+    }
+    assert_eq!(report["actor_processes"].as_array().unwrap().len(), 2, "no actor died: {report:#}");
+
+    // The whole budget was trained; the curve's steps only grow, and it shows the restart; the
+    // rows of the lost updates are kept beside it.
+    let device = burn::tensor::Device::flex();
+    let (_, state) = load::<MlpActorCritic>(&dir.join("out"), &device).unwrap();
+    assert_eq!(state.updates_done as u64, UPDATES_WITH_A_KILL);
+    let curve = std::fs::read_to_string(dir.join("out/curve.csv")).unwrap();
+    let rows: Vec<(u64, u64, u32)> = curve
+        .lines()
+        .skip(1)
+        .map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            (f[0].parse().unwrap(), f[1].parse().unwrap(), f.last().unwrap().parse().unwrap())
+        })
+        .collect();
+    assert!(rows.windows(2).all(|w| w[1].0 == w[0].0 + 1 && w[1].1 > w[0].1), "one row per update, in order");
+    assert_eq!(rows.len() as u64, UPDATES_WITH_A_KILL);
+    let restarted_at = rows.iter().position(|r| r.2 == 1).expect("rows of the second learner");
+    assert!(restarted_at >= 50 && restarted_at % 50 == 0 && rows[..restarted_at].iter().all(|r| r.2 == 0));
+    let superseded = std::fs::read_to_string(dir.join("out/curve.superseded.csv")).unwrap();
+    assert!(superseded.lines().count() >= 2, "{superseded}");
+    assert_eq!(report["leftovers_before_clean"], Value::Array(vec![]), "{report:#}");
+    assert_scope_clean(&run);
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
 /// Whether process `pid` is gone (reaped, or a zombie nobody has reaped yet).
 fn gone(pid: u32) -> bool {
     match std::fs::read_to_string(format!("/proc/{pid}/stat")) {

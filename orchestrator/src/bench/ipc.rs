@@ -18,7 +18,7 @@ use std::time::{Duration, Instant};
 use burn::module::Module;
 use burn::tensor::Device;
 use link::ipc::{IpcActorLink, IpcLearnerLink, Scope};
-use link::wire::{WEIGHTS_FINAL, encode_weights};
+use link::wire::{PolicyId, WEIGHTS_FINAL, encode_weights};
 use link::{ActorLink, ChunkMut, ChunkRef, LearnerLink};
 use nets::MlpActorCritic;
 use nets::normalize::RunningMeanStd;
@@ -248,7 +248,7 @@ fn weights(actors: usize, rounds: usize) -> Result<(usize, f64, f64), IpcBenchEr
     let (rms, return_rms) = (RunningMeanStd::new(TEACHER_LEN), RunningMeanStd::new(1));
     let scope = bench_scope("weights")?;
     scope.clean()?;
-    let size = encode_weights(&snapshot(&teacher, &rms, &return_rms)?, 0, 0).1.len();
+    let size = encode_weights(&snapshot(&teacher, &rms, &return_rms)?, PolicyId::default(), 0).1.len();
     let mut learner_link = IpcLearnerLink::connect(&scope, size + 4096)?;
     let start_line = Arc::new(Barrier::new(actors + 1));
     let done = Arc::new(AtomicBool::new(false));
@@ -286,7 +286,7 @@ fn weights(actors: usize, rounds: usize) -> Result<(usize, f64, f64), IpcBenchEr
         let t0 = Instant::now();
         let snapshot = snapshot(&teacher.valid(), &rms, &return_rms)?;
         let flags = if round + 1 == rounds { WEIGHTS_FINAL } else { 0 };
-        let (header, bytes) = encode_weights(&snapshot, round as u64 + 1, flags);
+        let (header, bytes) = encode_weights(&snapshot, PolicyId { generation: 0, version: round as u64 + 1 }, flags);
         learner_link.publish_weights(&header, &bytes)?;
         sent.push(t0);
     }

@@ -24,7 +24,7 @@ use sim::ACTION_LEN;
 use sim::obs::{PROPRIO_LEN, TEACHER_LEN};
 
 /// Layout version of every message defined here; a receiver rejects any other.
-pub const LAYOUT_VERSION: u32 = 2;
+pub const LAYOUT_VERSION: u32 = 3;
 
 /// The most actor processes one run may have (publishers on the rollout service).
 pub const MAX_ACTORS: usize = 64;
@@ -77,8 +77,15 @@ pub struct RolloutHeader {
     pub reward_term_sums: [f64; 4],
     /// Process id of the actor, so logs can name it.
     pub pid: u32,
-    /// Reserved, zero.
-    pub flags: u32,
+    /// The learner generation of the oldest policy that acted ([`WeightsHeader::generation`]).
+    pub generation: u32,
+}
+
+impl RolloutHeader {
+    /// The oldest policy that acted in the chunk.
+    pub fn policy(&self) -> PolicyId {
+        PolicyId { generation: self.generation, version: self.policy_version }
+    }
 }
 
 /// The fields of a rollout payload, in payload order.
@@ -315,8 +322,28 @@ pub struct WeightsHeader {
     pub len: u64,
     /// CRC-32 (IEEE) of the payload bytes.
     pub checksum: u32,
-    /// Reserved, zero.
-    pub reserved: u32,
+    /// Which learner process of the run published it: 0 for the first, one more for each
+    /// restart. A restarted learner goes back to its checkpoint's version, so a policy is named
+    /// by both ([`PolicyId`]).
+    pub generation: u32,
+}
+
+impl WeightsHeader {
+    /// The policy these weights are.
+    pub fn policy(&self) -> PolicyId {
+        PolicyId { generation: self.generation, version: self.policy_version }
+    }
+}
+
+/// A policy's name within a run: the learner generation that published it and its version
+/// there. A restarted learner goes back to its checkpoint's version under a new generation, so
+/// ordered generation first, the names a run publishes only grow.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize)]
+pub struct PolicyId {
+    /// The learner process: 0 for the first, one more for each restart.
+    pub generation: u32,
+    /// Updates that learner's lineage had done.
+    pub version: u64,
 }
 
 /// Set in [`WeightsHeader::flags`] by a learner that has finished its run.
@@ -394,16 +421,16 @@ pub fn check_rollout(
 }
 
 /// Encodes a snapshot into a weights payload and the header that goes with it.
-pub fn encode_weights(snapshot: &PolicySnapshot, policy_version: u64, flags: u32) -> (WeightsHeader, Vec<u8>) {
+pub fn encode_weights(snapshot: &PolicySnapshot, policy: PolicyId, flags: u32) -> (WeightsHeader, Vec<u8>) {
     let bytes = bincode::serde::encode_to_vec(snapshot, bincode::config::standard())
         .expect("a snapshot of vectors always encodes");
     let header = WeightsHeader {
         layout_version: LAYOUT_VERSION,
         flags,
-        policy_version,
+        policy_version: policy.version,
         len: bytes.len() as u64,
         checksum: crc32fast::hash(&bytes),
-        reserved: 0,
+        generation: policy.generation,
     };
     (header, bytes)
 }
@@ -475,6 +502,11 @@ pub struct ActorMetrics {
     pub weights_taken: u64,
     /// Episodes finished.
     pub episodes: u64,
+    /// The learner generation of the policy it acts with now.
+    pub generation: u64,
+    /// Weights messages that named a policy not newer than the one held, ignored (0 unless
+    /// policy names went backwards).
+    pub weights_out_of_order: u64,
 }
 
 /// The learner's cumulative counters, sent about once a second and after every update.
@@ -501,6 +533,11 @@ pub struct LearnerMetrics {
     pub chunks_missing: u64,
     /// Chunks received after the run's last update, so not trained on.
     pub chunks_unused: u64,
+    /// Chunks collected under an earlier learner generation's policy (before a restart, which
+    /// went back to the checkpoint), dropped as lost.
+    pub chunks_orphaned: u64,
+    /// This learner's generation (0 for the first process, one more for each restart).
+    pub generation: u64,
     /// Payload bytes received.
     pub bytes_received: u64,
     /// Smallest policy lag of the accepted chunks since the previous metrics message.

@@ -206,6 +206,9 @@ pub struct RuntimeConfig {
     pub actor_run_ahead: u64,
     /// Restarts allowed per actor before the orchestrator gives up on it.
     pub actor_restarts: u32,
+    /// Restarts of the learner (from the run's latest checkpoint) before the orchestrator gives
+    /// up and stops the run.
+    pub learner_restarts: u32,
     /// An actor or learner silent (no heartbeat) for this many seconds is treated as hung and restarted or stopped.
     pub heartbeat_timeout_s: f64,
     /// The learner stops with an error when, for this many seconds, it accepted no chunk and made
@@ -219,6 +222,7 @@ impl Default for RuntimeConfig {
             max_policy_lag: 2,
             actor_run_ahead: 1,
             actor_restarts: 3,
+            learner_restarts: 3,
             heartbeat_timeout_s: 60.0,
             progress_timeout_s: 300.0,
         }
