@@ -79,6 +79,9 @@ pub enum Command {
     /// Runs an experiment file (configs over seeds, one run after another with the serial
     /// runner), then writes its report: a table, a JSON file and a figure.
     Experiment(crate::experiment::ExperimentArgs),
+    /// Trains while killing and stopping random actors and the learner, then reports the faults,
+    /// restarts, steps lost, recovery times, memory and files (`soak-report.md` in `--out`).
+    Soak(crate::soak::SoakArgs),
     /// Runs a benchmark and prints its table (and JSON with --json).
     Bench {
         /// Which benchmark.
@@ -189,6 +192,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         }
         Command::Plot(args) => crate::plot::run(args),
         Command::Experiment(args) => crate::experiment::run(args),
+        Command::Soak(args) => crate::soak::run(args).map(drop),
         Command::Runs(args) => {
             let lines = crate::runs::list(&args.dir);
             if lines.is_empty() {

@@ -84,9 +84,11 @@ pub struct LaunchReport {
     pub steps_lost_in_restarts: u64,
     /// Chunks the actors sent that no learner process counted (in a dead learner's queue, or
     /// sent while there was none), beside the new learners' `chunks_orphaned` (collected under a
-    /// dead learner's policy, dropped). 0 in a run without learner restarts.
+    /// dead learner's policy, dropped). 0 in a run without learner restarts. From the last
+    /// counters each process reported (every half second), so within a few chunks per fault.
     pub chunks_lost_in_restarts: u64,
-    /// Each actor process's final counters (restarted actors appear once per process).
+    /// Each actor process's final counters (restarted actors appear once per process; one that
+    /// was killed, with the last counters it reported).
     pub actor_processes: Vec<ActorMetrics>,
     /// Actor restarts.
     pub restarts: u32,
@@ -500,8 +502,10 @@ fn supervise(
                 signal(&p.child, Signal::SIGKILL);
             }
             let Some(status) = p.child.try_wait()? else { continue };
-            if let Some(s) = read_summary::<ActorSummaryFile>(&p.summary) {
-                report.actor_processes.push(s.metrics);
+            // A killed actor wrote no summary: its last report stands in (at most half a second old).
+            match read_summary::<ActorSummaryFile>(&p.summary) {
+                Some(s) => report.actor_processes.push(s.metrics),
+                None => report.actor_processes.extend(latest_actor.remove(&p.id)),
             }
             let restart = stopping.is_none() && !status.success() && p.restarts < config.runtime.actor_restarts;
             if stopping.is_none() && !status.success() {

@@ -16,6 +16,7 @@ pub mod progress;
 pub mod render;
 pub mod runs;
 pub mod serial;
+pub mod soak;
 pub mod tensorboard;
 pub mod train;
 

@@ -459,6 +459,50 @@ fn a_killed_learner_is_restarted_from_its_checkpoint_and_the_run_finishes() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
+#[test]
+fn a_minute_of_random_kills_and_stops_is_survived_and_leaves_nothing_behind() {
+    let (_, dir) = unique("soak");
+    let config = tiny_config(&dir, 1, 0);
+    let out = dir.join("out");
+    let soak = Joined::spawn(&[
+        "soak",
+        "--config",
+        config.to_str().unwrap(),
+        "--minutes",
+        "1",
+        "--warmup-s",
+        "10",
+        "--fault-interval-s",
+        "8",
+        "--seed",
+        "7",
+        "--out",
+        out.to_str().unwrap(),
+    ])
+    .join(Duration::from_secs(240));
+    let stderr = String::from_utf8_lossy(&soak.stderr).to_string();
+    assert!(soak.status.success(), "the soak failed:\n{stderr}");
+    let report = json(&out.join("soak-report.json"));
+    let faults = report["faults"].as_array().unwrap();
+    assert!(faults.len() >= 4, "{report:#}");
+    let kills = u(&report["kills"]);
+    assert_eq!(kills + u(&report["stops"]), faults.len() as u64);
+    // Every kill, and every stop the orchestrator took for a hang, was answered by a restart.
+    let restarts = u(&report["actor_restarts"]) + u(&report["learner_restarts"]);
+    assert!(restarts >= kills && restarts >= kills + u(&report["hung"]), "{report:#}");
+    for fault in faults {
+        // Ten seconds is the goal (README's long soak); a test on a loaded machine allows more.
+        let back = fault["recovered_after_s"].as_f64().unwrap_or_else(|| panic!("never recovered: {fault}"));
+        assert!(back <= 30.0, "{fault}");
+    }
+    assert!(u(&report["final_global_step"]) > 0, "{report:#}");
+    assert_eq!(u(&report["shm_files_after"]), 0, "the run left files: {report:#}");
+    let samples = std::fs::read_to_string(out.join("soak-samples.csv")).unwrap();
+    assert!(samples.lines().filter(|l| l.contains(",orchestrator,")).count() >= 60, "one sample a second");
+    assert!(std::fs::read_to_string(out.join("soak-report.md")).unwrap().contains("faults injected"));
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
 /// Whether process `pid` is gone (reaped, or a zombie nobody has reaped yet).
 fn gone(pid: u32) -> bool {
     match std::fs::read_to_string(format!("/proc/{pid}/stat")) {
