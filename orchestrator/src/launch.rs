@@ -229,7 +229,7 @@ pub fn launch(config: &TrainConfig, options: &LaunchOptions) -> anyhow::Result<L
     );
     // What a killed run of the same name left is not ours to keep.
     scope.clean()?;
-    scope.remember_name()?;
+    scope.prepare()?;
     std::fs::create_dir_all(&options.out).with_context(|| format!("cannot create {}", options.out.display()))?;
     let summaries = options.out.join("summaries");
     std::fs::create_dir_all(&summaries).with_context(|| format!("cannot create {}", summaries.display()))?;
@@ -238,6 +238,7 @@ pub fn launch(config: &TrainConfig, options: &LaunchOptions) -> anyhow::Result<L
         .with_context(|| format!("cannot write {}", config_path.display()))?;
 
     let mut monitor = IpcMonitor::connect(&scope)?;
+    scope.make_files_private()?;
     let start = Instant::now();
     let result = supervise(config, options, &config_path, &summaries, &mut monitor, start);
     drop(monitor);

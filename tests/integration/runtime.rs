@@ -503,6 +503,101 @@ fn a_minute_of_random_kills_and_stops_is_survived_and_leaves_nothing_behind() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
+#[test]
+fn a_live_runs_files_are_its_owners_alone_and_another_user_cannot_join() {
+    use std::os::unix::fs::PermissionsExt;
+    use std::os::unix::process::CommandExt;
+    let (run, dir) = unique("private");
+    let config = tiny_config(&dir, 100_000, 0);
+    let child = train(&run, &dir, &config, "2");
+    let start = Instant::now();
+    let mut monitor = monitor_once_started(&run, &dir);
+    while !monitor.poll().unwrap().learner_metrics.iter().any(|m| m.updates >= 2) {
+        assert!(start.elapsed() < Duration::from_secs(60), "the learner did not update");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    drop(monitor);
+    let scope = Scope::new(&run).unwrap();
+    let mode = |path: &Path| std::fs::metadata(path).unwrap().permissions().mode() & 0o777;
+    let mut files = scope.leftovers();
+    files.push(scope.root().with_extension("name"));
+    assert!(files.len() > 20, "every process's files: {files:?}");
+    for file in &files {
+        assert_eq!(mode(file) & 0o077, 0, "{} is open to others: {:o}", file.display(), mode(file));
+    }
+    for dir in [Path::new(link::ipc::SCOPES_ROOT), &scope.root()] {
+        assert_eq!(mode(dir), 0o700, "{}", dir.display());
+    }
+    if nix::unistd::geteuid().is_root() {
+        // Another user (nobody) can neither read a file of the run nor join it as an actor.
+        let nobody = 65534;
+        let read = Command::new("sh")
+            .args(["-c", "for f; do cat \"$f\" > /dev/null 2>&1 && echo \"read $f\"; done; exit 0", "sh"])
+            .args(&files)
+            .uid(nobody)
+            .gid(nobody)
+            .output()
+            .unwrap();
+        assert!(read.status.success());
+        assert_eq!(String::from_utf8_lossy(&read.stdout), "", "another user read files of the run");
+        let joined = Command::new(quadtrack())
+            .args(["actor", "--run", &run, "--config", config.to_str().unwrap(), "--id", "7", "--envs", "1"])
+            .args(["--stage", "teacher"])
+            .uid(nobody)
+            .gid(nobody)
+            .output()
+            .unwrap();
+        let said = String::from_utf8_lossy(&joined.stderr);
+        assert!(!joined.status.success() && said.contains("creating a node failed"), "{said}");
+    } else {
+        eprintln!("not root: the test of another user's access is skipped (it needs to switch users)");
+    }
+    kill(Pid::from_raw(child.pid()), Signal::SIGTERM).unwrap();
+    let out = child.join(Duration::from_secs(60));
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let report = json(&dir.join("out/runtime-summary.json"));
+    assert_eq!(report["actor_processes"].as_array().unwrap().len(), 2, "nobody else joined: {report:#}");
+    assert_scope_clean(&run);
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn two_runs_train_side_by_side_unseen_by_each_other_and_a_name_in_use_is_refused() {
+    let (run_a, dir_a) = unique("side-a");
+    let (run_b, dir_b) = unique("side-b");
+    // Long enough (seconds) that the first run is still going when the third one tries its name.
+    let updates = 2000;
+    let (config_a, config_b) = (tiny_config(&dir_a, updates, 0), tiny_config(&dir_b, updates, 0));
+    let a = train(&run_a, &dir_a, &config_a, "2");
+    let b = train(&run_b, &dir_b, &config_b, "2");
+    // While both run, a third run under the first one's name is refused.
+    drop(monitor_once_started(&run_a, &dir_a));
+    let (_, dir_c) = unique("side-c");
+    let same_name = train(&run_a, &dir_c, &config_a, "1").join(Duration::from_secs(60));
+    let said = String::from_utf8_lossy(&same_name.stderr);
+    assert!(!same_name.status.success() && said.contains("is already running"), "{said}");
+    for (out, dir, run) in [(a, &dir_a, &run_a), (b, &dir_b, &run_b)] {
+        let out = out.join(Duration::from_secs(180));
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        // Every chunk each learner received was its own actors': their sequence numbers have no
+        // gap, their sum is what its two actors sent, and it heard of no other process.
+        let report = json(&dir.join("out/runtime-summary.json"));
+        let learner = &report["learner"];
+        assert_eq!(u(&learner["updates"]), updates, "{report:#}");
+        assert_eq!((u(&learner["chunks_missing"]), u(&learner["chunks_rejected"])), (0, 0), "{report:#}");
+        let actors = report["actor_processes"].as_array().unwrap();
+        assert_eq!(actors.len(), 2, "{report:#}");
+        let sent: u64 = actors.iter().map(|a| u(&a["chunks_sent"])).sum();
+        let counted = u(&learner["chunks_received"]) + u(&learner["chunks_stale"]) + u(&learner["chunks_unused"]);
+        assert_eq!(sent, counted, "{report:#}");
+        assert_eq!(u(&learner["global_step"]), updates * 8 * 16, "exactly its own batches: {report:#}");
+        assert_scope_clean(run);
+    }
+    for dir in [dir_a, dir_b, dir_c] {
+        std::fs::remove_dir_all(dir).unwrap();
+    }
+}
+
 /// Whether process `pid` is gone (reaped, or a zombie nobody has reaped yet).
 fn gone(pid: u32) -> bool {
     match std::fs::read_to_string(format!("/proc/{pid}/stat")) {

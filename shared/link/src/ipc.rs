@@ -7,6 +7,8 @@
 //! iceoryx2's handler) and are latched here; an actor learns of them through
 //! [`ActorLink::stop_requested`], the learner through [`LearnerLink::wait`].
 
+use std::io::Write;
+use std::os::unix::fs::{DirBuilderExt, MetadataExt, OpenOptionsExt, PermissionsExt};
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
@@ -99,12 +101,40 @@ impl Scope {
         PathBuf::from(format!("{SCOPES_ROOT}/{}", self.id))
     }
 
-    /// Records the run's name beside its root, so `quadtrack clean` can say which run it cleans.
-    pub fn remember_name(&self) -> Result<(), TransportError> {
+    /// Makes the run's place before any of its processes starts: [`SCOPES_ROOT`] and the run's
+    /// root as directories only their owner may enter (iceoryx2 makes its own directories below
+    /// them group-readable, which a private parent makes moot), and the run's name beside its
+    /// root (owner only), so `quadtrack clean` can say which run it cleans. Fails if
+    /// [`SCOPES_ROOT`] belongs to another user.
+    pub fn prepare(&self) -> Result<(), TransportError> {
+        private_dir(std::path::Path::new(SCOPES_ROOT))?;
+        private_dir(&self.root())?;
         let path = self.name_file();
-        std::fs::create_dir_all(SCOPES_ROOT)
-            .and_then(|()| std::fs::write(&path, &self.run))
+        std::fs::OpenOptions::new()
+            .write(true)
+            .create(true)
+            .truncate(true)
+            .mode(0o600)
+            .open(&path)
+            .and_then(|mut file| file.write_all(self.run.as_bytes()))
             .map_err(|error| TransportError::Io { path, error })
+    }
+
+    /// Takes group and other access away from the run's shared-memory files: iceoryx2 creates
+    /// its node counter segment (`*.global_mgmt`) readable and writable by everyone, the others
+    /// by their owner only. Called by the orchestrator once its node exists, before any other
+    /// process of the run starts. Returns the files it tightened.
+    pub fn make_files_private(&self) -> Result<Vec<PathBuf>, TransportError> {
+        let mut tightened = Vec::new();
+        for path in self.leftovers() {
+            let io = |error| TransportError::Io { path: path.clone(), error };
+            let mode = std::fs::metadata(&path).map_err(io)?.permissions().mode();
+            if mode & 0o077 != 0 {
+                std::fs::set_permissions(&path, std::fs::Permissions::from_mode(mode & 0o700)).map_err(io)?;
+                tightened.push(path);
+            }
+        }
+        Ok(tightened)
     }
 
     fn name_file(&self) -> PathBuf {
@@ -206,6 +236,29 @@ impl Scope {
             })
             .collect()
     }
+}
+
+/// Creates `dir` (mode 0700) or, if it is there and ours, takes group and other access away.
+fn private_dir(dir: &std::path::Path) -> Result<(), TransportError> {
+    let io = |error| TransportError::Io { path: dir.to_path_buf(), error };
+    match std::fs::DirBuilder::new().mode(0o700).create(dir) {
+        Ok(()) => return Ok(()),
+        Err(error) if error.kind() == std::io::ErrorKind::AlreadyExists => {}
+        Err(error) => return Err(io(error)),
+    }
+    let meta = std::fs::symlink_metadata(dir).map_err(io)?;
+    // The owner of /proc/self is this process's effective user.
+    let me = std::fs::metadata("/proc/self").map_err(io)?.uid();
+    if !meta.is_dir() || meta.uid() != me {
+        return Err(io(std::io::Error::new(
+            std::io::ErrorKind::PermissionDenied,
+            "it is not a directory of this user's (another user's runs, or a planted file)",
+        )));
+    }
+    if meta.permissions().mode() & 0o077 != 0 {
+        std::fs::set_permissions(dir, std::fs::Permissions::from_mode(0o700)).map_err(io)?;
+    }
+    Ok(())
 }
 
 fn not_found_is_fine(error: std::io::Error) -> std::io::Result<()> {
