@@ -189,12 +189,6 @@ impl RolloutLayout {
         RolloutLayout { stage, steps, envs, pixels, ranges }
     }
 
-    /// The layout a header describes, if its stage code is known.
-    fn of_header(header: &RolloutHeader) -> Option<RolloutLayout> {
-        let stage = stage_of_code(header.stage)?;
-        Some(RolloutLayout::new(stage, header.steps as usize, header.envs as usize, header.pixels as usize))
-    }
-
     /// The observation moments a payload carries ([`Field::ObsMoments`]).
     pub fn moments(&self, payload: &[f32]) -> RunningMeanStd {
         decode_moments(self.field(payload, Field::ObsMoments))
@@ -391,6 +385,10 @@ pub enum WireError {
     /// A field holds a NaN or infinity where only numbers belong.
     #[error("non-finite values in {0:?}")]
     NonFinite(Field),
+    /// A field holds a value it cannot hold (a done flag other than 0 or 1, a negative episode
+    /// length, count or variance).
+    #[error("values out of range in {0:?}")]
+    OutOfRange(Field),
 }
 
 /// Checks a received rollout chunk against the layout the learner expects: layout version,
@@ -405,17 +403,45 @@ pub fn check_rollout(
     if header.layout_version != LAYOUT_VERSION {
         return Err(WireError::LayoutVersion { found: header.layout_version });
     }
-    let layout = RolloutLayout::of_header(header).ok_or(WireError::UnknownStage(header.stage))?;
-    let shape = |l: &RolloutLayout| format!("{:?} {} steps x {} envs x {} px", l.stage, l.steps, l.envs, l.pixels);
-    if layout.stage != expected.stage || layout.steps != expected.steps || layout.pixels != expected.pixels {
-        return Err(WireError::Shape { found: shape(&layout), expected: shape(expected) });
+    let stage = stage_of_code(header.stage).ok_or(WireError::UnknownStage(header.stage))?;
+    let pixels = if stage == Stage::Teacher { 0 } else { header.pixels as usize };
+    let shape = |stage: Stage, steps: usize, envs: usize, pixels: usize| {
+        format!("{stage:?} {steps} steps x {envs} envs x {pixels} px")
+    };
+    let (steps, envs) = (header.steps as usize, header.envs as usize);
+    if stage != expected.stage || steps != expected.steps || pixels != expected.pixels {
+        return Err(WireError::Shape {
+            found: shape(stage, steps, envs, pixels),
+            expected: shape(expected.stage, expected.steps, expected.envs, expected.pixels),
+        });
     }
+    // Every sample takes more than one float, so more samples than floats cannot be right (and
+    // the layout of an absurd header is not computed, whose sizes would overflow).
+    if steps.checked_mul(envs).is_none_or(|samples| samples > payload.len()) {
+        return Err(WireError::Length { found: payload.len(), expected: steps.saturating_mul(envs) });
+    }
+    let layout = RolloutLayout::new(stage, steps, envs, pixels);
     if payload.len() != layout.len() {
         return Err(WireError::Length { found: payload.len(), expected: layout.len() });
     }
     let numbers_only = Field::ALL.into_iter().filter(|f| !matches!(f, Field::EpisodeReturns | Field::EpisodeLengths));
     if let Some(field) = numbers_only.into_iter().find(|&f| !layout.field(payload, f).iter().all(|x| x.is_finite())) {
         return Err(WireError::NonFinite(field));
+    }
+    let field = |f| layout.field(payload, f);
+    let moments_in_range = |floats: &[f32]| {
+        let d = (floats.len() - 1) / 2;
+        floats[0] >= 0.0 && floats[1 + d..].iter().all(|&var| var >= 0.0)
+    };
+    let checks: [(Field, bool); 5] = [
+        (Field::Dones, field(Field::Dones).iter().all(|&d| d == 0.0 || d == 1.0)),
+        (Field::EpisodeReturns, field(Field::EpisodeReturns).iter().all(|&r| r.is_nan() || r.is_finite())),
+        (Field::EpisodeLengths, field(Field::EpisodeLengths).iter().all(|&l| l.is_nan() || l >= 0.0)),
+        (Field::ObsMoments, moments_in_range(field(Field::ObsMoments))),
+        (Field::ReturnMoments, moments_in_range(field(Field::ReturnMoments))),
+    ];
+    if let Some((field, _)) = checks.into_iter().find(|(_, in_range)| !in_range) {
+        return Err(WireError::OutOfRange(field));
     }
     Ok(layout)
 }
