@@ -106,18 +106,17 @@ pub fn act<P: ActorCritic>(
     // Nothing is collected before the learner's first weights: every chunk has a known version.
     while actor.policy.is_none() {
         actor.take_up_weights(link)?;
+        actor.report_if_due(link)?;
         if link.stop_requested() || actor.learner_finished() {
             return actor.finish(link);
         }
         std::thread::sleep(Duration::from_millis(2));
     }
-    let mut flow = Flow::new(config, envs, actor.policy(), 0);
+    let mut flow = Flow::new(config, actor.policy());
     while flow.wait_for_turn(&mut actor, link)? {
-        let collecting = Instant::now();
-        if !actor.collect_chunk(link, &mut || flow.version_arrived())? {
+        if !actor.collect_chunk(link)? {
             break;
         }
-        flow.chunk_time = collecting.elapsed();
     }
     actor.finish(link)
 }
@@ -184,6 +183,11 @@ impl<P: ActorCritic> Actor<P> {
         })
     }
 
+    /// Its id in the run.
+    pub fn id(&self) -> u32 {
+        self.id
+    }
+
     /// The version of the policy it acts with (0 before any).
     pub fn version(&self) -> u64 {
         self.policy().version
@@ -247,13 +251,9 @@ impl<P: ActorCritic> Actor<P> {
     }
 
     /// Collects one chunk of `ppo.num_steps` steps into a chunk loaned from `link` and sends it;
-    /// newer weights are taken up between steps (`on_new_version` hears of each). Returns false,
+    /// newer weights are taken up between steps. Returns false,
     /// sending nothing, if a stop was requested midway.
-    pub fn collect_chunk<L: ActorLink>(
-        &mut self,
-        link: &mut L,
-        on_new_version: &mut dyn FnMut(),
-    ) -> Result<bool, ActorError> {
+    pub fn collect_chunk<L: ActorLink>(&mut self, link: &mut L) -> Result<bool, ActorError> {
         let (n, steps) = (self.n, self.config.ppo.num_steps);
         let Some(first) = &self.policy else { return Err(ActorError::NoPolicy(self.id)) };
         let oldest = first.id;
@@ -278,9 +278,7 @@ impl<P: ActorCritic> Actor<P> {
         }
         for t in 0..steps {
             // The statistics the actor adds to become the learner's newest too.
-            if self.take_up_weights(link)? {
-                on_new_version();
-            }
+            self.take_up_weights(link)?;
             if link.stop_requested() {
                 return Ok(false);
             }
@@ -377,11 +375,18 @@ impl<P: ActorCritic> Actor<P> {
         metrics.chunks_sent += 1;
         metrics.bytes_sent += (layout.len() * size_of::<f32>()) as u64;
         metrics.policy_version = newest_version;
+        self.report_if_due(link)?;
+        Ok(true)
+    }
+
+    /// Reports the counters (and a heartbeat) if [`REPORT_EVERY`] has passed since the last time.
+    pub fn report_if_due(&mut self, link: &mut impl ActorLink) -> Result<(), ActorError> {
         if self.last_report.elapsed() >= REPORT_EVERY {
-            link.report(metrics)?;
+            self.summary.metrics.policy_version = self.version();
+            link.report(&self.summary.metrics)?;
             self.last_report = Instant::now();
         }
-        Ok(true)
+        Ok(())
     }
 
     /// Sends the final counters (so the orchestrator's totals are exact) and returns them.

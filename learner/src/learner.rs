@@ -16,7 +16,8 @@ use std::time::{Duration, Instant};
 
 use burn::tensor::Device;
 use link::wire::{
-    Field, LearnerMetrics, PolicyId, RolloutHeader, RolloutLayout, WEIGHTS_FINAL, check_rollout, encode_weights,
+    ChunksTaken, Field, LearnerMetrics, PolicyId, RolloutHeader, RolloutLayout, WEIGHTS_FINAL, check_rollout,
+    encode_weights,
 };
 use link::{ChunkRef, LearnerLink, TransportError, Wake, log_line};
 use nets::config::{BehaviorDensity, StudentAlgorithm};
@@ -140,6 +141,10 @@ pub struct Learner<M, C> {
     /// Checked chunks held in place (zero-copy, at most a few per actor: the transport's borrow
     /// limit, then backpressure, bounds how far actors run ahead).
     staged: Vec<(C, RolloutLayout)>,
+    /// What it has taken of each actor's chunks (the actors' flow control), and whether that
+    /// changed since it was last published.
+    taken: ChunksTaken,
+    taken_changed: bool,
     started: Instant,
     last_report: Instant,
 }
@@ -178,6 +183,8 @@ impl<M: Learnable, C: ChunkRef> Learner<M, C> {
             episodes: EpisodeLog::default(),
             next_sequence: HashMap::new(),
             staged: Vec::new(),
+            taken: ChunksTaken::new(generation),
+            taken_changed: false,
             started: Instant::now(),
             last_report: Instant::now(),
         };
@@ -216,6 +223,7 @@ impl<M: Learnable, C: ChunkRef> Learner<M, C> {
                 }
                 Err(reason) => {
                     self.summary.metrics.chunks_rejected += 1;
+                    self.record_taken(&header);
                     log_line(format_args!(
                         "learner: rejected a chunk from actor {} (pid {}): {reason}",
                         header.actor_id, header.pid
@@ -238,6 +246,10 @@ impl<M: Learnable, C: ChunkRef> Learner<M, C> {
         // Releasing the chunks hands their memory back to the actors.
         staged.drain(..taken);
         self.staged = staged;
+        if self.taken_changed {
+            link.publish_chunks_taken(&self.taken)?;
+            self.taken_changed = false;
+        }
         if self.last_report.elapsed() >= REPORT_EVERY {
             self.summary.metrics.run_s = self.started.elapsed().as_secs_f64();
             link.report(&self.summary.metrics)?;
@@ -326,6 +338,7 @@ impl<M: Learnable, C: ChunkRef> Learner<M, C> {
 
     /// Adds a checked chunk to the batch, or counts it stale.
     fn take_chunk(&mut self, header: &RolloutHeader, payload: &[f32], layout: &RolloutLayout) {
+        self.record_taken(header);
         let updates_done = self.state().updates_done as u64;
         let metrics = &mut self.summary.metrics;
         if header.generation != self.generation {
@@ -357,6 +370,13 @@ impl<M: Learnable, C: ChunkRef> Learner<M, C> {
         }
         state.global_step += layout.samples() as u64;
         self.summary.metrics.global_step = self.state().global_step;
+    }
+
+    /// Notes that the chunk of `header` is out of the learner's hands, for the actors' flow
+    /// control.
+    fn record_taken(&mut self, header: &RolloutHeader) {
+        self.taken.record(header);
+        self.taken_changed = true;
     }
 
     /// Publishes the policy of the state as version `updates_done` of its generation.

@@ -43,7 +43,7 @@ pub(crate) fn register_font() -> anyhow::Result<()> {
 
 /// (global_step, value) of every row of a `curve.csv` where the column `name` has a value (an
 /// update in which no episode ended has no mean return, one without an evaluation no eval_return).
-pub(crate) fn read_column(path: &Path, name: &str) -> anyhow::Result<Vec<(f64, f64)>> {
+pub fn read_column(path: &Path, name: &str) -> anyhow::Result<Vec<(f64, f64)>> {
     let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
     let mut lines = text.lines();
     let header: Vec<&str> = lines.next().unwrap_or("").split(',').collect();

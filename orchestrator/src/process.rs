@@ -11,7 +11,7 @@ use learner::checkpoint;
 use learner::{Learnable, LearnerSummary, Mode, RunState};
 use link::ipc::{IpcActorLink, IpcLearnerLink, Scope};
 use link::wire::{PolicyId, RolloutLayout, encode_weights};
-use nets::config::StudentAlgorithm;
+use nets::config::{STUDENT_UPDATE_EPOCHS, StudentAlgorithm};
 use nets::policy::Teacher;
 use nets::snapshot::snapshot;
 use nets::{CnnActorCritic, MlpActorCritic, Stage, TrainConfig};
@@ -159,11 +159,13 @@ fn serve<M: Learnable>(args: &LearnerArgs, config: &TrainConfig) -> anyhow::Resu
 
 /// The config of a student without a config of its own: its teacher's world (simulator,
 /// networks, PPO), with the default student settings, since the `[student]` table a teacher was
-/// saved with played no part in its training.
+/// saved with played no part in its training, and the student's epochs per update
+/// ([`STUDENT_UPDATE_EPOCHS`]).
 pub fn student_config_of(teacher: &Path) -> anyhow::Result<TrainConfig> {
     let config = checkpoint::load_config(teacher)
         .with_context(|| format!("cannot read the teacher's config in {}", teacher.display()))?;
-    Ok(TrainConfig { student: nets::config::StudentConfig::default(), ..config })
+    let ppo = nets::config::PpoConfig { update_epochs: STUDENT_UPDATE_EPOCHS, ..config.ppo };
+    Ok(TrainConfig { student: nets::config::StudentConfig::default(), ppo, ..config })
 }
 
 /// The state saved in `resume`, or a fresh one for `config`; a fresh student takes the reward

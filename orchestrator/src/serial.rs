@@ -40,7 +40,7 @@ pub fn train<M: Learnable>(
     let mut learner = Learner::new(config, state, device, Mode::Train, 0, &mut learner_link)?;
     while !learner.done() {
         actor.take_up_weights(&mut actor_link)?;
-        actor.collect_chunk(&mut actor_link, &mut || {})?;
+        actor.collect_chunk(&mut actor_link)?;
         if learner.step(&mut learner_link, &mut on_update)?.is_break() {
             break;
         }

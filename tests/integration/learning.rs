@@ -373,7 +373,7 @@ fn return_over_value(teacher: &Path, scale: RunningMeanStd) -> (f64, Vec<f32>, V
     let mixing = behavior_for(&config, Stage::Student, Some(teacher)).unwrap();
     let mut actor = actor::Actor::<CnnActorCritic>::new(&config, 0, n, mixing).unwrap();
     assert!(actor.take_up_weights(&mut actor_link).unwrap());
-    assert!(actor.collect_chunk(&mut actor_link, &mut || {}).unwrap());
+    assert!(actor.collect_chunk(&mut actor_link).unwrap());
     let chunk = learner_link.receive_chunk().unwrap().expect("the chunk was sent");
     let pixels = (config.sim.camera.width_px * config.sim.camera.height_px) as usize;
     let layout = RolloutLayout::new(Stage::Student, steps, n, pixels);

@@ -271,6 +271,28 @@ fn a_chunk_with_an_unknown_layout_version_is_rejected_and_logged() {
 
 /// Watches a run started by `train`. The orchestrator cleans the scope before it starts the
 /// processes, so the monitor joins only once the run's directory shows they have started.
+#[test]
+fn a_slow_learner_gets_no_stale_chunk() {
+    // Each update takes many epochs, far longer than the actors' chunks: the actors wait for the
+    // learner to take what they sent instead of collecting chunks that would go stale.
+    let (run, dir) = unique("slow-learner");
+    let path = tiny_config(&dir, 12, 0);
+    let mut config = TrainConfig::read(&path).unwrap();
+    config.ppo.update_epochs = 100;
+    std::fs::write(&path, toml::to_string(&config).unwrap()).unwrap();
+    let out = train(&run, &dir, &path, "2").join(Duration::from_secs(180));
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let report = json(&dir.join("out/runtime-summary.json"));
+    let learner = &report["learner"];
+    assert_eq!(u(&learner["updates"]), 12, "{report:#}");
+    assert_eq!(u(&learner["chunks_stale"]), 0, "{report:#}");
+    let sent: u64 = report["actor_processes"].as_array().unwrap().iter().map(|a| u(&a["chunks_sent"])).sum();
+    assert_eq!(u(&learner["chunks_received"]), 24, "{report:#}");
+    assert!(sent <= 24 + 2, "at most one chunk per actor beyond the last batch: {report:#}");
+    assert_scope_clean(&run);
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
 fn monitor_once_started(run: &str, dir: &Path) -> IpcMonitor {
     let start = Instant::now();
     while !dir.join("out/summaries").exists() {

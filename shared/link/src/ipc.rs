@@ -29,7 +29,8 @@ use iceoryx2_bb_posix::signal::SignalHandler;
 
 use crate::wire::services;
 use crate::wire::{
-    ActorMetrics, Heartbeat, LAYOUT_VERSION, LearnerMetrics, Role, RolloutHeader, WeightsHeader, decode_weights,
+    ActorMetrics, ChunksTaken, Heartbeat, LAYOUT_VERSION, LearnerMetrics, Role, RolloutHeader, WeightsHeader,
+    decode_weights,
 };
 use crate::{ActorLink, ChunkMut, ChunkRef, LearnerLink, ReceivedWeights, TransportError, Wake};
 
@@ -311,6 +312,7 @@ pub struct IpcActorLink {
     rollouts: Publisher<ipc::Service, [f32], RolloutHeader>,
     ready: Notifier<ipc::Service>,
     weights: Subscriber<ipc::Service, [u8], WeightsHeader>,
+    chunks_taken: Subscriber<ipc::Service, ChunksTaken, ()>,
     reporter: Reporter<ActorMetrics>,
     // Declared last so the ports above are dropped before the node that owns them.
     _node: Node<ipc::Service>,
@@ -345,8 +347,12 @@ impl IpcActorLink {
             .subscriber_builder()
             .create()
             .map_err(|e| ipc("creating the weights subscriber")(&e))?;
+        let chunks_taken = services::chunks_taken(&node)?
+            .subscriber_builder()
+            .create()
+            .map_err(|e| ipc("creating the chunks-taken subscriber")(&e))?;
         let reporter = Reporter::connect(&node, &services::actor_metrics(&node)?, Role::Actor, id)?;
-        Ok(IpcActorLink { rollouts, ready, weights, reporter, _node: node })
+        Ok(IpcActorLink { rollouts, ready, weights, chunks_taken, reporter, _node: node })
     }
 }
 
@@ -391,6 +397,14 @@ impl ActorLink for IpcActorLink {
         Ok(newest)
     }
 
+    fn newest_chunks_taken(&mut self) -> Result<Option<ChunksTaken>, TransportError> {
+        let mut newest = None;
+        while let Some(sample) = self.chunks_taken.receive().map_err(|e| ipc("receiving the chunks taken")(&e))? {
+            newest = Some(*sample);
+        }
+        Ok(newest)
+    }
+
     fn report(&mut self, metrics: &ActorMetrics) -> Result<(), TransportError> {
         self.reporter.report(metrics)
     }
@@ -406,6 +420,7 @@ pub struct IpcLearnerLink {
     ready: Listener<ipc::Service>,
     waitset: WaitSet<ipc::Service>,
     weights: Publisher<ipc::Service, [u8], WeightsHeader>,
+    chunks_taken: Publisher<ipc::Service, ChunksTaken, ()>,
     reporter: Reporter<LearnerMetrics>,
     _node: Node<ipc::Service>,
 }
@@ -432,8 +447,12 @@ impl IpcLearnerLink {
             .max_loaned_samples(1)
             .create()
             .map_err(|e| ipc("creating the weights publisher")(&e))?;
+        let chunks_taken = services::chunks_taken(&node)?
+            .publisher_builder()
+            .create()
+            .map_err(|e| ipc("creating the chunks-taken publisher")(&e))?;
         let reporter = Reporter::connect(&node, &services::learner_metrics(&node)?, Role::Learner, 0)?;
-        Ok(IpcLearnerLink { rollouts, ready, waitset, weights, reporter, _node: node })
+        Ok(IpcLearnerLink { rollouts, ready, waitset, weights, chunks_taken, reporter, _node: node })
     }
 }
 
@@ -461,6 +480,7 @@ impl LearnerLink for IpcLearnerLink {
         // after the learner's first broadcast would otherwise wait for weights while the learner
         // waits for its rollouts (seen: a test run stalled until its timeout).
         self.weights.update_connections().map_err(|e| ipc("updating the weights' subscribers")(&e))?;
+        self.chunks_taken.update_connections().map_err(|e| ipc("updating the chunks-taken subscribers")(&e))?;
         if self.rollouts.has_samples().map_err(|e| ipc("polling rollouts")(&e))? {
             return Ok(Wake::Ready);
         }
@@ -506,6 +526,11 @@ impl LearnerLink for IpcLearnerLink {
         Ok(())
     }
 
+    fn publish_chunks_taken(&mut self, taken: &ChunksTaken) -> Result<(), TransportError> {
+        self.chunks_taken.send_copy(*taken).map_err(|e| ipc("publishing the chunks taken")(&e))?;
+        Ok(())
+    }
+
     fn report(&mut self, metrics: &LearnerMetrics) -> Result<(), TransportError> {
         self.reporter.report(metrics)
     }
@@ -527,6 +552,7 @@ type RunServices = (
     publish_subscribe::PortFactory<ipc::Service, [f32], RolloutHeader>,
     event::PortFactory<ipc::Service>,
     publish_subscribe::PortFactory<ipc::Service, [u8], WeightsHeader>,
+    publish_subscribe::PortFactory<ipc::Service, ChunksTaken, ()>,
 );
 
 /// What the monitor read since the previous poll.
@@ -544,7 +570,12 @@ impl IpcMonitor {
     /// Creates the run's services and subscribes to the monitoring ones.
     pub fn connect(scope: &Scope) -> Result<IpcMonitor, TransportError> {
         let node = scope.node("orchestrator")?;
-        let services = (services::rollouts(&node)?, services::rollouts_ready(&node)?, services::weights(&node)?);
+        let services = (
+            services::rollouts(&node)?,
+            services::rollouts_ready(&node)?,
+            services::weights(&node)?,
+            services::chunks_taken(&node)?,
+        );
         let heartbeat = services::heartbeat(&node)?
             .subscriber_builder()
             .create()

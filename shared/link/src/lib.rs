@@ -14,7 +14,7 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use crate::wire::services::ServiceError;
-use crate::wire::{ActorMetrics, LearnerMetrics, RolloutHeader, WeightsHeader, WireError};
+use crate::wire::{ActorMetrics, ChunksTaken, LearnerMetrics, RolloutHeader, WeightsHeader, WireError};
 use nets::snapshot::PolicySnapshot;
 
 /// Why the transport failed.
@@ -84,6 +84,9 @@ pub trait ActorLink {
     fn send_chunk(&mut self, chunk: Self::Chunk) -> Result<(), TransportError>;
     /// The newest weights published since the previous call, if any.
     fn newest_weights(&mut self) -> Result<Option<ReceivedWeights>, TransportError>;
+    /// The newest table of what the learner has taken of each actor's chunks, if one was
+    /// published since the previous call.
+    fn newest_chunks_taken(&mut self) -> Result<Option<ChunksTaken>, TransportError>;
     /// Publishes the actor's counters and a heartbeat.
     fn report(&mut self, metrics: &ActorMetrics) -> Result<(), TransportError>;
     /// Whether the actor was asked to stop (a signal to its process; an in-process actor's
@@ -112,6 +115,8 @@ pub trait LearnerLink {
     fn receive_chunk(&mut self) -> Result<Option<Self::Chunk>, TransportError>;
     /// Publishes weights to every actor (and to any that joins later).
     fn publish_weights(&mut self, header: &WeightsHeader, bytes: &[u8]) -> Result<(), TransportError>;
+    /// Publishes what the learner has taken of each actor's chunks.
+    fn publish_chunks_taken(&mut self, taken: &ChunksTaken) -> Result<(), TransportError>;
     /// Publishes the learner's counters and a heartbeat.
     fn report(&mut self, metrics: &LearnerMetrics) -> Result<(), TransportError>;
 }

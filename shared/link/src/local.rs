@@ -10,7 +10,7 @@ use std::collections::VecDeque;
 use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
-use crate::wire::{ActorMetrics, LearnerMetrics, RolloutHeader, WeightsHeader, decode_weights};
+use crate::wire::{ActorMetrics, ChunksTaken, LearnerMetrics, RolloutHeader, WeightsHeader, decode_weights};
 use crate::{ActorLink, ChunkMut, ChunkRef, LearnerLink, ReceivedWeights, TransportError, Wake};
 
 /// A chunk in ordinary memory: written by a [`LocalActorLink`], read by a [`LocalLearnerLink`].
@@ -52,6 +52,9 @@ struct Queues {
     /// it has seen, so every actor takes up each newest version once).
     weights: Option<(WeightsHeader, Vec<u8>)>,
     weights_published: u64,
+    /// The newest table of chunks taken and how many were published (counted as the weights).
+    chunks_taken: Option<ChunksTaken>,
+    chunks_taken_published: u64,
 }
 
 /// The shared state of one in-process run; hands out its ends.
@@ -68,7 +71,7 @@ impl LocalLink {
 
     /// An actor's end.
     pub fn actor(&self) -> LocalActorLink {
-        LocalActorLink { link: self.clone(), weights_seen: 0 }
+        LocalActorLink { link: self.clone(), weights_seen: 0, chunks_taken_seen: 0 }
     }
 
     /// The learner's end.
@@ -93,6 +96,7 @@ impl LocalLink {
 pub struct LocalActorLink {
     link: LocalLink,
     weights_seen: u64,
+    chunks_taken_seen: u64,
 }
 
 impl ActorLink for LocalActorLink {
@@ -117,6 +121,15 @@ impl ActorLink for LocalActorLink {
             .weights
             .as_ref()
             .map(|(header, bytes)| ReceivedWeights { header: *header, snapshot: decode_weights(header, bytes) }))
+    }
+
+    fn newest_chunks_taken(&mut self) -> Result<Option<ChunksTaken>, TransportError> {
+        let queues = self.link.lock();
+        if queues.chunks_taken_published == self.chunks_taken_seen {
+            return Ok(None);
+        }
+        self.chunks_taken_seen = queues.chunks_taken_published;
+        Ok(queues.chunks_taken)
     }
 
     // Nobody watches an in-process run: its caller has each component's counters directly.
@@ -162,6 +175,13 @@ impl LearnerLink for LocalLearnerLink {
         let mut queues = self.link.lock();
         queues.weights = Some((*header, bytes.to_vec()));
         queues.weights_published += 1;
+        Ok(())
+    }
+
+    fn publish_chunks_taken(&mut self, taken: &ChunksTaken) -> Result<(), TransportError> {
+        let mut queues = self.link.lock();
+        queues.chunks_taken = Some(*taken);
+        queues.chunks_taken_published += 1;
         Ok(())
     }
 

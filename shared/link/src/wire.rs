@@ -24,7 +24,7 @@ use sim::ACTION_LEN;
 use sim::obs::{PROPRIO_LEN, TEACHER_LEN};
 
 /// Layout version of every message defined here; a receiver rejects any other.
-pub const LAYOUT_VERSION: u32 = 3;
+pub const LAYOUT_VERSION: u32 = 4;
 
 /// The most actor processes one run may have (publishers on the rollout service).
 pub const MAX_ACTORS: usize = 64;
@@ -482,6 +482,54 @@ pub fn decode_weights(header: &WeightsHeader, bytes: &[u8]) -> Result<PolicySnap
     Ok(snapshot)
 }
 
+/// What the learner has done with each actor's chunks, for the actors' flow control: for actor
+/// id i, the process whose chunk it took last and the sequence number after that chunk. A chunk
+/// is taken when it goes into a batch or is dropped (stale, orphaned or rejected); one that
+/// waits in the learner's hands is not. Published by the learner whenever it changes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[repr(C)]
+pub struct ChunksTaken {
+    /// [`LAYOUT_VERSION`] of the sender.
+    pub layout_version: u32,
+    /// The learner generation that took them (chunks sent to an earlier one are lost).
+    pub generation: u32,
+    /// Per actor id, the pid its last taken chunk came from (0: none yet).
+    pub pid: [u32; MAX_ACTORS],
+    /// Per actor id, the sequence number after that chunk: how many of that process's chunks
+    /// are behind the learner.
+    pub next_sequence: [u64; MAX_ACTORS],
+}
+
+impl ChunksTaken {
+    /// None taken yet, by learner `generation`.
+    pub fn new(generation: u32) -> ChunksTaken {
+        ChunksTaken { layout_version: LAYOUT_VERSION, generation, pid: [0; MAX_ACTORS], next_sequence: [0; MAX_ACTORS] }
+    }
+
+    /// Records that the chunk of `header` was taken; one from an actor id beyond the table (a
+    /// malformed header) is not recorded.
+    pub fn record(&mut self, header: &RolloutHeader) {
+        let Some(i) = usize::try_from(header.actor_id).ok().filter(|&i| i < MAX_ACTORS) else { return };
+        let next = header.sequence.saturating_add(1);
+        if self.pid[i] == header.pid {
+            self.next_sequence[i] = self.next_sequence[i].max(next);
+        } else {
+            (self.pid[i], self.next_sequence[i]) = (header.pid, next);
+        }
+    }
+
+    /// How many of actor `actor_id`'s chunks (process `pid`) learner `generation` has taken,
+    /// counting from its first: None if this table is another generation's or another
+    /// layout's, 0 if it has taken none of that process's.
+    pub fn of(&self, actor_id: u32, pid: u32, generation: u32) -> Option<u64> {
+        if self.layout_version != LAYOUT_VERSION || self.generation != generation {
+            return None;
+        }
+        let i = usize::try_from(actor_id).ok().filter(|&i| i < MAX_ACTORS)?;
+        Some(if self.pid[i] == pid { self.next_sequence[i] } else { 0 })
+    }
+}
+
 /// Which process sent a heartbeat.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 #[repr(u32)]
@@ -601,7 +649,9 @@ pub mod services {
     use iceoryx2::prelude::*;
     use iceoryx2::service::port_factory::{event, publish_subscribe};
 
-    use super::{ActorMetrics, Heartbeat, LearnerMetrics, MAX_ACTORS, ROLLOUT_BUFFER, RolloutHeader, WeightsHeader};
+    use super::{
+        ActorMetrics, ChunksTaken, Heartbeat, LearnerMetrics, MAX_ACTORS, ROLLOUT_BUFFER, RolloutHeader, WeightsHeader,
+    };
 
     /// Every process of a run, and a spare for benchmarks and the orchestrator's probes.
     const MAX_NODES: usize = MAX_ACTORS + 4;
@@ -612,6 +662,8 @@ pub mod services {
     pub const ROLLOUTS_READY: &str = "quadtrack/rollouts-ready";
     /// The policy weights, learner to actors.
     pub const WEIGHTS: &str = "quadtrack/weights";
+    /// What the learner has taken of each actor's chunks, learner to actors.
+    pub const CHUNKS_TAKEN: &str = "quadtrack/chunks-taken";
     /// Heartbeats of every process.
     pub const HEARTBEAT: &str = "quadtrack/heartbeat";
     /// Actors' counters.
@@ -684,6 +736,23 @@ pub mod services {
             .enable_safe_overflow(true)
             .open_or_create()
             .map_err(|e| failed(WEIGHTS)(&e))
+    }
+
+    /// What the learner has taken: one learner publishing, history 1 and a buffer of 1 that
+    /// overflows safely, so an actor only ever sees the newest table.
+    pub fn chunks_taken(
+        node: &Node<ipc::Service>,
+    ) -> Result<publish_subscribe::PortFactory<ipc::Service, ChunksTaken, ()>, ServiceError> {
+        node.service_builder(&name(CHUNKS_TAKEN)?)
+            .publish_subscribe::<ChunksTaken>()
+            .max_publishers(2)
+            .max_subscribers(MAX_NODES)
+            .max_nodes(MAX_NODES)
+            .history_size(1)
+            .subscriber_max_buffer_size(1)
+            .enable_safe_overflow(true)
+            .open_or_create()
+            .map_err(|e| failed(CHUNKS_TAKEN)(&e))
     }
 
     /// Heartbeats: every process publishes, the orchestrator subscribes.

@@ -131,6 +131,13 @@ pub struct StudentConfig {
     pub behavior_density: BehaviorDensity,
 }
 
+/// Epochs over each rollout of a student that takes its teacher's config (`quadtrack train
+/// --stage student` without `--config`). The CNN's update is the student pipeline's
+/// bottleneck, and 3 epochs instead of the teacher's 5 trained a student as good in two thirds
+/// of the wall time (`configs/experiments/student-defaults.toml`, README "The student's
+/// defaults").
+pub const STUDENT_UPDATE_EPOCHS: usize = 3;
+
 /// The defaults are the variant PPO that teaches the student on this task: the true mixture
 /// density, the student's own values, ε falling from 0.5 to 0 (README, Fig. 9, and
 /// `docs/student-lab.md`). The paper's Algorithm 1 as written is `advantage_values = "teacher"`,
