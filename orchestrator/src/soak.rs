@@ -176,6 +176,11 @@ pub struct SoakReport {
     pub chunks_lost: u64,
     /// Chunks dropped as orphaned by restarted learners.
     pub chunks_orphaned: u64,
+    /// Chunks the learners took into batches (a dead learner's last, unfinished batch included).
+    pub chunks_trained: u64,
+    /// Chunks dropped as stale (collected more than `runtime.max_policy_lag` updates before
+    /// they were taken).
+    pub chunks_stale: u64,
     /// Environment steps the learner had counted at the end.
     pub final_global_step: u64,
     /// Every process's memory and descriptors.
@@ -503,6 +508,8 @@ fn summarise(
             .then(|| launch.steps_lost_in_restarts as f64 / f64::from(launch.learner_restarts)),
         chunks_lost: launch.chunks_lost_in_restarts,
         chunks_orphaned: learners.iter().map(|m| m.chunks_orphaned).sum(),
+        chunks_trained: learners.iter().map(|m| m.chunks_received).sum(),
+        chunks_stale: learners.iter().map(|m| m.chunks_stale).sum(),
         final_global_step: launch.learner.map_or(0, |m| m.global_step),
         memory_flat: processes.iter().all(|p| p.flat),
         processes,
@@ -533,7 +540,10 @@ pub fn markdown(r: &SoakReport) -> String {
             "steps lost (per learner restart)",
             format!("{} ({})", r.steps_lost, opt(r.steps_lost_per_learner_restart, "")),
         ),
-        ("chunks lost / orphaned", format!("{} / {}", r.chunks_lost, r.chunks_orphaned)),
+        (
+            "chunks into batches / stale / lost / orphaned",
+            format!("{} / {} / {} / {}", r.chunks_trained, r.chunks_stale, r.chunks_lost, r.chunks_orphaned),
+        ),
         ("env steps trained at the end", r.final_global_step.to_string()),
         (
             "memory and descriptors flat (judged processes)",

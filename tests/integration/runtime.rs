@@ -10,7 +10,7 @@ use std::sync::OnceLock;
 use learner::RunState;
 use learner::checkpoint::{load, save};
 use link::ipc::{IpcActorLink, IpcMonitor, Scope};
-use link::wire::{LAYOUT_VERSION, Role, RolloutHeader, RolloutLayout, stage_code};
+use link::wire::{Field, LAYOUT_VERSION, Role, RolloutHeader, RolloutLayout, stage_code};
 use link::{ActorLink, ChunkMut};
 use nets::{CnnActorCritic, MlpActorCritic, Stage, TrainConfig};
 use nix::sys::signal::{Signal, kill};
@@ -205,7 +205,7 @@ fn two_actors_and_a_learner_account_for_every_chunk() {
 }
 
 #[test]
-fn a_chunk_with_an_unknown_layout_version_is_rejected_and_logged() {
+fn bad_chunks_are_rejected_and_logged_and_training_goes_on() {
     let (run, dir) = unique("bad-layout");
     let config = tiny_config(&dir, 1000, 0);
     let summary = dir.join("learner.json");
@@ -237,11 +237,18 @@ fn a_chunk_with_an_unknown_layout_version_is_rejected_and_logged() {
         assert!(start.elapsed() < Duration::from_secs(60), "the learner publishes no weights");
         std::thread::sleep(Duration::from_millis(20));
     }
-    let send = |link: &mut IpcActorLink, header: RolloutHeader| {
+    // A chunk of zeros (a valid one) but for one value.
+    let send_with = |link: &mut IpcActorLink, header: RolloutHeader, bad: Option<(Field, f32)>| {
         let mut chunk = link.loan_chunk(layout.len()).unwrap();
         *chunk.header_mut() = header;
+        let payload = chunk.payload_mut();
+        payload.fill(0.0);
+        if let Some((field, value)) = bad {
+            payload[layout.range(field).start] = value;
+        }
         link.send_chunk(chunk).unwrap();
     };
+    let send = |link: &mut IpcActorLink, header: RolloutHeader| send_with(link, header, None);
     let good = RolloutHeader {
         layout_version: LAYOUT_VERSION,
         actor_id: 5,
@@ -252,17 +259,29 @@ fn a_chunk_with_an_unknown_layout_version_is_rejected_and_logged() {
     };
     send(&mut link, RolloutHeader { layout_version: 99, ..good });
     send(&mut link, RolloutHeader { steps: 15, sequence: 1, ..good });
-    std::thread::sleep(Duration::from_millis(500));
+    // As an actor gone wrong would: a NaN reward, an infinite observation, a done flag of 0.5.
+    send_with(&mut link, RolloutHeader { sequence: 2, ..good }, Some((Field::Rewards, f32::NAN)));
+    send_with(&mut link, RolloutHeader { sequence: 3, ..good }, Some((Field::TeacherObs, f32::INFINITY)));
+    send_with(&mut link, RolloutHeader { sequence: 4, ..good }, Some((Field::Dones, 0.5)));
+    // Training goes on: a good chunk, a whole batch, makes an update.
+    send(&mut link, RolloutHeader { sequence: 5, ..good });
+    while link.newest_weights().unwrap().is_none_or(|w| w.header.policy_version == 0) {
+        assert!(start.elapsed() < Duration::from_secs(60), "the learner did not update");
+        std::thread::sleep(Duration::from_millis(20));
+    }
     drop(link);
     kill(Pid::from_raw(learner.pid()), Signal::SIGTERM).unwrap();
     let out = learner.join(Duration::from_secs(60));
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "the learner stops cleanly on SIGTERM:\n{stderr}");
     assert!(stderr.contains("rejected a chunk from actor 5") && stderr.contains("layout version 99"), "{stderr}");
+    for said in ["non-finite values in Rewards", "non-finite values in TeacherObs", "values out of range in Dones"] {
+        assert!(stderr.contains(said), "{said}: {stderr}");
+    }
     let metrics = &json(&summary)["metrics"];
-    assert_eq!(u(&metrics["chunks_rejected"]), 2, "{metrics}");
-    assert_eq!(u(&metrics["chunks_received"]), 0, "{metrics}");
-    assert_eq!(u(&metrics["updates"]), 0, "{metrics}");
+    assert_eq!(u(&metrics["chunks_rejected"]), 5, "{metrics}");
+    assert_eq!(u(&metrics["chunks_received"]), 1, "{metrics}");
+    assert_eq!(u(&metrics["updates"]), 1, "{metrics}");
     let removed = scope.clean().unwrap();
     assert!(removed.iter().all(|p| p.to_string_lossy().ends_with(".global_mgmt")), "{removed:?}");
     assert_scope_clean(&run);
