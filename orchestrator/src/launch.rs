@@ -472,6 +472,8 @@ fn supervise(
                 // Its iceoryx2 resources must go before a new learner takes its place.
                 monitor.cleanup_dead_nodes();
                 *p = spawn_learner(options, config_path, summaries, generation, resume)?;
+                // The new process counts from zero: its rates are against that.
+                (previous.2, latest_learner) = (LearnerMetrics::default(), LearnerMetrics::default());
             } else {
                 learner_status = Some(status);
                 report.learner = summary;
