@@ -333,10 +333,11 @@ impl<M: Learnable, C: ChunkRef> Learner<M, C> {
         let first = if self.generation == 0 { 0 } else { header.sequence };
         let next = self.next_sequence.entry((header.actor_id, header.pid)).or_insert(first);
         self.summary.metrics.chunks_missing += header.sequence.saturating_sub(*next);
-        *next = header.sequence + 1;
+        *next = header.sequence.saturating_add(1);
     }
 
-    /// Adds a checked chunk to the batch, or counts it stale.
+    /// Adds a checked chunk to the batch, or counts it stale or orphaned: either way the learner
+    /// has taken it.
     fn take_chunk(&mut self, header: &RolloutHeader, payload: &[f32], layout: &RolloutLayout) {
         self.record_taken(header);
         let updates_done = self.state().updates_done as u64;
