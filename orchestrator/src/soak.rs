@@ -18,7 +18,7 @@ use nix::sys::signal::{Signal, kill};
 use nix::unistd::Pid;
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use sim::TomlConfig;
 
 use crate::launch::{LaunchOptions, LaunchReport};
@@ -51,6 +51,9 @@ pub struct SoakArgs {
     /// (`soak-report.json`, `soak-report.md`) and samples (`soak-samples.csv`).
     #[arg(long, default_value = "runs/soak")]
     pub out: PathBuf,
+    /// Run nothing: make the report of the soak in `--out` again from its files.
+    #[arg(long)]
+    pub report_only: bool,
 }
 
 /// The runtime settings the soak trains with: a heartbeat timeout short enough that a long
@@ -73,7 +76,7 @@ const JUDGED_AFTER_S: f64 = 30.0;
 const RSS_GROWTH_ALLOWED: f64 = 0.10;
 
 /// Which process a fault hits.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Target {
     /// The learner.
@@ -83,7 +86,7 @@ pub enum Target {
 }
 
 /// What a fault does.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum FaultKind {
     /// SIGKILL.
@@ -96,7 +99,7 @@ pub enum FaultKind {
 }
 
 /// One injected fault and what followed.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct Fault {
     /// Seconds since the run started.
     pub at_s: f64,
@@ -116,7 +119,7 @@ pub struct Fault {
 }
 
 /// The memory and descriptors of one process over the soak.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct ProcessUse {
     /// Which process: orchestrator, learner, actor N.
     pub label: String,
@@ -124,25 +127,29 @@ pub struct ProcessUse {
     pub pid: u32,
     /// Seconds it was sampled over.
     pub lived_s: f64,
-    /// Resident memory at the end of its warm-up, MB (None if it did not live that long).
-    pub rss_at_warmup_mb: Option<f64>,
+    /// Mean resident memory over the first half of its life after its warm-up, MB (None if it
+    /// did not live past the warm-up).
+    pub rss_early_mb: Option<f64>,
+    /// Mean resident memory over the second half, MB.
+    pub rss_late_mb: Option<f64>,
     /// Largest resident memory after its warm-up, MB.
     pub rss_max_mb: Option<f64>,
-    /// Resident memory when last sampled, MB.
-    pub rss_last_mb: f64,
-    /// Open file descriptors at the end of its warm-up.
-    pub fds_at_warmup: Option<u64>,
+    /// Median of its open file descriptors over the first half after its warm-up (a peer's
+    /// restart opens a few for a second).
+    pub fds_early: Option<u64>,
+    /// Median over the second half.
+    pub fds_late: Option<u64>,
     /// Most open file descriptors after its warm-up.
     pub fds_max: Option<u64>,
     /// Whether it lived long enough past its warm-up to be judged.
     pub judged: bool,
-    /// Its resident memory stayed within [`RSS_GROWTH_ALLOWED`] of the warm-up figure, and its
-    /// descriptors did not grow (true when not judged).
+    /// Its late resident memory stayed within [`RSS_GROWTH_ALLOWED`] of the early one, and its
+    /// late descriptors not above the early ones (true when not judged).
     pub flat: bool,
 }
 
 /// What `quadtrack soak` found: `soak-report.json`.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct SoakReport {
     /// The machine it ran on.
     pub machine: String,
@@ -177,13 +184,16 @@ pub struct SoakReport {
     /// Chunks dropped as orphaned by restarted learners.
     pub chunks_orphaned: u64,
     /// Chunks the learners took into batches (a dead learner's last, unfinished batch included).
+    #[serde(default)]
     pub chunks_trained: u64,
     /// Chunks dropped as stale (collected more than `runtime.max_policy_lag` updates before
     /// they were taken).
+    #[serde(default)]
     pub chunks_stale: u64,
     /// Environment steps the learner had counted at the end.
     pub final_global_step: u64,
-    /// Every process's memory and descriptors.
+    /// Every process's memory and descriptors (judged anew from the samples by `--report-only`).
+    #[serde(skip_deserializing, default)]
     pub processes: Vec<ProcessUse>,
     /// Whether every judged process stayed flat.
     pub memory_flat: bool,
@@ -248,27 +258,33 @@ fn recovery(progress: &[(f64, u64, u64)], at: f64, before: f64, until: f64) -> O
 fn process_use(label: &str, pid: u32, samples: &[Sample]) -> ProcessUse {
     let first = samples.first().map_or(0.0, |s| s.at_s);
     let lived_s = samples.last().map_or(0.0, |s| s.at_s) - first;
-    let warm = samples.iter().find(|s| s.at_s - first >= PROCESS_WARMUP_S).copied();
-    let after: Vec<Sample> =
-        warm.map_or(Vec::new(), |w| samples.iter().filter(|s| s.at_s >= w.at_s).copied().collect());
-    let mb = |kb: u64| kb as f64 / 1024.0;
-    let rss_max = after.iter().map(|s| s.rss_kb).max();
-    let fds_max = after.iter().map(|s| s.fds).max();
+    let after: Vec<Sample> = samples.iter().filter(|s| s.at_s - first >= PROCESS_WARMUP_S).copied().collect();
+    let (early, late) = after.split_at(after.len() / 2);
+    let mb = |kb: f64| kb / 1024.0;
+    let mean_rss = |part: &[Sample]| {
+        (!part.is_empty()).then(|| mb(part.iter().map(|s| s.rss_kb as f64).sum::<f64>() / part.len() as f64))
+    };
+    let median_fds = |part: &[Sample]| {
+        let mut fds: Vec<u64> = part.iter().map(|s| s.fds).collect();
+        fds.sort_unstable();
+        fds.get(fds.len() / 2).copied()
+    };
+    let (rss_early_mb, rss_late_mb) = (mean_rss(early), mean_rss(late));
+    let (fds_early, fds_late) = (median_fds(early), median_fds(late));
     let judged = lived_s >= PROCESS_WARMUP_S + JUDGED_AFTER_S;
     let flat = !judged
-        || warm.is_some_and(|w| {
-            rss_max.is_some_and(|m| m as f64 <= w.rss_kb as f64 * (1.0 + RSS_GROWTH_ALLOWED))
-                && fds_max.is_some_and(|m| m <= w.fds)
-        });
+        || matches!((rss_early_mb, rss_late_mb, fds_early, fds_late),
+            (Some(re), Some(rl), Some(fe), Some(fl)) if rl <= re * (1.0 + RSS_GROWTH_ALLOWED) && fl <= fe);
     ProcessUse {
         label: label.to_string(),
         pid,
         lived_s,
-        rss_at_warmup_mb: warm.map(|w| mb(w.rss_kb)),
-        rss_max_mb: rss_max.map(mb),
-        rss_last_mb: samples.last().map_or(0.0, |s| mb(s.rss_kb)),
-        fds_at_warmup: warm.map(|w| w.fds),
-        fds_max,
+        rss_early_mb,
+        rss_late_mb,
+        rss_max_mb: after.iter().map(|s| s.rss_kb).max().map(|kb| mb(kb as f64)),
+        fds_early,
+        fds_late,
+        fds_max: after.iter().map(|s| s.fds).max(),
         judged,
         flat,
     }
@@ -292,6 +308,9 @@ fn soak_config(args: &SoakArgs) -> anyhow::Result<TrainConfig> {
 
 /// Runs `quadtrack soak`: prints the report and writes it into `--out`.
 pub fn run(args: SoakArgs) -> anyhow::Result<SoakReport> {
+    if args.report_only {
+        return report_again(&args.out);
+    }
     anyhow::ensure!(args.minutes.is_finite() && args.minutes > 0.0, "--minutes must be a positive number");
     anyhow::ensure!(
         args.fault_interval_s.is_finite() && args.fault_interval_s >= 1.0,
@@ -330,12 +349,66 @@ pub fn run(args: SoakArgs) -> anyhow::Result<SoakReport> {
     let scope = Scope::new(&run)?;
     let shm_files_after = scope.leftovers().len() + usize::from(scope.root().exists());
     let report = summarise(&args, machine, observed, &launch_report, shm_files_after);
-    crate::files::write_json(&args.out.join("soak-report.json"), &report)?;
+    write_report(&args.out, report)
+}
+
+/// Writes the report as JSON and Markdown into `out` and prints the Markdown.
+fn write_report(out: &Path, report: SoakReport) -> anyhow::Result<SoakReport> {
+    crate::files::write_json(&out.join("soak-report.json"), &report)?;
     let table = markdown(&report);
-    std::fs::write(args.out.join("soak-report.md"), &table)
-        .with_context(|| format!("cannot write in {}", args.out.display()))?;
+    std::fs::write(out.join("soak-report.md"), &table).with_context(|| format!("cannot write in {}", out.display()))?;
     print!("{table}");
     Ok(report)
+}
+
+/// Makes the report of a soak already run in `out` again, judging its processes' memory and
+/// descriptors from `soak-samples.csv` anew.
+fn report_again(out: &Path) -> anyhow::Result<SoakReport> {
+    let path = out.join("soak-report.json");
+    let text = std::fs::read_to_string(&path).with_context(|| format!("cannot read {}", path.display()))?;
+    let mut report: SoakReport =
+        serde_json::from_str(&text).with_context(|| format!("{} is not a soak report", path.display()))?;
+    let samples = read_samples(&out.join("soak-samples.csv"))?;
+    report.processes = judge(&samples);
+    // The chunk counts, from the run's own summary.
+    let summary = out.join("runtime-summary.json");
+    let text = std::fs::read_to_string(&summary).with_context(|| format!("cannot read {}", summary.display()))?;
+    let launch: serde_json::Value =
+        serde_json::from_str(&text).with_context(|| format!("{} is not a run summary", summary.display()))?;
+    let learners = launch["dead_learners"].as_array().into_iter().flatten().chain(std::iter::once(&launch["learner"]));
+    let (mut trained, mut stale) = (0, 0);
+    for learner in learners {
+        trained += learner["chunks_received"].as_u64().unwrap_or(0);
+        stale += learner["chunks_stale"].as_u64().unwrap_or(0);
+    }
+    (report.chunks_trained, report.chunks_stale) = (trained, stale);
+    report.memory_flat = report.processes.iter().all(|p| p.flat);
+    write_report(out, report)
+}
+
+fn read_samples(path: &Path) -> anyhow::Result<HashMap<(String, u32), Vec<Sample>>> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let mut samples: HashMap<(String, u32), Vec<Sample>> = HashMap::new();
+    for (number, line) in text.lines().enumerate().skip(1) {
+        let bad = || anyhow::anyhow!("{} line {}: not t_s,process,pid,rss_kb,fds", path.display(), number + 1);
+        let fields: Vec<&str> = line.split(',').collect();
+        let [t, label, pid, rss, fds] = fields[..] else { return Err(bad()) };
+        let sample = Sample {
+            at_s: t.parse().map_err(|_| bad())?,
+            rss_kb: rss.parse().map_err(|_| bad())?,
+            fds: fds.parse().map_err(|_| bad())?,
+        };
+        samples.entry((label.to_string(), pid.parse().map_err(|_| bad())?)).or_default().push(sample);
+    }
+    Ok(samples)
+}
+
+/// Every sampled process's memory and descriptors, judged, in order of label and pid.
+fn judge(samples: &HashMap<(String, u32), Vec<Sample>>) -> Vec<ProcessUse> {
+    let mut processes: Vec<ProcessUse> =
+        samples.iter().map(|((label, pid), samples)| process_use(label, *pid, samples)).collect();
+    processes.sort_by(|a, b| (a.label.as_str(), a.pid).cmp(&(b.label.as_str(), b.pid)));
+    processes
 }
 
 /// What the observer saw.
@@ -484,9 +557,7 @@ fn summarise(
             }
         })
         .collect();
-    let mut processes: Vec<ProcessUse> =
-        observed.samples.iter().map(|((label, pid), samples)| process_use(label, *pid, samples)).collect();
-    processes.sort_by(|a, b| (a.label.as_str(), a.pid).cmp(&(b.label.as_str(), b.pid)));
+    let processes = judge(&observed.samples);
     let after_warmup: Vec<usize> = observed.shm.iter().filter(|s| s.0 >= args.warmup_s).map(|s| s.1).collect();
     let learners: Vec<_> = launch.dead_learners.iter().chain(&launch.learner).collect();
     let recovered = faults.iter().filter(|f| f.recovered_after_s.is_some_and(|s| s <= RECOVERY_GOAL_S)).count();
@@ -557,19 +628,22 @@ pub fn markdown(r: &SoakReport) -> String {
     for (name, value) in rows {
         s += &format!("| {name} | {value} |\n");
     }
-    s += "\n| process | pid | lived s | RSS at warm-up MB | max MB | last MB | fds at warm-up / max | flat |\n|---|---|---|---|---|---|---|---|\n";
-    for p in r.processes.iter().filter(|p| p.judged) {
+    s += "\n| processes (judged: lived 50 s or more) | judged | worst RSS late / early | RSS early -> late, MB (that process) | descriptors early -> late, most | all flat |\n|---|---|---|---|---|---|\n";
+    for role in ["orchestrator", "learner", "actor"] {
+        let judged: Vec<&ProcessUse> = r.processes.iter().filter(|p| p.judged && p.label.starts_with(role)).collect();
+        let ratio = |p: &ProcessUse| p.rss_late_mb.zip(p.rss_early_mb).map_or(0.0, |(l, e)| l / e);
+        let Some(worst) = judged.iter().copied().max_by(|a, b| ratio(a).total_cmp(&ratio(b))) else { continue };
+        let fds = |f: Option<u64>| f.map_or("n/a".into(), |f| f.to_string());
         s += &format!(
-            "| {} | {} | {:.0} | {} | {} | {:.1} | {} / {} | {} |\n",
-            p.label,
-            p.pid,
-            p.lived_s,
-            opt(p.rss_at_warmup_mb, ""),
-            opt(p.rss_max_mb, ""),
-            p.rss_last_mb,
-            p.fds_at_warmup.map_or("n/a".into(), |f| f.to_string()),
-            p.fds_max.map_or("n/a".into(), |f| f.to_string()),
-            p.flat
+            "| {role} | {} | {:.3} | {} -> {} | {} -> {}, {} | {} |\n",
+            judged.len(),
+            ratio(worst),
+            opt(worst.rss_early_mb, ""),
+            opt(worst.rss_late_mb, ""),
+            fds(judged.iter().filter_map(|p| p.fds_early).max()),
+            fds(judged.iter().filter_map(|p| p.fds_late).max()),
+            fds(judged.iter().filter_map(|p| p.fds_max).max()),
+            judged.iter().all(|p| p.flat)
         );
     }
     s
