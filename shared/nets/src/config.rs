@@ -207,9 +207,10 @@ pub struct RuntimeConfig {
     /// Chunks whose oldest acting policy is more than this many updates behind the learner are
     /// dropped (and counted) instead of trained on.
     pub max_policy_lag: u64,
-    /// Chunks an actor may collect beyond the learner's newest policy: its chunk k waits for
-    /// policy version (first version + k - this). 1 overlaps collection with training; 0 is
-    /// synchronous, like the serial runner.
+    /// An actor starts a chunk only when the learner has taken all but this many minus one of
+    /// the chunks it sent: 1 (all of them) keeps one chunk in collection while the learner
+    /// trains; more queue up at the learner (their lag grows); 0 also waits for a new policy
+    /// after each chunk, so collection never overlaps training, like the serial runner.
     pub actor_run_ahead: u64,
     /// Restarts allowed per actor before the orchestrator gives up on it.
     pub actor_restarts: u32,
