@@ -233,9 +233,12 @@ fn sample_process(pid: u32) -> Option<(u64, u64)> {
 /// Learner steps per second over (from, to], counting only progress within one learner
 /// generation (a restarted learner starts again from its checkpoint's step).
 fn rate(progress: &[(f64, u64, u64)], from: f64, to: f64) -> f64 {
-    let steps: u64 = progress
+    // The samples are in time order: only the window's pairs are looked at.
+    let first = progress.partition_point(|p| p.0 <= from).saturating_sub(1);
+    let last = progress.partition_point(|p| p.0 <= to);
+    let steps: u64 = progress[first..last.max(first)]
         .windows(2)
-        .filter(|w| w[1].0 > from && w[1].0 <= to && w[0].2 == w[1].2)
+        .filter(|w| w[1].0 > from && w[0].2 == w[1].2)
         .map(|w| w[1].1.saturating_sub(w[0].1))
         .sum();
     steps as f64 / (to - from).max(1e-9)

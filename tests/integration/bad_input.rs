@@ -236,16 +236,9 @@ fn tiny_snapshot() -> nets::snapshot::PolicySnapshot {
     snapshot(&tiny_model().valid(), &obs, &nets::normalize::RunningMeanStd::new(1)).unwrap()
 }
 
+/// CRC-32 (IEEE), the test's own, so it does not trust the code under test.
 fn crc32(bytes: &[u8]) -> u32 {
-    // CRC-32 (IEEE), bit by bit: the test's own, so it does not trust the code under test.
-    let mut crc = !0u32;
-    for &byte in bytes {
-        crc ^= u32::from(byte);
-        for _ in 0..8 {
-            crc = if crc & 1 == 1 { (crc >> 1) ^ 0xedb8_8320 } else { crc >> 1 };
-        }
-    }
-    !crc
+    crate::bitwise_crc(0xedb8_8320, bytes)
 }
 
 fn copy_dir(from: &Path, to: &Path) {

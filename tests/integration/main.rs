@@ -8,3 +8,16 @@ mod learning;
 mod link;
 mod runtime;
 mod tensorboard;
+
+/// A reflected CRC-32 with `polynomial` (reversed form), bit by bit: slow, and independent of
+/// the crates the code under test uses (IEEE: 0xedb8_8320; Castagnoli: 0x82f6_3b78).
+fn bitwise_crc(polynomial: u32, bytes: &[u8]) -> u32 {
+    let mut crc = !0u32;
+    for &byte in bytes {
+        crc ^= u32::from(byte);
+        for _ in 0..8 {
+            crc = if crc & 1 == 1 { (crc >> 1) ^ polynomial } else { crc >> 1 };
+        }
+    }
+    !crc
+}

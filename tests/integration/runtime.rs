@@ -321,6 +321,16 @@ fn monitor_once_started(run: &str, dir: &Path) -> IpcMonitor {
     IpcMonitor::connect(&Scope::new(run).unwrap()).unwrap()
 }
 
+/// Waits until the learner of a started run has made `updates` updates.
+fn wait_for_updates(run: &str, dir: &Path, updates: u64) {
+    let start = Instant::now();
+    let mut monitor = monitor_once_started(run, dir);
+    while !monitor.poll().unwrap().learner_metrics.iter().any(|m| m.updates >= updates) {
+        assert!(start.elapsed() < Duration::from_secs(60), "the learner did not update");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
 /// Long enough (a few seconds) for the test to kill an actor mid-run.
 const UPDATES_WITH_A_KILL: u64 = 3000;
 
@@ -383,13 +393,7 @@ fn sigterm_stops_the_run_saves_the_checkpoint_and_leaves_no_shared_memory() {
     let (run, dir) = unique("sigterm");
     let config = tiny_config(&dir, 100_000, 0);
     let child = train(&run, &dir, &config, "2");
-    let start = Instant::now();
-    let mut monitor = monitor_once_started(&run, &dir);
-    while !monitor.poll().unwrap().learner_metrics.iter().any(|m| m.updates >= 2) {
-        assert!(start.elapsed() < Duration::from_secs(60), "the learner did not update");
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    drop(monitor);
+    wait_for_updates(&run, &dir, 2);
     kill(Pid::from_raw(child.pid()), Signal::SIGTERM).unwrap();
     let out = child.join(Duration::from_secs(60));
     let stderr = String::from_utf8_lossy(&out.stderr);
@@ -551,13 +555,7 @@ fn a_live_runs_files_are_its_owners_alone_and_another_user_cannot_join() {
     let (run, dir) = unique("private");
     let config = tiny_config(&dir, 100_000, 0);
     let child = train(&run, &dir, &config, "2");
-    let start = Instant::now();
-    let mut monitor = monitor_once_started(&run, &dir);
-    while !monitor.poll().unwrap().learner_metrics.iter().any(|m| m.updates >= 2) {
-        assert!(start.elapsed() < Duration::from_secs(60), "the learner did not update");
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    drop(monitor);
+    wait_for_updates(&run, &dir, 2);
     let scope = Scope::new(&run).unwrap();
     let mode = |path: &Path| std::fs::metadata(path).unwrap().permissions().mode() & 0o777;
     let mut files = scope.leftovers();

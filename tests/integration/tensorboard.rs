@@ -14,16 +14,9 @@ fn masked(data: &[u8]) -> u32 {
     crc32c_of(data).rotate_right(15).wrapping_add(0xa282_ead8)
 }
 
-/// CRC-32C (Castagnoli), bit by bit: slow and independent of the writer's crate.
+/// CRC-32C (Castagnoli), independent of the writer's crate.
 fn crc32c_of(data: &[u8]) -> u32 {
-    let mut crc = !0u32;
-    for &byte in data {
-        crc ^= u32::from(byte);
-        for _ in 0..8 {
-            crc = if crc & 1 == 1 { (crc >> 1) ^ 0x82f6_3b78 } else { crc >> 1 };
-        }
-    }
-    !crc
+    crate::bitwise_crc(0x82f6_3b78, data)
 }
 
 fn varint(data: &[u8], at: &mut usize) -> u64 {
