@@ -76,6 +76,8 @@ pub enum Command {
     Plot(crate::plot::PlotArgs),
     /// Lists the runs under a directory: stage, steps, budget, last returns, wall clock, finished.
     Runs(crate::runs::RunsArgs),
+    /// Serves the web dashboard of finished runs from their files, their curves overlaid.
+    Dashboard(crate::dashboard::DashboardArgs),
     /// Runs an experiment file (configs over seeds, one run after another with the serial
     /// runner), then writes its report: a table, a JSON file and a figure.
     Experiment(crate::experiment::ExperimentArgs),
@@ -191,6 +193,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             Ok(())
         }
         Command::Plot(args) => crate::plot::run(args),
+        Command::Dashboard(args) => crate::dashboard::run(args),
         Command::Experiment(args) => crate::experiment::run(args),
         Command::Soak(args) => crate::soak::run(args).map(drop),
         Command::Runs(args) => {

@@ -32,6 +32,9 @@ pub struct ExperimentArgs {
     /// Make the report from the runs already finished; train nothing.
     #[arg(long)]
     pub report_only: bool,
+    /// How the runs show their progress.
+    #[command(flatten)]
+    pub display: crate::console::DisplayArgs,
 }
 
 /// An experiment file.
@@ -186,7 +189,8 @@ pub fn run(args: ExperimentArgs) -> anyhow::Result<()> {
                 continue;
             }
             eprintln!("[{}/{}] {} seed {seed}: training into {}", i + 1, runs.len(), arm.name, dir.display());
-            let result = train_and_evaluate(&experiment, arm, *seed, &dir)?;
+            let label = format!("[{}/{}] {} seed {seed}", i + 1, runs.len(), arm.name);
+            let result = train_and_evaluate(&experiment, arm, *seed, &dir, &label, args.display)?;
             eprintln!(
                 "[{}/{}] {} seed {seed}: {} steps in {:.0} s, alone {:.2} ± {:.2} over {} episodes",
                 i + 1,
@@ -213,15 +217,23 @@ pub fn run(args: ExperimentArgs) -> anyhow::Result<()> {
 const RESULT_FILE: &str = "final-eval.json";
 
 /// Trains one run from scratch into `dir` and evaluates it on the experiment's task.
-fn train_and_evaluate(experiment: &Experiment, arm: &Arm, seed: u64, dir: &Path) -> anyhow::Result<RunResult> {
+fn train_and_evaluate(
+    experiment: &Experiment,
+    arm: &Arm,
+    seed: u64,
+    dir: &Path,
+    label: &str,
+    display: crate::console::DisplayArgs,
+) -> anyhow::Result<RunResult> {
     if dir.exists() {
         // A run cut short: its curve would be appended to, so it starts again from nothing.
         std::fs::remove_dir_all(dir).with_context(|| format!("cannot clear {}", dir.display()))?;
     }
     let config = arm.config(experiment, seed)?;
+    let display = display.display(config.run.log_every);
     match arm.stage {
-        Stage::Teacher => train_one::<MlpActorCritic>(experiment, arm, &config, seed, dir),
-        Stage::Student => train_one::<CnnActorCritic>(experiment, arm, &config, seed, dir),
+        Stage::Teacher => train_one::<MlpActorCritic>(experiment, arm, &config, seed, dir, label, display),
+        Stage::Student => train_one::<CnnActorCritic>(experiment, arm, &config, seed, dir, label, display),
     }
 }
 
@@ -231,17 +243,20 @@ fn train_one<M: Learnable>(
     config: &TrainConfig,
     seed: u64,
     dir: &Path,
+    label: &str,
+    display: crate::console::Display,
 ) -> anyhow::Result<RunResult> {
     let teacher = experiment.teacher.as_deref().filter(|_| arm.stage == Stage::Student);
     let behavior = crate::process::behavior_for(config, arm.stage, teacher)?;
     let device = Device::flex().autodiff();
     let state = crate::process::initial_state::<M>(config, None, teacher, &device)?;
     let machine = crate::machine::Machine::current().to_string();
-    let what = format!("{} ({}, seed {seed}, serial runner)", arm.stage, arm.name);
+    let what = format!("{label}: {} (serial runner)", arm.stage);
     let start = Instant::now();
-    let (state, _) = crate::process::train_with_progress::<M, _>(config, state, dir, &what, &machine, |state, cb| {
-        Ok(crate::serial::train(config, state, behavior, &device, cb)?)
-    })?;
+    let (state, _) =
+        crate::process::train_with_progress::<M, _>(config, state, dir, &what, &machine, display, |state, cb| {
+            Ok(crate::serial::train(config, state, behavior, &device, cb)?)
+        })?;
     let wall_s = start.elapsed().as_secs_f64();
     let mut task = config.clone();
     task.sim = experiment.task.clone();

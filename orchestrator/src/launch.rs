@@ -17,6 +17,16 @@ use nix::sys::signal::{Signal, kill};
 use nix::unistd::Pid;
 use serde::Serialize;
 
+use crate::console::{Display, View};
+use crate::dashboard::{LiveStatus, ProcessRow, RunInfo};
+use crate::throughput::{Interval, ThroughputLog};
+
+/// Every line the orchestrator prints goes through [`link::log_line`], so that a terminal view
+/// can print it above its progress bar.
+macro_rules! say {
+    ($($arg:tt)*) => { link::log_line(format_args!($($arg)*)) };
+}
+
 /// What a multi-process run needs besides its config.
 #[derive(Debug, Clone)]
 pub struct LaunchOptions {
@@ -32,8 +42,9 @@ pub struct LaunchOptions {
     pub resume: bool,
     /// How often to print throughput.
     pub report_every: Duration,
-    /// Print no throughput lines (for benchmarks, which print their own table).
-    pub quiet: bool,
+    /// How the run shows its progress: throughput lines, the terminal view, or nothing (for
+    /// benchmarks, which print their own table; then no TensorBoard events either).
+    pub display: Display,
     /// The learner discards the batches instead of training (`bench scaling`).
     pub collect_only: bool,
     /// Which policy the run trains.
@@ -41,27 +52,8 @@ pub struct LaunchOptions {
     /// The student's teacher checkpoint: its reward scale (the learner) and, for the variant
     /// PPO, the policy the actors mix in.
     pub teacher: Option<PathBuf>,
-}
-
-/// Throughput figures of one report interval.
-#[derive(Debug, Clone, Default, Serialize)]
-pub struct Throughput {
-    /// Seconds since the start.
-    pub wall_s: f64,
-    /// Environment steps per second of each actor, by actor id.
-    pub actor_steps_per_s: Vec<f64>,
-    /// Their sum.
-    pub total_steps_per_s: f64,
-    /// Samples trained per second by the learner.
-    pub learner_samples_per_s: f64,
-    /// Updates per second.
-    pub updates_per_s: f64,
-    /// Policy lag of the chunks accepted in the interval: min, mean, max.
-    pub lag: Option<(u64, f64, u64)>,
-    /// Rollout payload received by the learner, MB/s.
-    pub ipc_mb_per_s: f64,
-    /// Share of the interval the learner waited for chunks.
-    pub learner_wait_fraction: f64,
+    /// Where the run's live status goes for a dashboard, if one is served.
+    pub live: Option<crate::dashboard::Live>,
 }
 
 /// What a finished run did: written to `out/runtime-summary.json`.
@@ -103,7 +95,7 @@ pub struct LaunchReport {
     /// Environment steps per second over the whole run, all actors together.
     pub mean_steps_per_s: f64,
     /// The last throughput report.
-    pub last_throughput: Throughput,
+    pub last_throughput: crate::throughput::Throughput,
     /// Share of its run the learner spent waiting for chunks to arrive.
     pub learner_wait_fraction: f64,
 }
@@ -129,7 +121,7 @@ const TAIL_LINES: usize = 5;
 fn forward(label: String, stream: impl std::io::Read + Send + 'static, tail: Tail) {
     std::thread::spawn(move || {
         for line in BufReader::new(stream).lines().map_while(Result::ok) {
-            eprintln!("[{label}] {line}");
+            say!("[{label}] {line}");
             let mut tail = tail.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
             if tail.len() == TAIL_LINES {
                 tail.pop_front();
@@ -158,19 +150,8 @@ fn spawn(exe: &Path, args: &[String], label: &str) -> anyhow::Result<(Child, Tai
 /// (alive: running, sleeping, stopped) from one that is gone.
 fn describe_silent(p: &Proc) -> String {
     let pid = p.child.id();
-    let state = std::fs::read_to_string(format!("/proc/{pid}/stat"))
-        .ok()
-        .and_then(|stat| stat.rsplit_once(") ").and_then(|(_, rest)| rest.chars().next()))
-        .map_or("gone", |state| match state {
-            'R' => "running",
-            'S' => "sleeping",
-            'D' => "in uninterruptible sleep",
-            'T' | 't' => "stopped",
-            'Z' => "exited, not yet reaped",
-            _ => "in another state",
-        });
-    let wchan = std::fs::read_to_string(format!("/proc/{pid}/wchan")).unwrap_or_default();
-    let waits = if wchan.is_empty() || wchan == "0" { String::new() } else { format!(", waiting in {wchan}") };
+    let state = crate::procfs::sample(pid).map_or("gone".to_string(), |s| s.state.to_string());
+    let waits = crate::procfs::wait_channel(pid).map_or(String::new(), |wchan| format!(", waiting in {wchan}"));
     let tail = p.tail.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
     let lines = if tail.is_empty() { "none".to_string() } else { tail.iter().cloned().collect::<Vec<_>>().join(" | ") };
     format!("{} (pid {pid}) is {state}{waits}; its last lines: {lines}", p.label)
@@ -250,7 +231,7 @@ pub fn launch(config: &TrainConfig, options: &LaunchOptions) -> anyhow::Result<L
         .filter(|name| !name.ends_with(".global_mgmt"))
         .collect();
     if !leftovers_before_clean.is_empty() {
-        eprintln!(
+        say!(
             "[quadtrack] run {} left {} files behind; removing them: {}",
             options.run,
             leftovers_before_clean.len(),
@@ -265,32 +246,6 @@ pub fn launch(config: &TrainConfig, options: &LaunchOptions) -> anyhow::Result<L
     let path = options.out.join("runtime-summary.json");
     crate::files::write_json(&path, &report)?;
     Ok(report)
-}
-
-/// One throughput report as TensorBoard scalars at the learner's environment step.
-fn write_throughput(
-    events: &mut crate::tensorboard::EventWriter,
-    t: &Throughput,
-    learner: &LearnerMetrics,
-) -> std::io::Result<()> {
-    let step = learner.global_step;
-    let mut scalars = vec![
-        ("perf/env_steps_per_s_all_actors", t.total_steps_per_s),
-        ("perf/learner_samples_per_s", t.learner_samples_per_s),
-        ("perf/updates_per_s", t.updates_per_s),
-        ("perf/ipc_mb_per_s", t.ipc_mb_per_s),
-        ("perf/learner_wait_fraction", t.learner_wait_fraction),
-        ("chunks/stale", learner.chunks_stale as f64),
-        ("chunks/rejected", learner.chunks_rejected as f64),
-        ("chunks/missing", learner.chunks_missing as f64),
-    ];
-    if let Some((min, avg, max)) = t.lag {
-        scalars.extend([("perf/lag_min", min as f64), ("perf/lag_avg", avg), ("perf/lag_max", max as f64)]);
-    }
-    for (tag, value) in scalars {
-        events.scalar(tag, step, value)?;
-    }
-    events.flush()
 }
 
 fn read_summary<T: serde::de::DeserializeOwned>(path: &Path) -> Option<T> {
@@ -343,6 +298,12 @@ fn spawn_learner(
     if options.collect_only {
         args.push("--collect-only".into());
     }
+    // The learner's lines per update, unless the orchestrator shows the updates itself.
+    let log_every = match options.display {
+        Display::Lines(every) => every,
+        Display::Quiet | Display::View => 0,
+    };
+    args.extend(["--log-every".to_string(), log_every.to_string()]);
     let (child, tail) = spawn(&options.exe, &args, "learner")?;
     Ok(Proc {
         label: "learner".into(),
@@ -389,14 +350,27 @@ fn supervise(
             hung: false,
         }));
     }
-    eprintln!(
+    say!(
         "[quadtrack] run {}: learner and {} actors ({} envs in all) started; Ctrl-C stops and saves",
-        options.run, options.actors, config.ppo.num_envs
+        options.run,
+        options.actors,
+        config.ppo.num_envs
     );
+
+    let started_unix_s =
+        std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0.0, |d| d.as_secs_f64());
+    let machine = crate::machine::Machine::current().to_string();
+    RunInfo { run: options.run.clone(), stage: options.stage, actors: options.actors, machine, started_unix_s }
+        .save(&options.out)?;
+    let mut throughput_log = ThroughputLog::open(&options.out, options.actors)
+        .with_context(|| format!("cannot write {}", options.out.join(crate::throughput::FILE).display()))?;
+    let budget = (config.num_updates() * config.batch_size()) as u64;
+    let view = (options.display == Display::View).then(|| View::new(&options.stage.to_string(), budget, "steps", 3));
+    let mut processes = ProcessWatch::default();
 
     // The runtime's own scalars, beside the learner's in the same TensorBoard directory.
     let tb = options.out.join("tb");
-    let mut events = if options.quiet {
+    let mut events = if options.display == Display::Quiet {
         None
     } else {
         Some(
@@ -408,8 +382,7 @@ fn supervise(
     let mut last_beat: HashMap<(u32, u32), Instant> = HashMap::new();
     let mut latest_actor: HashMap<u32, ActorMetrics> = HashMap::new();
     let mut latest_learner = LearnerMetrics::default();
-    let mut previous = (Instant::now(), HashMap::<u32, u64>::new(), LearnerMetrics::default());
-    let mut lag_window = (u64::MAX, 0u64, 0u64, 0u64);
+    let mut interval = Interval::start(&latest_actor, LearnerMetrics::default());
     let mut stopping: Option<Instant> = None;
     let mut learner_status: Option<ExitStatus> = None;
     let (mut all_actors_lost, mut actors_done) = (false, false);
@@ -424,17 +397,15 @@ fn supervise(
             latest_actor.insert(m.actor_id, m);
         }
         for m in poll.learner_metrics {
-            if m.lag_count > 0 {
-                lag_window.0 = lag_window.0.min(m.lag_min);
-                lag_window.1 = lag_window.1.max(m.lag_max);
-                lag_window.2 += m.lag_sum;
-                lag_window.3 += m.lag_count;
-            }
+            interval.add_lag(&m);
             latest_learner = m;
+        }
+        if let Some(view) = &view {
+            view.set_position(latest_learner.global_step);
         }
 
         if stopping.is_none() && stop_requested() {
-            eprintln!("[quadtrack] stopping: the learner saves its checkpoint, actors finish");
+            say!("[quadtrack] stopping: the learner saves its checkpoint, actors finish");
             stopping = Some(Instant::now());
             for p in learner.iter().chain(actors.iter().flatten()) {
                 signal(&p.child, Signal::SIGTERM);
@@ -456,7 +427,7 @@ fn supervise(
                 });
                 let resume = options.resume || checkpoint_saved_since(&options.out, launched);
                 let from = if resume { learner::checkpoint::load_global_step(&options.out).unwrap_or(0) } else { 0 };
-                eprintln!(
+                say!(
                     "[quadtrack] the learner exited ({status}) at step {}; restarting it ({generation}/{}) from {}",
                     last.global_step,
                     config.runtime.learner_restarts,
@@ -473,7 +444,8 @@ fn supervise(
                 monitor.cleanup_dead_nodes();
                 *p = spawn_learner(options, config_path, summaries, generation, resume)?;
                 // The new process counts from zero: its rates are against that.
-                (previous.2, latest_learner) = (LearnerMetrics::default(), LearnerMetrics::default());
+                interval.learner_restarted();
+                latest_learner = LearnerMetrics::default();
             } else {
                 learner_status = Some(status);
                 report.learner = summary;
@@ -494,7 +466,7 @@ fn supervise(
             let Some(p) = slot.as_mut() else { continue };
             let beat = last_beat.get(&(Role::Actor as u32, p.id)).copied().unwrap_or(p.started).max(p.started);
             if stopping.is_none() && learner_heard && beat.elapsed() > timeout && !p.hung {
-                eprintln!(
+                say!(
                     "[quadtrack] {} sent no heartbeat for {:.0} s: {}; killing it",
                     p.label,
                     timeout.as_secs_f64(),
@@ -512,7 +484,7 @@ fn supervise(
             }
             let restart = stopping.is_none() && !status.success() && p.restarts < config.runtime.actor_restarts;
             if stopping.is_none() && !status.success() {
-                eprintln!("[quadtrack] {} exited ({status})", p.label);
+                say!("[quadtrack] {} exited ({status})", p.label);
             }
             if restart {
                 // Its iceoryx2 resources must go before a new process takes its place.
@@ -521,7 +493,7 @@ fn supervise(
                 let restarts = p.restarts + 1;
                 let summary = summaries.join(format!("actor-{id}-{restarts}.json"));
                 let envs = envs_of(config.ppo.num_envs, options.actors, id);
-                eprintln!("[quadtrack] restarting {} ({restarts}/{})", p.label, config.runtime.actor_restarts);
+                say!("[quadtrack] restarting {} ({restarts}/{})", p.label, config.runtime.actor_restarts);
                 let (child, tail) =
                     spawn(&options.exe, &actor_args(options, config_path, id, envs, &summary), &p.label)?;
                 report.restarts += 1;
@@ -546,7 +518,7 @@ fn supervise(
             let beat = last_beat.get(&(Role::Learner as u32, 0)).copied().unwrap_or(p.started).max(p.started);
             if stopping.is_none() && beat.elapsed() > timeout && !p.hung {
                 p.hung = true;
-                eprintln!(
+                say!(
                     "[quadtrack] the learner sent no heartbeat for {:.0} s: {}; killing it",
                     timeout.as_secs_f64(),
                     describe_silent(p)
@@ -556,18 +528,48 @@ fn supervise(
             }
         }
 
-        if previous.0.elapsed() >= options.report_every && stopping.is_none() {
-            report.last_throughput = throughput(&previous, &latest_actor, &latest_learner, lag_window, start);
-            if !options.quiet {
-                print_throughput(&report.last_throughput, &latest_learner);
+        if let Some(live) = &options.live
+            && processes.due()
+        {
+            let rows = processes.rows(learner.as_ref(), &actors, &last_beat, &latest_actor, &latest_learner);
+            let mut live = live.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
+            let elapsed_s = start.elapsed().as_secs_f64();
+            let done = latest_learner.global_step;
+            let rate = done as f64 / elapsed_s.max(1e-9);
+            *live = LiveStatus {
+                elapsed_s,
+                global_step: done,
+                budget_steps: budget,
+                steps_per_s: report.last_throughput.total_steps_per_s,
+                eta_s: (done > 0).then(|| budget.saturating_sub(done) as f64 / rate),
+                chunks: [
+                    latest_learner.chunks_received,
+                    latest_learner.chunks_stale,
+                    latest_learner.chunks_rejected,
+                    latest_learner.chunks_missing,
+                ],
+                restarts: (report.restarts, report.learner_restarts),
+                finished: false,
+                processes: rows,
+            };
+        }
+
+        if interval.elapsed_s() >= options.report_every.as_secs_f64() && stopping.is_none() {
+            let t = interval.measure(&latest_actor, options.actors, &latest_learner, start.elapsed().as_secs_f64());
+            throughput_log
+                .append(&t, &latest_learner)
+                .with_context(|| format!("cannot write {}", throughput_log.path().display()))?;
+            match &view {
+                Some(view) => view.set_status(&status_lines(&t, &latest_learner, &report, &options.out)),
+                None if options.display != Display::Quiet => say!("{}", crate::throughput::line(&t, &latest_learner)),
+                None => {}
             }
             if let Some(events) = events.as_mut() {
-                write_throughput(events, &report.last_throughput, &latest_learner)
+                crate::throughput::write_events(events, &t, &latest_learner)
                     .with_context(|| format!("cannot write {}", events.path().display()))?;
             }
-            previous =
-                (Instant::now(), latest_actor.iter().map(|(&id, m)| (id, m.env_steps)).collect(), latest_learner);
-            lag_window = (u64::MAX, 0, 0, 0);
+            report.last_throughput = t;
+            interval = Interval::start(&latest_actor, latest_learner);
         }
 
         if learner.is_none() && actors.iter().all(Option::is_none) {
@@ -579,7 +581,7 @@ fn supervise(
             && actors.iter().all(Option::is_none)
             && let Some(p) = learner.as_ref()
         {
-            eprintln!("[quadtrack] every actor is gone and none may be restarted; stopping the learner");
+            say!("[quadtrack] every actor is gone and none may be restarted; stopping the learner");
             all_actors_lost = true;
             stopping = Some(Instant::now());
             signal(&p.child, Signal::SIGTERM);
@@ -589,7 +591,7 @@ fn supervise(
             let grace = Duration::from_secs(20);
             if since.elapsed() > grace {
                 for p in learner.iter().chain(actors.iter().flatten()) {
-                    eprintln!("[quadtrack] {} did not stop in {} s; killing it", p.label, grace.as_secs());
+                    say!("[quadtrack] {} did not stop in {} s; killing it", p.label, grace.as_secs());
                     signal(&p.child, Signal::SIGKILL);
                 }
             } else if learner.is_none() && since.elapsed() > Duration::from_secs(5) {
@@ -600,6 +602,18 @@ fn supervise(
         }
     }
     report.wall_s = start.elapsed().as_secs_f64();
+    if let (Some(view), Some(learner)) = (&view, &report.learner) {
+        view.set_position(learner.global_step);
+        view.set_status(&status_lines(&report.last_throughput, learner, &report, &options.out));
+    }
+    if let Some(live) = &options.live {
+        let mut live = live.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
+        live.elapsed_s = report.wall_s;
+        live.global_step = report.learner.map_or(live.global_step, |m| m.global_step);
+        live.eta_s = Some(0.0);
+        live.finished = true;
+        live.processes.clear();
+    }
     report.learner_wait_fraction = report.learner.map_or(0.0, |m| m.wait_fraction());
     let steps: u64 = report.actor_processes.iter().map(|m| m.env_steps).sum();
     report.mean_steps_per_s = steps as f64 / report.wall_s.max(1e-9);
@@ -623,50 +637,120 @@ fn supervise(
     Ok(report)
 }
 
-fn throughput(
-    previous: &(Instant, HashMap<u32, u64>, LearnerMetrics),
-    actors: &HashMap<u32, ActorMetrics>,
+/// The terminal view's status lines: the latest update (from the curve), the throughput, the
+/// chunks and restarts.
+fn status_lines(
+    t: &crate::throughput::Throughput,
     learner: &LearnerMetrics,
-    lag: (u64, u64, u64, u64),
-    start: Instant,
-) -> Throughput {
-    let dt = previous.0.elapsed().as_secs_f64().max(1e-9);
-    let mut ids: Vec<u32> = actors.keys().copied().collect();
-    ids.sort();
-    let actor_steps_per_s: Vec<f64> = ids
-        .iter()
-        .map(|id| actors[id].env_steps.saturating_sub(previous.1.get(id).copied().unwrap_or(0)) as f64 / dt)
-        .collect();
-    let before = &previous.2;
-    Throughput {
-        wall_s: start.elapsed().as_secs_f64(),
-        total_steps_per_s: actor_steps_per_s.iter().sum(),
-        actor_steps_per_s,
-        learner_samples_per_s: learner.samples_trained.saturating_sub(before.samples_trained) as f64 / dt,
-        updates_per_s: learner.updates.saturating_sub(before.updates) as f64 / dt,
-        lag: (lag.3 > 0).then(|| (lag.0, lag.2 as f64 / lag.3 as f64, lag.1)),
-        ipc_mb_per_s: learner.bytes_received.saturating_sub(before.bytes_received) as f64 / dt / 1e6,
-        learner_wait_fraction: ((learner.wait_s - before.wait_s) / (learner.run_s - before.run_s).max(1e-9))
-            .clamp(0.0, 1.0),
-    }
+    report: &LaunchReport,
+    out: &Path,
+) -> Vec<String> {
+    use crate::console::rate;
+    let curve = crate::plot::Table::read(&out.join("curve.csv")).ok();
+    let update = curve.as_ref().and_then(|c| {
+        let last = c.rows.last()?;
+        let value = |name: &str| c.column(name).and_then(|i| last[i]);
+        let alone = c.column("eval_return").and_then(|i| c.rows.iter().rev().find_map(|r| r[i]));
+        let num = |v: Option<f64>, digits: usize| v.map_or("n/a".into(), |v| format!("{v:.digits$}"));
+        Some(format!(
+            "update {} | return {} (policy alone {}) | length {} | entropy {} | kl {} | clip {}",
+            num(value("update"), 0),
+            num(value("mean_return"), 2),
+            num(alone, 2),
+            num(value("mean_length"), 0),
+            num(value("entropy"), 3),
+            num(value("approx_kl"), 4),
+            num(value("clipfrac"), 3)
+        ))
+    });
+    let per_actor: Vec<String> = t.actor_steps_per_s.iter().map(|s| rate(*s)).collect();
+    let lag = t.lag.map_or("n/a".into(), |(min, mean, max)| format!("{min}/{mean:.1}/{max}"));
+    vec![
+        update.unwrap_or_else(|| "no update yet".into()),
+        format!(
+            "env steps/s {} (actors {}) | learner {} samples/s, {:.2} updates/s, v{}, waits {:.0}% | lag {lag} | IPC {:.1} MB/s",
+            rate(t.total_steps_per_s),
+            per_actor.join(" + "),
+            rate(t.learner_samples_per_s),
+            t.updates_per_s,
+            learner.policy_version,
+            100.0 * t.learner_wait_fraction,
+            t.ipc_mb_per_s
+        ),
+        format!(
+            "chunks {} used, {} stale, {} rejected, {} missing | restarts: actors {}, learner {}; hung {}",
+            learner.chunks_received,
+            learner.chunks_stale,
+            learner.chunks_rejected,
+            learner.chunks_missing,
+            report.restarts,
+            report.learner_restarts,
+            report.hung
+        ),
+    ]
 }
 
-fn print_throughput(t: &Throughput, learner: &LearnerMetrics) {
-    let per_actor: Vec<String> = t.actor_steps_per_s.iter().map(|s| format!("{:.0}", s)).collect();
-    let lag = t.lag.map_or("n/a".into(), |(min, mean, max)| format!("{min}/{mean:.1}/{max}"));
-    let ret = if learner.mean_return.is_nan() { "n/a".into() } else { format!("{:.2}", learner.mean_return) };
-    eprintln!(
-        "[quadtrack] {:6.0} s | env steps/s {:.0} (actors {}) | learner {:.0} samples/s, {:.2} updates/s, v{}, waits {:.0}% | lag min/avg/max {lag} | IPC {:.1} MB/s | return {ret} | stale {} rejected {} missing {}",
-        t.wall_s,
-        t.total_steps_per_s,
-        per_actor.join(" + "),
-        t.learner_samples_per_s,
-        t.updates_per_s,
-        learner.policy_version,
-        100.0 * t.learner_wait_fraction,
-        t.ipc_mb_per_s,
-        learner.chunks_stale,
-        learner.chunks_rejected,
-        learner.chunks_missing
-    );
+/// Samples the run's processes for the dashboard's table, once a second: the kernel's view of
+/// each (state, CPU over the last second, memory) beside the run's own (heartbeats, work).
+#[derive(Default)]
+struct ProcessWatch {
+    last: Option<Instant>,
+    /// CPU seconds of each pid at the previous sample.
+    cpu: HashMap<u32, (Instant, f64)>,
+}
+
+impl ProcessWatch {
+    /// Whether a second has passed since the last sample.
+    fn due(&mut self) -> bool {
+        let due = self.last.is_none_or(|at| at.elapsed() >= Duration::from_secs(1));
+        if due {
+            self.last = Some(Instant::now());
+        }
+        due
+    }
+
+    fn rows(
+        &mut self,
+        learner: Option<&Proc>,
+        actors: &[Option<Proc>],
+        beats: &HashMap<(u32, u32), Instant>,
+        actor_metrics: &HashMap<u32, ActorMetrics>,
+        learner_metrics: &LearnerMetrics,
+    ) -> Vec<ProcessRow> {
+        let mut rows = Vec::new();
+        let procs =
+            learner.map(|p| (Role::Learner, p)).into_iter().chain(actors.iter().flatten().map(|p| (Role::Actor, p)));
+        let mut seen = HashMap::new();
+        for (role, p) in procs {
+            let pid = p.child.id();
+            let sample = crate::procfs::sample(pid);
+            let now = Instant::now();
+            let cpu_percent = sample.and_then(|s| {
+                let (at, before) = self.cpu.get(&pid).copied()?;
+                Some(100.0 * (s.cpu_s - before) / now.duration_since(at).as_secs_f64().max(1e-3))
+            });
+            if let Some(s) = sample {
+                seen.insert(pid, (now, s.cpu_s));
+            }
+            let (work, policy_version) = match role {
+                Role::Learner => (learner_metrics.samples_trained, learner_metrics.policy_version),
+                Role::Actor => actor_metrics.get(&p.id).map_or((0, 0), |m| (m.env_steps, m.policy_version)),
+            };
+            rows.push(ProcessRow {
+                label: p.label.clone(),
+                pid,
+                state: sample.map_or("exited".into(), |s| format!("{:?}", s.state).to_lowercase()),
+                restarts: p.restarts,
+                heartbeat_age_s: beats
+                    .get(&(role as u32, p.id))
+                    .map(|beat| beat.max(&p.started).elapsed().as_secs_f64()),
+                cpu_percent,
+                rss_mb: sample.map(|s| s.rss_kb as f64 / 1024.0),
+                work,
+                policy_version,
+            });
+        }
+        self.cpu = seen;
+        rows
+    }
 }

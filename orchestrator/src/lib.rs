@@ -1,23 +1,28 @@
 //! The orchestrator: the `quadtrack` command. It owns the command line ([`cli`]) and every
 //! process shell: `quadtrack train` ([`train`]: the multi-process run of [`launch`], or the
 //! [`serial`] runner), the actor and learner processes it starts ([`process`]), evaluation,
-//! export, pictures of episodes ([`render`]), plots, experiments over seeds ([`experiment`]) and the benchmarks ([`bench`]). A library so the integration tests can call
+//! export, pictures of episodes ([`render`]), plots, experiments over seeds ([`experiment`]), the benchmarks ([`bench`]), the web
+//! [`dashboard`] and the terminal view ([`console`]). A library so the integration tests can call
 //! the serial runner; the binary is a thin `main` over [`main_entry`].
 
 pub mod bench;
 pub mod cli;
+pub mod console;
+pub mod dashboard;
 pub mod experiment;
 pub mod files;
 pub mod launch;
 pub mod machine;
 pub mod plot;
 pub mod process;
+pub mod procfs;
 pub mod progress;
 pub mod render;
 pub mod runs;
 pub mod serial;
 pub mod soak;
 pub mod tensorboard;
+pub mod throughput;
 pub mod train;
 
 /// The `quadtrack` command: parses the command line, runs it, and maps the outcome to an exit

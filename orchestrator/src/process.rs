@@ -17,6 +17,7 @@ use nets::snapshot::snapshot;
 use nets::{CnnActorCritic, MlpActorCritic, Stage, TrainConfig};
 use sim::TomlConfig;
 
+use crate::console::Display;
 use crate::progress::Progress;
 
 /// Command-line arguments of an actor process.
@@ -79,6 +80,10 @@ pub struct LearnerArgs {
     /// from the earlier ones).
     #[arg(long, default_value_t = 0)]
     pub generation: u32,
+    /// A log line every this many updates (0: none, when the orchestrator draws the terminal
+    /// view); the config's `run.log_every` when absent.
+    #[arg(long)]
+    pub log_every: Option<usize>,
 }
 
 /// The behaviour of a stage's actors: the variant PPO's teacher mixing, or plain PPO.
@@ -151,9 +156,15 @@ fn serve<M: Learnable>(args: &LearnerArgs, config: &TrainConfig) -> anyhow::Resu
     let mode = if args.collect_only { Mode::CollectOnly } else { Mode::Train };
     let machine = format!("pid {}", std::process::id());
     let what = format!("{} (multi-process learner)", args.stage);
-    let (_, summary) = train_with_progress::<M, _>(config, state, &args.out, &what, &machine, |state, on_update| {
-        Ok(learner::learn(config, state, &device, &mut link, mode, args.generation, on_update)?)
-    })?;
+    let display = match args.log_every {
+        Some(0) => Display::Quiet,
+        Some(every) => Display::Lines(every),
+        None => Display::Lines(config.run.log_every),
+    };
+    let (_, summary) =
+        train_with_progress::<M, _>(config, state, &args.out, &what, &machine, display, |state, on_update| {
+            Ok(learner::learn(config, state, &device, &mut link, mode, args.generation, on_update)?)
+        })?;
     Ok(summary)
 }
 
@@ -215,12 +226,13 @@ pub fn train_with_progress<M: Learnable, S>(
     out: &Path,
     what: &str,
     machine: &str,
+    display: Display,
     train: impl FnOnce(
         RunState<M>,
         &mut dyn FnMut(&learner::UpdateLog, &RunState<M>) -> std::ops::ControlFlow<()>,
     ) -> anyhow::Result<(RunState<M>, S)>,
 ) -> anyhow::Result<(RunState<M>, S)> {
-    let mut progress = Progress::new(out, config, state.global_step, what, machine)?;
+    let mut progress = Progress::new(out, config, state.global_step, what, machine, display)?;
     let eval_every = config.run.eval_every;
     let (state, summary) = train(state, &mut |log, state| {
         // The policy alone, as `quadtrack eval` would find the weights of this update.

@@ -16,6 +16,8 @@ use learner::checkpoint::CheckpointError;
 use link::log_line;
 use nets::TrainConfig;
 
+use crate::console::{Display, View};
+
 /// Why progress could not be recorded.
 #[derive(Debug, thiserror::Error)]
 pub enum ProgressError {
@@ -88,7 +90,10 @@ fn cut_curve(path: &Path, start_step: u64) -> Result<(), ProgressError> {
 pub struct Progress {
     start: Instant,
     start_step: u64,
-    log_every: usize,
+    display: Display,
+    view: Option<View>,
+    /// The terminal view's line of the latest evaluation (kept between evaluations).
+    last_eval: String,
     checkpoint_every: usize,
     checkpoint_interval: Option<std::time::Duration>,
     last_checkpoint: Instant,
@@ -99,13 +104,15 @@ pub struct Progress {
 }
 
 impl Progress {
-    /// Opens (appending) `out/curve.csv` and prints what is being trained on `machine`.
+    /// Opens (appending) `out/curve.csv` and prints what is being trained on `machine`; shows
+    /// the updates as `display` says.
     pub fn new(
         out: &Path,
         config: &TrainConfig,
         start_step: u64,
         what: &str,
         machine: &str,
+        display: Display,
     ) -> Result<Progress, ProgressError> {
         std::fs::create_dir_all(out).map_err(io_at(out))?;
         let curve_path = out.join("curve.csv");
@@ -125,10 +132,18 @@ impl Progress {
             config.ppo.total_timesteps,
             machine
         ));
+        let budget = (config.num_updates() * config.batch_size()) as u64;
+        let view = (display == Display::View).then(|| {
+            let view = View::new(what, budget, "steps", 2);
+            view.set_position(start_step);
+            view
+        });
         Ok(Progress {
             start: Instant::now(),
             start_step,
-            log_every: config.run.log_every,
+            display,
+            view,
+            last_eval: "policy alone: not evaluated yet".into(),
             checkpoint_every: config.run.checkpoint_every,
             checkpoint_interval: (config.run.checkpoint_interval_s > 0.0)
                 .then(|| std::time::Duration::from_secs_f64(config.run.checkpoint_interval_s)),
@@ -140,8 +155,8 @@ impl Progress {
         })
     }
 
-    /// Prints (every `run.log_every` updates) and appends one update with the evaluation of its
-    /// policy alone, if one was made; stops the run if the curve cannot be written or the
+    /// Shows (as a line every so many updates, or in the terminal view) and appends one update
+    /// with the evaluation of its policy alone, if one was made; stops the run if the curve cannot be written or the
     /// evaluation failed.
     pub fn record(&mut self, log: &UpdateLog, eval: Option<Result<EvalReport, ActorError>>) -> ControlFlow<()> {
         let eval = match eval.transpose() {
@@ -151,31 +166,30 @@ impl Progress {
                 return ControlFlow::Break(());
             }
         };
-        if let Some(e) = &eval {
-            log_line(format_args!(
-                "update {:5} evaluation, policy alone: return {:.2} ± {:.2}, length {:.0} ({} episodes)",
-                log.update, e.mean_return, e.std_return, e.mean_length, e.episodes
-            ));
-        }
         let wall = self.start.elapsed().as_secs_f64();
         let sps = (log.global_step - self.start_step) as f64 / wall.max(1e-9);
-        if log.update.is_multiple_of(self.log_every) {
-            let weights = log.is_weight.map_or(String::new(), |w| format!(" w {:.2}/{:.2}", w.mean, w.clipped));
-            let ret = log.mean_return.map_or("     n/a".into(), |r| format!("{r:8.2}"));
-            let len = log.mean_length.map_or("  n/a".into(), |l| format!("{l:5.0}"));
-            let discarded = log.discarded.map_or(String::new(), |why| format!(" DISCARDED ({why})"));
-            log_line(format_args!(
-                "update {:5} step {:9} return {ret} len {len} eps {:4} pi {:+.4} v {:.4} ent {:.3} kl {:.4} clip {:.3}{weights}{discarded} | {:6.0} steps/s",
-                log.update,
-                log.global_step,
-                log.episodes,
-                log.policy_loss,
-                log.value_loss,
-                log.entropy,
-                log.approx_kl,
-                log.clipfrac,
-                sps
-            ));
+        match (self.display, &self.view) {
+            (Display::Lines(every), _) => {
+                if let Some(e) = &eval {
+                    log_line(format_args!("{}", eval_line(log.update, e)));
+                }
+                if every > 0 && log.update.is_multiple_of(every) {
+                    log_line(format_args!("{} | {sps:6.0} steps/s", update_line(log)));
+                }
+            }
+            (_, Some(view)) => {
+                view.set_position(log.global_step);
+                if let Some(e) = &eval {
+                    self.last_eval = eval_line(log.update, e);
+                }
+                view.set_status(&[update_line(log), self.last_eval.clone()]);
+                if log.discarded.is_some() {
+                    view.println(&update_line(log));
+                }
+            }
+            // A discarded update is told even when updates are not.
+            (_, None) if log.discarded.is_some() => log_line(format_args!("{}", update_line(log))),
+            (_, None) => {}
         }
         let opt = |x: Option<f64>| x.map_or(String::new(), |v| v.to_string());
         let [rv, rs, ro, rc] = log.reward_terms;
@@ -258,4 +272,31 @@ impl Progress {
             None => Ok(()),
         }
     }
+}
+
+/// The line of an evaluation of the policy alone.
+fn eval_line(update: usize, e: &EvalReport) -> String {
+    format!(
+        "update {update:5} evaluation, policy alone: return {:.2} ± {:.2}, length {:.0} ({} episodes)",
+        e.mean_return, e.std_return, e.mean_length, e.episodes
+    )
+}
+
+/// The line of one update: its returns, losses and, for the student, importance weights.
+fn update_line(log: &UpdateLog) -> String {
+    let weights = log.is_weight.map_or(String::new(), |w| format!(" w {:.2}/{:.2}", w.mean, w.clipped));
+    let ret = log.mean_return.map_or("     n/a".into(), |r| format!("{r:8.2}"));
+    let len = log.mean_length.map_or("  n/a".into(), |l| format!("{l:5.0}"));
+    let discarded = log.discarded.map_or(String::new(), |why| format!(" DISCARDED ({why})"));
+    format!(
+        "update {:5} step {:9} return {ret} len {len} eps {:4} pi {:+.4} v {:.4} ent {:.3} kl {:.4} clip {:.3}{weights}{discarded}",
+        log.update,
+        log.global_step,
+        log.episodes,
+        log.policy_loss,
+        log.value_loss,
+        log.entropy,
+        log.approx_kl,
+        log.clipfrac
+    )
 }

@@ -217,17 +217,7 @@ struct Sample {
 
 /// Resident memory (kB) and open descriptors of `pid`, if it is alive.
 fn sample_process(pid: u32) -> Option<(u64, u64)> {
-    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
-    if status.lines().any(|l| l.starts_with("State:") && l.contains("zombie")) {
-        return None;
-    }
-    let rss = status
-        .lines()
-        .find_map(|l| l.strip_prefix("VmRSS:"))
-        .and_then(|v| v.split_whitespace().next())
-        .and_then(|kb| kb.parse().ok())?;
-    let fds = std::fs::read_dir(format!("/proc/{pid}/fd")).ok()?.count() as u64;
-    Some((rss, fds))
+    crate::procfs::sample(pid).filter(|s| s.state != crate::procfs::ProcState::Zombie).map(|s| (s.rss_kb, s.fds))
 }
 
 /// Learner steps per second over (from, to], counting only progress within one learner
@@ -330,7 +320,8 @@ pub fn run(args: SoakArgs) -> anyhow::Result<SoakReport> {
         actors: args.actors as usize,
         resume: false,
         report_every: Duration::from_secs(5),
-        quiet: false,
+        display: crate::console::Display::Lines(config.run.log_every),
+        live: None,
         collect_only: false,
         stage: Stage::Teacher,
         teacher: None,

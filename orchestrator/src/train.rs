@@ -42,9 +42,18 @@ pub struct TrainArgs {
     /// Name of the run's iceoryx2 scope (default: from the process id and time).
     #[arg(long)]
     pub run: Option<String>,
-    /// Seconds between throughput lines.
+    /// Seconds between throughput reports (lines, `throughput.csv` rows, the view's status).
     #[arg(long, default_value_t = 5.0)]
     pub report_every: f64,
+    /// How the run shows its progress.
+    #[command(flatten)]
+    pub display: crate::console::DisplayArgs,
+    /// Serve a live dashboard of the run on this address (loopback; port 0 picks a free one).
+    #[arg(long, num_args = 0..=1, default_missing_value = crate::dashboard::DEFAULT_ADDR, conflicts_with = "in_process")]
+    pub dashboard: Option<String>,
+    /// Let --dashboard listen on an address other machines can reach (it has no authentication).
+    #[arg(long, requires = "dashboard")]
+    pub dashboard_public: bool,
 }
 
 /// Runs `quadtrack train`.
@@ -84,18 +93,21 @@ fn run_multi_process(args: &TrainArgs, config: &TrainConfig, out: PathBuf) -> an
         args.report_every.is_finite() && args.report_every > 0.0,
         "--report-every must be a positive number of seconds"
     );
-    let options = crate::launch::LaunchOptions {
+    let mut options = crate::launch::LaunchOptions {
         run: args.run.clone().unwrap_or_else(run_name),
         exe: std::env::current_exe().context("cannot find this executable to start the actors and the learner")?,
         out: out.clone(),
         actors: args.actors as usize,
         resume: args.resume.is_some(),
         report_every: std::time::Duration::from_secs_f64(args.report_every),
-        quiet: false,
+        display: args.display.display(config.run.log_every),
         collect_only: false,
         stage: args.stage,
         teacher: args.teacher.clone().filter(|_| args.stage == Stage::Student),
+        live: None,
     };
+    let addr =
+        args.dashboard.as_deref().map(|addr| crate::dashboard::parse_addr(addr, args.dashboard_public)).transpose()?;
     eprintln!(
         "training the {} over {} actor processes: {} envs x {} steps per update, {} steps; machine: {}",
         args.stage,
@@ -105,6 +117,18 @@ fn run_multi_process(args: &TrainArgs, config: &TrainConfig, out: PathBuf) -> an
         config.ppo.total_timesteps,
         crate::machine::Machine::current()
     );
+    // Served from before the launch until the run's end, so a viewer sees it finish.
+    let _dashboard = match addr {
+        Some(addr) => {
+            let live = crate::dashboard::Live::default();
+            options.live = Some(live.clone());
+            let source = crate::dashboard::Source { dirs: vec![out.clone()], live: Some(live) };
+            let dashboard = crate::dashboard::Dashboard::serve(addr, source)?;
+            eprintln!("dashboard at {}", dashboard.url());
+            Some(dashboard)
+        }
+        None => None,
+    };
     let report = crate::launch::launch(config, &options)?;
     let learner = report.learner.unwrap_or_default();
     eprintln!(
@@ -132,7 +156,8 @@ fn run_serial<M: Learnable>(
     let state = crate::process::initial_state::<M>(config, args.resume.as_ref(), args.teacher.as_deref(), &device)?;
     let machine = crate::machine::Machine::current().to_string();
     let what = format!("{} (serial runner)", args.stage);
-    crate::process::train_with_progress::<M, _>(config, state, out, &what, &machine, |state, on_update| {
+    let display = args.display.display(config.run.log_every);
+    crate::process::train_with_progress::<M, _>(config, state, out, &what, &machine, display, |state, on_update| {
         Ok(crate::serial::train(config, state, behavior, &device, on_update)?)
     })?;
     eprintln!("saved checkpoint to {}", out.display());

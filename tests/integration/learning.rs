@@ -17,6 +17,7 @@ use link::{ChunkRef, LearnerLink};
 use nets::model::{gaussian_entropy, gaussian_log_prob};
 use nets::normalize::RunningMeanStd;
 use nets::{CnnActorCritic, MlpActorCritic, Stage, TrainConfig};
+use orchestrator::console::Display;
 use orchestrator::process::{behavior_for, initial_state};
 use sim::TomlConfig;
 
@@ -541,9 +542,15 @@ fn the_evaluation_during_training_is_quadtrack_eval_of_the_same_weights() {
     let _ = std::fs::remove_dir_all(&dir);
     let device = Device::flex().autodiff();
     let state = RunState::<MlpActorCritic>::init(&config, &device).unwrap();
-    orchestrator::process::train_with_progress::<MlpActorCritic, _>(&config, state, &dir, "teacher", "test", |s, f| {
-        Ok(orchestrator::serial::train(&config, s, Box::new(OnPolicy), &device, f)?)
-    })
+    orchestrator::process::train_with_progress::<MlpActorCritic, _>(
+        &config,
+        state,
+        &dir,
+        "teacher",
+        "test",
+        Display::Lines(1),
+        |s, f| Ok(orchestrator::serial::train(&config, s, Box::new(OnPolicy), &device, f)?),
+    )
     .unwrap();
     let curve = std::fs::read_to_string(dir.join("curve.csv")).unwrap();
     let mut lines = curve.lines();
@@ -731,15 +738,23 @@ fn checkpoints_are_saved_during_training_by_the_clock() {
     let device = Device::flex().autodiff();
     let state = RunState::<MlpActorCritic>::init(&config, &device).unwrap();
     let mut saved = Vec::new();
-    orchestrator::process::train_with_progress::<MlpActorCritic, _>(&config, state, &dir, "teacher", "test", |s, f| {
-        let mut record = |log: &learner::UpdateLog, s: &RunState<MlpActorCritic>| {
-            let flow = f(log, s);
-            // What is on disk right after the callback of update n: update n's checkpoint.
-            saved.push(load::<MlpActorCritic>(&dir, &Device::flex()).map(|(_, st)| st.updates_done).ok());
-            flow
-        };
-        Ok(orchestrator::serial::train(&config, s, Box::new(OnPolicy), &device, &mut record)?)
-    })
+    orchestrator::process::train_with_progress::<MlpActorCritic, _>(
+        &config,
+        state,
+        &dir,
+        "teacher",
+        "test",
+        Display::Lines(1),
+        |s, f| {
+            let mut record = |log: &learner::UpdateLog, s: &RunState<MlpActorCritic>| {
+                let flow = f(log, s);
+                // What is on disk right after the callback of update n: update n's checkpoint.
+                saved.push(load::<MlpActorCritic>(&dir, &Device::flex()).map(|(_, st)| st.updates_done).ok());
+                flow
+            };
+            Ok(orchestrator::serial::train(&config, s, Box::new(OnPolicy), &device, &mut record)?)
+        },
+    )
     .unwrap();
     assert_eq!(saved, vec![Some(1), Some(2), Some(3)]);
     std::fs::remove_dir_all(&dir).unwrap();

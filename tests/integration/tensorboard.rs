@@ -8,6 +8,7 @@ use std::process::Command;
 use burn::tensor::Device;
 use learner::RunState;
 use nets::{MlpActorCritic, TrainConfig};
+use orchestrator::console::Display;
 
 /// CRC-32C as TFRecord masks it.
 fn masked(data: &[u8]) -> u32 {
@@ -116,9 +117,15 @@ fn a_run_writes_its_scalars_as_tensorboard_events() {
     let _ = std::fs::remove_dir_all(&dir);
     let device = Device::flex().autodiff();
     let state = RunState::<MlpActorCritic>::init(&config, &device).unwrap();
-    orchestrator::process::train_with_progress::<MlpActorCritic, _>(&config, state, &dir, "teacher", "test", |s, f| {
-        Ok(orchestrator::serial::train(&config, s, Box::new(actor::OnPolicy), &device, f)?)
-    })
+    orchestrator::process::train_with_progress::<MlpActorCritic, _>(
+        &config,
+        state,
+        &dir,
+        "teacher",
+        "test",
+        Display::Lines(1),
+        |s, f| Ok(orchestrator::serial::train(&config, s, Box::new(actor::OnPolicy), &device, f)?),
+    )
     .unwrap();
 
     let path = event_file(&dir);

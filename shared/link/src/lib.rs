@@ -121,10 +121,28 @@ pub trait LearnerLink {
     fn report(&mut self, metrics: &LearnerMetrics) -> Result<(), TransportError>;
 }
 
+/// Where [`log_line`] writes instead of stderr, when a process's terminal view is drawn there.
+type LogSink = std::sync::Arc<dyn Fn(&str) + Send + Sync>;
+
+static LOG_SINK: std::sync::RwLock<Option<LogSink>> = std::sync::RwLock::new(None);
+
+/// Sends this process's log lines to `sink` (a terminal view that prints them above its
+/// progress bar), or back to stderr with None.
+pub fn set_log_sink(sink: Option<LogSink>) {
+    *LOG_SINK.write().unwrap_or_else(|poisoned| poisoned.into_inner()) = sink;
+}
+
 /// Writes one line to stderr, ignoring failure: the orchestrator forwards its children's stderr,
 /// and a process whose reader is gone must still reach its checkpoint or final report instead of
-/// panicking in `eprintln!`. Every process logs through this one function.
+/// panicking in `eprintln!`. Every process logs through this one function (which a terminal
+/// view may redirect, [`set_log_sink`]).
 pub fn log_line(line: std::fmt::Arguments<'_>) {
     use std::io::Write;
-    let _ = writeln!(std::io::stderr().lock(), "{line}");
+    let sink = LOG_SINK.read().unwrap_or_else(|poisoned| poisoned.into_inner()).clone();
+    match sink {
+        Some(sink) => sink(&line.to_string()),
+        None => {
+            let _ = writeln!(std::io::stderr().lock(), "{line}");
+        }
+    }
 }

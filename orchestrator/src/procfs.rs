@@ -1,0 +1,116 @@
+//! What the kernel says of a process: its state, CPU time, resident memory and open
+//! descriptors, read from `/proc`. The one reader of those files, for the hung-process report,
+//! the soak's samples and the dashboard's process table.
+
+/// A process's scheduling state, from `/proc/PID/stat`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ProcState {
+    /// On a CPU or ready to be.
+    Running,
+    /// Waiting for an event (the normal state of a process that waits for data).
+    Sleeping,
+    /// In uninterruptible sleep (usually IO).
+    UninterruptibleSleep,
+    /// Stopped by a signal (SIGSTOP) or a tracer.
+    Stopped,
+    /// Exited, not yet reaped by its parent.
+    Zombie,
+    /// Any other state the kernel reports.
+    Other,
+}
+
+impl std::fmt::Display for ProcState {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            ProcState::Running => "running",
+            ProcState::Sleeping => "sleeping",
+            ProcState::UninterruptibleSleep => "in uninterruptible sleep",
+            ProcState::Stopped => "stopped",
+            ProcState::Zombie => "exited, not yet reaped",
+            ProcState::Other => "in another state",
+        })
+    }
+}
+
+/// One reading of a live process.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ProcSample {
+    /// Its scheduling state.
+    pub state: ProcState,
+    /// User plus system CPU time so far, seconds.
+    pub cpu_s: f64,
+    /// Resident memory, kB.
+    pub rss_kb: u64,
+    /// Open file descriptors.
+    pub fds: u64,
+}
+
+/// Clock ticks per second of `/proc/PID/stat`'s times (`sysconf(_SC_CLK_TCK)`).
+fn ticks_per_s() -> f64 {
+    match nix::unistd::sysconf(nix::unistd::SysconfVar::CLK_TCK) {
+        Ok(Some(ticks)) if ticks > 0 => ticks as f64,
+        _ => 100.0,
+    }
+}
+
+/// Reads `pid`, or None when it is gone (or not readable by this user).
+pub fn sample(pid: u32) -> Option<ProcSample> {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    // The command name in parentheses may hold spaces and parentheses: the fields follow the last one.
+    let fields: Vec<&str> = stat.rsplit_once(") ")?.1.split_whitespace().collect();
+    let state = match fields.first()?.chars().next()? {
+        'R' => ProcState::Running,
+        'S' | 'I' => ProcState::Sleeping,
+        'D' => ProcState::UninterruptibleSleep,
+        'T' | 't' => ProcState::Stopped,
+        'Z' | 'X' => ProcState::Zombie,
+        _ => ProcState::Other,
+    };
+    // utime and stime are fields 14 and 15 of stat; the state is field 3, here at index 0.
+    let ticks = |i: usize| fields.get(i).and_then(|t| t.parse::<u64>().ok()).unwrap_or(0);
+    let cpu_s = (ticks(11) + ticks(12)) as f64 / ticks_per_s();
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap_or_default();
+    let rss_kb = status
+        .lines()
+        .find_map(|l| l.strip_prefix("VmRSS:"))
+        .and_then(|v| v.split_whitespace().next())
+        .and_then(|kb| kb.parse().ok())
+        .unwrap_or(0);
+    let fds = std::fs::read_dir(format!("/proc/{pid}/fd")).map_or(0, |dir| dir.count() as u64);
+    Some(ProcSample { state, cpu_s, rss_kb, fds })
+}
+
+/// Where `pid` waits in the kernel (`/proc/PID/wchan`), if it waits somewhere.
+pub fn wait_channel(pid: u32) -> Option<String> {
+    let wchan = std::fs::read_to_string(format!("/proc/{pid}/wchan")).ok()?;
+    (!wchan.is_empty() && wchan != "0").then_some(wchan)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn this_process_is_running_with_memory_cpu_time_and_descriptors() {
+        // Enough work for the kernel's CPU clock (10 ms ticks) to count some.
+        let start = std::time::Instant::now();
+        let mut busy = 0u64;
+        while start.elapsed() < std::time::Duration::from_millis(50) {
+            busy = busy.wrapping_add(std::hint::black_box(busy) % 7 + 1);
+        }
+        let me = sample(std::process::id()).expect("this process exists");
+        assert_eq!(me.state, ProcState::Running, "{busy}");
+        assert!(me.rss_kb > 100, "{me:?}");
+        assert!(me.fds >= 3, "{me:?}");
+        assert!(me.cpu_s > 0.0, "{me:?}");
+    }
+
+    #[test]
+    fn a_process_that_is_gone_reads_as_none() {
+        let mut child = std::process::Command::new("true").spawn().expect("true runs");
+        let pid = child.id();
+        child.wait().expect("it ends");
+        assert_eq!(sample(pid), None);
+    }
+}
