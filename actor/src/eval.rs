@@ -59,8 +59,23 @@ pub fn evaluate_trained<P: ActorCritic>(
     deterministic: bool,
     seed: u64,
 ) -> Result<EvalReport, ActorError> {
+    evaluate_trained_observed(config, model, obs_rms, episodes, deterministic, seed, &mut |_| {})
+}
+
+/// [`evaluate_trained`], calling `on_episode` with the number of episodes finished so far each
+/// time one ends (for a progress bar).
+pub fn evaluate_trained_observed<P: ActorCritic>(
+    config: &TrainConfig,
+    model: &P,
+    obs_rms: &RunningMeanStd,
+    episodes: usize,
+    deterministic: bool,
+    seed: u64,
+    on_episode: &mut dyn FnMut(usize),
+) -> Result<EvalReport, ActorError> {
     let rms = config.ppo.normalize_obs.then_some(obs_rms);
-    evaluate(&config.sim, model, rms, episodes, eval_envs(P::STAGE), deterministic, seed)
+    let episodes = Episodes { count: episodes, envs: eval_envs(P::STAGE), deterministic, seed };
+    evaluate_observed(&config.sim, model, rms, episodes, on_episode)
 }
 
 /// Runs `episodes` fresh episodes of `model` (either stage) in at most `envs` parallel
@@ -77,11 +92,30 @@ pub fn evaluate<P: ActorCritic>(
     deterministic: bool,
     seed: u64,
 ) -> Result<EvalReport, ActorError> {
-    let envs = envs.clamp(1, episodes.max(1));
+    evaluate_observed(sim, model, obs_rms, Episodes { count: episodes, envs, deterministic, seed }, &mut |_| {})
+}
+
+fn evaluate_observed<P: ActorCritic>(
+    sim: &SimConfig,
+    model: &P,
+    obs_rms: Option<&RunningMeanStd>,
+    episodes: Episodes,
+    on_episode: &mut dyn FnMut(usize),
+) -> Result<EvalReport, ActorError> {
+    let envs = episodes.envs.clamp(1, episodes.count.max(1));
     let policy = model.valid();
     let means = |obs: &OwnedBuffers| mean_actions(&policy, obs_rms, obs, envs);
-    let student = P::STAGE == Stage::Student;
-    evaluate_with(sim, (!student, student), policy.log_std_host(), means, episodes, envs, deterministic, seed)
+    let stages = (P::STAGE == Stage::Teacher, P::STAGE == Stage::Student);
+    evaluate_with(sim, stages, policy.log_std_host(), means, Episodes { envs, ..episodes }, on_episode)
+}
+
+/// What an evaluation runs: how many episodes in how many environments side by side, with the
+/// mean action or sampled ones, seeded from what.
+struct Episodes {
+    count: usize,
+    envs: usize,
+    deterministic: bool,
+    seed: u64,
 }
 
 /// The mean actions of `policy` for the `envs` observations in `obs`, its features normalised
@@ -113,10 +147,8 @@ fn evaluate_with(
     (teacher, student): (bool, bool),
     log_std: Vec<f32>,
     mut means: impl FnMut(&OwnedBuffers) -> Vec<f32>,
-    episodes: usize,
-    envs: usize,
-    deterministic: bool,
-    seed: u64,
+    Episodes { count: episodes, envs, deterministic, seed }: Episodes,
+    on_episode: &mut dyn FnMut(usize),
 ) -> Result<EvalReport, ActorError> {
     let quota: Vec<usize> = (0..envs).map(|e| episodes / envs + usize::from(e < episodes % envs)).collect();
     let mut counted = vec![0usize; envs];
@@ -149,6 +181,7 @@ fn evaluate_with(
             if terminated[e] == 1 || truncated[e] == 1 {
                 counted[e] += 1;
                 done.push((returns[e], lengths[e]));
+                on_episode(done.len());
                 match Ending::of(&terms[e], truncated[e] == 1) {
                     Ending::TimeLimit => truncations += 1,
                     Ending::Collision => collisions += 1,

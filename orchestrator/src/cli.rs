@@ -157,6 +157,10 @@ pub enum BenchCommand {
         /// The teacher of the student runs.
         #[arg(long, default_value = "models/teacher")]
         teacher: PathBuf,
+        /// Also time training with 2 actors with a live dashboard served and polled, against
+        /// the same without (the teacher stage).
+        #[arg(long)]
+        dashboard: bool,
     },
     /// Simulator throughput: physics, environment steps, depth rendering, thread scaling.
     Sim {
@@ -260,8 +264,15 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             Ok(())
         }
         Command::Bench {
-            which: BenchCommand::Scaling { json, updates, repeats, quick, dir, stage: Stage::Student, teacher, .. },
+            which:
+                BenchCommand::Scaling {
+                    json, updates, repeats, quick, dir, stage: Stage::Student, teacher, dashboard, ..
+                },
         } => {
+            anyhow::ensure!(
+                !dashboard,
+                "bench scaling --dashboard times the teacher stage only (leave out --stage student)"
+            );
             let dir = dir.unwrap_or_else(crate::bench::scaling::default_dir);
             let report = crate::bench::scaling::run_student(updates as usize, repeats as usize, quick, &dir, &teacher)?;
             print!("{}", report.table());
@@ -271,10 +282,18 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             Ok(())
         }
         Command::Bench {
-            which: BenchCommand::Scaling { json, plot, updates, repeats, quick, dir, stage: Stage::Teacher, .. },
+            which:
+                BenchCommand::Scaling { json, plot, updates, repeats, quick, dir, stage: Stage::Teacher, dashboard, .. },
         } => {
             let dir = dir.unwrap_or_else(crate::bench::scaling::default_dir);
-            let report = crate::bench::scaling::run(updates as usize, repeats as usize, quick, &dir, plot.as_deref())?;
+            let report = crate::bench::scaling::run(
+                updates as usize,
+                repeats as usize,
+                quick,
+                &dir,
+                plot.as_deref(),
+                dashboard,
+            )?;
             print!("{}", report.table());
             if let Some(path) = json {
                 save_report(&path, &report)?;
@@ -368,5 +387,16 @@ pub fn evaluate<M: Learnable>(
     let (mut config, state) = checkpoint::load::<M>(dir, &Device::flex().autodiff())
         .with_context(|| format!("cannot load {}", dir.display()))?;
     config.sim = scenario_task(&config, scenario)?;
-    Ok(actor::eval::evaluate_trained(&config, &state.model, &state.obs_rms, episodes, deterministic, seed)?)
+    // Drawn only on a terminal.
+    let view = crate::console::View::new(&format!("eval {}", M::STAGE), episodes as u64, "episodes", 0);
+    let mut on_episode = |done: usize| view.set_position(done as u64);
+    Ok(actor::eval::evaluate_trained_observed(
+        &config,
+        &state.model,
+        &state.obs_rms,
+        episodes,
+        deterministic,
+        seed,
+        &mut on_episode,
+    )?)
 }

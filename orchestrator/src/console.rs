@@ -69,14 +69,13 @@ impl View {
         let bar = multi.add(ProgressBar::new(total).with_style(style).with_prefix(what.to_string()));
         let line_style = ProgressStyle::with_template("  {msg}").expect("a valid template");
         let status = (0..status_lines).map(|_| multi.add(ProgressBar::new(1).with_style(line_style.clone()))).collect();
-        let printer = multi.clone();
-        let draws = !multi.is_hidden();
-        link::set_log_sink(draws.then(|| {
-            Arc::new(move |line: &str| {
+        if !multi.is_hidden() {
+            let printer = multi.clone();
+            link::set_log_sink(Some(Arc::new(move |line: &str| {
                 // The bars are redrawn under the line; if the terminal is gone, so is the view.
                 let _ = printer.println(line);
-            }) as Arc<dyn Fn(&str) + Send + Sync>
-        }));
+            })));
+        }
         View { multi, bar, status }
     }
 
@@ -85,9 +84,9 @@ impl View {
         self.bar.set_position(position);
     }
 
-    /// Sets the bar's total.
-    pub fn set_total(&self, total: u64) {
-        self.bar.set_length(total);
+    /// Moves the bar one on.
+    pub fn advance(&self) {
+        self.bar.inc(1);
     }
 
     /// Replaces the status lines (extra lines are dropped, missing ones left empty).
@@ -114,7 +113,9 @@ impl Drop for View {
         for line in &self.status {
             line.abandon();
         }
-        link::set_log_sink(None);
+        if !self.multi.is_hidden() {
+            link::set_log_sink(None);
+        }
     }
 }
 

@@ -5,7 +5,11 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use nets::{MlpActorCritic, TrainConfig};
+use orchestrator::console::DisplayArgs;
 use orchestrator::experiment::{ExperimentArgs, RunResult};
+
+/// Plain lines, as without a terminal, and none per update.
+const QUIET_LINES: DisplayArgs = DisplayArgs { log_every: Some(0), verbose: false };
 use orchestrator::render::RenderArgs;
 
 fn models(name: &str) -> PathBuf {
@@ -149,7 +153,12 @@ seeds = [1]
     let file = dir.join("tiny-experiment.toml");
     let out = dir.join("out");
     let run = || {
-        orchestrator::experiment::run(ExperimentArgs { file: file.clone(), out: Some(out.clone()), report_only: false })
+        orchestrator::experiment::run(ExperimentArgs {
+            file: file.clone(),
+            out: Some(out.clone()),
+            report_only: false,
+            display: QUIET_LINES,
+        })
     };
 
     // A misspelt key of `set` is named.

@@ -2,6 +2,7 @@
 //! internals. The simulator's own tests live in its crate (`shared/sim/src/tests`).
 
 mod bad_input;
+mod dashboard;
 mod episodes;
 mod kernels;
 mod learning;

@@ -19,7 +19,7 @@ use serde_json::Value;
 use sim::TomlConfig;
 
 /// A run name and directory no other test (or test process) uses.
-fn unique(name: &str) -> (String, PathBuf) {
+pub(crate) fn unique(name: &str) -> (String, PathBuf) {
     let run = format!("t{}-{name}", std::process::id());
     let dir = std::env::temp_dir().join("quadtrack-tests").join(&run);
     let _ = std::fs::remove_dir_all(&dir);
@@ -28,7 +28,7 @@ fn unique(name: &str) -> (String, PathBuf) {
 }
 
 /// A config that trains in a few seconds: 8 environments, 16 steps per chunk, small networks.
-fn tiny_config(dir: &Path, updates: u64, actor_restarts: u32) -> PathBuf {
+pub(crate) fn tiny_config(dir: &Path, updates: u64, actor_restarts: u32) -> PathBuf {
     let mut config = TrainConfig::default();
     config.sim.obstacles.count = 4;
     config.model.teacher.hidden = vec![32, 32];
@@ -121,7 +121,7 @@ fn u(v: &Value) -> u64 {
 }
 
 /// After a run: its iceoryx2 root is gone and no shared memory is named for it.
-fn assert_scope_clean(run: &str) {
+pub(crate) fn assert_scope_clean(run: &str) {
     let scope = Scope::new(run).unwrap();
     assert_eq!(scope.leftovers(), Vec::<PathBuf>::new(), "files of run {run} remain");
     assert!(!scope.root().exists(), "the iceoryx2 root of run {run} remains");

@@ -110,14 +110,19 @@ pub fn run(message_bytes: usize, actors: usize, quick: bool) -> Result<IpcReport
     let floats = message_bytes / size_of::<f32>();
     let messages = if quick { 50 } else { 500 };
     // Each rate is the best of a few repetitions, baselines included, as in `bench sim`.
+    let view = crate::console::View::new("bench ipc", 3 * REPETITIONS as u64 + 1, "measurements", 0);
     let mut best = [0.0f64; 3];
     for _ in 0..REPETITIONS {
         best[0] = best[0].max(memcpy(floats, messages));
+        view.advance();
         best[1] = best[1].max(shm(floats, messages)?);
+        view.advance();
         best[2] = best[2].max(uds_bincode(floats, messages / 5)?);
+        view.advance();
     }
     let [memcpy_gbps, shm_gbps, uds_bincode_gbps] = best;
     let (weights_bytes, weights_broadcast_ms, weights_apply_ms) = weights(actors, if quick { 10 } else { 50 })?;
+    view.advance();
     Ok(IpcReport {
         machine: Machine::current(),
         message_bytes: floats * size_of::<f32>(),

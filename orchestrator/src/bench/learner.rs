@@ -265,6 +265,8 @@ pub fn run(quick: bool, peer: Option<Peer<'_>>) -> anyhow::Result<LearnerReport>
     let (flex, ndarray) = (Device::flex(), ndarray_device());
     let mut figures = Vec::new();
     let mut defaults = [0.0f64; 4];
+    // 6 figures on 1 and 2 threads, and the 4 of the default networks.
+    let view = crate::console::View::new("bench learner", 16, "figures", 0);
     for threads in [1, 2] {
         let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build()?;
         pool.install(|| {
@@ -275,7 +277,8 @@ pub fn run(quick: bool, peer: Option<Peer<'_>>) -> anyhow::Result<LearnerReport>
                     samples_per_s: rate,
                     ndarray_samples_per_s: ndarray_rate,
                     pytorch_samples_per_s: None,
-                })
+                });
+                view.advance();
             };
             let (mlp, cnn) = (mlp_shape(64), cnn_shape([64, 64], 0));
             let reference: [(&str, &RateOn<'_>); 6] = [

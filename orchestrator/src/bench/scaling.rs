@@ -17,6 +17,7 @@ use plotters::prelude::*;
 use serde::Serialize;
 
 use super::{GoalRow, goal_rows};
+use crate::console::View;
 use crate::launch::{LaunchOptions, launch};
 use crate::machine::Machine;
 
@@ -49,6 +50,23 @@ pub struct ScalingReport {
     pub train_vs_sample_factory_same_work: f64,
     /// The best training figure over Sample Factory's best raw figure.
     pub train_vs_sample_factory_best: f64,
+    /// Training with 2 actors with and without a live dashboard (`--dashboard`), if measured.
+    pub dashboard: Option<DashboardCost>,
+}
+
+/// What a live dashboard costs the training loop: 2-actor training runs with and without one
+/// (served, sampling the processes every second, and polled by a viewer every second as the
+/// page polls), alternating run by run, the best of each.
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct DashboardCost {
+    /// Environment steps per second without the dashboard.
+    pub without_steps_per_s: f64,
+    /// With it.
+    pub with_steps_per_s: f64,
+    /// With over without.
+    pub ratio: f64,
+    /// Snapshots the viewer fetched over the runs with the dashboard.
+    pub snapshots_served: u64,
 }
 
 impl ScalingReport {
@@ -90,7 +108,23 @@ impl ScalingReport {
                 self.train_vs_sample_factory_best > 1.0,
             ),
         ];
-        out + "\n" + &goal_rows(&rows)
+        out += "\n";
+        out += &goal_rows(&rows);
+        if let Some(d) = &self.dashboard {
+            out += &format!(
+                "\ntraining with 2 actors: {} steps/s without the dashboard, {} with it ({} snapshots served)\n",
+                super::fmt_rate(d.without_steps_per_s),
+                super::fmt_rate(d.with_steps_per_s),
+                d.snapshots_served
+            );
+            out += &goal_rows(&[(
+                "dashboard_with_over_without",
+                format!("{:.3}", d.ratio),
+                ">= 0.97 (within noise)",
+                d.ratio >= 0.97,
+            )]);
+        }
+        out
     }
 }
 
@@ -118,21 +152,35 @@ struct RunFigures {
     rate: f64,
     /// Chunks dropped as stale over chunks the learner received or dropped.
     stale_fraction: f64,
+    /// Snapshots a viewer fetched from the run's dashboard (0 without one).
+    snapshots_served: u64,
 }
 
-fn one_run(config: &TrainConfig, actors: usize, collect_only: bool, dir: &Path) -> anyhow::Result<f64> {
-    Ok(one_run_of(config, Stage::Teacher, None, actors, collect_only, dir)?.rate)
-}
-
-fn one_run_of(
-    config: &TrainConfig,
+/// One benchmark run: its stage, actors, whether it only collects, and whether a dashboard of it
+/// is served and polled.
+#[derive(Debug, Clone, Copy)]
+struct RunKind<'a> {
     stage: Stage,
-    teacher: Option<&Path>,
+    teacher: Option<&'a Path>,
     actors: usize,
     collect_only: bool,
-    dir: &Path,
-) -> anyhow::Result<RunFigures> {
-    let out = dir.join(format!("{stage}-{}-{actors}", if collect_only { "collect" } else { "train" }));
+    dashboard: bool,
+}
+
+impl RunKind<'_> {
+    fn teacher(actors: usize, collect_only: bool) -> RunKind<'static> {
+        RunKind { stage: Stage::Teacher, teacher: None, actors, collect_only, dashboard: false }
+    }
+}
+
+fn one_run_of(config: &TrainConfig, kind: RunKind<'_>, dir: &Path, view: &View) -> anyhow::Result<RunFigures> {
+    let RunKind { stage, teacher, actors, collect_only, dashboard } = kind;
+    let what = if collect_only { "collect" } else { "train" };
+    view.set_status(&[format!(
+        "{stage} {what} with {actors} actors{}",
+        if dashboard { " and a dashboard" } else { "" }
+    )]);
+    let out = dir.join(format!("{stage}-{what}-{actors}{}", if dashboard { "-dashboard" } else { "" }));
     let _ = std::fs::remove_dir_all(&out);
     let options = LaunchOptions {
         run: format!("bench-scaling-{}-{actors}-{}", u8::from(collect_only), std::process::id()),
@@ -142,21 +190,69 @@ fn one_run_of(
         resume: false,
         report_every: std::time::Duration::from_secs(3600),
         display: crate::console::Display::Quiet,
-        live: None,
+        live: dashboard.then(crate::dashboard::Live::default),
         collect_only,
         stage,
         teacher: teacher.map(Path::to_path_buf),
     };
+    let served = match &options.live {
+        Some(live) => {
+            let source = crate::dashboard::Source { dirs: vec![out.clone()], live: Some(live.clone()) };
+            let dashboard = crate::dashboard::Dashboard::serve("127.0.0.1:0".parse()?, source)?;
+            Some(Viewer::start(dashboard))
+        }
+        None => None,
+    };
     let report = launch(config, &options)?;
+    let snapshots_served = served.map_or(0, Viewer::stop);
     let rate = steady_rate(&out.join("curve.csv"))?;
     let learner = report.learner.unwrap_or_default();
     let stale_fraction = learner.chunks_stale as f64 / (learner.chunks_received + learner.chunks_stale).max(1) as f64;
-    eprintln!(
-        "{stage} {} with {actors} actors: {rate:.0} env steps/s, {:.1}% of chunks stale",
-        if collect_only { "collect" } else { "train" },
+    view.println(&format!(
+        "{stage} {what} with {actors} actors{}: {rate:.0} env steps/s, {:.1}% of chunks stale",
+        if dashboard { " and a dashboard" } else { "" },
         100.0 * stale_fraction
-    );
-    Ok(RunFigures { rate, stale_fraction })
+    ));
+    view.advance();
+    Ok(RunFigures { rate, stale_fraction, snapshots_served })
+}
+
+/// A dashboard being served and a viewer fetching its snapshot every second, as the page does.
+struct Viewer {
+    dashboard: crate::dashboard::Dashboard,
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    thread: std::thread::JoinHandle<u64>,
+}
+
+impl Viewer {
+    fn start(dashboard: crate::dashboard::Dashboard) -> Viewer {
+        use std::io::{Read, Write};
+        let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let (addr, stopping) = (dashboard.addr(), stop.clone());
+        let thread = std::thread::spawn(move || {
+            let mut served = 0;
+            while !stopping.load(std::sync::atomic::Ordering::Relaxed) {
+                if let Ok(mut stream) = std::net::TcpStream::connect(addr) {
+                    let request = "GET /api/snapshot HTTP/1.1\r\nHost: localhost\r\nConnection: close\r\n\r\n";
+                    let mut body = Vec::new();
+                    if stream.write_all(request.as_bytes()).is_ok() && stream.read_to_end(&mut body).is_ok() {
+                        served += u64::from(body.starts_with(b"HTTP/1.1 200"));
+                    }
+                }
+                std::thread::sleep(std::time::Duration::from_secs(1));
+            }
+            served
+        });
+        Viewer { dashboard, stop, thread }
+    }
+
+    /// Stops the viewer and the dashboard; the snapshots it was served.
+    fn stop(self) -> u64 {
+        self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        let served = self.thread.join().unwrap_or(0);
+        drop(self.dashboard);
+        served
+    }
 }
 
 /// Runs the measurements: `updates` updates per run (fewer with `quick`), the best of `repeats`
@@ -167,6 +263,7 @@ pub fn run(
     quick: bool,
     dir: &Path,
     plot: Option<&Path>,
+    dashboard: bool,
 ) -> anyhow::Result<ScalingReport> {
     let mut config = TrainConfig::default();
     config.ppo.update_epochs = 4;
@@ -181,10 +278,13 @@ pub fn run(
     collect_config.ppo.total_timesteps *= 10;
     // Each figure is the best of `repeats` runs, as in `bench sim`: on a shared VM a slow run
     // says more about the neighbours than about the runtime.
+    let repeats = repeats.max(1);
+    let runs = repeats * (5 + if dashboard { 2 } else { 0 });
+    let view = View::new("bench scaling", runs as u64, "runs", 1);
     let best = |config: &TrainConfig, actors: usize, collect_only: bool| -> anyhow::Result<f64> {
         let mut rate: f64 = 0.0;
-        for _ in 0..repeats.max(1) {
-            rate = rate.max(one_run(config, actors, collect_only, dir)?);
+        for _ in 0..repeats {
+            rate = rate.max(one_run_of(config, RunKind::teacher(actors, collect_only), dir, &view)?.rate);
         }
         Ok(rate)
     };
@@ -194,18 +294,37 @@ pub fn run(
     for actors in [1, 2, 4] {
         train.insert(actors, best(&config, actors, false)?);
     }
+    // Without and with alternate, so a slow spell of the machine lowers both.
+    let dashboard = if dashboard {
+        let (mut without, mut with, mut snapshots_served) = (0.0f64, 0.0f64, 0);
+        for _ in 0..repeats {
+            without = without.max(one_run_of(&config, RunKind::teacher(2, false), dir, &view)?.rate);
+            let figures = one_run_of(&config, RunKind { dashboard: true, ..RunKind::teacher(2, false) }, dir, &view)?;
+            with = with.max(figures.rate);
+            snapshots_served += figures.snapshots_served;
+        }
+        Some(DashboardCost {
+            without_steps_per_s: without,
+            with_steps_per_s: with,
+            ratio: with / without,
+            snapshots_served,
+        })
+    } else {
+        None
+    };
     let best_train = train.values().copied().fold(0.0, f64::max);
     let report = ScalingReport {
         machine: Machine::current(),
         envs: config.ppo.num_envs,
         steps_per_chunk: config.ppo.num_steps,
         epochs_x_minibatches: (config.ppo.update_epochs, config.ppo.num_minibatches),
-        repeats: repeats.max(1),
+        repeats,
         collect_speedup_2_actors: collect[&2] / collect[&1],
         train_vs_sample_factory_same_work: best_train / SAMPLE_FACTORY_CLEANRL_WORK_FRAMES_PER_S,
         train_vs_sample_factory_best: best_train / SAMPLE_FACTORY_BEST_FRAMES_PER_S,
         collect_steps_per_s: collect,
         train_steps_per_s: train,
+        dashboard,
     };
     if let Some(path) = plot {
         draw(&report, path)?;
@@ -355,14 +474,21 @@ pub fn run_student(
     let samples_per_s = super::learner::student_train_rate(&config.model.student, camera, minibatch, budget);
     let bound = samples_per_s / config.ppo.update_epochs as f64;
     eprintln!("learner alone: {samples_per_s:.0} samples/s at minibatch {minibatch}, {bound:.0} env steps/s");
+    let view = View::new("bench scaling", (4 * repeats.max(1)) as u64, "runs", 1);
+    let kind = |actors: usize, collect_only: bool| RunKind {
+        stage: Stage::Student,
+        teacher: Some(teacher),
+        actors,
+        collect_only,
+        dashboard: false,
+    };
     let (mut collect, mut train, mut stale) = (BTreeMap::new(), BTreeMap::new(), BTreeMap::new());
     for actors in [1, 2] {
         let mut best_collect: f64 = 0.0;
         let mut best_train: Option<RunFigures> = None;
         for _ in 0..repeats.max(1) {
-            best_collect =
-                best_collect.max(one_run_of(&config, Stage::Student, Some(teacher), actors, true, dir)?.rate);
-            let figures = one_run_of(&config, Stage::Student, Some(teacher), actors, false, dir)?;
+            best_collect = best_collect.max(one_run_of(&config, kind(actors, true), dir, &view)?.rate);
+            let figures = one_run_of(&config, kind(actors, false), dir, &view)?;
             if best_train.is_none_or(|b| figures.rate > b.rate) {
                 best_train = Some(figures);
             }

@@ -60,7 +60,9 @@ pub fn run(config: SimConfig, batch: usize, quick: bool) -> Result<SimReport, si
     let one = pool(1);
     let two = pool(2);
 
+    let view = crate::console::View::new("bench sim", 5, "figures", 0);
     let physics_substeps_per_s = one.install(|| best_rate(budget, || physics_substeps(&model, 20_000)));
+    view.advance();
     // One and two threads alternate repetition by repetition, so that a slow spell of this shared
     // machine lowers both figures rather than only the one measured during it.
     let env_rates = |student: bool, steps: usize| {
@@ -69,7 +71,9 @@ pub fn run(config: SimConfig, batch: usize, quick: bool) -> Result<SimReport, si
         best_rates(budget / 2, || one.install(|| on_one.run(steps)), || two.install(|| on_two.run(steps)))
     };
     let (env_steps_per_s_teacher, teacher_two) = env_rates(false, (3200 / batch).max(1));
+    view.advance();
     let (env_steps_per_s_student, student_two) = env_rates(true, (640 / batch).max(1));
+    view.advance();
     let vecenv_speedup_2_threads = teacher_two / env_steps_per_s_teacher;
     let vecenv_speedup_2_threads_student = student_two / env_steps_per_s_student;
 
@@ -82,6 +86,7 @@ pub fn run(config: SimConfig, batch: usize, quick: bool) -> Result<SimReport, si
         }
         scenes.len() as u64
     });
+    view.advance();
     let depth_images_per_s_parry = best_rate(budget, || {
         for (pose, obstacles, target) in scenes.iter().take(4) {
             render_parry(&model.camera, pose, obstacles, target, &mut image);
@@ -89,6 +94,7 @@ pub fn run(config: SimConfig, batch: usize, quick: bool) -> Result<SimReport, si
         }
         4
     });
+    view.advance();
     Ok(SimReport {
         machine: Machine::current(),
         batch_envs: batch,

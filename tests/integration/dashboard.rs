@@ -1,0 +1,410 @@
+//! What a person sees: the web dashboard of a live run loaded in headless Chromium, the
+//! dashboard of finished runs, and the terminal view under tmux. Chromium and tmux come from
+//! the distribution's packages (`.ci/run` installs them when missing); a test without them says
+//! so and checks what it can without.
+
+use std::io::{BufRead, BufReader, Read, Write};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use nix::sys::signal::{Signal, kill};
+use nix::unistd::Pid;
+use serde_json::Value;
+
+use crate::runtime::{assert_scope_clean, quadtrack, tiny_config, unique};
+
+/// A quadtrack process whose stderr lines are collected as they come; killed and reaped if the
+/// test fails before joining it.
+struct Watched {
+    child: Option<Child>,
+    lines: Arc<Mutex<Vec<String>>>,
+}
+
+impl Watched {
+    fn spawn(args: &[&str]) -> Watched {
+        let mut child = Command::new(quadtrack())
+            .args(args)
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("the quadtrack binary starts");
+        let lines = Arc::new(Mutex::new(Vec::new()));
+        let (stderr, sink) = (child.stderr.take().unwrap(), lines.clone());
+        std::thread::spawn(move || {
+            for line in BufReader::new(stderr).lines().map_while(Result::ok) {
+                sink.lock().unwrap().push(line);
+            }
+        });
+        Watched { child: Some(child), lines }
+    }
+
+    fn pid(&self) -> u32 {
+        self.child.as_ref().unwrap().id()
+    }
+
+    fn stderr(&self) -> String {
+        self.lines.lock().unwrap().join("\n")
+    }
+
+    /// The address of the dashboard it announced on stderr.
+    fn dashboard_addr(&self, limit: Duration) -> String {
+        let start = Instant::now();
+        loop {
+            let announced = self.lines.lock().unwrap().iter().find_map(|l| {
+                l.split_once("dashboard at http://").map(|(_, rest)| rest.split(['/', ' ']).next().unwrap().to_string())
+            });
+            if let Some(addr) = announced {
+                return addr;
+            }
+            assert!(start.elapsed() < limit, "no dashboard address announced; stderr:\n{}", self.stderr());
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+
+    /// Asks it to stop (SIGINT, as Ctrl-C) and waits for it; whether it exited well.
+    fn interrupt_and_join(mut self, limit: Duration) -> bool {
+        let mut child = self.child.take().unwrap();
+        kill(Pid::from_raw(child.id() as i32), Signal::SIGINT).unwrap();
+        let start = Instant::now();
+        loop {
+            if let Some(status) = child.try_wait().unwrap() {
+                return status.success();
+            }
+            if start.elapsed() > limit {
+                let _ = child.kill();
+                let _ = child.wait();
+                panic!("quadtrack did not stop in {limit:?}; stderr:\n{}", self.stderr());
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+}
+
+impl Drop for Watched {
+    fn drop(&mut self) {
+        if let Some(mut child) = self.child.take() {
+            let _ = child.kill();
+            let _ = child.wait();
+        }
+    }
+}
+
+/// The body of `GET path` from `addr`, and its status line.
+fn get(addr: &str, path: &str) -> (String, String) {
+    let mut stream = std::net::TcpStream::connect(addr).unwrap_or_else(|e| panic!("cannot reach {addr}: {e}"));
+    // HTTP/1.0: the answer comes whole, not in chunks.
+    write!(stream, "GET {path} HTTP/1.0\r\nHost: {addr}\r\n\r\n").unwrap();
+    let mut response = String::new();
+    stream.read_to_string(&mut response).unwrap();
+    let (head, body) = response.split_once("\r\n\r\n").expect("an HTTP response");
+    (head.lines().next().unwrap_or("").to_string(), body.to_string())
+}
+
+fn snapshot(addr: &str) -> Value {
+    let (status, body) = get(addr, "/api/snapshot");
+    assert!(status.contains("200"), "{status}");
+    serde_json::from_str(&body).unwrap()
+}
+
+/// The values of `column` in a snapshot table (`{"columns": [...], "rows": [[...]]}`).
+fn column(table: &Value, column: &str) -> Vec<f64> {
+    let i = table["columns"].as_array().unwrap().iter().position(|c| c == column).unwrap_or_else(|| panic!("{column}"));
+    table["rows"].as_array().unwrap().iter().filter_map(|row| row[i].as_f64()).collect()
+}
+
+/// Chromium, if installed: the distribution's names for it.
+fn chromium() -> Option<PathBuf> {
+    ["chromium", "chromium-browser", "google-chrome"].iter().find_map(|name| {
+        let found = Command::new("sh").args(["-c", &format!("command -v {name}")]).output().ok()?;
+        let path = String::from_utf8(found.stdout).ok()?.trim().to_string();
+        (!path.is_empty()).then(|| PathBuf::from(path))
+    })
+}
+
+/// The page at `url` as headless Chromium has it after its script ran for a few seconds.
+fn rendered_dom(chromium: &Path, url: &str) -> String {
+    let out = Command::new(chromium)
+        .args(["--headless=new", "--no-sandbox", "--disable-gpu", "--virtual-time-budget=5000", "--dump-dom", url])
+        .stderr(Stdio::null())
+        .output()
+        .expect("chromium starts");
+    assert!(out.status.success(), "chromium failed: {:?}", out.status);
+    String::from_utf8(out.stdout).unwrap()
+}
+
+/// The value of attribute `name` in every element of `dom` that has it, in order.
+fn attributes<'a>(dom: &'a str, name: &str) -> Vec<&'a str> {
+    let key = format!(" {name}=\"");
+    dom.match_indices(&key).map(|(at, _)| dom[at + key.len()..].split('"').next().unwrap()).collect()
+}
+
+/// The part of `dom` holding the chart `id` (up to the next chart).
+fn chart<'a>(dom: &'a str, id: &str) -> &'a str {
+    let start = dom.find(&format!("data-chart=\"{id}\"")).unwrap_or_else(|| panic!("no chart {id} on the page"));
+    let rest = &dom[start + 1..];
+    &dom[start..start + 1 + rest.find("data-chart=").unwrap_or(rest.len())]
+}
+
+/// The (points, last value) of series `label` in a chart's part of the page.
+fn drawn_series(chart: &str, label: &str) -> (usize, f64) {
+    let key = format!("data-series=\"{label}\"");
+    let at = chart.find(&key).unwrap_or_else(|| panic!("no series {label}: {chart}"));
+    let element = &chart[at..at + chart[at..].find('>').unwrap()];
+    let points = attributes(element, "data-points")[0].parse().unwrap();
+    let last = attributes(element, "data-last")[0].parse().unwrap();
+    (points, last)
+}
+
+/// The numbers of `column` in the CSV file at `path`, as the run wrote them.
+fn file_column(path: &Path, column: &str) -> Vec<f64> {
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let mut lines = text.lines();
+    let i = lines.next().unwrap().split(',').position(|c| c == column).unwrap_or_else(|| panic!("{column}"));
+    lines.filter_map(|line| line.split(',').nth(i)?.parse().ok()).collect()
+}
+
+/// A series drawn on the page has points, and its last one is a figure the run wrote.
+fn assert_drawn_from(file: &Path, column_name: &str, (points, last): (usize, f64), what: &str) {
+    assert!(points >= 2, "{what}: {points} points drawn");
+    let values = file_column(file, column_name);
+    assert!(
+        values.iter().any(|v| (v - last).abs() <= 1e-9 * v.abs().max(1.0)),
+        "{what}: {last} is not among the {} values of {column_name} in {}",
+        values.len(),
+        file.display()
+    );
+}
+
+#[test]
+fn a_live_runs_dashboard_page_shows_its_processes_throughput_and_learning_in_chromium() {
+    let (run, dir) = unique("dashboard");
+    let config = tiny_config(&dir, 1_000_000, 0);
+    let out = dir.join("out");
+    let train = Watched::spawn(&[
+        "train",
+        "--run",
+        &run,
+        "--config",
+        config.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--actors",
+        "2",
+        "--report-every",
+        "0.5",
+        "--dashboard",
+        "127.0.0.1:0",
+    ]);
+    let addr = train.dashboard_addr(Duration::from_secs(30));
+    // Live data: throughput rows, updates and all three processes.
+    let start = Instant::now();
+    loop {
+        let s = snapshot(&addr);
+        let run = &s["runs"][0];
+        let rows = |t: &str| run[t]["rows"].as_array().map_or(0, Vec::len);
+        let processes = run["live"]["processes"].as_array().map_or(0, Vec::len);
+        if rows("throughput") >= 3 && rows("curve") >= 3 && processes == 3 {
+            break;
+        }
+        assert!(start.elapsed() < Duration::from_secs(90), "no live data; snapshot {s}; stderr:\n{}", train.stderr());
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    let (status, page) = get(&addr, "/");
+    assert!(status.contains("200") && page.contains("<script>"), "{status}");
+    assert!(get(&addr, "/nothing-here").0.contains("404"));
+
+    match chromium() {
+        None => eprintln!("SKIPPED the browser half: no chromium installed (.ci/run installs the distribution's)"),
+        Some(chromium) => {
+            let dom = rendered_dom(&chromium, &format!("http://{addr}/"));
+            // Taken after the page's own fetch, so every figure it drew is in this one.
+            let after = snapshot(&addr);
+            let view = &after["runs"][0];
+            // The process table: the learner and both actors, the run's real children.
+            let children = std::fs::read_to_string(format!("/proc/{0}/task/{0}/children", train.pid())).unwrap();
+            let mut children: Vec<&str> = children.split_whitespace().collect();
+            children.sort();
+            let mut shown = attributes(&dom, "data-pid");
+            shown.sort();
+            assert_eq!(shown, children, "the page's process table against the orchestrator's children");
+            assert_eq!(attributes(&dom, "data-label"), ["learner", "actor 0", "actor 1"]);
+            let live: Vec<String> =
+                view["live"]["processes"].as_array().unwrap().iter().map(|p| p["pid"].to_string()).collect();
+            let mut live: Vec<&str> = live.iter().map(String::as_str).collect();
+            live.sort();
+            assert_eq!(shown, live);
+            // The charts are drawn from the run's own figures.
+            let throughput = &out.join("throughput.csv");
+            let env = chart(&dom, "env_steps_per_s");
+            assert_drawn_from(throughput, "env_steps_per_s", drawn_series(env, "all actors"), "env steps/s");
+            assert_drawn_from(throughput, "actor_1_steps_per_s", drawn_series(env, "actor 1"), "actor 1 steps/s");
+            let learner = drawn_series(chart(&dom, "learner_samples_per_s"), "samples/s");
+            assert_drawn_from(throughput, "learner_samples_per_s", learner, "learner samples/s");
+            let lag = drawn_series(chart(&dom, "lag"), "max");
+            assert_drawn_from(throughput, "lag_max", lag, "policy lag");
+            let curve = &out.join("curve.csv");
+            let training = drawn_series(chart(&dom, "return"), "training");
+            assert_drawn_from(curve, "mean_return", training, "training return");
+            let entropy = drawn_series(chart(&dom, "entropy"), "entropy");
+            assert_drawn_from(curve, "entropy", entropy, "entropy");
+            // The run card: its directory, machine and budget.
+            assert_eq!(attributes(&dom, "data-run"), [out.to_str().unwrap()]);
+            let machine = view["info"]["machine"].as_str().unwrap();
+            assert!(dom.contains(machine), "the machine {machine} is not on the page");
+            assert!(dom.contains("data-field=\"ETA\""), "no ETA on the page");
+        }
+    }
+    assert!(train.interrupt_and_join(Duration::from_secs(60)), "the run did not stop cleanly");
+    assert_scope_clean(&run);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn finished_runs_are_served_from_their_files_and_overlaid() {
+    let (run, dir) = unique("dashboard-finished");
+    let config = tiny_config(&dir, 6, 0);
+    let outs: Vec<PathBuf> = ["a", "b"].iter().map(|name| dir.join(name)).collect();
+    for (i, out) in outs.iter().enumerate() {
+        let run = format!("{run}-{i}");
+        let output = Command::new(quadtrack())
+            .args(["train", "--run", &run, "--config", config.to_str().unwrap(), "--out", out.to_str().unwrap()])
+            .args(["--report-every", "0.2"])
+            .output()
+            .unwrap();
+        assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
+        // Without a terminal the plain lines are written, and the throughput log beside the curve.
+        let stderr = String::from_utf8_lossy(&output.stderr);
+        assert!(stderr.contains("[quadtrack] ") && stderr.contains("done in"), "{stderr}");
+        assert!(out.join("throughput.csv").is_file() && out.join("run-info.json").is_file());
+    }
+    let (a, b) = (outs[0].to_str().unwrap(), outs[1].to_str().unwrap());
+    let served = Watched::spawn(&["dashboard", a, b, "--addr", "127.0.0.1:0"]);
+    let addr = served.dashboard_addr(Duration::from_secs(30));
+    let s = snapshot(&addr);
+    let runs = s["runs"].as_array().unwrap();
+    assert_eq!(runs.len(), 2);
+    for (view, out) in runs.iter().zip(&outs) {
+        assert_eq!(view["dir"], out.to_str().unwrap());
+        assert!(view["live"].is_null(), "a finished run has no live status");
+        let steps = column(&view["curve"], "global_step");
+        assert_eq!(steps.last().copied(), Some(6.0 * 128.0), "the curve of {}", out.display());
+        assert_eq!(view["info"]["stage"], "teacher");
+    }
+    if let Some(chromium) = chromium() {
+        let dom = rendered_dom(&chromium, &format!("http://{addr}/"));
+        // Both runs' curves are drawn in one chart, named by run.
+        let returns = chart(&dom, "return");
+        for name in ["a", "b"] {
+            let label = format!("{}/{name}: training", dir.file_name().unwrap().to_str().unwrap());
+            assert_drawn_from(&dir.join(name).join("curve.csv"), "mean_return", drawn_series(returns, &label), &label);
+        }
+        // A finished run has no process table.
+        assert!(attributes(&dom, "data-pid").is_empty());
+    } else {
+        eprintln!("SKIPPED the browser half: no chromium installed");
+    }
+    assert!(served.interrupt_and_join(Duration::from_secs(10)));
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn bad_dashboard_arguments_get_one_line_errors() {
+    let cases: [(&[&str], &str); 3] = [
+        (&["train", "--dashboard", "0.0.0.0:8600", "--total-timesteps", "1"], "not a loopback address"),
+        (&["train", "--dashboard", "localhost", "--total-timesteps", "1"], "not an address and port"),
+        (&["dashboard", "/nonexistent/run"], "is not a run directory"),
+    ];
+    for (args, expected) in cases {
+        let out = Command::new(quadtrack()).args(args).output().unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{args:?} succeeded");
+        assert_eq!(stderr.trim().lines().count(), 1, "{args:?}: {stderr}");
+        assert!(stderr.contains(expected), "{args:?}: {stderr}");
+    }
+}
+
+/// A tmux session that is killed when the test ends, however it ends.
+struct Tmux(String);
+
+impl Tmux {
+    /// Runs `command` in a detached session of `width` columns.
+    fn start(name: &str, command: &str) -> Tmux {
+        let status = Command::new("tmux")
+            .args(["new-session", "-d", "-s", name, "-x", "200", "-y", "50", command])
+            .status()
+            .expect("tmux starts");
+        assert!(status.success(), "tmux could not start a session");
+        Tmux(name.to_string())
+    }
+
+    fn screen(&self) -> String {
+        let out = Command::new("tmux").args(["capture-pane", "-p", "-t", &self.0]).output().unwrap();
+        String::from_utf8_lossy(&out.stdout).into_owned()
+    }
+
+    /// The screen once `marker` is on it.
+    fn wait_for(&self, marker: &str, limit: Duration) -> String {
+        let start = Instant::now();
+        loop {
+            let screen = self.screen();
+            if screen.contains(marker) {
+                return screen;
+            }
+            assert!(start.elapsed() < limit, "no {marker:?} on the screen after {limit:?}:\n{screen}");
+            std::thread::sleep(Duration::from_millis(200));
+        }
+    }
+}
+
+impl Drop for Tmux {
+    fn drop(&mut self) {
+        let _ = Command::new("tmux").args(["kill-session", "-t", &self.0]).status();
+    }
+}
+
+#[test]
+fn the_terminal_view_is_a_progress_bar_and_a_status_block_under_tmux() {
+    if Command::new("tmux").arg("-V").output().is_err() {
+        eprintln!("SKIPPED: no tmux installed (.ci/run installs the distribution's)");
+        return;
+    }
+    let (run, dir) = unique("terminal");
+    let config = tiny_config(&dir, 40, 0);
+    let shell = |extra: &str, out: &str, run: &str| {
+        format!(
+            "{} train --run {run} --config {} --out {} --report-every 0.5 {extra}; echo EXIT=$?; sleep 600",
+            quadtrack().display(),
+            config.display(),
+            dir.join(out).display()
+        )
+    };
+    let session = format!("{run}-view");
+    let view = Tmux::start(&session, &shell("", "view", &format!("{run}-a")));
+    let screen = view.wait_for("EXIT=", Duration::from_secs(120));
+    assert!(screen.contains("EXIT=0"), "{screen}");
+    let lines: Vec<&str> = screen.lines().collect();
+    let bar = lines.iter().find(|l| l.starts_with("teacher [")).unwrap_or_else(|| panic!("no progress bar:\n{screen}"));
+    assert!(bar.contains("5,120/5,120 steps") && bar.contains("ETA"), "{bar}");
+    for status in ["  update 40 |", "  env steps/s ", "  chunks "] {
+        assert!(lines.iter().any(|l| l.starts_with(status)), "no status line {status:?}:\n{screen}");
+    }
+    // The updates are in the status block, not one line each.
+    assert!(!screen.contains("[learner] update "), "per-update lines under the view:\n{screen}");
+    assert!(!screen.contains("| env steps/s"), "throughput lines under the view:\n{screen}");
+    assert!(screen.contains("done in"), "{screen}");
+    drop(view);
+
+    let lines_session = format!("{run}-lines");
+    let plain = Tmux::start(&lines_session, &shell("--log-every 10", "lines", &format!("{run}-b")));
+    let screen = plain.wait_for("EXIT=", Duration::from_secs(120));
+    assert!(screen.contains("EXIT=0"), "{screen}");
+    assert!(screen.contains("[learner] update    40 step"), "--log-every 10 brings the lines back:\n{screen}");
+    assert!(!screen.lines().any(|l| l.starts_with("teacher [")), "a bar with --log-every:\n{screen}");
+    drop(plain);
+    for suffix in ["a", "b"] {
+        assert_scope_clean(&format!("{run}-{suffix}"));
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
