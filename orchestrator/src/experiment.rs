@@ -189,8 +189,7 @@ pub fn run(args: ExperimentArgs) -> anyhow::Result<()> {
                 continue;
             }
             eprintln!("[{}/{}] {} seed {seed}: training into {}", i + 1, runs.len(), arm.name, dir.display());
-            let label = format!("[{}/{}] {} seed {seed}", i + 1, runs.len(), arm.name);
-            let result = train_and_evaluate(&experiment, arm, *seed, &dir, &label, args.display)?;
+            let result = train_and_evaluate(&experiment, arm, *seed, &dir, args.display)?;
             eprintln!(
                 "[{}/{}] {} seed {seed}: {} steps in {:.0} s, alone {:.2} ± {:.2} over {} episodes",
                 i + 1,
@@ -222,7 +221,6 @@ fn train_and_evaluate(
     arm: &Arm,
     seed: u64,
     dir: &Path,
-    label: &str,
     display: crate::console::DisplayArgs,
 ) -> anyhow::Result<RunResult> {
     if dir.exists() {
@@ -232,8 +230,8 @@ fn train_and_evaluate(
     let config = arm.config(experiment, seed)?;
     let display = display.display(config.run.log_every);
     match arm.stage {
-        Stage::Teacher => train_one::<MlpActorCritic>(experiment, arm, &config, seed, dir, label, display),
-        Stage::Student => train_one::<CnnActorCritic>(experiment, arm, &config, seed, dir, label, display),
+        Stage::Teacher => train_one::<MlpActorCritic>(experiment, arm, &config, seed, dir, display),
+        Stage::Student => train_one::<CnnActorCritic>(experiment, arm, &config, seed, dir, display),
     }
 }
 
@@ -243,7 +241,6 @@ fn train_one<M: Learnable>(
     config: &TrainConfig,
     seed: u64,
     dir: &Path,
-    label: &str,
     display: crate::console::Display,
 ) -> anyhow::Result<RunResult> {
     let teacher = experiment.teacher.as_deref().filter(|_| arm.stage == Stage::Student);
@@ -251,7 +248,7 @@ fn train_one<M: Learnable>(
     let device = Device::flex().autodiff();
     let state = crate::process::initial_state::<M>(config, None, teacher, &device)?;
     let machine = crate::machine::Machine::current().to_string();
-    let what = format!("{label}: {} (serial runner)", arm.stage);
+    let what = format!("{} ({}, seed {seed}, serial runner)", arm.stage, arm.name);
     let start = Instant::now();
     let (state, _) =
         crate::process::train_with_progress::<M, _>(config, state, dir, &what, &machine, display, |state, cb| {

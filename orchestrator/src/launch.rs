@@ -383,6 +383,7 @@ fn supervise(
     let mut latest_actor: HashMap<u32, ActorMetrics> = HashMap::new();
     let mut latest_learner = LearnerMetrics::default();
     let mut interval = Interval::start(&latest_actor, LearnerMetrics::default());
+    let mut origin: Option<(Instant, u64)> = None;
     let mut stopping: Option<Instant> = None;
     let mut learner_status: Option<ExitStatus> = None;
     let (mut all_actors_lost, mut actors_done) = (false, false);
@@ -398,6 +399,8 @@ fn supervise(
         }
         for m in poll.learner_metrics {
             interval.add_lag(&m);
+            // The ETA counts from the learner's first report: a resumed run starts at its checkpoint.
+            origin.get_or_insert((Instant::now(), m.global_step));
             latest_learner = m;
         }
         if let Some(view) = &view {
@@ -533,15 +536,17 @@ fn supervise(
         {
             let rows = processes.rows(learner.as_ref(), &actors, &last_beat, &latest_actor, &latest_learner);
             let mut live = live.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
-            let elapsed_s = start.elapsed().as_secs_f64();
             let done = latest_learner.global_step;
-            let rate = done as f64 / elapsed_s.max(1e-9);
+            let eta_s = origin.and_then(|(since, from)| {
+                let rate = done.saturating_sub(from) as f64 / since.elapsed().as_secs_f64().max(1e-9);
+                (rate > 0.0).then(|| budget.saturating_sub(done) as f64 / rate)
+            });
             *live = LiveStatus {
-                elapsed_s,
+                elapsed_s: start.elapsed().as_secs_f64(),
                 global_step: done,
                 budget_steps: budget,
                 steps_per_s: report.last_throughput.total_steps_per_s,
-                eta_s: (done > 0).then(|| budget.saturating_sub(done) as f64 / rate),
+                eta_s,
                 chunks: [
                     latest_learner.chunks_received,
                     latest_learner.chunks_stale,

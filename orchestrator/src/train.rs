@@ -49,7 +49,8 @@ pub struct TrainArgs {
     #[command(flatten)]
     pub display: crate::console::DisplayArgs,
     /// Serve a live dashboard of the run on this address (loopback; port 0 picks a free one).
-    #[arg(long, num_args = 0..=1, default_missing_value = crate::dashboard::DEFAULT_ADDR, conflicts_with = "in_process")]
+    /// With --in-process it shows the run's files only (the serial runner has no processes to watch).
+    #[arg(long, num_args = 0..=1, default_missing_value = crate::dashboard::DEFAULT_ADDR)]
     pub dashboard: Option<String>,
     /// Let --dashboard listen on an address other machines can reach (it has no authentication).
     #[arg(long, requires = "dashboard")]
@@ -72,6 +73,19 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
     config.validate()?;
     // Fail here, with the path named, rather than in every actor.
     let behavior = crate::process::behavior_for(&config, args.stage, args.teacher.as_deref())?;
+    let addr =
+        args.dashboard.as_deref().map(|addr| crate::dashboard::parse_addr(addr, args.dashboard_public)).transpose()?;
+    let live = (addr.is_some() && !args.in_process).then(crate::dashboard::Live::default);
+    // Served from before the run until its end, so a viewer sees it finish.
+    let _dashboard = match addr {
+        Some(addr) => {
+            let source = crate::dashboard::Source { dirs: vec![out.clone()], live: live.clone() };
+            let dashboard = crate::dashboard::Dashboard::serve(addr, source)?;
+            eprintln!("dashboard at {}", dashboard.url());
+            Some(dashboard)
+        }
+        None => None,
+    };
     if args.in_process {
         return match args.stage {
             Stage::Teacher => run_serial::<MlpActorCritic>(&args, &config, &out, behavior),
@@ -79,7 +93,7 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
         };
     }
     drop(behavior);
-    run_multi_process(&args, &config, out)
+    run_multi_process(&args, &config, out, live)
 }
 
 /// A default run name: unique on this machine at this time.
@@ -88,12 +102,17 @@ fn run_name() -> String {
     format!("r{}-{}", std::process::id(), secs % 1_000_000)
 }
 
-fn run_multi_process(args: &TrainArgs, config: &TrainConfig, out: PathBuf) -> anyhow::Result<()> {
+fn run_multi_process(
+    args: &TrainArgs,
+    config: &TrainConfig,
+    out: PathBuf,
+    live: Option<crate::dashboard::Live>,
+) -> anyhow::Result<()> {
     anyhow::ensure!(
         args.report_every.is_finite() && args.report_every > 0.0,
         "--report-every must be a positive number of seconds"
     );
-    let mut options = crate::launch::LaunchOptions {
+    let options = crate::launch::LaunchOptions {
         run: args.run.clone().unwrap_or_else(run_name),
         exe: std::env::current_exe().context("cannot find this executable to start the actors and the learner")?,
         out: out.clone(),
@@ -104,10 +123,8 @@ fn run_multi_process(args: &TrainArgs, config: &TrainConfig, out: PathBuf) -> an
         collect_only: false,
         stage: args.stage,
         teacher: args.teacher.clone().filter(|_| args.stage == Stage::Student),
-        live: None,
+        live,
     };
-    let addr =
-        args.dashboard.as_deref().map(|addr| crate::dashboard::parse_addr(addr, args.dashboard_public)).transpose()?;
     eprintln!(
         "training the {} over {} actor processes: {} envs x {} steps per update, {} steps; machine: {}",
         args.stage,
@@ -117,18 +134,6 @@ fn run_multi_process(args: &TrainArgs, config: &TrainConfig, out: PathBuf) -> an
         config.ppo.total_timesteps,
         crate::machine::Machine::current()
     );
-    // Served from before the launch until the run's end, so a viewer sees it finish.
-    let _dashboard = match addr {
-        Some(addr) => {
-            let live = crate::dashboard::Live::default();
-            options.live = Some(live.clone());
-            let source = crate::dashboard::Source { dirs: vec![out.clone()], live: Some(live) };
-            let dashboard = crate::dashboard::Dashboard::serve(addr, source)?;
-            eprintln!("dashboard at {}", dashboard.url());
-            Some(dashboard)
-        }
-        None => None,
-    };
     let report = crate::launch::launch(config, &options)?;
     let learner = report.learner.unwrap_or_default();
     eprintln!(

@@ -353,6 +353,60 @@ fn a_student_run_keeps_its_teachers_reward_scale() {
     assert!(returns.iter().all(|r| r.is_finite()), "{returns:?}");
 }
 
+/// The entropy of each update of a tiny student trained with the serial runner from the tiny
+/// teacher, as the config's variant says, with its updates' policy alone evaluated at the end.
+fn student_entropies(config: &TrainConfig) -> (Vec<f64>, f64) {
+    let teacher = trained_teacher(true);
+    let device = Device::flex().autodiff();
+    let state = initial_state::<CnnActorCritic>(config, None, Some(teacher), &device).unwrap();
+    let mixing = behavior_for(config, Stage::Student, Some(teacher)).unwrap();
+    let mut entropies = Vec::new();
+    let (state, _) = orchestrator::serial::train(config, state, mixing, &device, |log, _| {
+        assert!(log.discarded.is_none(), "update {} was discarded", log.update);
+        entropies.push(log.entropy);
+        ControlFlow::Continue(())
+    })
+    .unwrap();
+    let alone =
+        actor::eval::evaluate_trained(config, &state.model, &state.obs_rms, 32, true, actor::eval::EVAL_SEED).unwrap();
+    (entropies, alone.mean_return)
+}
+
+#[test]
+fn the_papers_variant_grows_more_random_on_a_small_task_and_the_defaults_do_not() {
+    // The full task's divergence began as a student that grew more random (entropy 1.69 -> 2.0
+    // before the NaN) and flew away on its own. The same happens on the tiny task (80k steps,
+    // 30 s) to Algorithm 1 as written (advantages from the teacher's V_ξ, the weight π_θk/π_ξ of Eq. 6, ε constant):
+    // V_ξ values a state as if the teacher flew on from it, so the student's own actions look
+    // worse than they are and the update pushes probability away from all of them. The
+    // defaults (the student's own values, the true mixture density, ε falling to 0) do not.
+    use nets::config::{AdvantageValues, BehaviorDensity};
+    let mut paper = tiny_student_config();
+    // Seed 2 of the lab (docs/student-lab.md), where Algorithm 1's student flew away on its own.
+    paper.run.seed = 2;
+    paper.student.advantage_values = AdvantageValues::Teacher;
+    paper.student.behavior_density = BehaviorDensity::Teacher;
+    let mut defaults = paper.clone();
+    defaults.student = nets::config::StudentConfig::default();
+    let (paper, paper_alone) = student_entropies(&paper);
+    let (defaults, defaults_alone) = student_entropies(&defaults);
+    let tail = |e: &[f64]| e[e.len() - 10..].iter().sum::<f64>() / 10.0;
+    eprintln!(
+        "entropy: paper {:.3} -> {:.3} (alone {paper_alone:.2}), defaults {:.3} -> {:.3} (alone {defaults_alone:.2})",
+        paper[0],
+        tail(&paper),
+        defaults[0],
+        tail(&defaults)
+    );
+    assert!(tail(&paper) > paper[0] + 0.15, "the paper's variant: entropy {:.3} -> {:.3}", paper[0], tail(&paper));
+    assert!(tail(&defaults) < defaults[0], "the defaults: entropy {:.3} -> {:.3}", defaults[0], tail(&defaults));
+    // And on its own the paper's student flies away, the defaults' tracks.
+    assert!(
+        paper_alone < defaults_alone - 3.0,
+        "alone: the paper's variant {paper_alone:.2}, the defaults {defaults_alone:.2}"
+    );
+}
+
 /// Over one chunk of `steps` steps that the student's actor collects acting with the teacher
 /// alone (ε = 1), its rewards scaled by `scale`: the mean λ = 1 return of the first quarter of
 /// the steps (so the bootstrap at the end weighs little) over the mean of the teacher's V_ξ there.

@@ -56,17 +56,35 @@ pub struct ScalingReport {
 
 /// What a live dashboard costs the training loop: 2-actor training runs with and without one
 /// (served, sampling the processes every second, and polled by a viewer every second as the
-/// page polls), alternating run by run, the best of each.
-#[derive(Debug, Clone, Copy, Serialize)]
+/// page polls), alternating run by run.
+#[derive(Debug, Clone, Serialize)]
 pub struct DashboardCost {
-    /// Environment steps per second without the dashboard.
-    pub without_steps_per_s: f64,
-    /// With it.
-    pub with_steps_per_s: f64,
-    /// With over without.
-    pub ratio: f64,
+    /// Environment steps per second of each run without the dashboard, in order.
+    pub without_steps_per_s: Vec<f64>,
+    /// Of each run with it, in order.
+    pub with_steps_per_s: Vec<f64>,
+    /// The median with over the median without.
+    pub median_ratio: f64,
+    /// The best with over the best without.
+    pub best_ratio: f64,
     /// Snapshots the viewer fetched over the runs with the dashboard.
     pub snapshots_served: u64,
+}
+
+/// Pairs of runs, without and with a dashboard, that `--dashboard` times (at least; more with
+/// more `--repeats`): the cost is small beside this machine's run-to-run spread, so it takes
+/// more runs than a best-of-3 to see.
+const DASHBOARD_PAIRS: usize = 6;
+
+fn median(values: &[f64]) -> f64 {
+    let mut sorted = values.to_vec();
+    sorted.sort_by(f64::total_cmp);
+    let n = sorted.len();
+    match n {
+        0 => f64::NAN,
+        _ if n % 2 == 1 => sorted[n / 2],
+        _ => (sorted[n / 2 - 1] + sorted[n / 2]) / 2.0,
+    }
 }
 
 impl ScalingReport {
@@ -111,18 +129,24 @@ impl ScalingReport {
         out += "\n";
         out += &goal_rows(&rows);
         if let Some(d) = &self.dashboard {
+            let rates = |r: &[f64]| r.iter().map(|x| super::fmt_rate(*x)).collect::<Vec<_>>().join(", ");
             out += &format!(
-                "\ntraining with 2 actors: {} steps/s without the dashboard, {} with it ({} snapshots served)\n",
-                super::fmt_rate(d.without_steps_per_s),
-                super::fmt_rate(d.with_steps_per_s),
+                "\ntraining with 2 actors, alternating runs: without the dashboard {} steps/s (median {}), with it {} (median {}); {} snapshots served\n",
+                rates(&d.without_steps_per_s),
+                super::fmt_rate(median(&d.without_steps_per_s)),
+                rates(&d.with_steps_per_s),
+                super::fmt_rate(median(&d.with_steps_per_s)),
                 d.snapshots_served
             );
-            out += &goal_rows(&[(
-                "dashboard_with_over_without",
-                format!("{:.3}", d.ratio),
-                ">= 0.97 (within noise)",
-                d.ratio >= 0.97,
-            )]);
+            out += &goal_rows(&[
+                (
+                    "dashboard_median_with_over_without",
+                    format!("{:.3}", d.median_ratio),
+                    ">= 0.97 (within noise)",
+                    d.median_ratio >= 0.97,
+                ),
+                ("dashboard_best_with_over_without", format!("{:.3}", d.best_ratio), "", true),
+            ]);
         }
         out
     }
@@ -279,7 +303,8 @@ pub fn run(
     // Each figure is the best of `repeats` runs, as in `bench sim`: on a shared VM a slow run
     // says more about the neighbours than about the runtime.
     let repeats = repeats.max(1);
-    let runs = repeats * (5 + if dashboard { 2 } else { 0 });
+    let pairs = if dashboard { repeats.max(DASHBOARD_PAIRS) } else { 0 };
+    let runs = repeats * 5 + 2 * pairs;
     let view = View::new("bench scaling", runs as u64, "runs", 1);
     let best = |config: &TrainConfig, actors: usize, collect_only: bool| -> anyhow::Result<f64> {
         let mut rate: f64 = 0.0;
@@ -296,17 +321,19 @@ pub fn run(
     }
     // Without and with alternate, so a slow spell of the machine lowers both.
     let dashboard = if dashboard {
-        let (mut without, mut with, mut snapshots_served) = (0.0f64, 0.0f64, 0);
-        for _ in 0..repeats {
-            without = without.max(one_run_of(&config, RunKind::teacher(2, false), dir, &view)?.rate);
+        let (mut without, mut with, mut snapshots_served) = (Vec::new(), Vec::new(), 0);
+        for _ in 0..pairs {
+            without.push(one_run_of(&config, RunKind::teacher(2, false), dir, &view)?.rate);
             let figures = one_run_of(&config, RunKind { dashboard: true, ..RunKind::teacher(2, false) }, dir, &view)?;
-            with = with.max(figures.rate);
+            with.push(figures.rate);
             snapshots_served += figures.snapshots_served;
         }
+        let best = |rates: &[f64]| rates.iter().copied().fold(0.0, f64::max);
         Some(DashboardCost {
+            median_ratio: median(&with) / median(&without),
+            best_ratio: best(&with) / best(&without),
             without_steps_per_s: without,
             with_steps_per_s: with,
-            ratio: with / without,
             snapshots_served,
         })
     } else {

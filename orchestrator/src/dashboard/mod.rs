@@ -316,3 +316,35 @@ pub fn run(args: DashboardArgs) -> anyhow::Result<()> {
     }
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn loopback_addresses_are_served_and_others_only_when_public() {
+        for ok in ["127.0.0.1:8600", "127.0.0.1:0", "[::1]:8600"] {
+            assert!(parse_addr(ok, false).is_ok(), "{ok}");
+        }
+        assert!(matches!(parse_addr("0.0.0.0:8600", false), Err(AddrError::NotLoopback(_))));
+        assert!(matches!(parse_addr("192.0.2.7:80", false), Err(AddrError::NotLoopback(_))));
+        assert!(parse_addr("0.0.0.0:8600", true).is_ok());
+        for bad in ["localhost", "127.0.0.1", "127.0.0.1:99999", ""] {
+            assert!(matches!(parse_addr(bad, true), Err(AddrError::Unparsable(_))), "{bad}");
+        }
+    }
+
+    #[test]
+    fn a_thinned_table_keeps_its_first_and_last_rows_and_at_most_the_count() {
+        let table =
+            |n: usize| Table { columns: vec!["x".into()], rows: (0..n).map(|i| vec![Some(i as f64)]).collect() };
+        for (n, max) in [(10, 800), (801, 800), (5000, 800), (3, 2)] {
+            let thinned = table(n).thinned(max);
+            assert_eq!(thinned.rows.len(), n.min(max), "{n} rows to {max}");
+            assert_eq!(thinned.rows.first(), Some(&vec![Some(0.0)]));
+            assert_eq!(thinned.rows.last(), Some(&vec![Some((n - 1) as f64)]));
+            let xs: Vec<f64> = thinned.rows.iter().map(|r| r[0].unwrap()).collect();
+            assert!(xs.windows(2).all(|w| w[0] < w[1]), "in order, no row twice");
+        }
+    }
+}
