@@ -111,23 +111,9 @@ pub fn load_teacher(dir: &Path) -> anyhow::Result<Teacher> {
     Ok(Teacher { model: state.model.valid(), obs_rms: state.obs_rms, normalize_obs: config.ppo.normalize_obs })
 }
 
-/// Sizes this process's compute pool (rayon's global one): `threads`, or one per core for 0.
-/// Processes of a run share the machine's cores, so fewer threads each can mean less waiting
-/// for a descheduled thread at the end of every parallel step.
-fn use_threads(threads: usize) -> anyhow::Result<()> {
-    if threads > 0 {
-        rayon::ThreadPoolBuilder::new()
-            .num_threads(threads)
-            .build_global()
-            .context("cannot size this process's compute threads")?;
-    }
-    Ok(())
-}
-
 /// `quadtrack actor`: acts until the learner finishes or a stop is requested.
 pub fn run_actor(args: &ActorArgs) -> anyhow::Result<actor::ActorSummary> {
     let config = TrainConfig::read(&args.config)?;
-    use_threads(config.runtime.actor_threads)?;
     let envs = args.envs as usize;
     let behavior = behavior_for(&config, args.stage, args.teacher.as_deref())?;
     let pixels = (config.sim.camera.width_px * config.sim.camera.height_px) as usize;
@@ -147,7 +133,6 @@ pub fn run_actor(args: &ActorArgs) -> anyhow::Result<actor::ActorSummary> {
 /// `quadtrack learner`: serves the run's scope, trains and checkpoints into `--out`.
 pub fn run_learner(args: &LearnerArgs) -> anyhow::Result<LearnerSummary> {
     let config = TrainConfig::read(&args.config)?;
-    use_threads(config.runtime.learner_threads)?;
     let summary = match args.stage {
         Stage::Teacher => serve::<MlpActorCritic>(args, &config)?,
         Stage::Student => serve::<CnnActorCritic>(args, &config)?,

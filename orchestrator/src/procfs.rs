@@ -92,7 +92,7 @@ mod tests {
     use super::*;
 
     #[test]
-    fn this_process_is_running_with_memory_cpu_time_and_descriptors() {
+    fn this_process_is_alive_with_memory_cpu_time_and_descriptors() {
         // Enough work for the kernel's CPU clock (10 ms ticks) to count some.
         let start = std::time::Instant::now();
         let mut busy = 0u64;
@@ -100,7 +100,8 @@ mod tests {
             busy = busy.wrapping_add(std::hint::black_box(busy) % 7 + 1);
         }
         let me = sample(std::process::id()).expect("this process exists");
-        assert_eq!(me.state, ProcState::Running, "{busy}");
+        // The main thread's state: it waits for the test threads.
+        assert!(matches!(me.state, ProcState::Running | ProcState::Sleeping), "{:?} {busy}", me.state);
         assert!(me.rss_kb > 100, "{me:?}");
         assert!(me.fds >= 3, "{me:?}");
         assert!(me.cpu_s > 0.0, "{me:?}");

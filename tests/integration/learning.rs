@@ -382,7 +382,8 @@ fn the_papers_variant_grows_more_random_on_a_small_task_and_the_defaults_do_not(
     // defaults (the student's own values, the true mixture density, ε falling to 0) do not.
     use nets::config::{AdvantageValues, BehaviorDensity};
     let mut paper = tiny_student_config();
-    // Seed 2 of the lab (docs/student-lab.md), where Algorithm 1's student flew away on its own.
+    // Of student seeds 2 to 4 the entropy rises for Algorithm 1 on all three; on seed 2 its
+    // student also flies away on its own.
     paper.run.seed = 2;
     paper.student.advantage_values = AdvantageValues::Teacher;
     paper.student.behavior_density = BehaviorDensity::Teacher;

@@ -222,10 +222,6 @@ pub struct RuntimeConfig {
     /// The learner stops with an error when, for this many seconds, it accepted no chunk and made
     /// no update (every chunk rejected, or none arriving), instead of waiting for ever.
     pub progress_timeout_s: f64,
-    /// Compute threads of each actor process (its environments and its inference); 0: one per core.
-    pub actor_threads: usize,
-    /// Compute threads of the learner process; 0: one per core.
-    pub learner_threads: usize,
 }
 
 impl Default for RuntimeConfig {
@@ -237,8 +233,6 @@ impl Default for RuntimeConfig {
             learner_restarts: 3,
             heartbeat_timeout_s: 60.0,
             progress_timeout_s: 300.0,
-            actor_threads: 0,
-            learner_threads: 0,
         }
     }
 }
@@ -334,8 +328,6 @@ impl TrainConfig {
             "must be > 0",
             rt.progress_timeout_s,
         )?;
-        require(rt.actor_threads <= 1024, "runtime.actor_threads", "must be at most 1024", rt.actor_threads)?;
-        require(rt.learner_threads <= 1024, "runtime.learner_threads", "must be at most 1024", rt.learner_threads)?;
         Ok(())
     }
 
