@@ -291,6 +291,7 @@ fn finished_runs_are_served_from_their_files_and_overlaid() {
         let steps = column(&view["curve"], "global_step");
         assert_eq!(steps.last().copied(), Some(6.0 * 128.0), "the curve of {}", out.display());
         assert_eq!(view["info"]["stage"], "teacher");
+        assert_eq!(view["stage"], "teacher");
     }
     if let Some(chromium) = chromium() {
         let dom = rendered_dom(&chromium, &format!("http://{addr}/"));

@@ -130,6 +130,8 @@ pub struct RunView {
     pub dir: String,
     /// Its launch record, if it has one.
     pub info: Option<RunInfo>,
+    /// Teacher or student: from the launch record, else from its checkpoint.
+    pub stage: Option<nets::Stage>,
     /// The config's main fields as (name, value).
     pub config: Vec<(String, String)>,
     /// The steps its config trains for.
@@ -199,6 +201,7 @@ fn view(dir: &Path, live: Option<&Live>) -> RunView {
     RunView {
         dir: dir.display().to_string(),
         info,
+        stage,
         config: config.as_ref().map(|c| config_summary(c, stage)).unwrap_or_default(),
         budget_steps: config.map(|c| (c.num_updates() * c.batch_size()) as u64),
         curve: table("curve.csv"),
