@@ -357,8 +357,7 @@ fn supervise(
         config.ppo.num_envs
     );
 
-    let started_unix_s =
-        std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0.0, |d| d.as_secs_f64());
+    let started_unix_s = crate::dashboard::unix_now_s();
     let machine = crate::machine::Machine::current().to_string();
     RunInfo { run: options.run.clone(), stage: options.stage, actors: options.actors, machine, started_unix_s }
         .save(&options.out)?;

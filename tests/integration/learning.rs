@@ -588,25 +588,32 @@ fn non_finite_policies_are_never_published_taken_up_saved_or_loaded() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
-#[test]
-fn the_evaluation_during_training_is_quadtrack_eval_of_the_same_weights() {
-    let mut config = tiny_config();
-    config.ppo.total_timesteps = 4 * config.batch_size() as u64;
-    (config.run.eval_every, config.run.eval_episodes) = (2, 8);
-    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("eval-during-training-{}", std::process::id()));
+/// Trains a fresh teacher on `config` with the serial runner and the per-update progress of
+/// `quadtrack train` (curve, TensorBoard events, checkpoints) into a fresh directory named `name`.
+pub(crate) fn train_teacher_with_progress(config: &TrainConfig, name: &str) -> PathBuf {
+    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("{name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     let device = Device::flex().autodiff();
-    let state = RunState::<MlpActorCritic>::init(&config, &device).unwrap();
+    let state = RunState::<MlpActorCritic>::init(config, &device).unwrap();
     orchestrator::process::train_with_progress::<MlpActorCritic, _>(
-        &config,
+        config,
         state,
         &dir,
         "teacher",
         "test",
         Display::Lines(1),
-        |s, f| Ok(orchestrator::serial::train(&config, s, Box::new(OnPolicy), &device, f)?),
+        |s, f| Ok(orchestrator::serial::train(config, s, Box::new(OnPolicy), &device, f)?),
     )
     .unwrap();
+    dir
+}
+
+#[test]
+fn the_evaluation_during_training_is_quadtrack_eval_of_the_same_weights() {
+    let mut config = tiny_config();
+    config.ppo.total_timesteps = 4 * config.batch_size() as u64;
+    (config.run.eval_every, config.run.eval_episodes) = (2, 8);
+    let dir = train_teacher_with_progress(&config, "eval-during-training");
     let curve = std::fs::read_to_string(dir.join("curve.csv")).unwrap();
     let mut lines = curve.lines();
     let header: Vec<&str> = lines.next().unwrap().split(',').collect();

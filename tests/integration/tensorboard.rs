@@ -5,10 +5,7 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use burn::tensor::Device;
-use learner::RunState;
-use nets::{MlpActorCritic, TrainConfig};
-use orchestrator::console::Display;
+use nets::TrainConfig;
 
 /// CRC-32C as TFRecord masks it.
 fn masked(data: &[u8]) -> u32 {
@@ -113,20 +110,7 @@ fn a_run_writes_its_scalars_as_tensorboard_events() {
     (config.ppo.num_envs, config.ppo.num_steps) = (16, 32);
     config.ppo.total_timesteps = 3 * 512;
     (config.run.log_every, config.run.eval_every, config.run.eval_episodes) = (100, 1, 4);
-    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("tensorboard-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    let device = Device::flex().autodiff();
-    let state = RunState::<MlpActorCritic>::init(&config, &device).unwrap();
-    orchestrator::process::train_with_progress::<MlpActorCritic, _>(
-        &config,
-        state,
-        &dir,
-        "teacher",
-        "test",
-        Display::Lines(1),
-        |s, f| Ok(orchestrator::serial::train(&config, s, Box::new(actor::OnPolicy), &device, f)?),
-    )
-    .unwrap();
+    let dir = crate::learning::train_teacher_with_progress(&config, "tensorboard");
 
     let path = event_file(&dir);
     let (version, events) = read_events(&path);

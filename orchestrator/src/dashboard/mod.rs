@@ -60,6 +60,11 @@ pub struct RunInfo {
     pub started_unix_s: f64,
 }
 
+/// Seconds since the Unix epoch now.
+pub fn unix_now_s() -> f64 {
+    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0.0, |d| d.as_secs_f64())
+}
+
 /// The file [`RunInfo`] is kept in.
 pub const RUN_INFO: &str = "run-info.json";
 
@@ -212,8 +217,7 @@ fn view(dir: &Path, live: Option<&Live>) -> RunView {
 
 /// The snapshot of `source` now.
 pub fn snapshot(source: &Source) -> Snapshot {
-    let now_unix_s =
-        std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0.0, |d| d.as_secs_f64());
+    let now_unix_s = unix_now_s();
     let runs =
         source.dirs.iter().enumerate().map(|(i, dir)| view(dir, source.live.as_ref().filter(|_| i == 0))).collect();
     Snapshot { now_unix_s, runs }
