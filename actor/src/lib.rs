@@ -163,6 +163,7 @@ impl<P: ActorCritic> Actor<P> {
         let mut summary = ActorSummary::default();
         summary.metrics.actor_id = id;
         summary.metrics.envs = n as u32;
+        summary.metrics.pid = std::process::id();
         Ok(Actor {
             id,
             n,

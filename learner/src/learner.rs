@@ -53,12 +53,32 @@ pub enum LearnerError {
 }
 
 /// What the learner did.
-#[derive(Debug, Clone, Copy, Default, serde::Serialize)]
+#[derive(Debug, Clone, Default, serde::Serialize)]
 pub struct LearnerSummary {
     /// Counters at the end.
     pub metrics: LearnerMetrics,
     /// Whether the run reached its `total_timesteps` (else it was stopped).
     pub completed: bool,
+    /// The chunk counters of `metrics`, per actor id (over all of that id's processes), so a
+    /// run's accounting can be checked actor by actor, wherever the actor ran.
+    pub by_actor: std::collections::BTreeMap<u32, ActorChunks>,
+}
+
+/// What the learner did with one actor's chunks.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
+pub struct ActorChunks {
+    /// Put into a batch.
+    pub received: u64,
+    /// Dropped as stale.
+    pub stale: u64,
+    /// Rejected as malformed.
+    pub rejected: u64,
+    /// Received after the last update.
+    pub unused: u64,
+    /// Collected under an earlier learner generation's policy.
+    pub orphaned: u64,
+    /// Missing by sequence number.
+    pub missing: u64,
 }
 
 /// Whether the learner trains.
@@ -223,6 +243,7 @@ impl<M: Learnable, C: ChunkRef> Learner<M, C> {
                 }
                 Err(reason) => {
                     self.summary.metrics.chunks_rejected += 1;
+                    self.summary.by_actor.entry(header.actor_id).or_default().rejected += 1;
                     self.record_taken(&header);
                     log_line(format_args!(
                         "learner: rejected a chunk from actor {} (pid {}): {reason}",
@@ -314,12 +335,16 @@ impl<M: Learnable, C: ChunkRef> Learner<M, C> {
         self.summary.completed = self.done();
         self.publish(link, WEIGHTS_FINAL)?;
         self.summary.metrics.chunks_unused += self.staged.len() as u64;
+        for (chunk, _) in &self.staged {
+            self.summary.by_actor.entry(chunk.header().actor_id).or_default().unused += 1;
+        }
         self.staged.clear();
         while link.wait(DRAIN_QUIET)? == Wake::Ready {
             while let Some(chunk) = link.receive_chunk()? {
                 let header = *chunk.header();
                 self.count_sequence(&header);
                 self.summary.metrics.chunks_unused += 1;
+                self.summary.by_actor.entry(header.actor_id).or_default().unused += 1;
             }
         }
         self.summary.metrics.run_s = self.started.elapsed().as_secs_f64();
@@ -332,8 +357,10 @@ impl<M: Learnable, C: ChunkRef> Learner<M, C> {
     fn count_sequence(&mut self, header: &RolloutHeader) {
         let first = if self.generation == 0 { 0 } else { header.sequence };
         let next = self.next_sequence.entry((header.actor_id, header.pid)).or_insert(first);
-        self.summary.metrics.chunks_missing += header.sequence.saturating_sub(*next);
+        let missing = header.sequence.saturating_sub(*next);
         *next = header.sequence.saturating_add(1);
+        self.summary.metrics.chunks_missing += missing;
+        self.summary.by_actor.entry(header.actor_id).or_default().missing += missing;
     }
 
     /// Adds a checked chunk to the batch, or counts it stale or orphaned: either way the learner
@@ -342,15 +369,19 @@ impl<M: Learnable, C: ChunkRef> Learner<M, C> {
         self.record_taken(header);
         let updates_done = self.state().updates_done as u64;
         let metrics = &mut self.summary.metrics;
+        let counts = self.summary.by_actor.entry(header.actor_id).or_default();
         if header.generation != self.generation {
             metrics.chunks_orphaned += 1;
+            counts.orphaned += 1;
             return;
         }
         let lag = updates_done.saturating_sub(header.policy_version);
         if lag > self.config.runtime.max_policy_lag {
             metrics.chunks_stale += 1;
+            counts.stale += 1;
             return;
         }
+        counts.received += 1;
         metrics.lag_min = metrics.lag_min.min(lag);
         metrics.lag_max = metrics.lag_max.max(lag);
         metrics.lag_sum += lag;

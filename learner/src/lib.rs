@@ -13,5 +13,5 @@ pub mod learner;
 pub mod loss;
 pub mod update;
 
-pub use learner::{Learner, LearnerError, LearnerSummary, Mode, learn};
+pub use learner::{ActorChunks, Learner, LearnerError, LearnerSummary, Mode, learn};
 pub use update::{Learnable, RunState, UpdateLog};

@@ -33,6 +33,9 @@ pub enum Command {
         #[arg(long)]
         run: Option<String>,
     },
+    /// Joins a run whose learner machine listens (`quadtrack train --listen`) and runs actor
+    /// processes on this host for it, restarting those that fail, until the run ends.
+    Actors(crate::remote::ActorsArgs),
     /// An actor process of a run (started by `quadtrack train`).
     #[command(hide = true)]
     Actor(crate::process::ActorArgs),
@@ -129,6 +132,26 @@ pub enum BenchCommand {
         /// Actors receiving the weights.
         #[arg(long, default_value_t = 2, value_parser = clap::value_parser!(u32).range(1..=64))]
         actors: u32,
+        /// Also the network transport (zenoh through the run's router): on loopback, and as root
+        /// across a veth pair to another network namespace, unlimited and limited to 10 and 1 Gbit/s.
+        #[arg(long)]
+        zenoh: bool,
+    },
+    /// The sending side of `bench ipc --zenoh` across a veth pair (run in the other namespace).
+    #[command(hide = true)]
+    ZenohSender {
+        /// The router's endpoint.
+        #[arg(long)]
+        connect: link::net::Endpoint,
+        /// The benchmark's run name.
+        #[arg(long)]
+        run: String,
+        /// Floats per message.
+        #[arg(long)]
+        floats: usize,
+        /// Messages to send (one more goes first, to set up the path).
+        #[arg(long)]
+        messages: usize,
     },
     /// Runtime throughput against actor processes: collect-only and full training.
     Scaling {
@@ -161,6 +184,11 @@ pub enum BenchCommand {
         /// the same without (the teacher stage).
         #[arg(long)]
         dashboard: bool,
+        /// Instead: actors on another host (a network namespace across a veth pair, as root),
+        /// teacher collect-only and training, 2 local actors against 1 local and 1 remote, the
+        /// link unlimited and limited to 10 and 1 Gbit/s.
+        #[arg(long, conflicts_with_all = ["dashboard", "plot"])]
+        remote: bool,
     },
     /// Simulator throughput: physics, environment steps, depth rendering, thread scaling.
     Sim {
@@ -184,6 +212,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Train(args) => crate::train::run(args),
         Command::Clean { run } => clean(run),
+        Command::Actors(args) => crate::remote::run_actors(&args),
         Command::Actor(args) => {
             die_with_parent()?;
             let summary = crate::process::run_actor(&args)?;
@@ -255,8 +284,11 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             }
             Ok(())
         }
-        Command::Bench { which: BenchCommand::Ipc { json, quick, message_bytes, actors } } => {
-            let report = crate::bench::ipc::run(message_bytes as usize, actors as usize, quick)?;
+        Command::Bench { which: BenchCommand::ZenohSender { connect, run, floats, messages } } => {
+            Ok(crate::bench::ipc::send_over_zenoh(&connect, &run, floats, messages)?)
+        }
+        Command::Bench { which: BenchCommand::Ipc { json, quick, message_bytes, actors, zenoh } } => {
+            let report = crate::bench::ipc::run(message_bytes as usize, actors as usize, quick, zenoh)?;
             print!("{}", report.table());
             if let Some(path) = json {
                 save_report(&path, &report)?;
@@ -275,6 +307,15 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             );
             let dir = dir.unwrap_or_else(crate::bench::scaling::default_dir);
             let report = crate::bench::scaling::run_student(updates as usize, repeats as usize, quick, &dir, &teacher)?;
+            print!("{}", report.table());
+            if let Some(path) = json {
+                save_report(&path, &report)?;
+            }
+            Ok(())
+        }
+        Command::Bench { which: BenchCommand::Scaling { json, updates, repeats, quick, dir, remote: true, .. } } => {
+            let dir = dir.unwrap_or_else(crate::bench::scaling::default_dir);
+            let report = crate::bench::remote::run(updates as usize, repeats as usize, quick, &dir)?;
             print!("{}", report.table());
             if let Some(path) = json {
                 save_report(&path, &report)?;

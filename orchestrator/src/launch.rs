@@ -11,6 +11,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use link::ipc::{IpcMonitor, Scope, stop_requested};
+use link::net::Endpoint;
 use link::wire::{ActorMetrics, LearnerMetrics, MAX_ACTORS, Role};
 use nets::{Stage, TrainConfig};
 use nix::sys::signal::{Signal, kill};
@@ -19,6 +20,7 @@ use serde::Serialize;
 
 use crate::console::{Display, View};
 use crate::dashboard::{LiveStatus, ProcessRow, RunInfo};
+use crate::remote::RemoteHosts;
 use crate::throughput::{Interval, ThroughputLog};
 
 /// Every line the orchestrator prints goes through [`link::log_line`], so that a terminal view
@@ -54,6 +56,11 @@ pub struct LaunchOptions {
     pub teacher: Option<PathBuf>,
     /// Where the run's live status goes for a dashboard, if one is served.
     pub live: Option<crate::dashboard::Live>,
+    /// Listen on this endpoint for actors on other hosts (`quadtrack actors --connect`).
+    pub listen: Option<Endpoint>,
+    /// Remote actors the run's environments are split over beside the local ones (each remote
+    /// actor gets one share; with 0 each gets a local actor's share, adding environments).
+    pub remote_actors: usize,
 }
 
 /// What a finished run did: written to `out/runtime-summary.json`.
@@ -98,6 +105,10 @@ pub struct LaunchReport {
     pub last_throughput: crate::throughput::Throughput,
     /// Share of its run the learner spent waiting for chunks to arrive.
     pub learner_wait_fraction: f64,
+    /// The remote hosts that joined (with --listen).
+    pub remote_hosts: Vec<crate::remote::RemoteHostReport>,
+    /// Messages from remote hosts that did not decode (dropped).
+    pub remote_messages_malformed: u64,
 }
 
 /// One child process being watched.
@@ -132,13 +143,16 @@ fn forward(label: String, stream: impl std::io::Read + Send + 'static, tail: Tai
 }
 
 fn spawn(exe: &Path, args: &[String], label: &str) -> anyhow::Result<(Child, Tail)> {
-    let mut child = Command::new(exe)
-        .args(args)
-        .stdin(Stdio::null())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
+    let mut command = Command::new(exe);
+    command.args(args).stdin(Stdio::null()).stdout(Stdio::piped()).stderr(Stdio::piped());
+    spawn_forwarded(command, label)
+}
+
+/// Starts `command` (its output piped) and forwards its lines, each prefixed with `label`.
+pub(crate) fn spawn_forwarded(mut command: Command, label: &str) -> anyhow::Result<(Child, Tail)> {
+    let mut child = command
         .spawn()
-        .with_context(|| format!("cannot start {label} ({})", exe.display()))?;
+        .with_context(|| format!("cannot start {label} ({})", command.get_program().to_string_lossy()))?;
     let tail = Tail::default();
     forward(label.into(), child.stdout.take().expect("piped"), tail.clone());
     forward(label.into(), child.stderr.take().expect("piped"), tail.clone());
@@ -157,7 +171,7 @@ fn describe_silent(p: &Proc) -> String {
     format!("{} (pid {pid}) is {state}{waits}; its last lines: {lines}", p.label)
 }
 
-fn signal(child: &Child, signal: Signal) {
+pub(crate) fn signal(child: &Child, signal: Signal) {
     // The child may have exited already; then there is nothing to signal.
     let _ = kill(Pid::from_raw(child.id() as i32), signal);
 }
@@ -191,16 +205,19 @@ fn actor_args(options: &LaunchOptions, config_path: &Path, id: usize, envs: usiz
 
 /// Runs the learner and the actors to the end of the training (or a stop request) and cleans up.
 pub fn launch(config: &TrainConfig, options: &LaunchOptions) -> anyhow::Result<LaunchReport> {
-    anyhow::ensure!(options.actors >= 1, "--actors must be at least 1");
+    anyhow::ensure!(
+        options.actors >= 1 || options.listen.is_some(),
+        "--actors must be at least 1 (0 only with --listen, when every actor is remote)"
+    );
     anyhow::ensure!(
         options.actors <= MAX_ACTORS,
         "--actors must be at most {MAX_ACTORS} (the rollout service's publisher limit)"
     );
     anyhow::ensure!(
-        config.ppo.num_envs >= options.actors,
+        config.ppo.num_envs >= options.actors + options.remote_actors,
         "ppo.num_envs = {} cannot be split over {} actors",
         config.ppo.num_envs,
-        options.actors
+        options.actors + options.remote_actors
     );
     let scope = Scope::new(&options.run)?;
     anyhow::ensure!(
@@ -220,9 +237,29 @@ pub fn launch(config: &TrainConfig, options: &LaunchOptions) -> anyhow::Result<L
 
     let mut monitor = IpcMonitor::connect(&scope)?;
     scope.make_files_private()?;
+    let mut remote = match &options.listen {
+        Some(endpoint) => {
+            let hosts = RemoteHosts::listen(
+                endpoint,
+                &options.run,
+                options.stage,
+                config,
+                (options.actors, options.remote_actors),
+                options.teacher.as_deref(),
+            )?;
+            say!("[quadtrack] listening for remote actors on {endpoint} (quadtrack actors --connect {endpoint})");
+            Some(hosts)
+        }
+        None => None,
+    };
     let start = Instant::now();
-    let result = supervise(config, options, &config_path, &summaries, &mut monitor, start);
+    let result = supervise(config, options, &config_path, &summaries, &mut monitor, remote.as_mut(), start);
     drop(monitor);
+    let remote_report = remote.map(|hosts| {
+        let malformed = hosts.malformed;
+        let (hosts, processes) = hosts.finish();
+        (hosts, processes, malformed)
+    });
 
     let leftovers_before_clean: Vec<String> = scope
         .leftovers()
@@ -241,6 +278,11 @@ pub fn launch(config: &TrainConfig, options: &LaunchOptions) -> anyhow::Result<L
     scope.clean()?;
     let leftovers_after_clean = scope.leftovers().len() + usize::from(scope.root().exists());
     let mut report = result?;
+    if let Some((hosts, processes, malformed)) = remote_report {
+        report.remote_hosts = hosts;
+        report.actor_processes.extend(processes);
+        report.remote_messages_malformed = malformed;
+    }
     report.leftovers_before_clean = leftovers_before_clean;
     report.leftovers_after_clean = leftovers_after_clean;
     let path = options.out.join("runtime-summary.json");
@@ -298,6 +340,9 @@ fn spawn_learner(
     if options.collect_only {
         args.push("--collect-only".into());
     }
+    if let Some(endpoint) = &options.listen {
+        args.extend(["--connect".to_string(), endpoint.from_same_machine().to_string()]);
+    }
     // The learner's lines per update, unless the orchestrator shows the updates itself.
     let log_every = match options.display {
         Display::Lines(every) => every,
@@ -328,6 +373,7 @@ fn supervise(
     config_path: &Path,
     summaries: &Path,
     monitor: &mut IpcMonitor,
+    mut remote: Option<&mut RemoteHosts>,
     start: Instant,
 ) -> anyhow::Result<LaunchReport> {
     let mut report = LaunchReport { run: options.run.clone(), actors: options.actors, ..LaunchReport::default() };
@@ -336,7 +382,7 @@ fn supervise(
     let mut actors: Vec<Option<Proc>> = Vec::new();
     for id in 0..options.actors {
         let summary = summaries.join(format!("actor-{id}-0.json"));
-        let envs = envs_of(config.ppo.num_envs, options.actors, id);
+        let envs = envs_of(config.ppo.num_envs, options.actors + options.remote_actors, id);
         let label = format!("actor {id}");
         let (child, tail) = spawn(&options.exe, &actor_args(options, config_path, id, envs, &summary), &label)?;
         actors.push(Some(Proc {
@@ -386,6 +432,8 @@ fn supervise(
     let mut stopping: Option<Instant> = None;
     let mut learner_status: Option<ExitStatus> = None;
     let (mut all_actors_lost, mut actors_done) = (false, false);
+    // When the learner and the local actors had all ended, while remote hosts say goodbye.
+    let mut local_ended: Option<Instant> = None;
 
     loop {
         std::thread::sleep(Duration::from_millis(50));
@@ -395,6 +443,9 @@ fn supervise(
         }
         for m in poll.actor_metrics {
             latest_actor.insert(m.actor_id, m);
+        }
+        if let Some(hosts) = remote.as_deref_mut() {
+            hosts.poll(&mut last_beat, &mut latest_actor)?;
         }
         for m in poll.learner_metrics {
             interval.add_lag(&m);
@@ -494,7 +545,7 @@ fn supervise(
                 let id = p.id as usize;
                 let restarts = p.restarts + 1;
                 let summary = summaries.join(format!("actor-{id}-{restarts}.json"));
-                let envs = envs_of(config.ppo.num_envs, options.actors, id);
+                let envs = envs_of(config.ppo.num_envs, options.actors + options.remote_actors, id);
                 say!("[quadtrack] restarting {} ({restarts}/{})", p.label, config.runtime.actor_restarts);
                 let (child, tail) =
                     spawn(&options.exe, &actor_args(options, config_path, id, envs, &summary), &p.label)?;
@@ -533,7 +584,8 @@ fn supervise(
         if let Some(live) = &options.live
             && processes.due()
         {
-            let rows = processes.rows(learner.as_ref(), &actors, &last_beat, &latest_actor, &latest_learner);
+            let mut rows = processes.rows(learner.as_ref(), &actors, &last_beat, &latest_actor, &latest_learner);
+            rows.extend(remote.as_deref().map(RemoteHosts::rows).unwrap_or_default());
             let mut live = live.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
             let done = latest_learner.global_step;
             let eta_s = origin.and_then(|(since, from)| {
@@ -563,9 +615,20 @@ fn supervise(
             throughput_log
                 .append(&t, &latest_learner)
                 .with_context(|| format!("cannot write {}", throughput_log.path().display()))?;
+            let hosts = remote.as_deref().map(|hosts| hosts.line(&t.remote_actor_steps_per_s));
             match &view {
-                Some(view) => view.set_status(&status_lines(&t, &latest_learner, &report, &options.out)),
-                None if options.display != Display::Quiet => say!("{}", crate::throughput::line(&t, &latest_learner)),
+                Some(view) => {
+                    let mut lines = status_lines(&t, &latest_learner, &report, &options.out);
+                    lines.extend(hosts);
+                    view.set_status(&lines);
+                }
+                None if options.display != Display::Quiet => {
+                    let line = crate::throughput::line(&t, &latest_learner);
+                    match hosts {
+                        Some(hosts) => say!("{line} | {hosts}"),
+                        None => say!("{line}"),
+                    }
+                }
                 None => {}
             }
             if let Some(events) = events.as_mut() {
@@ -576,11 +639,25 @@ fn supervise(
             interval = Interval::start(&latest_actor, latest_learner);
         }
 
+        // Once the run is ending (stopped, or the learner done), hosts that go are leaving.
+        if (learner.is_none() || stopping.is_some())
+            && let Some(hosts) = remote.as_deref_mut()
+        {
+            hosts.run_ended();
+        }
         if learner.is_none() && actors.iter().all(Option::is_none) {
-            break;
+            // Remote hosts end when the learner's final weights reach them; their actors' last
+            // counters come on the way out.
+            let since = *local_ended.get_or_insert_with(Instant::now);
+            let waiting_for_hosts = remote.as_deref().is_some_and(RemoteHosts::any_up);
+            if !waiting_for_hosts || since.elapsed() > Duration::from_secs(10) {
+                break;
+            }
         }
         // With no actor left the learner would wait for ever: stop it (it saves its checkpoint).
+        // Not while listening: remote hosts may join or come back.
         if stopping.is_none()
+            && remote.is_none()
             && !actors_done
             && actors.iter().all(Option::is_none)
             && let Some(p) = learner.as_ref()

@@ -1,6 +1,7 @@
 //! The orchestrator: the `quadtrack` command. It owns the command line ([`cli`]) and every
 //! process shell: `quadtrack train` ([`train`]: the multi-process run of [`launch`], or the
 //! [`serial`] runner), the actor and learner processes it starts ([`process`]), evaluation,
+//! actors on other hosts ([`remote`]: `quadtrack actors` and the learner machine's side), evaluation,
 //! export, pictures of episodes ([`render`]), plots, experiments over seeds ([`experiment`]), the benchmarks ([`bench`]), the web
 //! [`dashboard`] and the terminal view ([`console`]). A library so the integration tests can call
 //! the serial runner; the binary is a thin `main` over [`main_entry`].
@@ -13,10 +14,12 @@ pub mod experiment;
 pub mod files;
 pub mod launch;
 pub mod machine;
+pub mod netns;
 pub mod plot;
 pub mod process;
 pub mod procfs;
 pub mod progress;
+pub mod remote;
 pub mod render;
 pub mod runs;
 pub mod serial;

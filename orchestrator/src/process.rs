@@ -10,6 +10,8 @@ use burn::tensor::Device;
 use learner::checkpoint;
 use learner::{Learnable, LearnerSummary, Mode, RunState};
 use link::ipc::{IpcActorLink, IpcLearnerLink, Scope};
+use link::joined::JoinedLearnerLink;
+use link::net::{Endpoint, NetActorLink, NetLearnerLink};
 use link::wire::{PolicyId, RolloutLayout, encode_weights};
 use nets::config::{STUDENT_UPDATE_EPOCHS, StudentAlgorithm};
 use nets::policy::Teacher;
@@ -44,6 +46,13 @@ pub struct ActorArgs {
     /// Write the final counters to this JSON file.
     #[arg(long)]
     pub summary: Option<PathBuf>,
+    /// Join over the network through the run's router at this endpoint (an actor of `quadtrack
+    /// actors` on another host) instead of over this machine's shared memory.
+    #[arg(long)]
+    pub connect: Option<Endpoint>,
+    /// The number of this actor's host in the run (with --connect).
+    #[arg(long, default_value_t = 0, requires = "connect")]
+    pub host_index: u32,
 }
 
 /// Command-line arguments of a learner process.
@@ -84,6 +93,9 @@ pub struct LearnerArgs {
     /// view); the config's `run.log_every` when absent.
     #[arg(long)]
     pub log_every: Option<usize>,
+    /// Also take chunks from remote actors through the run's router at this endpoint.
+    #[arg(long)]
+    pub connect: Option<Endpoint>,
 }
 
 /// The behaviour of a stage's actors: the variant PPO's teacher mixing, or plain PPO.
@@ -119,15 +131,32 @@ pub fn run_actor(args: &ActorArgs) -> anyhow::Result<actor::ActorSummary> {
     let pixels = (config.sim.camera.width_px * config.sim.camera.height_px) as usize;
     let layout = RolloutLayout::new(args.stage, config.ppo.num_steps, envs, pixels);
     let scope = Scope::new(&args.run)?;
-    let mut link = IpcActorLink::connect(&scope, args.id, layout.len())?;
-    let summary = match args.stage {
-        Stage::Teacher => actor::act::<MlpActorCritic>(&config, args.id, envs, behavior, &mut link)?,
-        Stage::Student => actor::act::<CnnActorCritic>(&config, args.id, envs, behavior, &mut link)?,
+    let summary = match &args.connect {
+        None => act_over(&config, args, behavior, &mut IpcActorLink::connect(&scope, args.id, layout.len())?)?,
+        Some(endpoint) => act_over(
+            &config,
+            args,
+            behavior,
+            &mut NetActorLink::connect(endpoint, &args.run, args.id, args.host_index)?,
+        )?,
     };
     if let Some(path) = &args.summary {
         crate::files::write_json(path, &summary)?;
     }
     Ok(summary)
+}
+
+fn act_over(
+    config: &TrainConfig,
+    args: &ActorArgs,
+    behavior: Box<dyn actor::Behavior>,
+    link: &mut impl link::ActorLink,
+) -> anyhow::Result<actor::ActorSummary> {
+    let envs = args.envs as usize;
+    Ok(match args.stage {
+        Stage::Teacher => actor::act::<MlpActorCritic>(config, args.id, envs, behavior, link)?,
+        Stage::Student => actor::act::<CnnActorCritic>(config, args.id, envs, behavior, link)?,
+    })
 }
 
 /// `quadtrack learner`: serves the run's scope, trains and checkpoints into `--out`.
@@ -152,7 +181,23 @@ fn serve<M: Learnable>(args: &LearnerArgs, config: &TrainConfig) -> anyhow::Resu
             .len();
     let scope = Scope::new(&args.run)?;
     // Room to spare in case the encoding of the statistics grows by a few bytes.
-    let mut link = IpcLearnerLink::connect(&scope, weights_len + 4096)?;
+    let local = IpcLearnerLink::connect(&scope, weights_len + 4096)?;
+    match &args.connect {
+        None => serve_over(args, config, state, &device, local),
+        Some(endpoint) => {
+            let remote = NetLearnerLink::connect(endpoint, &args.run)?;
+            serve_over(args, config, state, &device, JoinedLearnerLink::new(local, remote))
+        }
+    }
+}
+
+fn serve_over<M: Learnable, L: link::LearnerLink>(
+    args: &LearnerArgs,
+    config: &TrainConfig,
+    state: RunState<M>,
+    device: &Device,
+    mut link: L,
+) -> anyhow::Result<LearnerSummary> {
     let mode = if args.collect_only { Mode::CollectOnly } else { Mode::Train };
     let machine = format!("pid {}", std::process::id());
     let what = format!("{} (multi-process learner)", args.stage);
@@ -163,7 +208,7 @@ fn serve<M: Learnable>(args: &LearnerArgs, config: &TrainConfig) -> anyhow::Resu
     };
     let (_, summary) =
         train_with_progress::<M, _>(config, state, &args.out, &what, &machine, display, |state, on_update| {
-            Ok(learner::learn(config, state, &device, &mut link, mode, args.generation, on_update)?)
+            Ok(learner::learn(config, state, device, &mut link, mode, args.generation, on_update)?)
         })?;
     Ok(summary)
 }

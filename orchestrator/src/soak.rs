@@ -322,6 +322,8 @@ pub fn run(args: SoakArgs) -> anyhow::Result<SoakReport> {
         report_every: Duration::from_secs(5),
         display: crate::console::Display::Lines(config.run.log_every),
         live: None,
+        listen: None,
+        remote_actors: 0,
         collect_only: false,
         stage: Stage::Teacher,
         teacher: None,

@@ -16,9 +16,13 @@ use serde::Serialize;
 pub struct Throughput {
     /// Seconds since the start.
     pub wall_s: f64,
-    /// Environment steps per second of each actor, by actor id.
+    /// Environment steps per second of each actor on the learner's machine, by actor id.
     pub actor_steps_per_s: Vec<f64>,
-    /// Their sum.
+    /// Environment steps per second of each actor on another host, by actor id.
+    pub remote_actor_steps_per_s: std::collections::BTreeMap<u32, f64>,
+    /// The sum of the remote actors' rates.
+    pub remote_steps_per_s: f64,
+    /// Every actor's together, local and remote.
     pub total_steps_per_s: f64,
     /// Samples trained per second by the learner.
     pub learner_samples_per_s: f64,
@@ -73,8 +77,9 @@ impl Interval {
         self.learner = LearnerMetrics::default();
     }
 
-    /// The throughput of actors `0..actor_count` and the learner from the interval's start to
-    /// these counters, at `run_s` into the run (an actor not heard from counts 0).
+    /// The throughput of the local actors `0..actor_count`, of the remote ones (every other id
+    /// heard from) and of the learner from the interval's start to these counters, at `run_s`
+    /// into the run (a local actor not heard from counts 0).
     pub fn measure(
         &self,
         actors: &HashMap<u32, ActorMetrics>,
@@ -83,18 +88,22 @@ impl Interval {
         run_s: f64,
     ) -> Throughput {
         let dt = self.elapsed_s().max(1e-9);
-        let actor_steps_per_s: Vec<f64> = (0..actor_count as u32)
-            .map(|id| {
-                let now = actors.get(&id).map_or(0, |m| m.env_steps);
-                now.saturating_sub(self.actor_steps.get(&id).copied().unwrap_or(0)) as f64 / dt
-            })
-            .collect();
+        let rate = |id: u32| {
+            let now = actors.get(&id).map_or(0, |m| m.env_steps);
+            now.saturating_sub(self.actor_steps.get(&id).copied().unwrap_or(0)) as f64 / dt
+        };
+        let actor_steps_per_s: Vec<f64> = (0..actor_count as u32).map(rate).collect();
+        let remote_actor_steps_per_s: std::collections::BTreeMap<u32, f64> =
+            actors.keys().filter(|&&id| id as usize >= actor_count).map(|&id| (id, rate(id))).collect();
+        let remote_steps_per_s = remote_actor_steps_per_s.values().sum::<f64>();
         let before = &self.learner;
         let lag = self.lag;
         Throughput {
             wall_s: run_s,
-            total_steps_per_s: actor_steps_per_s.iter().sum(),
+            total_steps_per_s: actor_steps_per_s.iter().sum::<f64>() + remote_steps_per_s,
             actor_steps_per_s,
+            remote_actor_steps_per_s,
+            remote_steps_per_s,
             learner_samples_per_s: learner.samples_trained.saturating_sub(before.samples_trained) as f64 / dt,
             updates_per_s: learner.updates.saturating_sub(before.updates) as f64 / dt,
             lag: (lag.3 > 0).then(|| (lag.0, lag.2 as f64 / lag.3 as f64, lag.1)),
@@ -156,7 +165,7 @@ pub fn write_events(
 pub const FILE: &str = "throughput.csv";
 
 /// The columns of `throughput.csv` before the per-actor ones (`actor_ID_steps_per_s`).
-const COLUMNS: &str = "wall_s,global_step,env_steps_per_s,learner_samples_per_s,updates_per_s,ipc_mb_per_s,learner_wait_fraction,lag_min,lag_avg,lag_max,chunks_stale,chunks_rejected,chunks_missing,policy_version,learner_generation";
+const COLUMNS: &str = "wall_s,global_step,env_steps_per_s,remote_env_steps_per_s,learner_samples_per_s,updates_per_s,ipc_mb_per_s,learner_wait_fraction,lag_min,lag_avg,lag_max,chunks_stale,chunks_rejected,chunks_missing,policy_version,learner_generation";
 
 /// `throughput.csv` of a run: a row per report interval, appended while the run goes.
 pub struct ThroughputLog {
@@ -209,10 +218,11 @@ impl ThroughputLog {
     pub fn append(&mut self, t: &Throughput, learner: &LearnerMetrics) -> std::io::Result<()> {
         let lag = |x: Option<f64>| x.map_or(String::new(), |v| v.to_string());
         let mut row = format!(
-            "{:.3},{},{:.1},{:.1},{:.4},{:.3},{:.4},{},{},{},{},{},{},{},{}",
+            "{:.3},{},{:.1},{:.1},{:.1},{:.4},{:.3},{:.4},{},{},{},{},{},{},{},{}",
             t.wall_s + self.wall_offset_s,
             learner.global_step,
             t.total_steps_per_s,
+            t.remote_steps_per_s,
             t.learner_samples_per_s,
             t.updates_per_s,
             t.ipc_mb_per_s,

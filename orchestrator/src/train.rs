@@ -33,9 +33,17 @@ pub struct TrainArgs {
     /// The teacher checkpoint the student stage learns from.
     #[arg(long)]
     pub teacher: Option<PathBuf>,
-    /// Actor processes of the multi-process runtime.
-    #[arg(long, default_value_t = 2, value_parser = clap::value_parser!(u32).range(1..=64))]
+    /// Actor processes of the multi-process runtime on this machine (0 only with --listen).
+    #[arg(long, default_value_t = 2, value_parser = clap::value_parser!(u32).range(0..=64))]
     pub actors: u32,
+    /// Also take actors on other hosts: listen on this endpoint (tcp/ADDR:PORT, for example
+    /// tcp/0.0.0.0:7447) for `quadtrack actors --connect` (README, "Several machines").
+    #[arg(long, conflicts_with = "in_process")]
+    pub listen: Option<link::net::Endpoint>,
+    /// Remote actors expected: `ppo.num_envs` is split over the local and these (without it,
+    /// each remote actor runs as many environments as a local one, adding to the run's).
+    #[arg(long, default_value_t = 0, requires = "listen")]
+    pub remote_actors: u32,
     /// Train in this process with the serial runner (one actor, one learner) instead.
     #[arg(long)]
     pub in_process: bool,
@@ -124,6 +132,8 @@ fn run_multi_process(
         stage: args.stage,
         teacher: args.teacher.clone().filter(|_| args.stage == Stage::Student),
         live,
+        listen: args.listen.clone(),
+        remote_actors: args.remote_actors as usize,
     };
     eprintln!(
         "training the {} over {} actor processes: {} envs x {} steps per update, {} steps; machine: {}",

@@ -4,6 +4,7 @@
 mod bad_input;
 mod dashboard;
 mod episodes;
+mod hosts;
 mod kernels;
 mod learning;
 mod link;

@@ -8,6 +8,11 @@
 //! actor's simulator writes it) and read in place by the receiver, which touches every page;
 //! memcpy copies the same bytes once; the socket path encodes, writes, reads and decodes. Each
 //! rate is the best of three repetitions, interleaved so that all three see the same machine.
+//!
+//! With `--zenoh`, also the network transport as a remote actor uses it ([`NetActorLink`] to the
+//! run's router, [`NetMonitor`], and on to [`NetLearnerLink`]): over loopback in this process,
+//! and, as root, from a process in another network namespace across a veth pair, without a
+//! limit and limited (tc's token bucket) to 10 and 1 Gbit/s.
 
 use std::io::{Read, Write};
 use std::os::unix::net::UnixStream;
@@ -18,6 +23,7 @@ use std::time::{Duration, Instant};
 use burn::module::Module;
 use burn::tensor::Device;
 use link::ipc::{IpcActorLink, IpcLearnerLink, Scope};
+use link::net::{Endpoint, NetActorLink, NetLearnerLink, NetMonitor};
 use link::wire::{PolicyId, WEIGHTS_FINAL, encode_weights};
 use link::{ActorLink, ChunkMut, ChunkRef, LearnerLink};
 use nets::MlpActorCritic;
@@ -58,6 +64,24 @@ pub struct IpcReport {
     pub weights_broadcast_ms: f64,
     /// Median milliseconds an actor then takes to load them into its network.
     pub weights_apply_ms: f64,
+    /// The network transport's figures, with `--zenoh`.
+    pub zenoh: Option<ZenohFigures>,
+}
+
+/// Rollout throughput of the network transport (actor, router, learner), GB/s.
+#[derive(Debug, Clone, Serialize)]
+pub struct ZenohFigures {
+    /// All three in this process, over loopback TCP.
+    pub loopback_gbps: f64,
+    /// The actor in another network namespace, across a veth pair; None where namespaces cannot
+    /// be made, with the reason in `veth_unavailable`.
+    pub veth_gbps: Option<f64>,
+    /// The same, the veth limited to 10 Gbit/s.
+    pub veth_10gbit_gbps: Option<f64>,
+    /// The same, the veth limited to 1 Gbit/s.
+    pub veth_1gbit_gbps: Option<f64>,
+    /// Why the veth figures are missing, if they are.
+    pub veth_unavailable: Option<String>,
 }
 
 impl IpcReport {
@@ -77,14 +101,36 @@ impl IpcReport {
             ),
             ("weights_apply_ms", format!("{:.3}", self.weights_apply_ms), "", true),
         ];
-        format!(
+        let mut table = format!(
             "quadtrack bench ipc on {}\n{} KiB rollout messages; weights of {} bytes to {} actors\n\n{}",
             self.machine,
             self.message_bytes / 1024,
             self.weights_bytes,
             self.weights_actors,
             goal_rows(&rows)
-        )
+        );
+        if let Some(z) = &self.zenoh {
+            let gbps = |x: Option<f64>| x.map_or_else(|| "n/a".to_string(), |x| format!("{x:.2}"));
+            let share = |x: Option<f64>| {
+                x.map_or_else(|| "n/a".to_string(), |x| format!("{:.0}%", 100.0 * x / self.memcpy_gbps))
+            };
+            let rows: [GoalRow; 4] = [
+                (
+                    "zenoh_loopback_gbps",
+                    format!("{:.2} ({} of memcpy)", z.loopback_gbps, share(Some(z.loopback_gbps))),
+                    "",
+                    true,
+                ),
+                ("zenoh_veth_gbps", format!("{} ({} of memcpy)", gbps(z.veth_gbps), share(z.veth_gbps)), "", true),
+                ("zenoh_veth_10gbit_gbps", gbps(z.veth_10gbit_gbps), "<= 1.25", true),
+                ("zenoh_veth_1gbit_gbps", gbps(z.veth_1gbit_gbps), "<= 0.125", true),
+            ];
+            table += &format!("\nnetwork transport (zenoh: actor -> router -> learner)\n{}", goal_rows(&rows));
+            if let Some(why) = &z.veth_unavailable {
+                table += &format!("veth figures: n/a ({why})\n");
+            }
+        }
+        table
     }
 }
 
@@ -103,14 +149,18 @@ pub enum IpcBenchError {
     /// A helper thread failed.
     #[error("benchmark thread: {0}")]
     Thread(String),
+    /// The network namespace or its sender failed.
+    #[error("veth measurement: {0}")]
+    Veth(String),
 }
 
 /// Runs every measurement; `quick` shortens them.
-pub fn run(message_bytes: usize, actors: usize, quick: bool) -> Result<IpcReport, IpcBenchError> {
+pub fn run(message_bytes: usize, actors: usize, quick: bool, zenoh: bool) -> Result<IpcReport, IpcBenchError> {
     let floats = message_bytes / size_of::<f32>();
     let messages = if quick { 50 } else { 500 };
     // Each rate is the best of a few repetitions, baselines included, as in `bench sim`.
-    let view = crate::console::View::new("bench ipc", 3 * REPETITIONS as u64 + 1, "measurements", 0);
+    let zenoh_steps = if zenoh { 4 * REPETITIONS as u64 } else { 0 };
+    let view = crate::console::View::new("bench ipc", 3 * REPETITIONS as u64 + 1 + zenoh_steps, "measurements", 0);
     let mut best = [0.0f64; 3];
     for _ in 0..REPETITIONS {
         best[0] = best[0].max(memcpy(floats, messages));
@@ -123,6 +173,7 @@ pub fn run(message_bytes: usize, actors: usize, quick: bool) -> Result<IpcReport
     let [memcpy_gbps, shm_gbps, uds_bincode_gbps] = best;
     let (weights_bytes, weights_broadcast_ms, weights_apply_ms) = weights(actors, if quick { 10 } else { 50 })?;
     view.advance();
+    let zenoh = zenoh.then(|| zenoh_figures(floats, messages, &view)).transpose()?;
     Ok(IpcReport {
         machine: Machine::current(),
         message_bytes: floats * size_of::<f32>(),
@@ -135,6 +186,7 @@ pub fn run(message_bytes: usize, actors: usize, quick: bool) -> Result<IpcReport
         weights_bytes,
         weights_broadcast_ms,
         weights_apply_ms,
+        zenoh,
     })
 }
 
@@ -326,4 +378,124 @@ fn median(xs: &mut [f64]) -> f64 {
     }
     xs.sort_by(f64::total_cmp);
     xs[xs.len() / 2]
+}
+
+/// A free TCP port on this machine's loopback (the system's pick; free until someone takes it).
+fn free_port() -> Result<u16, IpcBenchError> {
+    Ok(std::net::TcpListener::bind("127.0.0.1:0")?.local_addr()?.port())
+}
+
+/// Receives `messages + 1` rollout messages on a learner link of `run` through `router` and
+/// returns the rate from the first to the last.
+fn receive_over_zenoh(learner: &mut NetLearnerLink, floats: usize, messages: usize) -> Result<f64, IpcBenchError> {
+    let mut received = 0;
+    let mut start = Instant::now();
+    let mut checksum = 0.0f32;
+    let deadline = Instant::now() + Duration::from_secs(600);
+    while received < messages + 1 {
+        if Instant::now() > deadline {
+            return Err(IpcBenchError::Thread(format!("only {received} of {} messages arrived", messages + 1)));
+        }
+        learner.wait(Duration::from_millis(100))?;
+        while let Some(chunk) = learner.receive_chunk()? {
+            checksum += touch(chunk.payload());
+            received += 1;
+            if received == 1 {
+                start = Instant::now();
+            }
+        }
+    }
+    std::hint::black_box(checksum);
+    Ok(gbps(floats * 4 * messages, start.elapsed().as_secs_f64()))
+}
+
+/// `quadtrack bench zenoh-sender`: sends `messages + 1` rollout messages as actor 0 of `run`.
+pub fn send_over_zenoh(endpoint: &Endpoint, run: &str, floats: usize, messages: usize) -> Result<(), IpcBenchError> {
+    let mut actor = NetActorLink::connect(endpoint, run, 0, 1)?;
+    let src = source(floats);
+    for _ in 0..messages + 1 {
+        let mut chunk = actor.loan_chunk(floats)?;
+        chunk.payload_mut().copy_from_slice(&src);
+        actor.send_chunk(chunk)?;
+    }
+    // The session is closed on drop; give the last messages time to leave first.
+    std::thread::sleep(Duration::from_millis(500));
+    Ok(())
+}
+
+/// The router and learner of one measurement: a router on `endpoint` and the learner's client.
+fn zenoh_receiver(endpoint: &Endpoint, run: &str) -> Result<(NetMonitor, NetLearnerLink), IpcBenchError> {
+    let router = NetMonitor::listen(endpoint, run, |_| Err("a benchmark takes no hosts".into()))?;
+    let learner = NetLearnerLink::connect(&endpoint.from_same_machine(), run)?;
+    Ok((router, learner))
+}
+
+fn zenoh_loopback(floats: usize, messages: usize) -> Result<f64, IpcBenchError> {
+    let run = format!("bench-zenoh-{}", std::process::id());
+    let endpoint: Endpoint =
+        format!("tcp/127.0.0.1:{}", free_port()?).parse().map_err(|e| IpcBenchError::Thread(format!("{e}")))?;
+    let (_router, mut learner) = zenoh_receiver(&endpoint, &run)?;
+    let sender = {
+        let (endpoint, run) = (endpoint.clone(), run.clone());
+        std::thread::spawn(move || send_over_zenoh(&endpoint, &run, floats, messages))
+    };
+    let rate = receive_over_zenoh(&mut learner, floats, messages)?;
+    sender.join().map_err(|_| IpcBenchError::Thread("the zenoh sender panicked".into()))??;
+    Ok(rate)
+}
+
+/// The rate from a sender process in another namespace across a veth pair, limited to `rate`.
+fn zenoh_veth(floats: usize, messages: usize, rate: Option<&str>) -> Result<f64, IpcBenchError> {
+    use crate::netns::{End, Namespace, limit_rate, veth};
+    let tag = format!("qtb{}", std::process::id() % 100_000);
+    let ns = Namespace::create(&tag).map_err(IpcBenchError::Veth)?;
+    let near = End { namespace: None, device: format!("{tag}h"), address: "192.0.2.9/30" };
+    let far = End { namespace: Some(&ns), device: format!("{tag}n"), address: "192.0.2.10/30" };
+    veth(&near, &far).map_err(IpcBenchError::Veth)?;
+    // The sender's direction is the one that carries rollouts.
+    limit_rate(Some(&ns), &far.device, rate).map_err(IpcBenchError::Veth)?;
+    let run = format!("bench-zenoh-{}", std::process::id());
+    let endpoint: Endpoint = "tcp/192.0.2.9:7448".parse().map_err(|e| IpcBenchError::Thread(format!("{e}")))?;
+    let (_router, mut learner) = zenoh_receiver(&endpoint, &run)?;
+    let exe = std::env::current_exe()?;
+    let mut sender = ns
+        .command(exe)
+        .args(["bench", "zenoh-sender", "--connect", &endpoint.to_string(), "--run", &run])
+        .args(["--floats", &floats.to_string(), "--messages", &messages.to_string()])
+        .stdin(std::process::Stdio::null())
+        .spawn()?;
+    let received = receive_over_zenoh(&mut learner, floats, messages);
+    let status = sender.wait()?;
+    let rate = received?;
+    if !status.success() {
+        return Err(IpcBenchError::Veth(format!("the sender in namespace {tag} failed ({status})")));
+    }
+    Ok(rate)
+}
+
+fn zenoh_figures(floats: usize, messages: usize, view: &crate::console::View) -> Result<ZenohFigures, IpcBenchError> {
+    // Fewer messages over the limited links: 1 Gbit/s moves a 4 MiB message in 34 ms.
+    let limited = (messages / 10).max(10);
+    let mut best = [0.0f64; 4];
+    let unavailable = crate::netns::unavailable();
+    for _ in 0..REPETITIONS {
+        best[0] = best[0].max(zenoh_loopback(floats, messages)?);
+        view.advance();
+        if unavailable.is_none() {
+            best[1] = best[1].max(zenoh_veth(floats, messages, None)?);
+            view.advance();
+            best[2] = best[2].max(zenoh_veth(floats, limited, Some("10gbit"))?);
+            view.advance();
+            best[3] = best[3].max(zenoh_veth(floats, limited, Some("1gbit"))?);
+            view.advance();
+        }
+    }
+    let veth = |x: f64| unavailable.is_none().then_some(x);
+    Ok(ZenohFigures {
+        loopback_gbps: best[0],
+        veth_gbps: veth(best[1]),
+        veth_10gbit_gbps: veth(best[2]),
+        veth_1gbit_gbps: veth(best[3]),
+        veth_unavailable: unavailable,
+    })
 }

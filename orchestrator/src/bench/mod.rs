@@ -7,6 +7,8 @@ pub mod sim;
 
 /// An IPC benchmark: shared memory against memcpy and bincode over a Unix socket.
 pub mod ipc;
+/// The scaling benchmark's remote section: actors on another host over zenoh.
+pub mod remote;
 /// A scaling benchmark: throughput with 1, 2 and 4 actor processes.
 pub mod scaling;
 

@@ -153,7 +153,7 @@ impl ScalingReport {
 }
 
 /// The steady rate of a run from its `curve.csv`: steps over time between the first and last update.
-fn steady_rate(curve: &Path) -> anyhow::Result<f64> {
+pub(crate) fn steady_rate(curve: &Path) -> anyhow::Result<f64> {
     let text = std::fs::read_to_string(curve).with_context(|| format!("cannot read {}", curve.display()))?;
     let rows: Vec<(f64, f64)> = text
         .lines()
@@ -215,6 +215,8 @@ fn one_run_of(config: &TrainConfig, kind: RunKind<'_>, dir: &Path, view: &View) 
         report_every: std::time::Duration::from_secs(3600),
         display: crate::console::Display::Quiet,
         live: dashboard.then(crate::dashboard::Live::default),
+        listen: None,
+        remote_actors: 0,
         collect_only,
         stage,
         teacher: teacher.map(Path::to_path_buf),

@@ -1,13 +1,16 @@
 //! What crosses a process boundary, defined once: the wire types ([`wire`]), the two interfaces
 //! the actor and the learner are written against ([`ActorLink`], [`LearnerLink`]), and their
-//! implementations: iceoryx2 shared memory for processes on one machine ([`ipc`]) and an
-//! in-process queue for the serial runner and tests ([`local`]).
+//! implementations: iceoryx2 shared memory for processes on one machine ([`ipc`]), zenoh for
+//! actors on other machines ([`net`]), an in-process queue for the serial runner and tests
+//! ([`local`]), and [`joined::JoinedLearnerLink`], a learner's two links taken as one.
 //!
 //! Architecture invariant: the actor and learner crates name no transport library; they see
-//! these traits. A network transport (zenoh) would be two more implementations of them.
+//! these traits.
 
 pub mod ipc;
+pub mod joined;
 pub mod local;
+pub mod net;
 pub mod wire;
 
 use std::path::PathBuf;
@@ -37,6 +40,30 @@ pub enum TransportError {
         /// What was attempted.
         operation: &'static str,
         /// What iceoryx2 said.
+        reason: String,
+    },
+    /// zenoh refused an operation (session, declaration, put, receive).
+    #[error("{operation} failed: {reason}")]
+    Net {
+        /// What was attempted.
+        operation: &'static str,
+        /// What zenoh said.
+        reason: String,
+    },
+    /// The router answered no join request: it serves no run (of that name) yet.
+    #[error("no run answered at {endpoint} ({run})")]
+    NoRun {
+        /// Where it asked.
+        endpoint: String,
+        /// The run asked for, or "any run".
+        run: String,
+    },
+    /// A host could not join a run.
+    #[error("joining the run at {endpoint} failed: {reason}")]
+    Join {
+        /// Where it asked.
+        endpoint: String,
+        /// Why not.
         reason: String,
     },
     /// A filesystem operation of the scope failed.

@@ -11,9 +11,18 @@
 //!
 //! Every service is built by one function of [`services`], used by every process, because
 //! iceoryx2 treats the builder's settings as requirements when a second process opens a service.
+//!
+//! Over the network ([`crate::net`]) the same messages travel as bytes, framed here and only here
+//! ([`encode_rollout`], [`decode_rollout`], [`encode_weights_message`], [`decode_weights_message`],
+//! [`encode_message`], [`decode_message`], and the join request and reply): each fixed-size
+//! message is its `#[repr(C)]` struct's bytes (the structs have no padding, which `bytemuck`
+//! checks when it derives `Pod`), in the byte order of the machines, which must agree (every
+//! host of a run is little-endian x86-64 or AArch64 in practice; a receiver on a machine of the
+//! other order rejects the layout version, whose bytes would read reversed).
 
 use std::ops::Range;
 
+use bytemuck::{Pod, Zeroable};
 use iceoryx2::prelude::ZeroCopySend;
 use serde::{Deserialize, Serialize};
 
@@ -24,7 +33,7 @@ use sim::ACTION_LEN;
 use sim::obs::{PROPRIO_LEN, TEACHER_LEN};
 
 /// Layout version of every message defined here; a receiver rejects any other.
-pub const LAYOUT_VERSION: u32 = 4;
+pub const LAYOUT_VERSION: u32 = 5;
 
 /// The most actor processes one run may have (publishers on the rollout service).
 pub const MAX_ACTORS: usize = 64;
@@ -51,7 +60,7 @@ pub fn stage_of_code(code: u32) -> Option<Stage> {
 }
 
 /// The user header of a rollout chunk.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Pod, Zeroable)]
 #[repr(C)]
 pub struct RolloutHeader {
     /// [`LAYOUT_VERSION`] of the sender.
@@ -303,7 +312,7 @@ fn decode_moments(floats: &[f32]) -> RunningMeanStd {
 }
 
 /// The user header of a weights message.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend, Pod, Zeroable)]
 #[repr(C)]
 pub struct WeightsHeader {
     /// [`LAYOUT_VERSION`] of the sender.
@@ -379,9 +388,19 @@ pub enum WireError {
         /// Checksum in the header.
         expected: u32,
     },
-    /// The weights' bytes do not decode.
-    #[error("weights payload does not decode: {0}")]
+    /// The bytes do not decode.
+    #[error("payload does not decode: {0}")]
     Decode(String),
+    /// A network message's size cannot be that of its kind.
+    #[error("a {message} message of {found} bytes (expected {expected})")]
+    Framing {
+        /// Which kind of message.
+        message: &'static str,
+        /// Bytes received.
+        found: usize,
+        /// What its size must be.
+        expected: String,
+    },
     /// A field holds a NaN or infinity where only numbers belong.
     #[error("non-finite values in {0:?}")]
     NonFinite(Field),
@@ -482,11 +501,139 @@ pub fn decode_weights(header: &WeightsHeader, bytes: &[u8]) -> Result<PolicySnap
     Ok(snapshot)
 }
 
+/// Bytes of a [`RolloutHeader`] on the network, before the payload's floats.
+pub const ROLLOUT_HEADER_BYTES: usize = std::mem::size_of::<RolloutHeader>();
+
+/// A rollout chunk as one network message: the header's bytes, then the payload's.
+pub fn encode_rollout(header: &RolloutHeader, payload: &[f32]) -> Vec<u8> {
+    let mut bytes = Vec::with_capacity(ROLLOUT_HEADER_BYTES + std::mem::size_of_val(payload));
+    bytes.extend_from_slice(bytemuck::bytes_of(header));
+    bytes.extend_from_slice(bytemuck::cast_slice(payload));
+    bytes
+}
+
+/// The header and payload of a rollout message, into `payload` (reused between chunks). The
+/// chunk is then checked as any other ([`check_rollout`]); this only refuses bytes that cannot
+/// be a header and whole floats.
+pub fn decode_rollout(bytes: &[u8], payload: &mut Vec<f32>) -> Result<RolloutHeader, WireError> {
+    let body =
+        bytes.len().checked_sub(ROLLOUT_HEADER_BYTES).filter(|body| body % 4 == 0).ok_or(WireError::Framing {
+            message: "rollout",
+            found: bytes.len(),
+            expected: format!("{ROLLOUT_HEADER_BYTES} header bytes and whole floats"),
+        })?;
+    let header: RolloutHeader = bytemuck::pod_read_unaligned(&bytes[..ROLLOUT_HEADER_BYTES]);
+    payload.clear();
+    payload.reserve(body / 4);
+    payload.extend(
+        bytes[ROLLOUT_HEADER_BYTES..].chunks_exact(4).map(|b| f32::from_ne_bytes(b.try_into().expect("4 bytes"))),
+    );
+    Ok(header)
+}
+
+/// A weights message on the network: the header's bytes, then the encoded snapshot.
+pub fn encode_weights_message(header: &WeightsHeader, bytes: &[u8]) -> Vec<u8> {
+    let mut message = Vec::with_capacity(std::mem::size_of::<WeightsHeader>() + bytes.len());
+    message.extend_from_slice(bytemuck::bytes_of(header));
+    message.extend_from_slice(bytes);
+    message
+}
+
+/// The header and snapshot bytes of a weights message (checked by [`decode_weights`]).
+pub fn decode_weights_message(message: &[u8]) -> Result<(WeightsHeader, &[u8]), WireError> {
+    let size = std::mem::size_of::<WeightsHeader>();
+    if message.len() < size {
+        return Err(WireError::Framing {
+            message: "weights",
+            found: message.len(),
+            expected: format!("at least {size}"),
+        });
+    }
+    Ok((bytemuck::pod_read_unaligned(&message[..size]), &message[size..]))
+}
+
+/// A fixed-size message ([`ChunksTaken`], [`Heartbeat`], [`ActorMetrics`], [`LearnerMetrics`])
+/// as network bytes.
+pub fn encode_message<T: Pod>(message: &T) -> Vec<u8> {
+    bytemuck::bytes_of(message).to_vec()
+}
+
+/// A fixed-size message from network bytes, which must be exactly its size.
+pub fn decode_message<T: Pod>(bytes: &[u8], message: &'static str) -> Result<T, WireError> {
+    let size = std::mem::size_of::<T>();
+    if bytes.len() != size {
+        return Err(WireError::Framing { message, found: bytes.len(), expected: size.to_string() });
+    }
+    Ok(bytemuck::pod_read_unaligned(bytes))
+}
+
+/// A remote host's request to join a run with `actors` actor processes.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct JoinRequest {
+    /// [`LAYOUT_VERSION`] of the host's build.
+    pub layout_version: u32,
+    /// The host's name, unique in the run; a host that joins again under the same name gets
+    /// the same actor ids back.
+    pub host: String,
+    /// Actor processes it will run.
+    pub actors: u32,
+}
+
+/// What a remote host needs to run actors of a run: everything the learner's machine would
+/// give its own actors on their command line, and the files of the student's teacher.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct JoinReply {
+    /// The run's name.
+    pub run: String,
+    /// Which policy it trains.
+    pub stage: Stage,
+    /// The run's training config, as TOML.
+    pub config_toml: String,
+    /// The host's number in the run (1 for the first remote host).
+    pub host_index: u32,
+    /// The actor id and environments of each of the host's actors.
+    pub actors: Vec<(u32, u32)>,
+    /// The teacher checkpoint's files (name, bytes) when the actors mix in a teacher.
+    pub teacher_files: Vec<(String, Vec<u8>)>,
+}
+
+/// The answer to a [`JoinRequest`]: a place in the run, or why not.
+pub type JoinAnswer = Result<JoinReply, String>;
+
+/// A join request as network bytes.
+pub fn encode_join_request(request: &JoinRequest) -> Vec<u8> {
+    bincode::serde::encode_to_vec(request, bincode::config::standard()).expect("a request of strings always encodes")
+}
+
+/// A join request from network bytes.
+pub fn decode_join_request(bytes: &[u8]) -> Result<JoinRequest, WireError> {
+    decode_bincode(bytes)
+}
+
+/// A join answer as network bytes.
+pub fn encode_join_answer(answer: &JoinAnswer) -> Vec<u8> {
+    bincode::serde::encode_to_vec(answer, bincode::config::standard()).expect("an answer of strings always encodes")
+}
+
+/// A join answer from network bytes.
+pub fn decode_join_answer(bytes: &[u8]) -> Result<JoinAnswer, WireError> {
+    decode_bincode(bytes)
+}
+
+fn decode_bincode<T: serde::de::DeserializeOwned>(bytes: &[u8]) -> Result<T, WireError> {
+    let (value, used): (T, usize) = bincode::serde::decode_from_slice(bytes, bincode::config::standard())
+        .map_err(|e| WireError::Decode(e.to_string()))?;
+    if used != bytes.len() {
+        return Err(WireError::Decode(format!("{} trailing bytes", bytes.len() - used)));
+    }
+    Ok(value)
+}
+
 /// What the learner has done with each actor's chunks, for the actors' flow control: for actor
 /// id i, the process whose chunk it took last and the sequence number after that chunk. A chunk
 /// is taken when it goes into a batch or is dropped (stale, orphaned or rejected); one that
 /// waits in the learner's hands is not. Published by the learner whenever it changes.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend, Pod, Zeroable)]
 #[repr(C)]
 pub struct ChunksTaken {
     /// [`LAYOUT_VERSION`] of the sender.
@@ -541,7 +688,7 @@ pub enum Role {
 }
 
 /// A sign of life, sent about once a second by every actor and the learner.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend, Pod, Zeroable)]
 #[repr(C)]
 pub struct Heartbeat {
     /// [`Role`] code.
@@ -557,13 +704,19 @@ pub struct Heartbeat {
 }
 
 /// An actor's cumulative counters, sent about once a second.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Serialize, Deserialize, Pod, Zeroable)]
 #[repr(C)]
 pub struct ActorMetrics {
     /// The actor.
     pub actor_id: u32,
     /// Environments it runs.
     pub envs: u32,
+    /// Its process id (on its own host).
+    #[serde(default)]
+    pub pid: u32,
+    /// Its host: 0 for the learner's machine, k for the k-th remote host that joined the run.
+    #[serde(default)]
+    pub host: u32,
     /// The policy version it acts with now.
     pub policy_version: u64,
     /// Environment steps taken (over all its environments).
@@ -584,7 +737,7 @@ pub struct ActorMetrics {
 }
 
 /// The learner's cumulative counters, sent about once a second and after every update.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Serialize, Deserialize, Pod, Zeroable)]
 #[repr(C)]
 pub struct LearnerMetrics {
     /// The newest policy version published.

@@ -1,0 +1,252 @@
+//! Runs across hosts, on one machine: each "host" is a network namespace with its own view of
+//! the filesystem (its own `/dev/shm` and iceoryx2 root, so shared memory cannot join them), the
+//! hosts joined by veth pairs with addresses from the documentation range 192.0.2.0/24. The
+//! learner's host runs `quadtrack train --listen` with one local actor; two other hosts run
+//! `quadtrack actors --connect`. Needs root (namespaces); skips, saying why, where they cannot
+//! be made. No traffic leaves the machine: the namespaces have no route out.
+
+use std::fs::File;
+use std::path::Path;
+use std::process::{Child, Command, Stdio};
+
+use orchestrator::netns::{End, Namespace, veth};
+use std::time::{Duration, Instant};
+
+use serde_json::Value;
+
+use crate::runtime::{quadtrack, tiny_config, unique};
+
+/// The learner's host `tag-l` and remote hosts `tag-a`, `tag-b`, each joined to the learner's
+/// by a veth pair: 192.0.2.1 <-> .2 (a) and 192.0.2.5 <-> .6 (b).
+fn make_hosts(tag: &str) -> Result<[Namespace; 3], String> {
+    if let Some(why) = orchestrator::netns::unavailable() {
+        return Err(why);
+    }
+    let [l, a, b] = ["l", "a", "b"].map(|suffix| Namespace::create(&format!("{tag}-{suffix}")));
+    let (l, a, b) = (l?, a?, b?);
+    for (far, suffix, near_address, far_address) in
+        [(&a, "a", "192.0.2.1/30", "192.0.2.2/30"), (&b, "b", "192.0.2.5/30", "192.0.2.6/30")]
+    {
+        veth(
+            &End { namespace: Some(&l), device: format!("{tag}l{suffix}"), address: near_address },
+            &End { namespace: Some(far), device: format!("{tag}{suffix}l"), address: far_address },
+        )?;
+    }
+    Ok([l, a, b])
+}
+
+/// Starts `quadtrack ARGS` on host `ns` with its own `/dev/shm` and `/tmp/qt` (`ip netns exec`
+/// gives the command a mount namespace of its own; the tmpfs mounts stay in it). Its output goes
+/// to `log`; when it ends, what is left in those two directories is written to `leftovers`.
+fn on_host(ns: &Namespace, args: &[&str], log: &Path, leftovers: &Path) -> Child {
+    std::fs::create_dir_all("/tmp/qt").unwrap();
+    let script = r#"mount -t tmpfs -o mode=0700 qt-shm /dev/shm && mount -t tmpfs -o mode=0700 qt-root /tmp/qt || exit 97
+"$0" "$@"; rc=$?
+ls -A /dev/shm /tmp/qt | grep -v -e '^/' -e '^$' > "$QT_LEFTOVERS"
+exit $rc"#;
+    let out = File::create(log).unwrap();
+    ns.command("sh")
+        .args(["-c", script])
+        .arg(quadtrack())
+        .args(args)
+        .env("QT_LEFTOVERS", leftovers)
+        .stdin(Stdio::null())
+        .stdout(out.try_clone().unwrap())
+        .stderr(out)
+        .spawn()
+        .expect("ip netns exec starts")
+}
+
+fn wait_for(what: &str, limit: Duration, mut done: impl FnMut() -> bool) {
+    let start = Instant::now();
+    while !done() {
+        assert!(start.elapsed() < limit, "{what} did not happen within {limit:?}");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    eprintln!("{what}: after {:.1} s", start.elapsed().as_secs_f64());
+}
+
+fn text(path: &Path) -> String {
+    std::fs::read_to_string(path).unwrap_or_default()
+}
+
+fn json(path: &Path) -> Value {
+    serde_json::from_str(&text(path)).unwrap_or_else(|e| panic!("{}: {e}\n{}", path.display(), text(path)))
+}
+
+fn count(v: &Value, key: &str) -> u64 {
+    v[key].as_u64().unwrap_or_else(|| panic!("no count {key} in {v}"))
+}
+
+/// Waits for a child for at most `limit`; kills it if it takes longer.
+fn join(child: &mut Child, limit: Duration, log: &Path) -> std::process::ExitStatus {
+    let start = Instant::now();
+    loop {
+        if let Some(status) = child.try_wait().unwrap() {
+            return status;
+        }
+        if start.elapsed() > limit {
+            let _ = child.kill();
+            let _ = child.wait();
+            panic!("{} did not end within {limit:?}:\n{}", log.display(), text(log));
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+#[test]
+fn actors_on_two_other_hosts_join_over_zenoh_and_a_killed_host_comes_back() {
+    let (run, dir) = unique("hosts");
+    let tag = format!("qt{}", std::process::id() % 100_000);
+    let [host_l, ns_a, ns_b] = match make_hosts(&tag) {
+        Ok(hosts) => hosts,
+        Err(why) => {
+            eprintln!("skipped: cannot make network namespaces ({why})");
+            return;
+        }
+    };
+    // Long enough that the test ends it (SIGTERM) once everything it checks has happened.
+    let config = tiny_config(&dir, 1_000_000, 3);
+    let (out, log_l) = (dir.join("run"), dir.join("learner-host.log"));
+    let (left_l, left_a, left_b) = (dir.join("left-l"), dir.join("left-a"), dir.join("left-b"));
+    let mut learner_host = on_host(
+        &host_l,
+        &[
+            "train",
+            "--run",
+            &run,
+            "--config",
+            config.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+            "--actors",
+            "1",
+            "--listen",
+            "tcp/0.0.0.0:7447",
+            "--report-every",
+            "1",
+        ],
+        &log_l,
+        &left_l,
+    );
+    wait_for("the learner's host listening", Duration::from_secs(60), || {
+        text(&log_l).contains("listening for remote actors")
+    });
+    let remote = |ns: &Namespace, host: &str, endpoint: &str, log: &Path, leftovers: &Path| {
+        let out = dir.join(format!("host-{host}"));
+        let args = ["actors", "--connect", endpoint, "--actors", "1", "--host", host, "--out", out.to_str().unwrap()];
+        on_host(ns, &args, log, leftovers)
+    };
+    let (log_a, log_b, log_b2) = (dir.join("host-a.log"), dir.join("host-b.log"), dir.join("host-b2.log"));
+    let mut host_a = remote(&ns_a, "a", "tcp/192.0.2.1:7447", &log_a, &left_a);
+    let mut host_b = remote(&ns_b, "b", "tcp/192.0.2.5:7447", &log_b, &left_b);
+    let remote_rows = || {
+        text(&out.join("throughput.csv"))
+            .lines()
+            .skip(1)
+            .filter(|r| r.split(',').nth(3).is_some_and(|v| v.parse::<f64>().unwrap_or(0.0) > 0.0))
+            .count()
+    };
+    wait_for("both hosts joining", Duration::from_secs(60), || {
+        let log = text(&log_l);
+        log.contains("host a joined") && log.contains("host b joined")
+    });
+    wait_for("remote steps in throughput.csv", Duration::from_secs(60), || remote_rows() >= 2);
+
+    // Host b disappears at once, every process on it killed; then it comes back under its name.
+    ns_b.kill_all();
+    let _ = host_b.wait();
+    wait_for("host b's loss seen", Duration::from_secs(30), || text(&log_l).contains("host b is gone"));
+    let mut host_b2 = remote(&ns_b, "b", "tcp/192.0.2.5:7447", &log_b2, &left_b);
+    wait_for("host b back", Duration::from_secs(60), || text(&log_l).matches("host b joined").count() == 2);
+    wait_for("host b's new actor training", Duration::from_secs(60), || {
+        text(&log_b2).contains("joined run") && remote_rows() >= 5
+    });
+    std::thread::sleep(Duration::from_secs(2));
+
+    // The run ends as a user ends it: SIGTERM to the learner host's orchestrator.
+    let orchestrator = host_l
+        .pids()
+        .into_iter()
+        .find(|pid| {
+            let cmdline = text(Path::new(&format!("/proc/{pid}/cmdline")));
+            let args: Vec<&str> = cmdline.split('\0').collect();
+            args[0].ends_with("quadtrack") && args.get(1) == Some(&"train")
+        })
+        .expect("the orchestrator runs on the learner's host");
+    nix::sys::signal::kill(nix::unistd::Pid::from_raw(orchestrator), nix::sys::signal::Signal::SIGTERM).unwrap();
+    let status = join(&mut learner_host, Duration::from_secs(90), &log_l);
+    assert!(status.success(), "the learner's host failed:\n{}", text(&log_l));
+    for (child, log) in [(&mut host_a, &log_a), (&mut host_b2, &log_b2)] {
+        let status = join(child, Duration::from_secs(60), log);
+        assert!(status.success(), "a remote host failed:\n{}", text(log));
+    }
+
+    // Every host saw the others only through the network, and each cleaned up after itself.
+    for leftovers in [&left_l, &left_a, &left_b] {
+        assert_eq!(text(leftovers), "", "files left in a host's /dev/shm or /tmp/qt ({})", leftovers.display());
+    }
+    let log = text(&log_l);
+    assert!(log.contains("remote: a 1 actors"), "the throughput line lists the remote hosts:\n{log}");
+
+    // The accounting, actor by actor, across hosts: id 0 is the local actor; the remote hosts
+    // got 1 and 2, in the order they joined.
+    let summary = json(&out.join("runtime-summary.json"));
+    let hosts_seen = summary["remote_hosts"].as_array().unwrap();
+    let host = |name: &str| {
+        hosts_seen.iter().find(|h| h["name"] == name).unwrap_or_else(|| panic!("{name} in {hosts_seen:?}"))
+    };
+    assert_eq!((count(host("a"), "joins"), count(host("a"), "losses")), (1, 0));
+    assert_eq!((count(host("b"), "joins"), count(host("b"), "losses")), (2, 1));
+    let id_of = |name: &str| host(name)["actor_ids"][0].as_u64().unwrap() as u32;
+    let (id_a, id_b) = (id_of("a"), id_of("b"));
+    assert_eq!([id_a.min(id_b), id_a.max(id_b)], [1, 2], "the remote hosts' actor ids follow the local one's");
+    let learner = json(&out.join("summaries").join("learner.json"));
+    assert_eq!(count(&learner["metrics"], "chunks_missing"), 0);
+    assert_eq!(count(&learner["metrics"], "chunks_rejected"), 0);
+    let counted = |id: u32| {
+        let c = &learner["by_actor"][id.to_string()];
+        ["received", "stale", "unused", "rejected", "orphaned"].iter().map(|k| count(c, k)).sum::<u64>()
+    };
+    let processes = summary["actor_processes"].as_array().unwrap();
+    let of_actor =
+        |id: u32| processes.iter().filter(move |m| count(m, "actor_id") == u64::from(id)).collect::<Vec<_>>();
+    let local = of_actor(0);
+    assert_eq!(local.len(), 1);
+    assert_eq!(count(local[0], "host"), 0);
+    assert_eq!(count(local[0], "chunks_sent"), counted(0), "the local actor's chunks");
+    let final_of =
+        |host: &str, id: u32| json(&dir.join(format!("host-{host}/summaries/actor-{id}-0.json")))["metrics"].clone();
+    let a = final_of("a", id_a);
+    assert_eq!(count(&a, "chunks_sent"), counted(id_a), "host a's chunks: sent = received + stale + unused");
+    assert!(count(&a, "weights_taken") >= 2, "host a's actor took up new weights: {a}");
+    assert!(of_actor(id_a).iter().all(|m| count(m, "host") == count(host("a"), "index")), "host a's counters name it");
+    // Host b: its first actor was killed with chunks in flight (at most actor_run_ahead of them,
+    // lost), and its last counters are up to half a second old; its second ended cleanly.
+    let b2 = final_of("b", id_b);
+    let b_processes = of_actor(id_b);
+    assert_eq!(b_processes.len(), 2, "host b's two actor processes: {b_processes:?}");
+    let first = b_processes.iter().find(|m| count(m, "pid") != count(&b2, "pid")).expect("the killed actor's counters");
+    assert!(count(&b2, "weights_taken") >= 2 && count(&b2, "chunks_sent") > 0, "host b's new actor trained: {b2}");
+    let ahead = 2;
+    assert!(
+        counted(id_b) + ahead >= count(&b2, "chunks_sent") + count(first, "chunks_sent"),
+        "host b's chunks: counted {}, sent {} + {}",
+        counted(id_b),
+        count(first, "chunks_sent"),
+        count(&b2, "chunks_sent")
+    );
+    assert!(
+        counted(id_b) <= count(&b2, "chunks_sent") + count(first, "chunks_sent") + 50,
+        "host b's chunks counted beyond what was sent"
+    );
+
+    // Nothing of the test remains: namespaces and their veths go with the guard.
+    drop((host_l, ns_a, ns_b));
+    let namespaces =
+        String::from_utf8_lossy(&Command::new("ip").args(["netns", "list"]).output().unwrap().stdout).into_owned();
+    assert!(!namespaces.contains(&tag), "namespaces remain: {namespaces}");
+    let links = String::from_utf8_lossy(&Command::new("ip").args(["link"]).output().unwrap().stdout).into_owned();
+    assert!(!links.contains(&tag), "veths remain: {links}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
