@@ -253,7 +253,7 @@ impl<P: ActorCritic> Actor<P> {
 
     /// Collects one chunk of `ppo.num_steps` steps into a chunk loaned from `link` and sends it;
     /// newer weights are taken up between steps. Returns false,
-    /// sending nothing, if a stop was requested midway.
+    /// sending nothing, if a stop was requested or the learner finished midway.
     pub fn collect_chunk<L: ActorLink>(&mut self, link: &mut L) -> Result<bool, ActorError> {
         let (n, steps) = (self.n, self.config.ppo.num_steps);
         let Some(first) = &self.policy else { return Err(ActorError::NoPolicy(self.id)) };
@@ -280,7 +280,9 @@ impl<P: ActorCritic> Actor<P> {
         for t in 0..steps {
             // The statistics the actor adds to become the learner's newest too.
             self.take_up_weights(link)?;
-            if link.stop_requested() {
+            // A chunk the learner can no longer take (it has finished) is not finished either:
+            // sent after its last read, it would be counted by no one.
+            if link.stop_requested() || self.learner_finished() {
                 return Ok(false);
             }
             let at = t * n;

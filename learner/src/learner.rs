@@ -339,12 +339,19 @@ impl<M: Learnable, C: ChunkRef> Learner<M, C> {
             self.summary.by_actor.entry(chunk.header().actor_id).or_default().unused += 1;
         }
         self.staged.clear();
-        while link.wait(DRAIN_QUIET)? == Wake::Ready {
+        let mut last_chunk = Instant::now();
+        while last_chunk.elapsed() < DRAIN_QUIET {
+            // On a stopped run `wait` returns at once, but chunks are still on their way: from
+            // remote actors, which no signal stopped and which stop only at the final flag.
+            if link.wait(DRAIN_QUIET.saturating_sub(last_chunk.elapsed()))? == Wake::Stop {
+                std::thread::sleep(Duration::from_millis(5));
+            }
             while let Some(chunk) = link.receive_chunk()? {
                 let header = *chunk.header();
                 self.count_sequence(&header);
                 self.summary.metrics.chunks_unused += 1;
                 self.summary.by_actor.entry(header.actor_id).or_default().unused += 1;
+                last_chunk = Instant::now();
             }
         }
         self.summary.metrics.run_s = self.started.elapsed().as_secs_f64();

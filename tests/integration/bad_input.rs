@@ -1,8 +1,9 @@
 //! Random and mutated bytes fed to every decoder of what another process sends (rollout chunks,
 //! weights) and every reader of a file a run keeps or takes (training configs, scenarios,
-//! checkpoints, curves, summaries): each gives a value or an error, none panics. Messages whose
-//! header and body are plain numbers (heartbeats, metrics) have no decoder to feed: every bit
-//! pattern is a value.
+//! checkpoints, curves, summaries) and every framing of the network transport (rollout, weights,
+//! fixed-size and join messages): each gives a value or an error, none panics. Over shared
+//! memory, messages whose header and body are plain numbers (heartbeats, metrics) have no
+//! decoder to feed: every bit pattern is a value; over the network their size is checked.
 
 use std::path::{Path, PathBuf};
 
@@ -11,8 +12,10 @@ use burn::tensor::Device;
 use learner::RunState;
 use learner::checkpoint::{load, save};
 use link::wire::{
-    Field, LAYOUT_VERSION, LearnerMetrics, PolicyId, RolloutHeader, RolloutLayout, WireError, check_rollout,
-    decode_weights, encode_weights,
+    ChunksTaken, Field, Heartbeat, JoinRequest, LAYOUT_VERSION, LearnerMetrics, PolicyId, ROLLOUT_HEADER_BYTES,
+    RolloutHeader, RolloutLayout, WireError, check_rollout, decode_join_answer, decode_join_request, decode_message,
+    decode_rollout, decode_weights, decode_weights_message, encode_join_request, encode_rollout, encode_weights,
+    encode_weights_message,
 };
 use nets::snapshot::{apply, snapshot};
 use nets::{MlpActorCritic, Stage, TrainConfig};
@@ -131,6 +134,44 @@ proptest! {
         if let Ok(snapshot) = decode_weights(&header, &bytes) {
             let _ = apply(tiny_model(), &snapshot, Stage::Teacher.normalised_features());
         }
+    }
+
+    #[test]
+    fn network_messages_of_any_bytes_are_refused_or_decoded_without_panicking(
+        bytes in prop::collection::vec(any::<u8>(), 0..1024),
+    ) {
+        let mut payload = Vec::new();
+        match decode_rollout(&bytes, &mut payload) {
+            Ok(header) => {
+                prop_assert_eq!(ROLLOUT_HEADER_BYTES + 4 * payload.len(), bytes.len());
+                let _ = check_rollout(&header, &payload, &expected());
+            }
+            Err(e) => prop_assert!(matches!(e, WireError::Framing { .. }), "{}", e),
+        }
+        if let Ok((header, snapshot)) = decode_weights_message(&bytes) {
+            let _ = decode_weights(&header, snapshot);
+        }
+        let _ = decode_message::<ChunksTaken>(&bytes, "chunks-taken");
+        let _ = decode_message::<Heartbeat>(&bytes, "heartbeat");
+        let _ = decode_message::<LearnerMetrics>(&bytes, "learner metrics");
+        let _ = decode_join_request(&bytes);
+        let _ = decode_join_answer(&bytes);
+    }
+
+    #[test]
+    fn mutated_network_messages_are_refused_or_decoded_without_panicking(edits in edits(), keep in 0.5..1.0f64) {
+        let header = RolloutHeader { layout_version: LAYOUT_VERSION, steps: 16, envs: 1, ..RolloutHeader::default() };
+        let rollout = encode_rollout(&header, &vec![0.5; expected().len()]);
+        let mut payload = Vec::new();
+        if let Ok(header) = decode_rollout(&mutate(&rollout, &edits, keep), &mut payload) {
+            let _ = check_rollout(&header, &payload, &expected());
+        }
+        let (weights_header, weights) = encode_weights(&tiny_snapshot(), PolicyId::default(), 0);
+        if let Ok((header, bytes)) = decode_weights_message(&mutate(&encode_weights_message(&weights_header, &weights), &edits, keep)) {
+            let _ = decode_weights(&header, bytes);
+        }
+        let request = JoinRequest { layout_version: LAYOUT_VERSION, host: "a".into(), actors: 2 };
+        let _ = decode_join_request(&mutate(&encode_join_request(&request), &edits, keep));
     }
 
     #[test]

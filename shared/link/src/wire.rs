@@ -620,9 +620,14 @@ pub fn decode_join_answer(bytes: &[u8]) -> Result<JoinAnswer, WireError> {
     decode_bincode(bytes)
 }
 
+/// A join message's decoding reads at most this many bytes' worth of lengths, so a forged length
+/// cannot ask for more memory than the largest honest message (a teacher's files) needs.
+const JOIN_MESSAGE_LIMIT: usize = 256 << 20;
+
 fn decode_bincode<T: serde::de::DeserializeOwned>(bytes: &[u8]) -> Result<T, WireError> {
-    let (value, used): (T, usize) = bincode::serde::decode_from_slice(bytes, bincode::config::standard())
-        .map_err(|e| WireError::Decode(e.to_string()))?;
+    let config = bincode::config::standard().with_limit::<JOIN_MESSAGE_LIMIT>();
+    let (value, used): (T, usize) =
+        bincode::serde::decode_from_slice(bytes, config).map_err(|e| WireError::Decode(e.to_string()))?;
     if used != bytes.len() {
         return Err(WireError::Decode(format!("{} trailing bytes", bytes.len() - used)));
     }
