@@ -47,16 +47,18 @@ pub(crate) fn tiny_config(dir: &Path, updates: u64, actor_restarts: u32) -> Path
 }
 
 /// The `quadtrack` binary of this build, built once per test process: cargo builds a package's
-/// binaries for the tests of that package only, so this crate asks cargo for the orchestrator's
-/// (in the same profile and target directory; a no-op when it is up to date) and finds it beside
-/// its own `deps/` directory.
+/// binaries for the tests of that package only, so this crate asks cargo for the workspace's
+/// binaries (in the same profile and target directory; a no-op when it is up to date) and finds
+/// it beside its own `deps/` directory. `--workspace` resolves features as `cargo test
+/// --workspace` does, so the dependencies the tests were built with serve it; `-p orchestrator`
+/// resolved them differently and built a second copy of many (zenoh and tokio among them).
 pub(crate) fn quadtrack() -> &'static Path {
     static EXE: OnceLock<PathBuf> = OnceLock::new();
     EXE.get_or_init(|| {
         let test_exe = std::env::current_exe().expect("the test binary knows its path");
         let profile_dir = test_exe.parent().and_then(Path::parent).expect("tests run from target/PROFILE/deps");
         let mut build = Command::new(env!("CARGO"));
-        build.args(["build", "--quiet", "-p", "orchestrator", "--bin", "quadtrack"]);
+        build.args(["build", "--quiet", "--workspace", "--bins"]);
         if profile_dir.file_name().is_some_and(|name| name == "release") {
             build.arg("--release");
         }
