@@ -639,8 +639,9 @@ fn supervise(
             interval = Interval::start(&latest_actor, latest_learner);
         }
 
-        // Once the run is ending (stopped, or the learner done), hosts that go are leaving.
-        if (learner.is_none() || stopping.is_some())
+        // Once the run is ending (stopped, its last update reported, or the learner gone),
+        // hosts that go are leaving: the final weights reach them before the learner exits.
+        if (learner.is_none() || stopping.is_some() || latest_learner.global_step >= budget)
             && let Some(hosts) = remote.as_deref_mut()
         {
             hosts.run_ended();
