@@ -46,7 +46,14 @@ use crate::wire::{
 use crate::{ActorLink, ChunkMut, ChunkRef, LearnerLink, ReceivedWeights, TransportError, Wake, log_line};
 
 fn net(operation: &'static str) -> impl Fn(zenoh::Error) -> TransportError {
-    move |e| TransportError::Net { operation, reason: e.to_string() }
+    move |e| TransportError::Net { operation, reason: reason(&e) }
+}
+
+/// zenoh's message without the source location it appends (a path into its own sources).
+fn reason(e: &zenoh::Error) -> String {
+    let text = e.to_string();
+    let message = text.split(" at /").next().unwrap_or(&text);
+    message.trim_end_matches(['.', ' ']).to_string()
 }
 
 /// A TCP endpoint, `tcp/HOST:PORT`: where a run's router listens, or where hosts reach it.
@@ -196,7 +203,7 @@ fn open(endpoint: &Endpoint, router: bool) -> Result<Session, TransportError> {
     }
     zenoh::open(config).wait().map_err(|e| TransportError::Net {
         operation: if router { "listening" } else { "connecting" },
-        reason: format!("{endpoint}: {e}"),
+        reason: format!("{endpoint}: {}", reason(&e)),
     })
 }
 
