@@ -182,25 +182,18 @@ pub fn envs_of(total: usize, actors: usize, id: usize) -> usize {
 }
 
 fn actor_args(options: &LaunchOptions, config_path: &Path, id: usize, envs: usize, summary: &Path) -> Vec<String> {
-    let mut args = vec![
-        "actor".into(),
-        "--run".into(),
-        options.run.clone(),
-        "--config".into(),
-        config_path.display().to_string(),
-        "--id".into(),
-        id.to_string(),
-        "--envs".into(),
-        envs.to_string(),
-        "--summary".into(),
-        summary.display().to_string(),
-        "--stage".into(),
-        options.stage.to_string(),
-    ];
-    if let Some(dir) = &options.teacher {
-        args.extend(["--teacher".to_string(), dir.display().to_string()]);
+    crate::process::ActorArgs {
+        run: options.run.clone(),
+        config: config_path.to_path_buf(),
+        id: id as u32,
+        envs: envs as u32,
+        stage: options.stage,
+        teacher: options.teacher.clone(),
+        summary: Some(summary.to_path_buf()),
+        connect: None,
+        host_index: 0,
     }
-    args
+    .command_line()
 }
 
 /// Runs the learner and the actors to the end of the training (or a stop request) and cleans up.

@@ -55,6 +55,37 @@ pub struct ActorArgs {
     pub host_index: u32,
 }
 
+impl ActorArgs {
+    /// The command line (after the executable) that starts an actor process with these
+    /// arguments: the one place the orchestrator and `quadtrack actors` spell it.
+    pub fn command_line(&self) -> Vec<String> {
+        let mut args = vec![
+            "actor".to_string(),
+            "--run".into(),
+            self.run.clone(),
+            "--config".into(),
+            self.config.display().to_string(),
+            "--id".into(),
+            self.id.to_string(),
+            "--envs".into(),
+            self.envs.to_string(),
+            "--stage".into(),
+            self.stage.to_string(),
+        ];
+        let paths = [("--teacher", &self.teacher), ("--summary", &self.summary)];
+        for (flag, path) in paths {
+            if let Some(path) = path {
+                args.extend([flag.to_string(), path.display().to_string()]);
+            }
+        }
+        if let Some(endpoint) = &self.connect {
+            args.extend(["--connect".to_string(), endpoint.to_string()]);
+            args.extend(["--host-index".to_string(), self.host_index.to_string()]);
+        }
+        args
+    }
+}
+
 /// Command-line arguments of a learner process.
 #[derive(Debug, Clone, clap::Args)]
 pub struct LearnerArgs {

@@ -354,28 +354,18 @@ pub fn run_actors(args: &ActorsArgs) -> anyhow::Result<()> {
     );
     let exe = std::env::current_exe().context("cannot find this executable to start the actors")?;
     let spawn_actor = |id: u32, envs: u32, restarts: u32| -> anyhow::Result<Child> {
-        let mut command_line = vec![
-            "actor".to_string(),
-            "--run".into(),
-            reply.run.clone(),
-            "--config".into(),
-            config_path.display().to_string(),
-            "--id".into(),
-            id.to_string(),
-            "--envs".into(),
-            envs.to_string(),
-            "--stage".into(),
-            reply.stage.to_string(),
-            "--connect".into(),
-            args.connect.to_string(),
-            "--host-index".into(),
-            reply.host_index.to_string(),
-            "--summary".into(),
-            summaries.join(format!("actor-{id}-{restarts}.json")).display().to_string(),
-        ];
-        if let Some(dir) = &teacher {
-            command_line.extend(["--teacher".into(), dir.display().to_string()]);
+        let command_line = crate::process::ActorArgs {
+            run: reply.run.clone(),
+            config: config_path.clone(),
+            id,
+            envs,
+            stage: reply.stage,
+            teacher: teacher.clone(),
+            summary: Some(summaries.join(format!("actor-{id}-{restarts}.json"))),
+            connect: Some(args.connect.clone()),
+            host_index: reply.host_index,
         }
+        .command_line();
         spawn_with_parent(&exe, &command_line, &format!("{host} actor {id}"))
     };
     let mut actors: Vec<Option<RemoteActor>> = Vec::new();

@@ -411,8 +411,6 @@ pub struct NetLearnerLink {
     rollouts: Subscriber<FifoChannelHandler<Sample>>,
     /// A chunk taken off the queue by [`LearnerLink::wait`], not yet received.
     pending: Option<Sample>,
-    /// The payload buffer a chunk is decoded into (kept, so a chunk costs no allocation).
-    spare: Vec<f32>,
     weights: Publisher<'static>,
     /// The newest weights message, which the queryable hands to actors that join later.
     newest_weights: Arc<Mutex<Option<Vec<u8>>>>,
@@ -462,7 +460,6 @@ impl NetLearnerLink {
         Ok(NetLearnerLink {
             rollouts,
             pending: None,
-            spare: Vec::new(),
             weights,
             newest_weights,
             _weights_queryable: weights_queryable,
@@ -525,7 +522,9 @@ impl LearnerLink for NetLearnerLink {
                 None => return Ok(None),
             },
         };
-        let mut payload = std::mem::take(&mut self.spare);
+        // Owned by the chunk, which the learner holds until its batch is trained: one allocation
+        // per remote chunk (a local chunk is read in place).
+        let mut payload = Vec::new();
         let header = decode_rollout(&bytes_of(&sample), &mut payload).unwrap_or_else(|e| {
             // A header of layout version 0, which the learner's checks reject and count.
             log_line(format_args!("a rollout message on {} does not decode: {e}; rejecting it", sample.key_expr()));

@@ -512,7 +512,7 @@ pub fn encode_rollout(header: &RolloutHeader, payload: &[f32]) -> Vec<u8> {
     bytes
 }
 
-/// The header and payload of a rollout message, into `payload` (reused between chunks). The
+/// The header and payload of a rollout message, the payload into `payload` (cleared first). The
 /// chunk is then checked as any other ([`check_rollout`]); this only refuses bytes that cannot
 /// be a header and whole floats.
 pub fn decode_rollout(bytes: &[u8], payload: &mut Vec<f32>) -> Result<RolloutHeader, WireError> {
