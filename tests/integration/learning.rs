@@ -353,6 +353,37 @@ fn a_student_run_keeps_its_teachers_reward_scale() {
     assert!(returns.iter().all(|r| r.is_finite()), "{returns:?}");
 }
 
+/// Every float parameter of `model`, flattened in the order burn visits them.
+fn parameters(model: &impl burn::module::Module) -> Vec<f32> {
+    struct Collect(Vec<f32>);
+    impl burn::module::ModuleVisitor for Collect {
+        fn visit_float<const D: usize>(&mut self, param: &burn::module::Param<Tensor<D>>) {
+            self.0.extend(param.val().into_data().try_to_vec::<f32>().expect("f32"));
+        }
+    }
+    let mut collect = Collect(Vec::new());
+    model.visit(&mut collect);
+    collect.0
+}
+
+#[test]
+fn a_networks_initial_weights_follow_from_its_seed_whatever_is_seeded_after_it() {
+    // Burn draws a parameter's weights when it is first read. Weights left undrawn at
+    // initialisation would come from whatever seed another network (another test, the teacher
+    // beside a student) gave the global generator in the meantime.
+    let config = tiny_config();
+    let device = Device::flex().autodiff();
+    let first = RunState::<MlpActorCritic>::init(&config, &device).unwrap();
+    let mut other_config = config.clone();
+    other_config.run.seed += 1;
+    let other = RunState::<MlpActorCritic>::init(&other_config, &device).unwrap();
+    let again = RunState::<MlpActorCritic>::init(&config, &device).unwrap();
+    let (first, other, again) = (parameters(&first.model), parameters(&other.model), parameters(&again.model));
+    assert!(first.len() > 1000, "{} parameters", first.len());
+    assert_eq!(first, again, "the same seed, the same weights");
+    assert_ne!(first, other, "another seed, other weights");
+}
+
 /// The entropy of each update of a tiny student trained with the serial runner from the tiny
 /// teacher, as the config's variant says, with its updates' policy alone evaluated at the end.
 fn student_entropies(config: &TrainConfig) -> (Vec<f64>, f64) {
@@ -453,7 +484,14 @@ fn the_students_rewards_are_on_the_scale_of_the_teachers_values() {
     let (matched, rewards, dones) = return_over_value(teacher, teacher_scale);
     let (fresh, unscaled, _) = return_over_value(teacher, RunningMeanStd::new(1));
     eprintln!("teacher's return std {std:.3}; return / V_xi: teacher's scale {matched:.3}, fresh scale {fresh:.3}");
-    assert!((0.75..1.33).contains(&matched), "on the teacher's scale, return / V_xi = {matched:.3}");
+    // The tiny teacher's critic is fitted only roughly (within a factor of about 1.5), but on its
+    // own scale the returns are much nearer its V_ξ than on a fresh scale, which misses by the
+    // teacher's return std (2 to 3 here) wherever no bootstrap value is added.
+    assert!((0.5..2.0).contains(&matched), "on the teacher's scale, return / V_xi = {matched:.3}");
+    assert!(
+        matched.ln().abs() < 0.6 * fresh.ln().abs(),
+        "return / V_xi: {matched:.3} on the teacher's scale is not much nearer 1 than {fresh:.3} on a fresh one"
+    );
     // The same episodes (same seeds, the teacher acting): each reward is the unscaled one over
     // the teacher's std (where no episode ended: there the bootstrap V_ξ is added).
     let mut compared = 0;

@@ -105,12 +105,23 @@ pub enum NetConfigError {
 /// seeding that generator with `seed`, with no other initialisation in this process in between.
 /// Burn's generator is global: without the lock, two threads initialising networks at once (the
 /// tests, an actor's template beside a learner's network) would interleave their draws, and a
-/// run would no longer be a function of its seed.
-pub fn seeded_init<T>(device: &Device, seed: u64, init: impl FnOnce() -> T) -> T {
+/// run would no longer be a function of its seed. Burn draws a parameter's weights lazily, when
+/// it is first read, so every parameter is read here, inside the lock: otherwise the draws would
+/// happen at the first forward pass, after another thread may have seeded the generator anew.
+pub fn seeded_init<M: Module, E>(device: &Device, seed: u64, init: impl FnOnce() -> Result<M, E>) -> Result<M, E> {
+    /// Reads every float parameter, which draws the weights of those not drawn yet.
+    struct DrawWeights;
+    impl burn::module::ModuleVisitor for DrawWeights {
+        fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+            param.val();
+        }
+    }
     static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
     let _guard = LOCK.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
     device.seed(seed);
-    init()
+    let module = init()?;
+    module.visit(&mut DrawWeights);
+    Ok(module)
 }
 
 /// The policy-mean head: orthogonal init with a small gain, and `bias` as its bias so the initial
