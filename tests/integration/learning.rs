@@ -413,8 +413,8 @@ fn the_papers_variant_grows_more_random_on_a_small_task_and_the_defaults_do_not(
     // defaults (the student's own values, the true mixture density, ε falling to 0) do not.
     use nets::config::{AdvantageValues, BehaviorDensity};
     let mut paper = tiny_student_config();
-    // Of student seeds 2 to 4 the entropy rises for Algorithm 1 on all three; on seed 2 its
-    // student also flies away on its own.
+    // On student seed 2 the entropy rises for Algorithm 1 (1.67 -> 1.87) and its student flies
+    // away on its own (-11.2), while the defaults' falls (1.67 -> 1.56) and it tracks (-2.6).
     paper.run.seed = 2;
     paper.student.advantage_values = AdvantageValues::Teacher;
     paper.student.behavior_density = BehaviorDensity::Teacher;
