@@ -14,7 +14,7 @@ use std::time::{Duration, Instant};
 
 use serde_json::Value;
 
-use crate::runtime::{quadtrack, tiny_config, unique};
+use crate::runtime::{quadtrack, refused, tiny_config, unique};
 
 /// The learner's host `tag-l` and remote hosts `tag-a`, `tag-b`, each joined to the learner's
 /// by a veth pair: 192.0.2.1 <-> .2 (a) and 192.0.2.5 <-> .6 (b).
@@ -251,13 +251,6 @@ fn actors_on_two_other_hosts_join_over_zenoh_and_a_killed_host_comes_back() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
-/// Runs `quadtrack ARGS`, which must fail, and returns what it wrote to stderr.
-fn quadtrack_fails(args: &[&str]) -> String {
-    let out = Command::new(quadtrack()).args(args).stdin(Stdio::null()).output().expect("quadtrack starts");
-    assert!(!out.status.success(), "quadtrack {args:?} should fail");
-    String::from_utf8_lossy(&out.stderr).into_owned()
-}
-
 #[test]
 fn bad_endpoints_and_unreachable_routers_get_one_line_errors() {
     for (args, says) in [
@@ -266,11 +259,11 @@ fn bad_endpoints_and_unreachable_routers_get_one_line_errors() {
         (&["actors", "--connect", "tcp/127.0.0.1:0"][..], "port 0"),
         (&["train", "--listen", "tcp/:7447"][..], "not an address"),
     ] {
-        let stderr = quadtrack_fails(args);
+        let stderr = refused(args);
         assert!(stderr.lines().next().is_some_and(|l| l.contains(says)), "{args:?}: {stderr}");
     }
     // Nothing listens on port 1: a clear line after the wait, with no source paths of zenoh's.
-    let stderr = quadtrack_fails(&["actors", "--connect", "tcp/127.0.0.1:1", "--wait-s", "0"]);
+    let stderr = refused(&["actors", "--connect", "tcp/127.0.0.1:1", "--wait-s", "0"]);
     let lines: Vec<&str> = stderr.lines().collect();
     assert_eq!(lines.len(), 1, "{stderr}");
     assert!(lines[0].starts_with("quadtrack: connecting failed: tcp/127.0.0.1:1"), "{stderr}");

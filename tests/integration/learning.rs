@@ -353,7 +353,8 @@ fn a_student_run_keeps_its_teachers_reward_scale() {
     assert!(returns.iter().all(|r| r.is_finite()), "{returns:?}");
 }
 
-/// Every float parameter of `model`, flattened in the order burn visits them.
+/// Every float parameter of `model`, flattened in the order burn visits them (a snapshot's bytes
+/// would also hold each parameter's id, which differs between two networks of equal weights).
 fn parameters(model: &impl burn::module::Module) -> Vec<f32> {
     struct Collect(Vec<f32>);
     impl burn::module::ModuleVisitor for Collect {
@@ -486,7 +487,7 @@ fn the_students_rewards_are_on_the_scale_of_the_teachers_values() {
     eprintln!("teacher's return std {std:.3}; return / V_xi: teacher's scale {matched:.3}, fresh scale {fresh:.3}");
     // The tiny teacher's critic is fitted only roughly (within a factor of about 1.5), but on its
     // own scale the returns are much nearer its V_ξ than on a fresh scale, which misses by the
-    // teacher's return std (2 to 3 here) wherever no bootstrap value is added.
+    // teacher's return std (about 2.2 here) wherever no bootstrap value is added.
     assert!((0.5..2.0).contains(&matched), "on the teacher's scale, return / V_xi = {matched:.3}");
     assert!(
         matched.ln().abs() < 0.6 * fresh.ln().abs(),

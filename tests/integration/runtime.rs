@@ -763,13 +763,20 @@ fn the_student_stage_runs_over_the_runtime_with_a_teacher() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
+/// Runs `quadtrack ARGS`, which must fail within a minute without a panic, and returns what it
+/// wrote to stderr.
+pub(crate) fn refused(args: &[&str]) -> String {
+    let out = Joined::spawn(args).join(Duration::from_secs(60));
+    let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
+    assert!(!out.status.success(), "quadtrack {args:?} should fail");
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    stderr
+}
+
 /// `quadtrack ARGS` fails with a one-line message containing `expected`, and starts nothing.
 fn check_refused(args: &[&str], expected: &str) {
-    let out = Joined::spawn(args).join(Duration::from_secs(60));
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(!out.status.success(), "quadtrack {args:?} should fail");
+    let stderr = refused(args);
     assert!(stderr.contains(expected), "quadtrack {args:?}: expected {expected:?} in:\n{stderr}");
-    assert!(!stderr.contains("panicked"), "{stderr}");
 }
 
 #[test]
