@@ -16,7 +16,9 @@ use crate::{Actor, ActorError};
 /// actor sends is trained on within about an update, however slow the learner (nothing goes
 /// stale), and when peers die or pause the actors that remain fill the batches, since the
 /// learner takes their chunks as fast as they come. The count is of one learner generation: what
-/// was sent to an earlier one (before a restart) was lost with it.
+/// was sent to an earlier one (before a restart) was lost with it; so is what a network link
+/// had in flight when it broke, which the link tells ([`ActorLink::lost_in_flight`]) and the
+/// learner counts as missing.
 pub(crate) struct Flow {
     ahead: u64,
     /// The learner generation the count is of, and the chunks sent before the actor saw it.
@@ -67,6 +69,9 @@ impl Flow {
                 // A restarted learner: nothing sent before it will be taken.
                 (self.generation, self.sent_before, self.taken, self.last_chunk_version) =
                     (policy.generation, sent, 0, None);
+            }
+            if link.lost_in_flight() {
+                self.sent_before = sent;
             }
             if let Some(table) = link.newest_chunks_taken()? {
                 self.table = Some(table);

@@ -11,7 +11,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use link::ipc::{IpcMonitor, Scope, stop_requested};
-use link::net::Endpoint;
+use link::net::Router;
 use link::wire::{ActorMetrics, LearnerMetrics, MAX_ACTORS, Role};
 use nets::{Stage, TrainConfig};
 use nix::sys::signal::{Signal, kill};
@@ -56,8 +56,8 @@ pub struct LaunchOptions {
     pub teacher: Option<PathBuf>,
     /// Where the run's live status goes for a dashboard, if one is served.
     pub live: Option<crate::dashboard::Live>,
-    /// Listen on this endpoint for actors on other hosts (`quadtrack actors --connect`).
-    pub listen: Option<Endpoint>,
+    /// Open the run's router for actors on other hosts (`quadtrack actors --connect`).
+    pub listen: Option<Router>,
     /// Remote actors the run's environments are split over beside the local ones (each remote
     /// actor gets one share; with 0 each gets a local actor's share, adding environments).
     pub remote_actors: usize,
@@ -192,6 +192,7 @@ fn actor_args(options: &LaunchOptions, config_path: &Path, id: usize, envs: usiz
         summary: Some(summary.to_path_buf()),
         connect: None,
         host_index: 0,
+        security: None,
     }
     .command_line()
 }
@@ -231,16 +232,20 @@ pub fn launch(config: &TrainConfig, options: &LaunchOptions) -> anyhow::Result<L
     let mut monitor = IpcMonitor::connect(&scope)?;
     scope.make_files_private()?;
     let mut remote = match &options.listen {
-        Some(endpoint) => {
+        Some(router) => {
             let hosts = RemoteHosts::listen(
-                endpoint,
+                router,
                 &options.run,
                 options.stage,
                 config,
                 (options.actors, options.remote_actors),
                 options.teacher.as_deref(),
             )?;
-            say!("[quadtrack] listening for remote actors on {endpoint} (quadtrack actors --connect {endpoint})");
+            let endpoint = router.endpoint();
+            let security = if router.security().is_some() { " --security FILE" } else { "" };
+            say!(
+                "[quadtrack] listening for remote actors on {endpoint} (quadtrack actors --connect {endpoint}{security})"
+            );
             Some(hosts)
         }
         None => None,
@@ -333,8 +338,11 @@ fn spawn_learner(
     if options.collect_only {
         args.push("--collect-only".into());
     }
-    if let Some(endpoint) = &options.listen {
-        args.extend(["--connect".to_string(), endpoint.from_same_machine().to_string()]);
+    if let Some(router) = &options.listen {
+        args.extend(["--connect".to_string(), router.from_same_machine().endpoint().to_string()]);
+        if let Some(security) = router.security() {
+            args.extend(["--security".to_string(), security.file().display().to_string()]);
+        }
     }
     // The learner's lines per update, unless the orchestrator shows the updates itself.
     let log_every = match options.display {

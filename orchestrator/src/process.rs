@@ -4,6 +4,7 @@
 
 use std::path::{Path, PathBuf};
 
+use crate::remote::router;
 use anyhow::Context;
 use burn::module::Module;
 use burn::tensor::Device;
@@ -53,6 +54,9 @@ pub struct ActorArgs {
     /// The number of this actor's host in the run (with --connect).
     #[arg(long, default_value_t = 0, requires = "connect")]
     pub host_index: u32,
+    /// The security file of this machine's zenoh sessions (with --connect).
+    #[arg(long, requires = "connect")]
+    pub security: Option<PathBuf>,
 }
 
 impl ActorArgs {
@@ -81,6 +85,9 @@ impl ActorArgs {
         if let Some(endpoint) = &self.connect {
             args.extend(["--connect".to_string(), endpoint.to_string()]);
             args.extend(["--host-index".to_string(), self.host_index.to_string()]);
+            if let Some(file) = &self.security {
+                args.extend(["--security".to_string(), file.display().to_string()]);
+            }
         }
         args
     }
@@ -127,6 +134,9 @@ pub struct LearnerArgs {
     /// Also take chunks from remote actors through the run's router at this endpoint.
     #[arg(long)]
     pub connect: Option<Endpoint>,
+    /// The security file of this machine's zenoh sessions (with --connect).
+    #[arg(long, requires = "connect")]
+    pub security: Option<PathBuf>,
 }
 
 /// The behaviour of a stage's actors: the variant PPO's teacher mixing, or plain PPO.
@@ -164,12 +174,15 @@ pub fn run_actor(args: &ActorArgs) -> anyhow::Result<actor::ActorSummary> {
     let scope = Scope::new(&args.run)?;
     let summary = match &args.connect {
         None => act_over(&config, args, behavior, &mut IpcActorLink::connect(&scope, args.id, layout.len())?)?,
-        Some(endpoint) => act_over(
-            &config,
-            args,
-            behavior,
-            &mut NetActorLink::connect(endpoint, &args.run, args.id, args.host_index)?,
-        )?,
+        Some(endpoint) => {
+            let router = router(endpoint, args.security.as_deref())?;
+            act_over(
+                &config,
+                args,
+                behavior,
+                &mut NetActorLink::connect(&router, &args.run, args.id, args.host_index)?,
+            )?
+        }
     };
     if let Some(path) = &args.summary {
         crate::files::write_json(path, &summary)?;
@@ -216,7 +229,7 @@ fn serve<M: Learnable>(args: &LearnerArgs, config: &TrainConfig) -> anyhow::Resu
     match &args.connect {
         None => serve_over(args, config, state, &device, local),
         Some(endpoint) => {
-            let remote = NetLearnerLink::connect(endpoint, &args.run)?;
+            let remote = NetLearnerLink::connect(&router(endpoint, args.security.as_deref())?, &args.run)?;
             serve_over(args, config, state, &device, JoinedLearnerLink::new(local, remote))
         }
     }

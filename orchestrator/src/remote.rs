@@ -10,7 +10,8 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use link::ipc::stop_requested;
-use link::net::{Endpoint, HostEvent, NetHost, NetMonitor};
+use link::net::{Endpoint, HostEvent, NetHost, NetMonitor, Router};
+use link::security::Security;
 use link::wire::{ActorMetrics, Heartbeat, JoinAnswer, JoinReply, JoinRequest, LAYOUT_VERSION, MAX_ACTORS, Role};
 use nets::config::StudentAlgorithm;
 use nets::{Stage, TrainConfig};
@@ -109,11 +110,11 @@ pub struct RemoteHosts {
 }
 
 impl RemoteHosts {
-    /// Opens the run's router on `endpoint`; remote actors get ids from the local actors' count
+    /// Opens the run's `router`; remote actors get ids from the local actors' count
     /// up and one share each of `ppo.num_envs` split over `(local, remote)` actors (a local
     /// actor's share when no remote actor is expected).
     pub fn listen(
-        endpoint: &Endpoint,
+        router: &Router,
         run: &str,
         stage: Stage,
         config: &TrainConfig,
@@ -134,7 +135,7 @@ impl RemoteHosts {
         };
         let places = Arc::new(Mutex::new(Places { by_host: BTreeMap::new(), next_id: local_actors as u32 }));
         let given = places.clone();
-        let monitor = NetMonitor::listen(endpoint, run, move |request| {
+        let monitor = NetMonitor::listen(router, run, move |request| {
             given.lock().unwrap_or_else(|poisoned| poisoned.into_inner()).answer(&request, &offer)
         })?;
         Ok(RemoteHosts {
@@ -300,6 +301,23 @@ pub struct ActorsArgs {
     /// hosts may be started before the learner's machine.
     #[arg(long, default_value_t = 60.0)]
     pub wait_s: f64,
+    /// The security file (TOML: TLS certificates, user) of this host's zenoh sessions, as the
+    /// run's router requires (README, "Several machines").
+    #[arg(long)]
+    pub security: Option<PathBuf>,
+}
+
+/// The run's router at `endpoint`, reached as the security file at `security` says: the file is
+/// read and checked here, once, before anything is started.
+pub fn router(endpoint: &Endpoint, security: Option<&Path>) -> anyhow::Result<Router> {
+    let security = security.map(Security::load).transpose()?;
+    Ok(Router::connecting(endpoint.clone(), security)?)
+}
+
+/// The run's router to open on this machine at `endpoint`, secured as the file at `security` says.
+pub fn listening_router(endpoint: &Endpoint, security: Option<&Path>) -> anyhow::Result<Router> {
+    let security = security.map(Security::load).transpose()?;
+    Ok(Router::listening(endpoint.clone(), security)?)
 }
 
 /// One actor process on this host.
@@ -321,9 +339,10 @@ pub fn run_actors(args: &ActorsArgs) -> anyhow::Result<()> {
             .unwrap_or_else(|_| "host".into()),
     };
     let request = JoinRequest { layout_version: LAYOUT_VERSION, host: host.clone(), actors: args.actors };
+    let router = router(&args.connect, args.security.as_deref())?;
     let trying = Instant::now();
     let (mut net, reply) = loop {
-        match NetHost::join(&args.connect, args.run.as_deref(), &request) {
+        match NetHost::join(&router, args.run.as_deref(), &request) {
             Ok(joined) => break joined,
             // Only an unreachable router or one without the run yet is waited for; a refusal is
             // an answer.
@@ -364,6 +383,7 @@ pub fn run_actors(args: &ActorsArgs) -> anyhow::Result<()> {
             summary: Some(summaries.join(format!("actor-{id}-{restarts}.json"))),
             connect: Some(args.connect.clone()),
             host_index: reply.host_index,
+            security: router.security().map(|s| s.file().to_path_buf()),
         }
         .command_line();
         spawn_with_parent(&exe, &command_line, &format!("{host} actor {id}"))

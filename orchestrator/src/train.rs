@@ -44,6 +44,10 @@ pub struct TrainArgs {
     /// each remote actor runs as many environments as a local one, adding to the run's).
     #[arg(long, default_value_t = 0, requires = "listen")]
     pub remote_actors: u32,
+    /// The security file (TOML: TLS certificates, users) of the run's router (README, "Several
+    /// machines"); without it the router's port admits anyone who reaches it, unencrypted.
+    #[arg(long, requires = "listen")]
+    pub security: Option<PathBuf>,
     /// Train in this process with the serial runner (one actor, one learner) instead.
     #[arg(long)]
     pub in_process: bool,
@@ -132,7 +136,11 @@ fn run_multi_process(
         stage: args.stage,
         teacher: args.teacher.clone().filter(|_| args.stage == Stage::Student),
         live,
-        listen: args.listen.clone(),
+        listen: args
+            .listen
+            .as_ref()
+            .map(|endpoint| crate::remote::listening_router(endpoint, args.security.as_deref()))
+            .transpose()?,
         remote_actors: args.remote_actors as usize,
     };
     eprintln!(

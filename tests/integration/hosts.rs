@@ -57,7 +57,8 @@ exit $rc"#;
         .expect("ip netns exec starts")
 }
 
-fn wait_for(what: &str, limit: Duration, mut done: impl FnMut() -> bool) {
+/// Waits until `done`, failing the test after `limit`, and says how long it took.
+pub(crate) fn wait_for(what: &str, limit: Duration, mut done: impl FnMut() -> bool) {
     let start = Instant::now();
     while !done() {
         assert!(start.elapsed() < limit, "{what} did not happen within {limit:?}");
@@ -66,12 +67,23 @@ fn wait_for(what: &str, limit: Duration, mut done: impl FnMut() -> bool) {
     eprintln!("{what}: after {:.1} s", start.elapsed().as_secs_f64());
 }
 
-fn text(path: &Path) -> String {
+/// The file's text, empty while it does not exist.
+pub(crate) fn text(path: &Path) -> String {
     std::fs::read_to_string(path).unwrap_or_default()
 }
 
 fn json(path: &Path) -> Value {
     serde_json::from_str(&text(path)).unwrap_or_else(|e| panic!("{}: {e}\n{}", path.display(), text(path)))
+}
+
+/// Host `host`'s remote actors' rate in a throughput line (`| remote: a 1 actors 11339/s, b gone`).
+fn remote_rate(line: &str, host: &str) -> f64 {
+    let Some((_, remote)) = line.split_once("| remote: ") else { return 0.0 };
+    remote
+        .split(", ")
+        .find_map(|entry| entry.strip_prefix(host)?.strip_prefix(' '))
+        .and_then(|entry| entry.split_whitespace().nth(2)?.strip_suffix("/s")?.parse().ok())
+        .unwrap_or(0.0)
 }
 
 fn count(v: &Value, key: &str) -> u64 {
@@ -95,7 +107,7 @@ fn join(child: &mut Child, limit: Duration, log: &Path) -> std::process::ExitSta
 }
 
 #[test]
-fn actors_on_two_other_hosts_join_over_zenoh_and_a_killed_host_comes_back() {
+fn actors_on_two_other_hosts_join_over_zenoh_and_come_back_after_a_kill_and_a_network_cut() {
     let (run, dir) = unique("hosts");
     let tag = format!("qt{}", std::process::id() % 100_000);
     let [host_l, ns_a, ns_b] = match make_hosts(&tag) {
@@ -162,6 +174,23 @@ fn actors_on_two_other_hosts_join_over_zenoh_and_a_killed_host_comes_back() {
     wait_for("host b's new actor training", Duration::from_secs(60), || {
         text(&log_b2).contains("joined run") && remote_rows() >= 5
     });
+
+    // Host a's network goes for longer than zenoh's lease (10 s): the router closes its links
+    // and what they had in flight is lost. When the network is back host a joins again, and its
+    // actor, no longer waiting for the lost chunks, trains on.
+    let device_a = format!("{tag}al");
+    let set_link = |state: &str| {
+        let done = ns_a.command("ip").args(["link", "set", &device_a, state]).status().unwrap().success();
+        assert!(done, "ip link set {device_a} {state} on host a");
+    };
+    set_link("down");
+    wait_for("host a's loss seen", Duration::from_secs(30), || text(&log_l).contains("host a is gone"));
+    set_link("up");
+    wait_for("host a back", Duration::from_secs(60), || text(&log_l).matches("host a joined").count() == 2);
+    let seen = text(&log_l).len();
+    wait_for("host a's actor training again", Duration::from_secs(60), || {
+        text(&log_l)[seen..].lines().filter(|line| remote_rate(line, "a") > 0.0).count() >= 2
+    });
     std::thread::sleep(Duration::from_secs(2));
 
     // The run ends as a user ends it: SIGTERM to the learner host's orchestrator.
@@ -196,13 +225,16 @@ fn actors_on_two_other_hosts_join_over_zenoh_and_a_killed_host_comes_back() {
     let host = |name: &str| {
         hosts_seen.iter().find(|h| h["name"] == name).unwrap_or_else(|| panic!("{name} in {hosts_seen:?}"))
     };
-    assert_eq!((count(host("a"), "joins"), count(host("a"), "losses")), (1, 0));
+    assert_eq!((count(host("a"), "joins"), count(host("a"), "losses")), (2, 1));
     assert_eq!((count(host("b"), "joins"), count(host("b"), "losses")), (2, 1));
     let id_of = |name: &str| host(name)["actor_ids"][0].as_u64().unwrap() as u32;
     let (id_a, id_b) = (id_of("a"), id_of("b"));
     assert_eq!([id_a.min(id_b), id_a.max(id_b)], [1, 2], "the remote hosts' actor ids follow the local one's");
     let learner = json(&out.join("summaries").join("learner.json"));
-    assert_eq!(count(&learner["metrics"], "chunks_missing"), 0);
+    // Only host a's lost chunks can be missing (gaps in its sequence); a killed actor's last ones
+    // leave no gap, as no later chunk of that process follows.
+    let missing = |id: u32| count(&learner["by_actor"][id.to_string()], "missing");
+    assert_eq!(count(&learner["metrics"], "chunks_missing"), missing(id_a));
     assert_eq!(count(&learner["metrics"], "chunks_rejected"), 0);
     let counted = |id: u32| {
         let c = &learner["by_actor"][id.to_string()];
@@ -218,7 +250,14 @@ fn actors_on_two_other_hosts_join_over_zenoh_and_a_killed_host_comes_back() {
     let final_of =
         |host: &str, id: u32| json(&dir.join(format!("host-{host}/summaries/actor-{id}-0.json")))["metrics"].clone();
     let a = final_of("a", id_a);
-    assert_eq!(count(&a, "chunks_sent"), counted(id_a), "host a's chunks: sent = received + stale + unused");
+    assert_eq!(
+        count(&a, "chunks_sent"),
+        counted(id_a) + missing(id_a),
+        "host a's chunks: sent = received + stale + unused + lost with its link"
+    );
+    // An actor starts a chunk only when the learner has taken the one before (the default
+    // runtime.actor_run_ahead, 1), so a broken link loses at most one.
+    assert!(missing(id_a) <= 1, "host a lost {} chunks with its link", missing(id_a));
     assert!(count(&a, "weights_taken") >= 2, "host a's actor took up new weights: {a}");
     assert!(of_actor(id_a).iter().all(|m| count(m, "host") == count(host("a"), "index")), "host a's counters name it");
     // Host b: its first actor was killed with chunks in flight (at most actor_run_ahead of them,
@@ -228,9 +267,8 @@ fn actors_on_two_other_hosts_join_over_zenoh_and_a_killed_host_comes_back() {
     assert_eq!(b_processes.len(), 2, "host b's two actor processes: {b_processes:?}");
     let first = b_processes.iter().find(|m| count(m, "pid") != count(&b2, "pid")).expect("the killed actor's counters");
     assert!(count(&b2, "weights_taken") >= 2 && count(&b2, "chunks_sent") > 0, "host b's new actor trained: {b2}");
-    let ahead = 2;
     assert!(
-        counted(id_b) + ahead >= count(&b2, "chunks_sent") + count(first, "chunks_sent"),
+        counted(id_b) + 2 >= count(&b2, "chunks_sent") + count(first, "chunks_sent"),
         "host b's chunks: counted {}, sent {} + {}",
         counted(id_b),
         count(first, "chunks_sent"),
@@ -255,7 +293,7 @@ fn actors_on_two_other_hosts_join_over_zenoh_and_a_killed_host_comes_back() {
 fn bad_endpoints_and_unreachable_routers_get_one_line_errors() {
     for (args, says) in [
         (&["actors", "--connect", "tcp/127.0.0.1"][..], "no port"),
-        (&["actors", "--connect", "udp/127.0.0.1:7447"][..], "only the tcp transport"),
+        (&["actors", "--connect", "udp/127.0.0.1:7447"][..], "only the tcp and tls transports"),
         (&["actors", "--connect", "tcp/127.0.0.1:0"][..], "port 0"),
         (&["train", "--listen", "tcp/:7447"][..], "not an address"),
     ] {

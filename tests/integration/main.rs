@@ -9,6 +9,7 @@ mod kernels;
 mod learning;
 mod link;
 mod runtime;
+mod secured;
 mod tensorboard;
 
 /// A reflected CRC-32 with `polynomial` (reversed form), bit by bit: slow, and independent of

@@ -23,7 +23,7 @@ use std::time::{Duration, Instant};
 use burn::module::Module;
 use burn::tensor::Device;
 use link::ipc::{IpcActorLink, IpcLearnerLink, Scope};
-use link::net::{Endpoint, NetActorLink, NetLearnerLink, NetMonitor};
+use link::net::{Endpoint, NetActorLink, NetLearnerLink, NetMonitor, Router};
 use link::wire::{PolicyId, WEIGHTS_FINAL, encode_weights};
 use link::{ActorLink, ChunkMut, ChunkRef, LearnerLink};
 use nets::MlpActorCritic;
@@ -411,7 +411,7 @@ fn receive_over_zenoh(learner: &mut NetLearnerLink, floats: usize, messages: usi
 
 /// `quadtrack bench zenoh-sender`: sends `messages + 1` rollout messages as actor 0 of `run`.
 pub fn send_over_zenoh(endpoint: &Endpoint, run: &str, floats: usize, messages: usize) -> Result<(), IpcBenchError> {
-    let mut actor = NetActorLink::connect(endpoint, run, 0, 1)?;
+    let mut actor = NetActorLink::connect(&unsecured(endpoint)?, run, 0, 1)?;
     let src = source(floats);
     for _ in 0..messages + 1 {
         let mut chunk = actor.loan_chunk(floats)?;
@@ -423,11 +423,18 @@ pub fn send_over_zenoh(endpoint: &Endpoint, run: &str, floats: usize, messages: 
     Ok(())
 }
 
+/// The benchmark's router at `endpoint`, plain TCP (the benchmark measures the transport as
+/// zenoh carries it without TLS).
+fn unsecured(endpoint: &Endpoint) -> Result<Router, IpcBenchError> {
+    Router::connecting(endpoint.clone(), None).map_err(|e| IpcBenchError::Thread(e.to_string()))
+}
+
 /// The router and learner of one measurement: a router on `endpoint` and the learner's client.
 fn zenoh_receiver(endpoint: &Endpoint, run: &str) -> Result<(NetMonitor, NetLearnerLink), IpcBenchError> {
-    let router = NetMonitor::listen(endpoint, run, |_| Err("a benchmark takes no hosts".into()))?;
-    let learner = NetLearnerLink::connect(&endpoint.from_same_machine(), run)?;
-    Ok((router, learner))
+    let router = unsecured(endpoint)?;
+    let monitor = NetMonitor::listen(&router, run, |_| Err("a benchmark takes no hosts".into()))?;
+    let learner = NetLearnerLink::connect(&router.from_same_machine(), run)?;
+    Ok((monitor, learner))
 }
 
 fn zenoh_loopback(floats: usize, messages: usize) -> Result<f64, IpcBenchError> {

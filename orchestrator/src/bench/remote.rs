@@ -159,7 +159,8 @@ fn one_run(
     let _ = std::fs::remove_dir_all(&out);
     let exe = std::env::current_exe().context("cannot find this executable")?;
     let port = 7450;
-    let listen: Option<link::net::Endpoint> = other.map(|_| format!("tcp/192.0.2.13:{port}").parse()).transpose()?;
+    let endpoint: link::net::Endpoint = format!("tcp/192.0.2.13:{port}").parse()?;
+    let listen = other.map(|_| link::net::Router::listening(endpoint.clone(), None)).transpose()?;
     let options = LaunchOptions {
         run: format!("bench-remote-{}-{}", u8::from(collect_only), std::process::id()),
         exe: exe.clone(),
@@ -181,7 +182,7 @@ fn one_run(
             other
                 .namespace
                 .command(&exe)
-                .args(["actors", "--connect", &format!("tcp/192.0.2.13:{port}"), "--actors", "1", "--host", "bench"])
+                .args(["actors", "--connect", &endpoint.to_string(), "--actors", "1", "--host", "bench"])
                 .args(["--out", &out.join("remote").display().to_string()])
                 .stdin(std::process::Stdio::null())
                 .stdout(std::process::Stdio::null())

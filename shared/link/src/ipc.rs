@@ -409,6 +409,12 @@ impl ActorLink for IpcActorLink {
         self.reporter.report(metrics)
     }
 
+    // A sample in shared memory stays until the learner releases it (or its process goes,
+    // which the learner generation already tells the actor).
+    fn lost_in_flight(&mut self) -> bool {
+        false
+    }
+
     fn stop_requested(&self) -> bool {
         stop_requested()
     }

@@ -11,6 +11,7 @@ pub mod ipc;
 pub mod joined;
 pub mod local;
 pub mod net;
+pub mod security;
 pub mod wire;
 
 use std::path::PathBuf;
@@ -116,6 +117,10 @@ pub trait ActorLink {
     fn newest_chunks_taken(&mut self) -> Result<Option<ChunksTaken>, TransportError>;
     /// Publishes the actor's counters and a heartbeat.
     fn report(&mut self, metrics: &ActorMetrics) -> Result<(), TransportError>;
+    /// Whether chunks sent before this call may have been lost on the way: true once, when the
+    /// link to the learner is whole again after it broke. Shared memory loses none; a network
+    /// link loses what was in flight when its connection closed.
+    fn lost_in_flight(&mut self) -> bool;
     /// Whether the actor was asked to stop (a signal to its process; an in-process actor's
     /// caller simply stops calling). Latched: once true it stays true.
     fn stop_requested(&self) -> bool;

@@ -137,6 +137,11 @@ impl ActorLink for LocalActorLink {
         Ok(())
     }
 
+    // Chunks are moved in memory: none is ever lost.
+    fn lost_in_flight(&mut self) -> bool {
+        false
+    }
+
     // An in-process run has no other process to ask it to stop: its caller stops calling.
     fn stop_requested(&self) -> bool {
         false

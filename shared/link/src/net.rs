@@ -10,8 +10,11 @@
 //! Quality of service, and why:
 //! - rollouts use `CongestionControl::Block`: a chunk is never dropped, and a full queue holds
 //!   the actor back; the learner's subscriber is a bounded FIFO whose full state blocks zenoh's
-//!   reader, so backpressure reaches the actor over TCP. The actors' own flow control keeps at
-//!   most `runtime.actor_run_ahead` chunks of each actor in flight, so this rarely acts.
+//!   reader, so backpressure reaches the actor over the network. The actors' own flow control
+//!   keeps at most `runtime.actor_run_ahead` chunks of each actor in flight, so this rarely
+//!   acts. What is in flight when a link breaks is lost with its connection: the actor learns
+//!   of it when its session forgets the learner's subscriber, and stops waiting for those
+//!   chunks (the learner counts them missing).
 //! - weights are published with `Block` too and kept by a queryable that answers with the newest
 //!   message, for actors that join late; an actor subscribes through a one-slot ring (only the
 //!   newest policy matters).
@@ -25,11 +28,13 @@
 
 use std::fmt;
 use std::str::FromStr;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use zenoh::handlers::{FifoChannel, FifoChannelHandler, RingChannel, RingChannelHandler};
 use zenoh::liveliness::LivelinessToken;
+use zenoh::matching::MatchingListener;
 use zenoh::pubsub::{Publisher, Subscriber};
 use zenoh::qos::CongestionControl;
 use zenoh::query::Queryable;
@@ -37,6 +42,7 @@ use zenoh::sample::{Sample, SampleKind};
 use zenoh::{Session, Wait};
 
 use crate::ipc::stop_requested;
+use crate::security::Security;
 use crate::wire::{
     ActorMetrics, ChunksTaken, Heartbeat, JoinAnswer, JoinReply, JoinRequest, LAYOUT_VERSION, LearnerMetrics,
     MAX_ACTORS, PolicyId, Role, RolloutHeader, WeightsHeader, decode_join_answer, decode_join_request, decode_message,
@@ -56,16 +62,47 @@ fn reason(e: &zenoh::Error) -> String {
     message.trim_end_matches(['.', ' ']).to_string()
 }
 
-/// A TCP endpoint, `tcp/HOST:PORT`: where a run's router listens, or where hosts reach it.
+/// Writes zenoh's own log to stderr where the environment's `RUST_LOG` asks for it (for example
+/// `RUST_LOG=zenoh=debug`): how a link breaks or a session is refused, seen from inside zenoh.
+pub fn zenoh_log_from_env() {
+    zenoh::try_init_log_from_env();
+}
+
+/// How an endpoint's links are carried.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Protocol {
+    /// Plain TCP: neither encrypted nor, without `[auth]`, authenticated.
+    Tcp,
+    /// QUIC over UDP: every link encrypted with TLS 1.3, configured by the security file's
+    /// `[tls]`. (zenoh's TLS-over-TCP link is not built: at zenoh 1.10 it reads and writes one
+    /// rustls connection from two tasks at once, and a write that meets a read in progress fails
+    /// with "handshake not complete", closing the link and losing what was in flight.)
+    Quic,
+}
+
+impl Protocol {
+    fn prefix(self) -> &'static str {
+        match self {
+            Protocol::Tcp => "tcp",
+            Protocol::Quic => "quic",
+        }
+    }
+}
+
+/// An endpoint, `tcp/HOST:PORT` or `quic/HOST:PORT`: where a run's router listens, or where hosts
+/// reach it.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Endpoint {
+    protocol: Protocol,
     host: String,
     port: u16,
 }
 
 /// Why an endpoint was refused.
 #[derive(Debug, thiserror::Error)]
-#[error("endpoint {given:?} is not valid: {reason} (expected tcp/HOST:PORT, for example tcp/192.0.2.1:7447)")]
+#[error(
+    "endpoint {given:?} is not valid: {reason} (expected tcp/HOST:PORT or quic/HOST:PORT, for example tcp/192.0.2.1:7447)"
+)]
 pub struct EndpointError {
     given: String,
     reason: &'static str,
@@ -76,7 +113,11 @@ impl FromStr for Endpoint {
 
     fn from_str(given: &str) -> Result<Endpoint, EndpointError> {
         let refuse = |reason| EndpointError { given: given.into(), reason };
-        let rest = given.strip_prefix("tcp/").ok_or_else(|| refuse("only the tcp transport is built"))?;
+        let (protocol, rest) = match given.split_once('/') {
+            Some(("tcp", rest)) => (Protocol::Tcp, rest),
+            Some(("quic", rest)) => (Protocol::Quic, rest),
+            _ => return Err(refuse("only the tcp and quic transports are built")),
+        };
         let (host, port) = rest.rsplit_once(':').ok_or_else(|| refuse("no port"))?;
         let port: u16 = port.parse().map_err(|_| refuse("the port is not a number from 1 to 65535"))?;
         if port == 0 {
@@ -89,17 +130,22 @@ impl FromStr for Endpoint {
         if !valid {
             return Err(refuse("the host is not an address or a name"));
         }
-        Ok(Endpoint { host: host.into(), port })
+        Ok(Endpoint { protocol, host: host.into(), port })
     }
 }
 
 impl fmt::Display for Endpoint {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        write!(f, "tcp/{}:{}", self.host, self.port)
+        write!(f, "{}/{}:{}", self.protocol.prefix(), self.host, self.port)
     }
 }
 
 impl Endpoint {
+    /// How the endpoint's links are carried.
+    pub fn protocol(&self) -> Protocol {
+        self.protocol
+    }
+
     /// Where a process on the listening machine itself connects: the loopback address when the
     /// router listens on every address.
     pub fn from_same_machine(&self) -> Endpoint {
@@ -108,7 +154,74 @@ impl Endpoint {
             "[::]" => "[::1]",
             other => other,
         };
-        Endpoint { host: host.into(), port: self.port }
+        Endpoint { protocol: self.protocol, host: host.into(), port: self.port }
+    }
+}
+
+/// The run's router as this machine reaches it: its endpoint, and how the sessions to it are
+/// secured (none: plain TCP, anyone who reaches the port can join).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Router {
+    endpoint: Endpoint,
+    security: Option<Security>,
+}
+
+/// Why an endpoint and a security file do not go together.
+#[derive(Debug, thiserror::Error)]
+pub enum RouterError {
+    /// A `quic/` endpoint without a security file's `[tls]`.
+    #[error("endpoint {0} needs a security file with a [tls] table (--security FILE)")]
+    QuicWithoutCertificates(Endpoint),
+    /// A security file's `[tls]` with a `tcp/` endpoint, which would carry the run unencrypted.
+    #[error("the security file {file} has a [tls] table but the endpoint {endpoint} is plain TCP: name it quic/...")]
+    CertificatesWithoutTls {
+        /// The endpoint given.
+        endpoint: Endpoint,
+        /// The security file.
+        file: std::path::PathBuf,
+    },
+    /// The security file does not let a router admit anyone.
+    #[error(transparent)]
+    Security(#[from] crate::security::SecurityError),
+}
+
+impl Router {
+    /// The router at `endpoint`, reached as `security` says; encryption (QUIC and `[tls]`) is in both or in neither.
+    pub fn connecting(endpoint: Endpoint, security: Option<Security>) -> Result<Router, RouterError> {
+        let tls = security.as_ref().is_some_and(Security::has_tls);
+        match (endpoint.protocol, tls) {
+            (Protocol::Quic, false) => Err(RouterError::QuicWithoutCertificates(endpoint)),
+            (Protocol::Tcp, true) => Err(RouterError::CertificatesWithoutTls {
+                file: security.as_ref().map(|s| s.file().to_path_buf()).unwrap_or_default(),
+                endpoint,
+            }),
+            _ => Ok(Router { endpoint, security }),
+        }
+    }
+
+    /// The router to open on this machine at `endpoint`, secured as `security` says: as
+    /// [`Router::connecting`], and with `[auth]` the file names the users it admits.
+    pub fn listening(endpoint: Endpoint, security: Option<Security>) -> Result<Router, RouterError> {
+        let router = Router::connecting(endpoint, security)?;
+        if let Some(security) = &router.security {
+            security.zenoh_settings(true)?;
+        }
+        Ok(router)
+    }
+
+    /// Where it listens.
+    pub fn endpoint(&self) -> &Endpoint {
+        &self.endpoint
+    }
+
+    /// How sessions to it are secured.
+    pub fn security(&self) -> Option<&Security> {
+        self.security.as_ref()
+    }
+
+    /// The same router as a process on its own machine reaches it ([`Endpoint::from_same_machine`]).
+    pub fn from_same_machine(&self) -> Router {
+        Router { endpoint: self.endpoint.from_same_machine(), security: self.security.clone() }
     }
 }
 
@@ -186,24 +299,41 @@ pub fn check_host_name(host: &str) -> Result<(), TransportError> {
     Ok(())
 }
 
-/// A zenoh session of the run: a router listening on `endpoint`, or a client of the router there.
-fn open(endpoint: &Endpoint, router: bool) -> Result<Session, TransportError> {
+/// A zenoh session of the run: the router itself, listening, or a client of it.
+fn open(router: &Router, listen: bool) -> Result<Session, TransportError> {
+    let endpoint = &router.endpoint;
     let mut config = zenoh::Config::default();
-    let (mode, endpoints) = if router { ("router", "listen/endpoints") } else { ("client", "connect/endpoints") };
-    let settings = [
+    let (mode, endpoints) = if listen { ("router", "listen/endpoints") } else { ("client", "connect/endpoints") };
+    let mut settings = vec![
         ("mode", format!("{mode:?}")),
         (endpoints, format!("[{:?}]", endpoint.to_string())),
         // The run's machines are the ones named: nothing is discovered or announced by multicast.
         ("scouting/multicast/enabled", "false".into()),
     ];
+    if let Some(security) = &router.security {
+        let secured = security
+            .zenoh_settings(listen)
+            .map_err(|e| TransportError::Net { operation: "configuring zenoh", reason: e.to_string() })?;
+        settings.extend(secured);
+    }
     for (key, value) in settings {
         config
             .insert_json5(key, &value)
-            .map_err(|e| TransportError::Net { operation: "configuring zenoh", reason: e.to_string() })?;
+            .map_err(|e| TransportError::Net { operation: "configuring zenoh", reason: format!("{key}: {e}") })?;
     }
-    zenoh::open(config).wait().map_err(|e| TransportError::Net {
-        operation: if router { "listening" } else { "connecting" },
-        reason: format!("{endpoint}: {}", reason(&e)),
+    zenoh::open(config).wait().map_err(|e| {
+        // zenoh says only that no endpoint answered; with security, a refused certificate or
+        // password looks the same from here.
+        let hint = match (&router.security, listen) {
+            (Some(_), false) => {
+                " (is the run's router up there, and does it accept this machine's certificate and password?)"
+            }
+            _ => "",
+        };
+        TransportError::Net {
+            operation: if listen { "listening" } else { "connecting" },
+            reason: format!("{endpoint}: {}{hint}", reason(&e)),
+        }
     })
 }
 
@@ -266,16 +396,20 @@ pub struct NetActorLink {
     host: u32,
     /// The payload buffer of the last chunk sent, reused for the next.
     spare: Vec<f32>,
+    /// Set when this session stops knowing of the learner's subscriber: the link to the router
+    /// broke (or the learner went), and what was in flight may be lost.
+    learner_lost: Arc<AtomicBool>,
+    _learner_watch: MatchingListener<()>,
     // Declared last so the ports above go before the session.
     session: Session,
 }
 
 impl NetActorLink {
-    /// Joins run `run` through the router at `endpoint` as actor `id` of host number `host`.
-    pub fn connect(endpoint: &Endpoint, run: &str, id: u32, host: u32) -> Result<NetActorLink, TransportError> {
+    /// Joins run `run` through `router` as actor `id` of host number `host`.
+    pub fn connect(router: &Router, run: &str, id: u32, host: u32) -> Result<NetActorLink, TransportError> {
         // Installs the handler that turns SIGINT and SIGTERM into stop requests.
         stop_requested();
-        let session = open(endpoint, false)?;
+        let session = open(router, false)?;
         let rollouts = session
             .declare_publisher(keys::rollouts(run, id))
             .congestion_control(CongestionControl::Block)
@@ -292,6 +426,18 @@ impl NetActorLink {
             .wait()
             .map_err(net("subscribing to the chunks taken"))?;
         let reporter = NetReporter::declare(&session, keys::actor_metrics(run, id), run, Role::Actor, id)?;
+        wait_for_the_learner(&rollouts)?;
+        let learner_lost = Arc::new(AtomicBool::new(false));
+        let lost = learner_lost.clone();
+        let learner_watch = rollouts
+            .matching_listener()
+            .callback(move |status| {
+                if !status.matching() {
+                    lost.store(true, Ordering::SeqCst);
+                }
+            })
+            .wait()
+            .map_err(net("watching the learner's subscriber"))?;
         let joined_with = newest_weights_of(&session, run)?;
         Ok(NetActorLink {
             rollouts,
@@ -302,9 +448,30 @@ impl NetActorLink {
             reporter,
             host,
             spare: Vec::new(),
+            learner_lost,
+            _learner_watch: learner_watch,
             session,
         })
     }
+}
+
+/// How long a new actor waits for the router to tell its session of the learner's subscriber.
+const LEARNER_UNSEEN: Duration = Duration::from_secs(10);
+
+/// Waits until the router has told this session that the learner subscribes to `rollouts`: a
+/// client sends a publication only to subscribers it knows of, and a session learns of them
+/// shortly after it opens, so a chunk sent at once (over an encrypted link, whose handshake makes the
+/// window wider) could go nowhere. Without a learner after [`LEARNER_UNSEEN`] the actor goes on
+/// as it does while a learner is restarted.
+fn wait_for_the_learner(rollouts: &Publisher<'static>) -> Result<(), TransportError> {
+    let start = Instant::now();
+    while !rollouts.matching_status().wait().map_err(net("asking for the learner's subscriber"))?.matching() {
+        if stop_requested() || start.elapsed() > LEARNER_UNSEEN {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    Ok(())
 }
 
 /// The learner's newest weights, asked of its queryable (None before its first publication).
@@ -393,6 +560,19 @@ impl ActorLink for NetActorLink {
         self.reporter.report(encode_message(&metrics))
     }
 
+    // Once the link broke, what it had in flight is written off when the learner's subscriber
+    // is known again, not before: what the actor sent meanwhile would go nowhere, so it waits.
+    fn lost_in_flight(&mut self) -> bool {
+        if !self.learner_lost.load(Ordering::SeqCst) {
+            return false;
+        }
+        let back = self.rollouts.matching_status().wait().is_ok_and(|status| status.matching());
+        if back {
+            self.learner_lost.store(false, Ordering::SeqCst);
+        }
+        back
+    }
+
     fn stop_requested(&self) -> bool {
         stop_requested()
     }
@@ -424,10 +604,10 @@ pub struct NetLearnerLink {
 const QUEUED_CHUNKS: usize = 2 * MAX_ACTORS;
 
 impl NetLearnerLink {
-    /// Serves run `run` to the remote actors through the router at `endpoint`.
-    pub fn connect(endpoint: &Endpoint, run: &str) -> Result<NetLearnerLink, TransportError> {
+    /// Serves run `run` to the remote actors through `router`.
+    pub fn connect(router: &Router, run: &str) -> Result<NetLearnerLink, TransportError> {
         stop_requested();
-        let session = open(endpoint, false)?;
+        let session = open(router, false)?;
         let rollouts = session
             .declare_subscriber(keys::all_rollouts(run))
             .with(FifoChannel::new(QUEUED_CHUNKS))
@@ -582,13 +762,13 @@ pub struct NetMonitor {
 }
 
 impl NetMonitor {
-    /// Listens on `endpoint` for run `run`; `answer` decides each host's place in the run.
+    /// Opens `router`, listening, for run `run`; `answer` decides each host's place in the run.
     pub fn listen(
-        endpoint: &Endpoint,
+        router: &Router,
         run: &str,
         answer: impl Fn(JoinRequest) -> JoinAnswer + Send + Sync + 'static,
     ) -> Result<NetMonitor, TransportError> {
-        let session = open(endpoint, true)?;
+        let session = open(router, true)?;
         let join = session
             .declare_queryable(keys::join(run))
             .callback(move |query| {
@@ -664,15 +844,15 @@ pub struct NetHost {
 }
 
 impl NetHost {
-    /// Asks the router at `endpoint` for a place in its run (`run`, or whichever it serves) and
+    /// Asks `router` for a place in its run (`run`, or whichever it serves) and
     /// declares the host present.
     pub fn join(
-        endpoint: &Endpoint,
+        router: &Router,
         run: Option<&str>,
         request: &JoinRequest,
     ) -> Result<(NetHost, JoinReply), TransportError> {
         check_host_name(&request.host)?;
-        let session = open(endpoint, false)?;
+        let session = open(router, false)?;
         let key = run.map_or_else(|| keys::ANY_JOIN.to_string(), keys::join);
         let replies = session
             .get(key)
@@ -680,6 +860,7 @@ impl NetHost {
             .timeout(Duration::from_secs(10))
             .wait()
             .map_err(net("asking to join"))?;
+        let endpoint = router.endpoint();
         let refused = |reason: String| TransportError::Join { endpoint: endpoint.to_string(), reason };
         let sample = replies.recv().ok().and_then(|reply| reply.into_result().ok()).ok_or_else(|| {
             TransportError::NoRun { endpoint: endpoint.to_string(), run: run.unwrap_or("any run").to_string() }
