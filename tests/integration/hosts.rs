@@ -293,7 +293,7 @@ fn actors_on_two_other_hosts_join_over_zenoh_and_come_back_after_a_kill_and_a_ne
 fn bad_endpoints_and_unreachable_routers_get_one_line_errors() {
     for (args, says) in [
         (&["actors", "--connect", "tcp/127.0.0.1"][..], "no port"),
-        (&["actors", "--connect", "udp/127.0.0.1:7447"][..], "only the tcp and tls transports"),
+        (&["actors", "--connect", "udp/127.0.0.1:7447"][..], "only the tcp and quic transports"),
         (&["actors", "--connect", "tcp/127.0.0.1:0"][..], "port 0"),
         (&["train", "--listen", "tcp/:7447"][..], "not an address"),
     ] {

@@ -149,14 +149,15 @@ fn train(run: &str, dir: &Path, config: &Path, actors: &str) -> Joined {
 #[test]
 fn two_actors_and_a_learner_account_for_every_chunk() {
     let (run, dir) = unique("two-actors");
-    let config = tiny_config(&dir, 6, 0);
+    // Enough updates that an actor slow to start (on a loaded machine) still sends its share.
+    let config = tiny_config(&dir, 16, 0);
     let out = train(&run, &dir, &config, "2").join(Duration::from_secs(120));
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "quadtrack train failed:\n{stderr}");
 
     let report = json(&dir.join("out/runtime-summary.json"));
     let learner = &report["learner"];
-    assert_eq!(u(&learner["updates"]), 6, "{report:#}");
+    assert_eq!(u(&learner["updates"]), 16, "{report:#}");
     assert_eq!(u(&learner["chunks_missing"]), 0, "{report:#}");
     assert_eq!(u(&learner["chunks_rejected"]), 0, "{report:#}");
     let actors = report["actor_processes"].as_array().unwrap();
@@ -176,7 +177,7 @@ fn two_actors_and_a_learner_account_for_every_chunk() {
     // actors' returns: one sample per environment step trained on.
     let device = burn::tensor::Device::flex();
     let (_, state) = load::<MlpActorCritic>(&dir.join("out"), &device).unwrap();
-    assert_eq!(state.updates_done, 6);
+    assert_eq!(state.updates_done, 16);
     let scale = state.return_rms.clone();
     assert!((scale.count - state.global_step as f64).abs() < 1.0, "{scale:?} after {} steps", state.global_step);
     assert!(scale.var[0] > 0.0 && scale.var[0] != 1.0, "{scale:?}");
@@ -189,14 +190,14 @@ fn two_actors_and_a_learner_account_for_every_chunk() {
         "--resume",
         dir.join("out").to_str().unwrap(),
         "--total-timesteps",
-        &(10 * 8 * 16).to_string(),
+        &(20 * 8 * 16).to_string(),
         "--report-every",
         "1",
     ])
     .join(Duration::from_secs(120));
     assert!(out.status.success(), "the resumed run failed:\n{}", String::from_utf8_lossy(&out.stderr));
     let (_, resumed) = load::<MlpActorCritic>(&dir.join("out"), &device).unwrap();
-    assert_eq!(resumed.updates_done, 10);
+    assert_eq!(resumed.updates_done, 20);
     let added = resumed.return_rms.count - scale.count;
     assert!((added - (resumed.global_step - state.global_step) as f64).abs() < 1.0, "{:?}", resumed.return_rms);
     // TensorBoard events: the orchestrator's and the learner's file of each of the two runs.

@@ -10,11 +10,13 @@
 //! rate is the best of three repetitions, interleaved so that all three see the same machine.
 //!
 //! With `--zenoh`, also the network transport as a remote actor uses it ([`NetActorLink`] to the
-//! run's router, [`NetMonitor`], and on to [`NetLearnerLink`]): over loopback in this process,
+//! run's router, [`NetMonitor`], and on to [`NetLearnerLink`]): over loopback in this process
+//! (plain TCP, and QUIC with certificates made for the measurement: what encryption costs),
 //! and, as root, from a process in another network namespace across a veth pair, without a
 //! limit and limited (tc's token bucket) to 10 and 1 Gbit/s.
 
 use std::io::{Read, Write};
+use std::path::{Path, PathBuf};
 use std::os::unix::net::UnixStream;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Barrier};
@@ -24,6 +26,7 @@ use burn::module::Module;
 use burn::tensor::Device;
 use link::ipc::{IpcActorLink, IpcLearnerLink, Scope};
 use link::net::{Endpoint, NetActorLink, NetLearnerLink, NetMonitor, Router};
+use link::security::Security;
 use link::wire::{PolicyId, WEIGHTS_FINAL, encode_weights};
 use link::{ActorLink, ChunkMut, ChunkRef, LearnerLink};
 use nets::MlpActorCritic;
@@ -73,6 +76,8 @@ pub struct IpcReport {
 pub struct ZenohFigures {
     /// All three in this process, over loopback TCP.
     pub loopback_gbps: f64,
+    /// The same over loopback QUIC (encrypted, with certificates made for the run).
+    pub loopback_quic_gbps: f64,
     /// The actor in another network namespace, across a veth pair; None where namespaces cannot
     /// be made, with the reason in `veth_unavailable`.
     pub veth_gbps: Option<f64>,
@@ -114,10 +119,16 @@ impl IpcReport {
             let share = |x: Option<f64>| {
                 x.map_or_else(|| "n/a".to_string(), |x| format!("{:.0}%", 100.0 * x / self.memcpy_gbps))
             };
-            let rows: [GoalRow; 4] = [
+            let rows: [GoalRow; 5] = [
                 (
                     "zenoh_loopback_gbps",
                     format!("{:.2} ({} of memcpy)", z.loopback_gbps, share(Some(z.loopback_gbps))),
+                    "",
+                    true,
+                ),
+                (
+                    "zenoh_loopback_quic_gbps",
+                    format!("{:.2} ({:.0}% of TCP)", z.loopback_quic_gbps, 100.0 * z.loopback_quic_gbps / z.loopback_gbps),
                     "",
                     true,
                 ),
@@ -159,7 +170,7 @@ pub fn run(message_bytes: usize, actors: usize, quick: bool, zenoh: bool) -> Res
     let floats = message_bytes / size_of::<f32>();
     let messages = if quick { 50 } else { 500 };
     // Each rate is the best of a few repetitions, baselines included, as in `bench sim`.
-    let zenoh_steps = if zenoh { 4 * REPETITIONS as u64 } else { 0 };
+    let zenoh_steps = if zenoh { 5 * REPETITIONS as u64 } else { 0 };
     let view = crate::console::View::new("bench ipc", 3 * REPETITIONS as u64 + 1 + zenoh_steps, "measurements", 0);
     let mut best = [0.0f64; 3];
     for _ in 0..REPETITIONS {
@@ -409,9 +420,15 @@ fn receive_over_zenoh(learner: &mut NetLearnerLink, floats: usize, messages: usi
     Ok(gbps(floats * 4 * messages, start.elapsed().as_secs_f64()))
 }
 
-/// `quadtrack bench zenoh-sender`: sends `messages + 1` rollout messages as actor 0 of `run`.
+/// `quadtrack bench zenoh-sender`: sends `messages + 1` rollout messages as actor 0 of `run`
+/// through the router at `endpoint`, plain TCP.
 pub fn send_over_zenoh(endpoint: &Endpoint, run: &str, floats: usize, messages: usize) -> Result<(), IpcBenchError> {
-    let mut actor = NetActorLink::connect(&unsecured(endpoint)?, run, 0, 1)?;
+    send_through(&unsecured(endpoint)?, run, floats, messages)
+}
+
+/// Sends `messages + 1` rollout messages as actor 0 of `run` through `router`.
+fn send_through(router: &Router, run: &str, floats: usize, messages: usize) -> Result<(), IpcBenchError> {
+    let mut actor = NetActorLink::connect(router, run, 0, 1)?;
     let src = source(floats);
     for _ in 0..messages + 1 {
         let mut chunk = actor.loan_chunk(floats)?;
@@ -423,28 +440,44 @@ pub fn send_over_zenoh(endpoint: &Endpoint, run: &str, floats: usize, messages: 
     Ok(())
 }
 
-/// The benchmark's router at `endpoint`, plain TCP (the benchmark measures the transport as
-/// zenoh carries it without TLS).
+/// The benchmark's router at `endpoint`, plain TCP.
 fn unsecured(endpoint: &Endpoint) -> Result<Router, IpcBenchError> {
     Router::connecting(endpoint.clone(), None).map_err(|e| IpcBenchError::Thread(e.to_string()))
 }
 
 /// The router and learner of one measurement: a router on `endpoint` and the learner's client.
 fn zenoh_receiver(endpoint: &Endpoint, run: &str) -> Result<(NetMonitor, NetLearnerLink), IpcBenchError> {
-    let router = unsecured(endpoint)?;
+    secured_receiver(&unsecured(endpoint)?, run)
+}
+
+/// The same with `router` as given (secured or not).
+fn secured_receiver(router: &Router, run: &str) -> Result<(NetMonitor, NetLearnerLink), IpcBenchError> {
     let monitor = NetMonitor::listen(&router, run, |_| Err("a benchmark takes no hosts".into()))?;
     let learner = NetLearnerLink::connect(&router.from_same_machine(), run)?;
     Ok((monitor, learner))
 }
 
-fn zenoh_loopback(floats: usize, messages: usize) -> Result<f64, IpcBenchError> {
+/// The rate over loopback, plain TCP or (with `certificates`, a directory to write them in)
+/// QUIC.
+fn zenoh_loopback(floats: usize, messages: usize, certificates: Option<&Path>) -> Result<f64, IpcBenchError> {
     let run = format!("bench-zenoh-{}", std::process::id());
-    let endpoint: Endpoint =
-        format!("tcp/127.0.0.1:{}", free_port()?).parse().map_err(|e| IpcBenchError::Thread(format!("{e}")))?;
-    let (_router, mut learner) = zenoh_receiver(&endpoint, &run)?;
+    let bad = |e: String| IpcBenchError::Thread(e);
+    let router = match certificates {
+        None => {
+            let port = free_port()?;
+            unsecured(&format!("tcp/127.0.0.1:{port}").parse().map_err(|e| bad(format!("{e}")))?)?
+        }
+        Some(dir) => {
+            let port = std::net::UdpSocket::bind("127.0.0.1:0")?.local_addr()?.port();
+            let endpoint = format!("quic/127.0.0.1:{port}").parse().map_err(|e| bad(format!("{e}")))?;
+            let security = Security::load(&loopback_certificates(dir)?).map_err(|e| bad(e.to_string()))?;
+            Router::listening(endpoint, Some(security)).map_err(|e| bad(e.to_string()))?
+        }
+    };
+    let (_router, mut learner) = secured_receiver(&router, &run)?;
     let sender = {
-        let (endpoint, run) = (endpoint.clone(), run.clone());
-        std::thread::spawn(move || send_over_zenoh(&endpoint, &run, floats, messages))
+        let (router, run) = (router.from_same_machine(), run.clone());
+        std::thread::spawn(move || send_through(&router, &run, floats, messages))
     };
     let rate = receive_over_zenoh(&mut learner, floats, messages)?;
     sender.join().map_err(|_| IpcBenchError::Thread("the zenoh sender panicked".into()))??;
@@ -480,13 +513,40 @@ fn zenoh_veth(floats: usize, messages: usize, rate: Option<&str>) -> Result<f64,
     Ok(rate)
 }
 
+/// Writes an authority, a certificate for 127.0.0.1 signed by it and its key into `dir`, with a
+/// security file naming them (TLS only: the measurement is of the encryption), and returns the
+/// file's path.
+fn loopback_certificates(dir: &Path) -> Result<PathBuf, IpcBenchError> {
+    use rcgen::{BasicConstraints, CertificateParams, CertifiedIssuer, IsCa, KeyPair};
+    let failed = |e: rcgen::Error| IpcBenchError::Thread(format!("making certificates: {e}"));
+    std::fs::create_dir_all(dir)?;
+    let mut authority = CertificateParams::new(Vec::<String>::new()).map_err(failed)?;
+    authority.is_ca = IsCa::Ca(BasicConstraints::Unconstrained);
+    let issuer = CertifiedIssuer::self_signed(authority, KeyPair::generate().map_err(failed)?).map_err(failed)?;
+    let key = KeyPair::generate().map_err(failed)?;
+    let certificate = CertificateParams::new(vec!["127.0.0.1".to_string()])
+        .map_err(failed)?
+        .signed_by(&key, &issuer)
+        .map_err(failed)?;
+    std::fs::write(dir.join("ca.pem"), issuer.pem())?;
+    std::fs::write(dir.join("host.pem"), certificate.pem())?;
+    std::fs::write(dir.join("host.key"), key.serialize_pem())?;
+    let file = dir.join("security.toml");
+    std::fs::write(&file, "[tls]\nca_certificate = \"ca.pem\"\ncertificate = \"host.pem\"\nprivate_key = \"host.key\"\n")?;
+    Ok(file)
+}
+
 fn zenoh_figures(floats: usize, messages: usize, view: &crate::console::View) -> Result<ZenohFigures, IpcBenchError> {
     // Fewer messages over the limited links: 1 Gbit/s moves a 4 MiB message in 34 ms.
     let limited = (messages / 10).max(10);
     let mut best = [0.0f64; 4];
+    let mut quic = 0.0f64;
+    let certificates = std::env::temp_dir().join(format!("quadtrack-bench-quic-{}", std::process::id()));
     let unavailable = crate::netns::unavailable();
     for _ in 0..REPETITIONS {
-        best[0] = best[0].max(zenoh_loopback(floats, messages)?);
+        best[0] = best[0].max(zenoh_loopback(floats, messages, None)?);
+        view.advance();
+        quic = quic.max(zenoh_loopback(floats, messages, Some(&certificates))?);
         view.advance();
         if unavailable.is_none() {
             best[1] = best[1].max(zenoh_veth(floats, messages, None)?);
@@ -497,9 +557,11 @@ fn zenoh_figures(floats: usize, messages: usize, view: &crate::console::View) ->
             view.advance();
         }
     }
+    let _ = std::fs::remove_dir_all(&certificates);
     let veth = |x: f64| unavailable.is_none().then_some(x);
     Ok(ZenohFigures {
         loopback_gbps: best[0],
+        loopback_quic_gbps: quic,
         veth_gbps: veth(best[1]),
         veth_10gbit_gbps: veth(best[2]),
         veth_1gbit_gbps: veth(best[3]),
