@@ -110,14 +110,25 @@ fn a_secured_router_admits_the_host_it_knows_and_refuses_strangers() {
     let endpoint = format!("quic/127.0.0.1:{port}");
     let config = tiny_config(&dir, 1_000_000, 3);
     let (out, log) = (dir.join("run"), dir.join("learner-host.log"));
-    let mut learner_host = Reaped(Command::new(quadtrack())
-        .args(["train", "--run", &run, "--config", config.to_str().unwrap(), "--out", out.to_str().unwrap()])
-        .args(["--actors", "1", "--listen", &endpoint, "--security", router.to_str().unwrap(), "--report-every", "1"])
-        .stdin(Stdio::null())
-        .stdout(std::fs::File::create(&log).unwrap())
-        .stderr(std::fs::File::create(dir.join("learner-host.err")).unwrap())
-        .spawn()
-        .unwrap());
+    let mut learner_host = Reaped(
+        Command::new(quadtrack())
+            .args(["train", "--run", &run, "--config", config.to_str().unwrap(), "--out", out.to_str().unwrap()])
+            .args([
+                "--actors",
+                "1",
+                "--listen",
+                &endpoint,
+                "--security",
+                router.to_str().unwrap(),
+                "--report-every",
+                "1",
+            ])
+            .stdin(Stdio::null())
+            .stdout(std::fs::File::create(&log).unwrap())
+            .stderr(std::fs::File::create(dir.join("learner-host.err")).unwrap())
+            .spawn()
+            .unwrap(),
+    );
     let both = || text(&log) + &text(&dir.join("learner-host.err"));
     wait_for("the learner's host listening", Duration::from_secs(60), || {
         both().contains("listening for remote actors")
@@ -154,13 +165,15 @@ fn a_secured_router_admits_the_host_it_knows_and_refuses_strangers() {
 
     let args = actors(Some(&host), &endpoint, "h");
     let host_log = dir.join("host-h.log");
-    let mut admitted = Reaped(Command::new(quadtrack())
-        .args(&args)
-        .stdin(Stdio::null())
-        .stdout(std::fs::File::create(&host_log).unwrap())
-        .stderr(std::fs::File::create(dir.join("host-h.err")).unwrap())
-        .spawn()
-        .unwrap());
+    let mut admitted = Reaped(
+        Command::new(quadtrack())
+            .args(&args)
+            .stdin(Stdio::null())
+            .stdout(std::fs::File::create(&host_log).unwrap())
+            .stderr(std::fs::File::create(dir.join("host-h.err")).unwrap())
+            .spawn()
+            .unwrap(),
+    );
     wait_for("host h joining", Duration::from_secs(60), || both().contains("host h joined"));
     let remote_steps = || {
         text(&out.join("throughput.csv"))

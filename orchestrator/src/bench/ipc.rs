@@ -16,8 +16,8 @@
 //! limit and limited (tc's token bucket) to 10 and 1 Gbit/s.
 
 use std::io::{Read, Write};
-use std::path::{Path, PathBuf};
 use std::os::unix::net::UnixStream;
+use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Barrier};
 use std::time::{Duration, Instant};
@@ -128,7 +128,11 @@ impl IpcReport {
                 ),
                 (
                     "zenoh_loopback_quic_gbps",
-                    format!("{:.2} ({:.0}% of TCP)", z.loopback_quic_gbps, 100.0 * z.loopback_quic_gbps / z.loopback_gbps),
+                    format!(
+                        "{:.2} ({:.0}% of TCP)",
+                        z.loopback_quic_gbps,
+                        100.0 * z.loopback_quic_gbps / z.loopback_gbps
+                    ),
                     "",
                     true,
                 ),
@@ -452,7 +456,7 @@ fn zenoh_receiver(endpoint: &Endpoint, run: &str) -> Result<(NetMonitor, NetLear
 
 /// The same with `router` as given (secured or not).
 fn secured_receiver(router: &Router, run: &str) -> Result<(NetMonitor, NetLearnerLink), IpcBenchError> {
-    let monitor = NetMonitor::listen(&router, run, |_| Err("a benchmark takes no hosts".into()))?;
+    let monitor = NetMonitor::listen(router, run, |_| Err("a benchmark takes no hosts".into()))?;
     let learner = NetLearnerLink::connect(&router.from_same_machine(), run)?;
     Ok((monitor, learner))
 }
@@ -532,7 +536,10 @@ fn loopback_certificates(dir: &Path) -> Result<PathBuf, IpcBenchError> {
     std::fs::write(dir.join("host.pem"), certificate.pem())?;
     std::fs::write(dir.join("host.key"), key.serialize_pem())?;
     let file = dir.join("security.toml");
-    std::fs::write(&file, "[tls]\nca_certificate = \"ca.pem\"\ncertificate = \"host.pem\"\nprivate_key = \"host.key\"\n")?;
+    std::fs::write(
+        &file,
+        "[tls]\nca_certificate = \"ca.pem\"\ncertificate = \"host.pem\"\nprivate_key = \"host.key\"\n",
+    )?;
     Ok(file)
 }
 

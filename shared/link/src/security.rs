@@ -78,10 +78,10 @@ impl TomlConfig for SecurityFile {
         let refuse = |field, constraint, value: &dyn fmt::Debug| {
             Err(ConfigError::Constraint { field, constraint, value: format!("{value:?}") })
         };
-        if let Some(auth) = &self.auth {
-            if auth.user.is_empty() || auth.user.contains([':', '\n']) {
-                return refuse("auth.user", "must be a name without `:` or line breaks", &auth.user);
-            }
+        if let Some(auth) = &self.auth
+            && (auth.user.is_empty() || auth.user.contains([':', '\n']))
+        {
+            return refuse("auth.user", "must be a name without `:` or line breaks", &auth.user);
         }
         Ok(())
     }
