@@ -90,8 +90,9 @@ fn count(v: &Value, key: &str) -> u64 {
     v[key].as_u64().unwrap_or_else(|| panic!("no count {key} in {v}"))
 }
 
-/// Waits for a child for at most `limit`; kills it if it takes longer.
-fn join(child: &mut Child, limit: Duration, log: &Path) -> std::process::ExitStatus {
+/// Waits for a child for at most `limit`; kills it (and fails the test, showing `log`) if it
+/// takes longer.
+pub(crate) fn join(child: &mut Child, limit: Duration, log: &Path) -> std::process::ExitStatus {
     let start = Instant::now();
     loop {
         if let Some(status) = child.try_wait().unwrap() {

@@ -5,12 +5,12 @@
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use rcgen::{BasicConstraints, CertificateParams, CertifiedIssuer, IsCa, KeyPair};
 use serde_json::Value;
 
-use crate::hosts::{text, wait_for};
+use crate::hosts::{join, text, wait_for};
 use crate::runtime::{quadtrack, refused, tiny_config, unique};
 
 /// A certificate authority that signs the certificates written by [`Authority::sign`].
@@ -66,22 +66,6 @@ impl Drop for Reaped {
     fn drop(&mut self) {
         let _ = self.0.kill();
         let _ = self.0.wait();
-    }
-}
-
-/// Waits for `child` (killed after `limit`) and returns whether it succeeded.
-fn join(child: &mut Child, limit: Duration, log: &Path) -> bool {
-    let start = Instant::now();
-    loop {
-        if let Some(status) = child.try_wait().unwrap() {
-            return status.success();
-        }
-        if start.elapsed() > limit {
-            let _ = child.kill();
-            let _ = child.wait();
-            panic!("{} did not end within {limit:?}:\n{}", log.display(), text(log));
-        }
-        std::thread::sleep(Duration::from_millis(100));
     }
 }
 
@@ -186,9 +170,13 @@ fn a_secured_router_admits_the_host_it_knows_and_refuses_strangers() {
 
     nix::sys::signal::kill(nix::unistd::Pid::from_raw(learner_host.0.id() as i32), nix::sys::signal::Signal::SIGTERM)
         .unwrap();
-    assert!(join(&mut learner_host.0, Duration::from_secs(90), &log), "the learner's host failed:\n{}", both());
     assert!(
-        join(&mut admitted.0, Duration::from_secs(60), &host_log),
+        join(&mut learner_host.0, Duration::from_secs(90), &log).success(),
+        "the learner's host failed:\n{}",
+        both()
+    );
+    assert!(
+        join(&mut admitted.0, Duration::from_secs(60), &host_log).success(),
         "host h failed:\n{}",
         text(&dir.join("host-h.err"))
     );
