@@ -673,7 +673,7 @@ fn the_shipped_student_loads_and_flies_on_its_own() {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/student");
     let report = orchestrator::cli::evaluate::<CnnActorCritic>(&dir, 4, true, actor::eval::EVAL_SEED, None).unwrap();
     assert_eq!(report.episodes, 4);
-    // It evaluates at -4.55 over 256 episodes, 445 steps long; an untrained student leaves the
+    // It evaluates at -2.29 over 256 episodes, 484 steps long; an untrained student leaves the
     // distance band within about 50 steps.
     assert!(report.mean_length > 150.0, "{report:?}");
 }
