@@ -181,18 +181,21 @@ pub fn envs_of(total: usize, actors: usize, id: usize) -> usize {
     total / actors + usize::from(id < total % actors)
 }
 
-fn actor_args(options: &LaunchOptions, config_path: &Path, id: usize, envs: usize, summary: &Path) -> Vec<String> {
+/// The command line of local actor `id`: its share of the run's environments and of this
+/// machine's cores.
+fn actor_args(options: &LaunchOptions, config: &TrainConfig, config_path: &Path, id: usize, summary: &Path) -> Vec<String> {
     crate::process::ActorArgs {
         run: options.run.clone(),
         config: config_path.to_path_buf(),
         id: id as u32,
-        envs: envs as u32,
+        envs: envs_of(config.ppo.num_envs, options.actors + options.remote_actors, id) as u32,
         stage: options.stage,
         teacher: options.teacher.clone(),
         summary: Some(summary.to_path_buf()),
         connect: None,
         host_index: 0,
         security: None,
+        threads: Some(crate::process::actor_threads(&config.runtime, options.actors)),
     }
     .command_line()
 }
@@ -383,9 +386,8 @@ fn supervise(
     let mut actors: Vec<Option<Proc>> = Vec::new();
     for id in 0..options.actors {
         let summary = summaries.join(format!("actor-{id}-0.json"));
-        let envs = envs_of(config.ppo.num_envs, options.actors + options.remote_actors, id);
         let label = format!("actor {id}");
-        let (child, tail) = spawn(&options.exe, &actor_args(options, config_path, id, envs, &summary), &label)?;
+        let (child, tail) = spawn(&options.exe, &actor_args(options, config, config_path, id, &summary), &label)?;
         actors.push(Some(Proc {
             label,
             id: id as u32,
@@ -546,10 +548,9 @@ fn supervise(
                 let id = p.id as usize;
                 let restarts = p.restarts + 1;
                 let summary = summaries.join(format!("actor-{id}-{restarts}.json"));
-                let envs = envs_of(config.ppo.num_envs, options.actors + options.remote_actors, id);
                 say!("[quadtrack] restarting {} ({restarts}/{})", p.label, config.runtime.actor_restarts);
                 let (child, tail) =
-                    spawn(&options.exe, &actor_args(options, config_path, id, envs, &summary), &p.label)?;
+                    spawn(&options.exe, &actor_args(options, config, config_path, id, &summary), &p.label)?;
                 report.restarts += 1;
                 let label = p.label.clone();
                 *slot = Some(Proc {

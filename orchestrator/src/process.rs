@@ -57,6 +57,19 @@ pub struct ActorArgs {
     /// The security file of this machine's zenoh sessions (with --connect).
     #[arg(long, requires = "connect")]
     pub security: Option<PathBuf>,
+    /// Threads of this actor's pool (what its launcher passes: [`actor_threads`] of the run's
+    /// config and the host's actor count); one per core if not given.
+    #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
+    pub threads: Option<u32>,
+}
+
+/// The threads of each of a host's `local_actors` actor processes: `runtime.actor_threads`, or
+/// when that is 0 the host's cores shared evenly among them (at least one each), so that they
+/// do not make more threads than cores between them.
+pub fn actor_threads(runtime: &nets::config::RuntimeConfig, local_actors: usize) -> u32 {
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let threads = if runtime.actor_threads > 0 { runtime.actor_threads } else { cores / local_actors.max(1) };
+    threads.max(1) as u32
 }
 
 impl ActorArgs {
@@ -76,6 +89,9 @@ impl ActorArgs {
             "--stage".into(),
             self.stage.to_string(),
         ];
+        if let Some(threads) = self.threads {
+            args.extend(["--threads".to_string(), threads.to_string()]);
+        }
         let paths = [("--teacher", &self.teacher), ("--summary", &self.summary)];
         for (flag, path) in paths {
             if let Some(path) = path {
@@ -167,6 +183,7 @@ pub fn load_teacher(dir: &Path) -> anyhow::Result<Teacher> {
 /// `quadtrack actor`: acts until the learner finishes or a stop is requested.
 pub fn run_actor(args: &ActorArgs) -> anyhow::Result<actor::ActorSummary> {
     let config = TrainConfig::read(&args.config)?;
+    take_actor_share(config.runtime.actor_nice, args.threads)?;
     let envs = args.envs as usize;
     let behavior = behavior_for(&config, args.stage, args.teacher.as_deref())?;
     let pixels = (config.sim.camera.width_px * config.sim.camera.height_px) as usize;
@@ -188,6 +205,30 @@ pub fn run_actor(args: &ActorArgs) -> anyhow::Result<actor::ActorSummary> {
         crate::files::write_json(path, &summary)?;
     }
     Ok(summary)
+}
+
+/// Gives this actor process its share of the machine: its niceness (`runtime.actor_nice`),
+/// then its thread pool of `threads` (rayon's default without), whose threads take the niceness
+/// of the thread that makes them (on Linux a niceness belongs to a thread). Must run before
+/// anything uses rayon.
+fn take_actor_share(nice: i32, threads: Option<u32>) -> anyhow::Result<()> {
+    if nice != 0 {
+        // SAFETY: setpriority takes plain integers and touches no memory of ours; who = 0 is the
+        // calling thread.
+        let status = unsafe { nix::libc::setpriority(nix::libc::PRIO_PROCESS, 0, nice) };
+        anyhow::ensure!(
+            status == 0,
+            "cannot set the actor's niceness to {nice} (runtime.actor_nice): {}",
+            std::io::Error::last_os_error()
+        );
+    }
+    if let Some(threads) = threads {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads as usize)
+            .build_global()
+            .context("cannot make the actor's thread pool")?;
+    }
+    Ok(())
 }
 
 fn act_over(

@@ -1,6 +1,7 @@
 //! What the kernel says of a process: its state, CPU time, resident memory and open
-//! descriptors, read from `/proc`. The one reader of those files, for the hung-process report,
-//! the soak's samples and the dashboard's process table.
+//! descriptors, read from `/proc`; and of the machine, how much of its CPU time a hypervisor
+//! gave to other guests. The one reader of those files, for the hung-process report, the soak's
+//! samples, the dashboard's process table and the benchmarks' steal figures.
 
 /// A process's scheduling state, from `/proc/PID/stat`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
@@ -81,6 +82,34 @@ pub fn sample(pid: u32) -> Option<ProcSample> {
     Some(ProcSample { state, cpu_s, rss_kb, fds })
 }
 
+/// The machine's CPU time so far, over all cores, from the first line of `/proc/stat`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct CpuTimes {
+    /// Ticks the hypervisor ran other guests on this machine's virtual CPUs while they had work
+    /// (steal).
+    stolen: u64,
+    /// Ticks of every kind, steal included.
+    total: u64,
+}
+
+impl CpuTimes {
+    /// Reads them now, or None without a readable `/proc/stat`.
+    pub fn now() -> Option<CpuTimes> {
+        let stat = std::fs::read_to_string("/proc/stat").ok()?;
+        let line = stat.lines().next()?.strip_prefix("cpu ")?;
+        // user nice system idle iowait irq softirq steal guest guest_nice: guest time is also
+        // counted in user and nice, so the sum stops at steal.
+        let ticks: Vec<u64> = line.split_whitespace().take(8).map(|t| t.parse().ok()).collect::<Option<_>>()?;
+        (ticks.len() == 8).then(|| CpuTimes { stolen: ticks[7], total: ticks.iter().sum() })
+    }
+
+    /// The share of the CPU time since `earlier` that was stolen (0 when none passed).
+    pub fn stolen_share_since(&self, earlier: &CpuTimes) -> f64 {
+        let total = self.total.saturating_sub(earlier.total);
+        if total == 0 { 0.0 } else { self.stolen.saturating_sub(earlier.stolen) as f64 / total as f64 }
+    }
+}
+
 /// Where `pid` waits in the kernel (`/proc/PID/wchan`), if it waits somewhere.
 pub fn wait_channel(pid: u32) -> Option<String> {
     let wchan = std::fs::read_to_string(format!("/proc/{pid}/wchan")).ok()?;
@@ -105,6 +134,21 @@ mod tests {
         assert!(me.rss_kb > 100, "{me:?}");
         assert!(me.fds >= 3, "{me:?}");
         assert!(me.cpu_s > 0.0, "{me:?}");
+    }
+
+    #[test]
+    fn the_machine_s_cpu_time_grows_and_its_stolen_share_is_a_fraction() {
+        let before = CpuTimes::now().expect("/proc/stat is readable");
+        let start = std::time::Instant::now();
+        let mut busy = 0u64;
+        while start.elapsed() < std::time::Duration::from_millis(50) {
+            busy = busy.wrapping_add(std::hint::black_box(busy) % 7 + 1);
+        }
+        let after = CpuTimes::now().expect("/proc/stat is readable");
+        assert!(after.total > before.total, "{before:?} {after:?} {busy}");
+        let share = after.stolen_share_since(&before);
+        assert!((0.0..=1.0).contains(&share), "{share}");
+        assert_eq!(before.stolen_share_since(&before), 0.0);
     }
 
     #[test]

@@ -384,6 +384,7 @@ pub fn run_actors(args: &ActorsArgs) -> anyhow::Result<()> {
             connect: Some(args.connect.clone()),
             host_index: reply.host_index,
             security: router.security().map(|s| s.file().to_path_buf()),
+            threads: Some(crate::process::actor_threads(&config.runtime, reply.actors.len())),
         }
         .command_line();
         spawn_with_parent(&exe, &command_line, &format!("{host} actor {id}"))

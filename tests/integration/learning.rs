@@ -300,6 +300,8 @@ fn bad_training_configs_name_the_field() {
     check("[ppo]\nlearnin_rate = 1.0", "unknown field");
     check("[sim.camera]\nwidth_px = 0", "camera.width_px");
     check("[runtime]\nprogress_timeout_s = 0.0", "runtime.progress_timeout_s");
+    check("[runtime]\nactor_nice = 20", "runtime.actor_nice");
+    check("[runtime]\nactor_nice = -1", "runtime.actor_nice");
 }
 
 /// The tiny task with a tiny camera and CNN, for student runs.

@@ -315,6 +315,53 @@ fn a_slow_learner_gets_no_stale_chunk() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
+/// The niceness of every thread of `pid` (field 19 of each `/proc/PID/task/TID/stat`).
+fn thread_niceness(pid: u32) -> Vec<i32> {
+    let tasks = std::fs::read_dir(format!("/proc/{pid}/task")).unwrap();
+    tasks
+        .map(|task| {
+            let stat = std::fs::read_to_string(task.unwrap().path().join("stat")).unwrap();
+            // The fields after the command name, from the state (field 3) on.
+            let fields: Vec<&str> = stat.rsplit_once(") ").unwrap().1.split_whitespace().collect();
+            fields[16].parse().unwrap()
+        })
+        .collect()
+}
+
+#[test]
+fn actors_run_at_the_niceness_and_threads_the_config_asks_for_and_the_learner_does_not() {
+    let (run, dir) = unique("actor-share");
+    let path = tiny_config(&dir, 100_000, 0);
+    let mut config = TrainConfig::read(&path).unwrap();
+    (config.runtime.actor_nice, config.runtime.actor_threads) = (7, 1);
+    std::fs::write(&path, toml::to_string(&config).unwrap()).unwrap();
+    let child = train(&run, &dir, &path, "2");
+    let start = Instant::now();
+    let mut monitor = monitor_once_started(&run, &dir);
+    let (mut pids, mut updated) = (std::collections::BTreeMap::new(), false);
+    while pids.len() < 3 || !updated {
+        assert!(start.elapsed() < Duration::from_secs(60), "no update, or not every heartbeat: {pids:?}");
+        let poll = monitor.poll().unwrap();
+        updated |= poll.learner_metrics.iter().any(|m| m.updates >= 2);
+        for beat in poll.heartbeats {
+            pids.insert((beat.role, beat.id), beat.pid);
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    // Read while the run goes on, by which time the actors' pools have their threads.
+    let niceness: Vec<(u32, Vec<i32>)> = pids.iter().map(|(&(role, _), &pid)| (role, thread_niceness(pid))).collect();
+    kill(Pid::from_raw(child.pid()), Signal::SIGTERM).unwrap();
+    let out = child.join(Duration::from_secs(60));
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    for (role, threads) in &niceness {
+        let expected = if *role == Role::Actor as u32 { 7 } else { 0 };
+        assert!(threads.iter().all(|&n| n == expected), "role {role}: thread niceness {threads:?}, expected {expected}");
+    }
+    assert_eq!(niceness.iter().filter(|(role, _)| *role == Role::Actor as u32).count(), 2, "{niceness:?}");
+    assert_scope_clean(&run);
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
 fn monitor_once_started(run: &str, dir: &Path) -> IpcMonitor {
     let start = Instant::now();
     while !dir.join("out/summaries").exists() {

@@ -189,22 +189,31 @@ struct RunKind<'a> {
     actors: usize,
     collect_only: bool,
     dashboard: bool,
+    /// What else sets the run apart, in words (its directory takes them with dashes), or "".
+    label: &'static str,
 }
 
 impl RunKind<'_> {
     fn teacher(actors: usize, collect_only: bool) -> RunKind<'static> {
-        RunKind { stage: Stage::Teacher, teacher: None, actors, collect_only, dashboard: false }
+        RunKind { stage: Stage::Teacher, teacher: None, actors, collect_only, dashboard: false, label: "" }
     }
 }
 
 fn one_run_of(config: &TrainConfig, kind: RunKind<'_>, dir: &Path, view: &View) -> anyhow::Result<RunFigures> {
-    let RunKind { stage, teacher, actors, collect_only, dashboard } = kind;
+    let RunKind { stage, teacher, actors, collect_only, dashboard, label } = kind;
     let what = if collect_only { "collect" } else { "train" };
-    view.set_status(&[format!(
-        "{stage} {what} with {actors} actors{}",
-        if dashboard { " and a dashboard" } else { "" }
-    )]);
-    let out = dir.join(format!("{stage}-{what}-{actors}{}", if dashboard { "-dashboard" } else { "" }));
+    let and = match (dashboard, label) {
+        (true, _) => " and a dashboard".to_string(),
+        (false, "") => String::new(),
+        (false, label) => format!(", {label}"),
+    };
+    view.set_status(&[format!("{stage} {what} with {actors} actors{and}")]);
+    let suffix = match (dashboard, label) {
+        (true, _) => "-dashboard".to_string(),
+        (false, "") => String::new(),
+        (false, label) => format!("-{}", label.replace(' ', "-")),
+    };
+    let out = dir.join(format!("{stage}-{what}-{actors}{suffix}"));
     let _ = std::fs::remove_dir_all(&out);
     let options = LaunchOptions {
         run: format!("bench-scaling-{}-{actors}-{}", u8::from(collect_only), std::process::id()),
@@ -235,8 +244,7 @@ fn one_run_of(config: &TrainConfig, kind: RunKind<'_>, dir: &Path, view: &View) 
     let learner = report.learner.unwrap_or_default();
     let stale_fraction = learner.chunks_stale as f64 / (learner.chunks_received + learner.chunks_stale).max(1) as f64;
     view.println(&format!(
-        "{stage} {what} with {actors} actors{}: {rate:.0} env steps/s, {:.1}% of chunks stale",
-        if dashboard { " and a dashboard" } else { "" },
+        "{stage} {what} with {actors} actors{and}: {rate:.0} env steps/s, {:.1}% of chunks stale",
         100.0 * stale_fraction
     ));
     view.advance();
@@ -431,11 +439,13 @@ pub struct StudentScalingReport {
     pub steps_per_chunk: usize,
     /// PPO epochs and minibatches per update.
     pub epochs_x_minibatches: (usize, usize),
-    /// Runs per figure; the best counts.
+    /// The actor processes' niceness and threads (`runtime.actor_nice`, `runtime.actor_threads`).
+    pub actor_share: (i32, usize),
+    /// Rounds of runs; the best of each figure counts.
     pub repeats: usize,
-    /// The learner alone: training samples per second of the student network on this
-    /// machine's threads, at the run's minibatch size, divided by the epochs: the most env
-    /// steps per second a learner that did nothing else could train on.
+    /// The learner alone, best over the rounds: training samples per second of the student
+    /// network on this machine's threads, at the run's minibatch size, divided by the epochs:
+    /// the most env steps per second a learner that did nothing else could train on.
     pub learner_bound_steps_per_s: f64,
     /// Collect-only environment steps per second, by actor count.
     pub collect_steps_per_s: BTreeMap<usize, f64>,
@@ -443,8 +453,31 @@ pub struct StudentScalingReport {
     pub train_steps_per_s: BTreeMap<usize, f64>,
     /// Share of the chunks dropped as stale in the training run counted, by actor count.
     pub train_stale_fraction: BTreeMap<usize, f64>,
+    /// Training with 2 actors that run as plain processes (niceness 0, one thread per core),
+    /// the baseline of the actors' share; None when the config's share is that already.
+    pub plain_actors_train_steps_per_s: Option<f64>,
+    /// Each round's figures, in order.
+    pub rounds: Vec<StudentRound>,
     /// The best training figure over the learner's bound.
     pub train_over_bound: f64,
+    /// The share of the machine's CPU time that its hypervisor gave to other guests over the
+    /// whole benchmark (steal): the larger, the less its figures say about this machine.
+    pub stolen_share: f64,
+}
+
+/// One round of the student benchmark: the bound, then the runs, one after another.
+#[derive(Debug, Clone, Serialize)]
+pub struct StudentRound {
+    /// The learner's bound measured at the round's start.
+    pub learner_bound_steps_per_s: f64,
+    /// Training env steps per second, by actor count.
+    pub train_steps_per_s: BTreeMap<usize, f64>,
+    /// Training with 2 plain actors, when measured.
+    pub plain_actors_train_steps_per_s: Option<f64>,
+    /// The round's best training figure (at the config's share) over its bound.
+    pub train_over_bound: f64,
+    /// The share of CPU time stolen during the round.
+    pub stolen_share: f64,
 }
 
 impl StudentScalingReport {
@@ -452,7 +485,7 @@ impl StudentScalingReport {
     pub fn table(&self) -> String {
         let mut out = format!(
             "quadtrack bench scaling --stage student on {}
-teacher {}; {} envs in all, {} steps per chunk; {} epochs x {} minibatches; best of {} runs
+teacher {}; {} envs in all, {} steps per chunk; {} epochs x {} minibatches; actors at niceness {} with {} threads each; best of {} rounds; {:.0}% of the CPU time stolen by the hypervisor
 
 ",
             self.machine,
@@ -461,13 +494,31 @@ teacher {}; {} envs in all, {} steps per chunk; {} epochs x {} minibatches; best
             self.steps_per_chunk,
             self.epochs_x_minibatches.0,
             self.epochs_x_minibatches.1,
-            self.repeats
+            self.actor_share.0,
+            threads_in_words(self.actor_share.1),
+            self.repeats,
+            100.0 * self.stolen_share
         );
         out += &format!("{:<8} {:>18} {:>18} {:>12}\n", "actors", "collect steps/s", "train steps/s", "stale");
         for (n, train) in &self.train_steps_per_s {
             let collect = self.collect_steps_per_s.get(n).map_or(String::new(), |x| super::fmt_rate(*x));
             let stale = self.train_stale_fraction.get(n).map_or(String::new(), |x| format!("{:.1}%", 100.0 * x));
             out += &format!("{n:<8} {collect:>18} {:>18} {stale:>12}\n", super::fmt_rate(*train));
+        }
+        if let Some(plain) = self.plain_actors_train_steps_per_s {
+            out += &format!("{:<8} {:>18} {:>18}   (plain actors: niceness 0, a thread per core)\n", 2, "", super::fmt_rate(plain));
+        }
+        out += "\nround  bound steps/s  train steps/s by actors  plain  train/bound  stolen\n";
+        for (i, round) in self.rounds.iter().enumerate() {
+            let trains = round.train_steps_per_s.values().map(|x| super::fmt_rate(*x)).collect::<Vec<_>>().join(" / ");
+            let plain = round.plain_actors_train_steps_per_s.map_or(String::new(), super::fmt_rate);
+            out += &format!(
+                "{:<6} {:>13}  {trains:>23}  {plain:>5}  {:>10.2}x  {:>5.0}%\n",
+                i + 1,
+                super::fmt_rate(round.learner_bound_steps_per_s),
+                round.train_over_bound,
+                100.0 * round.stolen_share
+            );
         }
         let rows: [GoalRow; 2] = [
             ("learner_bound_steps_per_s", super::fmt_rate(self.learner_bound_steps_per_s), "baseline", true),
@@ -482,8 +533,15 @@ teacher {}; {} envs in all, {} steps per chunk; {} epochs x {} minibatches; best
     }
 }
 
-/// The student's measurements: the learner's bound, then collect-only and training runs with 1
-/// and 2 actors of the default student config (the teacher's), `updates` updates each.
+fn threads_in_words(threads: usize) -> String {
+    if threads == 0 { "a thread per core".into() } else { threads.to_string() }
+}
+
+/// The student's measurements, in `repeats` rounds: the learner's bound, then collect-only and
+/// training runs with 1 and 2 actors of the default student config (the teacher's), `updates`
+/// updates each, and, when the config's actors do not run as plain processes, training with 2
+/// plain ones. Measuring the bound in every round, between the runs, lets it meet the same
+/// weather as they do on a machine whose speed drifts (a virtual machine's steal).
 pub fn run_student(
     updates: usize,
     repeats: usize,
@@ -497,50 +555,85 @@ pub fn run_student(
     config.run.eval_every = 0;
     let updates = if quick { updates.min(6) } else { updates };
     config.ppo.total_timesteps = (updates * config.batch_size()) as u64;
+    // Actors as plain processes: niceness 0 and, as rayon gives a process by default, a thread
+    // per core each.
+    let mut plain = config.clone();
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    (plain.runtime.actor_nice, plain.runtime.actor_threads) = (0, cores);
+    let plain = (plain != config).then_some(plain);
     let minibatch = config.batch_size() / config.ppo.num_minibatches;
     let camera = [config.sim.camera.height_px as usize, config.sim.camera.width_px as usize];
     let budget = std::time::Duration::from_millis(if quick { 100 } else { 1500 });
-    let samples_per_s = super::learner::student_train_rate(&config.model.student, camera, minibatch, budget);
-    let bound = samples_per_s / config.ppo.update_epochs as f64;
-    eprintln!("learner alone: {samples_per_s:.0} samples/s at minibatch {minibatch}, {bound:.0} env steps/s");
-    let view = View::new("bench scaling", (4 * repeats.max(1)) as u64, "runs", 1);
-    let kind = |actors: usize, collect_only: bool| RunKind {
+    let repeats = repeats.max(1);
+    let runs_per_round = 4 + usize::from(plain.is_some());
+    let view = View::new("bench scaling", (runs_per_round * repeats) as u64, "runs", 1);
+    let kind = |actors: usize, collect_only: bool, label: &'static str| RunKind {
         stage: Stage::Student,
         teacher: Some(teacher),
         actors,
         collect_only,
         dashboard: false,
+        label,
     };
-    let (mut collect, mut train, mut stale) = (BTreeMap::new(), BTreeMap::new(), BTreeMap::new());
-    for actors in [1, 2] {
-        let mut best_collect: f64 = 0.0;
-        let mut best_train: Option<RunFigures> = None;
-        for _ in 0..repeats.max(1) {
-            best_collect = best_collect.max(one_run_of(&config, kind(actors, true), dir, &view)?.rate);
-            let figures = one_run_of(&config, kind(actors, false), dir, &view)?;
-            if best_train.is_none_or(|b| figures.rate > b.rate) {
-                best_train = Some(figures);
+    let (mut collect, mut best_train) = (BTreeMap::<usize, f64>::new(), BTreeMap::<usize, RunFigures>::new());
+    let (mut rounds, mut best_plain) = (Vec::new(), None::<f64>);
+    let started = crate::procfs::CpuTimes::now();
+    for _ in 0..repeats {
+        let round_start = crate::procfs::CpuTimes::now();
+        let samples_per_s = super::learner::student_train_rate(&config.model.student, camera, minibatch, budget);
+        let bound = samples_per_s / config.ppo.update_epochs as f64;
+        view.println(&format!("learner alone: {samples_per_s:.0} samples/s at minibatch {minibatch}, {bound:.0} env steps/s"));
+        let mut train = BTreeMap::new();
+        for actors in [1, 2] {
+            let collected = one_run_of(&config, kind(actors, true, ""), dir, &view)?.rate;
+            let best = collect.entry(actors).or_insert(0.0);
+            *best = best.max(collected);
+            let figures = one_run_of(&config, kind(actors, false, ""), dir, &view)?;
+            train.insert(actors, figures.rate);
+            if best_train.get(&actors).is_none_or(|b| figures.rate > b.rate) {
+                best_train.insert(actors, figures);
             }
         }
-        let best_train = best_train.expect("at least one run");
-        collect.insert(actors, best_collect);
-        train.insert(actors, best_train.rate);
-        stale.insert(actors, best_train.stale_fraction);
+        let plain_rate = match &plain {
+            Some(plain) => Some(one_run_of(plain, kind(2, false, "plain actors"), dir, &view)?.rate),
+            None => None,
+        };
+        best_plain = plain_rate.map(|x| best_plain.map_or(x, |b| b.max(x)));
+        rounds.push(StudentRound {
+            learner_bound_steps_per_s: bound,
+            train_over_bound: train.values().copied().fold(0.0, f64::max) / bound,
+            train_steps_per_s: train,
+            plain_actors_train_steps_per_s: plain_rate,
+            stolen_share: stolen_since(round_start),
+        });
     }
-    let best = train.values().copied().fold(0.0, f64::max);
+    let bound = rounds.iter().map(|r| r.learner_bound_steps_per_s).fold(0.0, f64::max);
+    let best = best_train.values().map(|f| f.rate).fold(0.0, f64::max);
     Ok(StudentScalingReport {
         machine: Machine::current(),
         teacher: teacher.to_path_buf(),
         envs: config.ppo.num_envs,
         steps_per_chunk: config.ppo.num_steps,
         epochs_x_minibatches: (config.ppo.update_epochs, config.ppo.num_minibatches),
-        repeats: repeats.max(1),
+        actor_share: (config.runtime.actor_nice, config.runtime.actor_threads),
+        repeats,
         learner_bound_steps_per_s: bound,
         collect_steps_per_s: collect,
-        train_steps_per_s: train,
-        train_stale_fraction: stale,
+        train_steps_per_s: best_train.iter().map(|(&n, f)| (n, f.rate)).collect(),
+        train_stale_fraction: best_train.iter().map(|(&n, f)| (n, f.stale_fraction)).collect(),
+        plain_actors_train_steps_per_s: best_plain,
+        rounds,
         train_over_bound: best / bound,
+        stolen_share: stolen_since(started),
     })
+}
+
+/// The share of CPU time stolen since `start` (0 without `/proc/stat`).
+fn stolen_since(start: Option<crate::procfs::CpuTimes>) -> f64 {
+    match (start, crate::procfs::CpuTimes::now()) {
+        (Some(start), Some(now)) => now.stolen_share_since(&start),
+        _ => 0.0,
+    }
 }
 
 /// Where `bench scaling` keeps its run directories by default.

@@ -222,6 +222,13 @@ pub struct RuntimeConfig {
     /// The learner stops with an error when, for this many seconds, it accepted no chunk and made
     /// no update (every chunk rejected, or none arriving), instead of waiting for ever.
     pub progress_timeout_s: f64,
+    /// The scheduling niceness of the actor processes (0 to 19, as `nice`): above 0 they yield
+    /// the cores to the learner while it computes and fill its idle time instead of slowing its
+    /// parallel steps; a learner that waits for chunks leaves them the cores.
+    pub actor_nice: i32,
+    /// Threads of each actor process's pool (its environments and its network's inference); 0
+    /// shares a host's cores evenly among its actor processes, at least one each.
+    pub actor_threads: usize,
 }
 
 impl Default for RuntimeConfig {
@@ -233,6 +240,8 @@ impl Default for RuntimeConfig {
             learner_restarts: 3,
             heartbeat_timeout_s: 60.0,
             progress_timeout_s: 300.0,
+            actor_nice: 19,
+            actor_threads: 0,
         }
     }
 }
@@ -328,6 +337,7 @@ impl TrainConfig {
             "must be > 0",
             rt.progress_timeout_s,
         )?;
+        require((0..=19).contains(&rt.actor_nice), "runtime.actor_nice", "must be in 0..=19", rt.actor_nice)?;
         Ok(())
     }
 
