@@ -52,6 +52,32 @@ pub struct ScalingReport {
     pub train_vs_sample_factory_best: f64,
     /// Training with 2 actors with and without a live dashboard (`--dashboard`), if measured.
     pub dashboard: Option<DashboardCost>,
+    /// Training with 2 actors at the config's share of the machine against plain actors.
+    pub actor_share: ShareGain,
+}
+
+/// What the actors' share of the machine (`runtime.actor_nice`, `runtime.actor_threads`) buys:
+/// 2-actor training runs with it and with plain actors (niceness 0, a thread per core each, as
+/// rayon gives a process by default), alternating run by run.
+#[derive(Debug, Clone, Serialize)]
+pub struct ShareGain {
+    /// The actors' niceness and threads in the runs with the share (0 threads: the cores shared
+    /// among the actors).
+    pub share: (i32, usize),
+    /// Environment steps per second of each run with plain actors, in order.
+    pub plain_steps_per_s: Vec<f64>,
+    /// Of each run with the share, in order.
+    pub shared_steps_per_s: Vec<f64>,
+    /// The median with the share over the median with plain actors.
+    pub median_ratio: f64,
+}
+
+/// A config whose actors run as plain processes: niceness 0 and a thread per core each.
+fn with_plain_actors(config: &TrainConfig) -> TrainConfig {
+    let mut plain = config.clone();
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    (plain.runtime.actor_nice, plain.runtime.actor_threads) = (0, cores);
+    plain
 }
 
 /// What a live dashboard costs the training loop: 2-actor training runs with and without one
@@ -128,8 +154,19 @@ impl ScalingReport {
         ];
         out += "\n";
         out += &goal_rows(&rows);
+        let share = &self.actor_share;
+        let rates = |r: &[f64]| r.iter().map(|x| super::fmt_rate(*x)).collect::<Vec<_>>().join(", ");
+        out += &format!(
+            "\ntraining with 2 actors, alternating runs: plain actors (niceness 0, a thread per core) {} steps/s (median {}), actors at niceness {} with {}: {} (median {}): {:.2}x\n",
+            rates(&share.plain_steps_per_s),
+            super::fmt_rate(median(&share.plain_steps_per_s)),
+            share.share.0,
+            threads_in_words(share.share.1),
+            rates(&share.shared_steps_per_s),
+            super::fmt_rate(median(&share.shared_steps_per_s)),
+            share.median_ratio
+        );
         if let Some(d) = &self.dashboard {
-            let rates = |r: &[f64]| r.iter().map(|x| super::fmt_rate(*x)).collect::<Vec<_>>().join(", ");
             out += &format!(
                 "\ntraining with 2 actors, alternating runs: without the dashboard {} steps/s (median {}), with it {} (median {}); {} snapshots served\n",
                 rates(&d.without_steps_per_s),
@@ -314,7 +351,7 @@ pub fn run(
     // says more about the neighbours than about the runtime.
     let repeats = repeats.max(1);
     let pairs = if dashboard { repeats.max(DASHBOARD_PAIRS) } else { 0 };
-    let runs = repeats * 5 + 2 * pairs;
+    let runs = repeats * 7 + 2 * pairs;
     let view = View::new("bench scaling", runs as u64, "runs", 1);
     let best = |config: &TrainConfig, actors: usize, collect_only: bool| -> anyhow::Result<f64> {
         let mut rate: f64 = 0.0;
@@ -330,6 +367,18 @@ pub fn run(
         train.insert(actors, best(&config, actors, false)?);
     }
     // Without and with alternate, so a slow spell of the machine lowers both.
+    let plain_config = with_plain_actors(&config);
+    let (mut plain_rates, mut shared_rates) = (Vec::new(), Vec::new());
+    for _ in 0..repeats {
+        plain_rates.push(one_run_of(&plain_config, RunKind { label: "plain actors", ..RunKind::teacher(2, false) }, dir, &view)?.rate);
+        shared_rates.push(one_run_of(&config, RunKind::teacher(2, false), dir, &view)?.rate);
+    }
+    let actor_share = ShareGain {
+        share: (config.runtime.actor_nice, config.runtime.actor_threads),
+        median_ratio: median(&shared_rates) / median(&plain_rates),
+        plain_steps_per_s: plain_rates,
+        shared_steps_per_s: shared_rates,
+    };
     let dashboard = if dashboard {
         let (mut without, mut with, mut snapshots_served) = (Vec::new(), Vec::new(), 0);
         for _ in 0..pairs {
@@ -362,6 +411,7 @@ pub fn run(
         collect_steps_per_s: collect,
         train_steps_per_s: train,
         dashboard,
+        actor_share,
     };
     if let Some(path) = plot {
         draw(&report, path)?;
@@ -443,9 +493,9 @@ pub struct StudentScalingReport {
     pub actor_share: (i32, usize),
     /// Rounds of runs; the best of each figure counts.
     pub repeats: usize,
-    /// The learner alone, best over the rounds: training samples per second of the student
-    /// network on this machine's threads, at the run's minibatch size, divided by the epochs:
-    /// the most env steps per second a learner that did nothing else could train on.
+    /// The learner alone, the median of its measurements: training samples per second of the
+    /// student network on this machine's threads, at the run's minibatch size, divided by the
+    /// epochs: the most env steps per second a learner that did nothing else could train on.
     pub learner_bound_steps_per_s: f64,
     /// Collect-only environment steps per second, by actor count.
     pub collect_steps_per_s: BTreeMap<usize, f64>,
@@ -458,24 +508,30 @@ pub struct StudentScalingReport {
     pub plain_actors_train_steps_per_s: Option<f64>,
     /// Each round's figures, in order.
     pub rounds: Vec<StudentRound>,
-    /// The best training figure over the learner's bound.
+    /// The median over the rounds of each round's best training figure over the learner's
+    /// bound around it.
     pub train_over_bound: f64,
+    /// The same of the plain actors' training, when measured.
+    pub plain_actors_over_bound: Option<f64>,
     /// The share of the machine's CPU time that its hypervisor gave to other guests over the
     /// whole benchmark (steal): the larger, the less its figures say about this machine.
     pub stolen_share: f64,
 }
 
-/// One round of the student benchmark: the bound, then the runs, one after another.
+/// One round of the student benchmark: the learner's bound, then each run followed by the
+/// bound again.
 #[derive(Debug, Clone, Serialize)]
 pub struct StudentRound {
-    /// The learner's bound measured at the round's start.
-    pub learner_bound_steps_per_s: f64,
+    /// The learner's bound, measured before the first training run and after each.
+    pub learner_bound_steps_per_s: Vec<f64>,
     /// Training env steps per second, by actor count.
     pub train_steps_per_s: BTreeMap<usize, f64>,
+    /// Each of those over the mean of the bounds measured before and after it.
+    pub train_over_bound: BTreeMap<usize, f64>,
     /// Training with 2 plain actors, when measured.
     pub plain_actors_train_steps_per_s: Option<f64>,
-    /// The round's best training figure (at the config's share) over its bound.
-    pub train_over_bound: f64,
+    /// That over the bounds around it.
+    pub plain_actors_over_bound: Option<f64>,
     /// The share of CPU time stolen during the round.
     pub stolen_share: f64,
 }
@@ -485,7 +541,7 @@ impl StudentScalingReport {
     pub fn table(&self) -> String {
         let mut out = format!(
             "quadtrack bench scaling --stage student on {}
-teacher {}; {} envs in all, {} steps per chunk; {} epochs x {} minibatches; actors at niceness {} with {} threads each; best of {} rounds; {:.0}% of the CPU time stolen by the hypervisor
+teacher {}; {} envs in all, {} steps per chunk; {} epochs x {} minibatches; actors at niceness {} with {}; {} rounds (collect and train: the best of them); {:.0}% of the CPU time stolen by the hypervisor
 
 ",
             self.machine,
@@ -508,17 +564,15 @@ teacher {}; {} envs in all, {} steps per chunk; {} epochs x {} minibatches; acto
         if let Some(plain) = self.plain_actors_train_steps_per_s {
             out += &format!("{:<8} {:>18} {:>18}   (plain actors: niceness 0, a thread per core)\n", 2, "", super::fmt_rate(plain));
         }
-        out += "\nround  bound steps/s  train steps/s by actors  plain  train/bound  stolen\n";
+        out += "\nround  bounds (env steps/s, before and after each run)  train 1 / 2 / 2 plain actors  over the bounds around them  stolen\n";
         for (i, round) in self.rounds.iter().enumerate() {
-            let trains = round.train_steps_per_s.values().map(|x| super::fmt_rate(*x)).collect::<Vec<_>>().join(" / ");
-            let plain = round.plain_actors_train_steps_per_s.map_or(String::new(), super::fmt_rate);
-            out += &format!(
-                "{:<6} {:>13}  {trains:>23}  {plain:>5}  {:>10.2}x  {:>5.0}%\n",
-                i + 1,
-                super::fmt_rate(round.learner_bound_steps_per_s),
-                round.train_over_bound,
-                100.0 * round.stolen_share
-            );
+            let list = |xs: &mut dyn Iterator<Item = String>| xs.collect::<Vec<_>>().join(" / ");
+            let bounds = list(&mut round.learner_bound_steps_per_s.iter().map(|x| super::fmt_rate(*x)));
+            let plain = round.plain_actors_train_steps_per_s.iter().copied();
+            let trains = list(&mut round.train_steps_per_s.values().copied().chain(plain).map(super::fmt_rate));
+            let plain = round.plain_actors_over_bound.iter().copied();
+            let ratios = list(&mut round.train_over_bound.values().copied().chain(plain).map(|x| format!("{x:.2}")));
+            out += &format!("{:<6} {bounds:>48}  {trains:>28}  {ratios:>27}  {:>5.0}%\n", i + 1, 100.0 * round.stolen_share);
         }
         let rows: [GoalRow; 2] = [
             ("learner_bound_steps_per_s", super::fmt_rate(self.learner_bound_steps_per_s), "baseline", true),
@@ -529,19 +583,23 @@ teacher {}; {} envs in all, {} steps per chunk; {} epochs x {} minibatches; acto
                 self.train_over_bound >= 0.8,
             ),
         ];
+        if let Some(plain) = self.plain_actors_over_bound {
+            out += &format!("plain actors' training over the bound: {plain:.2}x (median over the rounds)\n");
+        }
         out + "\n" + &goal_rows(&rows)
     }
 }
 
 fn threads_in_words(threads: usize) -> String {
-    if threads == 0 { "a thread per core".into() } else { threads.to_string() }
+    if threads == 0 { "the cores shared among them".into() } else { format!("{threads} threads") }
 }
 
 /// The student's measurements, in `repeats` rounds: the learner's bound, then collect-only and
 /// training runs with 1 and 2 actors of the default student config (the teacher's), `updates`
 /// updates each, and, when the config's actors do not run as plain processes, training with 2
-/// plain ones. Measuring the bound in every round, between the runs, lets it meet the same
-/// weather as they do on a machine whose speed drifts (a virtual machine's steal).
+/// plain ones. The bound is measured before each training run and after it, and each run is
+/// held against the two: on a machine whose speed drifts (a virtual machine's steal) a ratio of
+/// figures measured minutes apart says more about the drift than about the runtime.
 pub fn run_student(
     updates: usize,
     repeats: usize,
@@ -555,12 +613,7 @@ pub fn run_student(
     config.run.eval_every = 0;
     let updates = if quick { updates.min(6) } else { updates };
     config.ppo.total_timesteps = (updates * config.batch_size()) as u64;
-    // Actors as plain processes: niceness 0 and, as rayon gives a process by default, a thread
-    // per core each.
-    let mut plain = config.clone();
-    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
-    (plain.runtime.actor_nice, plain.runtime.actor_threads) = (0, cores);
-    let plain = (plain != config).then_some(plain);
+    let plain = Some(with_plain_actors(&config)).filter(|plain| *plain != config);
     let minibatch = config.batch_size() / config.ppo.num_minibatches;
     let camera = [config.sim.camera.height_px as usize, config.sim.camera.width_px as usize];
     let budget = std::time::Duration::from_millis(if quick { 100 } else { 1500 });
@@ -575,40 +628,54 @@ pub fn run_student(
         dashboard: false,
         label,
     };
+    let measure_bound = || {
+        let samples_per_s = super::learner::student_train_rate(&config.model.student, camera, minibatch, budget);
+        let bound = samples_per_s / config.ppo.update_epochs as f64;
+        view.println(&format!("learner alone: {samples_per_s:.0} samples/s at minibatch {minibatch}, {bound:.0} env steps/s"));
+        bound
+    };
     let (mut collect, mut best_train) = (BTreeMap::<usize, f64>::new(), BTreeMap::<usize, RunFigures>::new());
     let (mut rounds, mut best_plain) = (Vec::new(), None::<f64>);
     let started = crate::procfs::CpuTimes::now();
     for _ in 0..repeats {
         let round_start = crate::procfs::CpuTimes::now();
-        let samples_per_s = super::learner::student_train_rate(&config.model.student, camera, minibatch, budget);
-        let bound = samples_per_s / config.ppo.update_epochs as f64;
-        view.println(&format!("learner alone: {samples_per_s:.0} samples/s at minibatch {minibatch}, {bound:.0} env steps/s"));
-        let mut train = BTreeMap::new();
+        // The bound is measured before every training run and after the last, and each run is
+        // held against the mean of the two measurements around it.
+        let mut bounds = vec![measure_bound()];
+        let (mut train, mut over_bound) = (BTreeMap::new(), BTreeMap::new());
         for actors in [1, 2] {
             let collected = one_run_of(&config, kind(actors, true, ""), dir, &view)?.rate;
             let best = collect.entry(actors).or_insert(0.0);
             *best = best.max(collected);
             let figures = one_run_of(&config, kind(actors, false, ""), dir, &view)?;
+            bounds.push(measure_bound());
+            over_bound.insert(actors, figures.rate / mean_of_last_two(&bounds));
             train.insert(actors, figures.rate);
             if best_train.get(&actors).is_none_or(|b| figures.rate > b.rate) {
                 best_train.insert(actors, figures);
             }
         }
-        let plain_rate = match &plain {
-            Some(plain) => Some(one_run_of(plain, kind(2, false, "plain actors"), dir, &view)?.rate),
+        let plain_figures = match &plain {
+            Some(plain) => {
+                let rate = one_run_of(plain, kind(2, false, "plain actors"), dir, &view)?.rate;
+                bounds.push(measure_bound());
+                Some((rate, rate / mean_of_last_two(&bounds)))
+            }
             None => None,
         };
-        best_plain = plain_rate.map(|x| best_plain.map_or(x, |b| b.max(x)));
+        best_plain = plain_figures.map(|(x, _)| best_plain.map_or(x, |b| b.max(x)));
         rounds.push(StudentRound {
-            learner_bound_steps_per_s: bound,
-            train_over_bound: train.values().copied().fold(0.0, f64::max) / bound,
+            learner_bound_steps_per_s: bounds,
             train_steps_per_s: train,
-            plain_actors_train_steps_per_s: plain_rate,
+            train_over_bound: over_bound,
+            plain_actors_train_steps_per_s: plain_figures.map(|(rate, _)| rate),
+            plain_actors_over_bound: plain_figures.map(|(_, ratio)| ratio),
             stolen_share: stolen_since(round_start),
         });
     }
-    let bound = rounds.iter().map(|r| r.learner_bound_steps_per_s).fold(0.0, f64::max);
-    let best = best_train.values().map(|f| f.rate).fold(0.0, f64::max);
+    let all_bounds: Vec<f64> = rounds.iter().flat_map(|r| r.learner_bound_steps_per_s.iter().copied()).collect();
+    let best_ratios: Vec<f64> = rounds.iter().map(|r| r.train_over_bound.values().copied().fold(0.0, f64::max)).collect();
+    let plain_ratios: Vec<f64> = rounds.iter().filter_map(|r| r.plain_actors_over_bound).collect();
     Ok(StudentScalingReport {
         machine: Machine::current(),
         teacher: teacher.to_path_buf(),
@@ -617,15 +684,21 @@ pub fn run_student(
         epochs_x_minibatches: (config.ppo.update_epochs, config.ppo.num_minibatches),
         actor_share: (config.runtime.actor_nice, config.runtime.actor_threads),
         repeats,
-        learner_bound_steps_per_s: bound,
+        learner_bound_steps_per_s: median(&all_bounds),
         collect_steps_per_s: collect,
         train_steps_per_s: best_train.iter().map(|(&n, f)| (n, f.rate)).collect(),
         train_stale_fraction: best_train.iter().map(|(&n, f)| (n, f.stale_fraction)).collect(),
         plain_actors_train_steps_per_s: best_plain,
         rounds,
-        train_over_bound: best / bound,
+        train_over_bound: median(&best_ratios),
+        plain_actors_over_bound: (!plain_ratios.is_empty()).then(|| median(&plain_ratios)),
         stolen_share: stolen_since(started),
     })
+}
+
+/// The mean of the last two of `values`.
+fn mean_of_last_two(values: &[f64]) -> f64 {
+    values[values.len().saturating_sub(2)..].iter().sum::<f64>() / values.len().min(2) as f64
 }
 
 /// The share of CPU time stolen since `start` (0 without `/proc/stat`).
