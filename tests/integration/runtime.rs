@@ -520,9 +520,19 @@ fn a_killed_learner_is_restarted_from_its_checkpoint_and_the_run_finishes() {
     assert_eq!(u(&last["chunks_missing"]), 0, "the new learner takes up each actor's numbering: {report:#}");
     let dead = &report["dead_learners"][0];
     assert!(u(&dead["updates"]) >= 60, "{report:#}");
-    // It died past update 60 and its successor started from a checkpoint at a multiple of 50.
+    // Its successor started from a checkpoint at a multiple of 50 updates, and the steps lost are
+    // those the dead learner last reported beyond it: none when it wrote that checkpoint after
+    // its last report (it reports twice a second and here makes hundreds of updates a second).
+    let from: u64 = stderr
+        .split("from the checkpoint at step ")
+        .nth(1)
+        .and_then(|rest| rest.split_whitespace().next())
+        .and_then(|step| step.parse().ok())
+        .unwrap_or_else(|| panic!("no checkpoint step said: {stderr}"));
+    let steps_per_update = 8 * 16;
+    assert!(from > 0 && from % (50 * steps_per_update) == 0, "checkpoint at step {from}");
     let lost = u(&report["steps_lost_in_restarts"]);
-    assert!(lost > 0 && lost <= u(&dead["global_step"]), "{report:#}");
+    assert_eq!(lost, u(&dead["global_step"]).saturating_sub(from), "{report:#}");
     for actor in report["actor_processes"].as_array().unwrap() {
         // The actors lived through it, acting with the new learner's policies, whose names only grew.
         assert_eq!((u(&actor["generation"]), u(&actor["weights_out_of_order"])), (1, 0), "{actor}");
