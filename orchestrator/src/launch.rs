@@ -183,7 +183,13 @@ pub fn envs_of(total: usize, actors: usize, id: usize) -> usize {
 
 /// The command line of local actor `id`: its share of the run's environments and of this
 /// machine's cores.
-fn actor_args(options: &LaunchOptions, config: &TrainConfig, config_path: &Path, id: usize, summary: &Path) -> Vec<String> {
+fn actor_args(
+    options: &LaunchOptions,
+    config: &TrainConfig,
+    config_path: &Path,
+    id: usize,
+    summary: &Path,
+) -> Vec<String> {
     crate::process::ActorArgs {
         run: options.run.clone(),
         config: config_path.to_path_buf(),

@@ -355,7 +355,10 @@ fn actors_run_at_the_niceness_and_threads_the_config_asks_for_and_the_learner_do
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     for (role, threads) in &niceness {
         let expected = if *role == Role::Actor as u32 { 7 } else { 0 };
-        assert!(threads.iter().all(|&n| n == expected), "role {role}: thread niceness {threads:?}, expected {expected}");
+        assert!(
+            threads.iter().all(|&n| n == expected),
+            "role {role}: thread niceness {threads:?}, expected {expected}"
+        );
     }
     assert_eq!(niceness.iter().filter(|(role, _)| *role == Role::Actor as u32).count(), 2, "{niceness:?}");
     assert_scope_clean(&run);

@@ -370,7 +370,10 @@ pub fn run(
     let plain_config = with_plain_actors(&config);
     let (mut plain_rates, mut shared_rates) = (Vec::new(), Vec::new());
     for _ in 0..repeats {
-        plain_rates.push(one_run_of(&plain_config, RunKind { label: "plain actors", ..RunKind::teacher(2, false) }, dir, &view)?.rate);
+        plain_rates.push(
+            one_run_of(&plain_config, RunKind { label: "plain actors", ..RunKind::teacher(2, false) }, dir, &view)?
+                .rate,
+        );
         shared_rates.push(one_run_of(&config, RunKind::teacher(2, false), dir, &view)?.rate);
     }
     let actor_share = ShareGain {
@@ -562,7 +565,12 @@ teacher {}; {} envs in all, {} steps per chunk; {} epochs x {} minibatches; acto
             out += &format!("{n:<8} {collect:>18} {:>18} {stale:>12}\n", super::fmt_rate(*train));
         }
         if let Some(plain) = self.plain_actors_train_steps_per_s {
-            out += &format!("{:<8} {:>18} {:>18}   (plain actors: niceness 0, a thread per core)\n", 2, "", super::fmt_rate(plain));
+            out += &format!(
+                "{:<8} {:>18} {:>18}   (plain actors: niceness 0, a thread per core)\n",
+                2,
+                "",
+                super::fmt_rate(plain)
+            );
         }
         out += "\nround  bounds (env steps/s, before and after each run)  train 1 / 2 / 2 plain actors  over the bounds around them  stolen\n";
         for (i, round) in self.rounds.iter().enumerate() {
@@ -572,7 +580,11 @@ teacher {}; {} envs in all, {} steps per chunk; {} epochs x {} minibatches; acto
             let trains = list(&mut round.train_steps_per_s.values().copied().chain(plain).map(super::fmt_rate));
             let plain = round.plain_actors_over_bound.iter().copied();
             let ratios = list(&mut round.train_over_bound.values().copied().chain(plain).map(|x| format!("{x:.2}")));
-            out += &format!("{:<6} {bounds:>48}  {trains:>28}  {ratios:>27}  {:>5.0}%\n", i + 1, 100.0 * round.stolen_share);
+            out += &format!(
+                "{:<6} {bounds:>48}  {trains:>28}  {ratios:>27}  {:>5.0}%\n",
+                i + 1,
+                100.0 * round.stolen_share
+            );
         }
         let rows: [GoalRow; 2] = [
             ("learner_bound_steps_per_s", super::fmt_rate(self.learner_bound_steps_per_s), "baseline", true),
@@ -631,7 +643,9 @@ pub fn run_student(
     let measure_bound = || {
         let samples_per_s = super::learner::student_train_rate(&config.model.student, camera, minibatch, budget);
         let bound = samples_per_s / config.ppo.update_epochs as f64;
-        view.println(&format!("learner alone: {samples_per_s:.0} samples/s at minibatch {minibatch}, {bound:.0} env steps/s"));
+        view.println(&format!(
+            "learner alone: {samples_per_s:.0} samples/s at minibatch {minibatch}, {bound:.0} env steps/s"
+        ));
         bound
     };
     let (mut collect, mut best_train) = (BTreeMap::<usize, f64>::new(), BTreeMap::<usize, RunFigures>::new());
@@ -674,7 +688,8 @@ pub fn run_student(
         });
     }
     let all_bounds: Vec<f64> = rounds.iter().flat_map(|r| r.learner_bound_steps_per_s.iter().copied()).collect();
-    let best_ratios: Vec<f64> = rounds.iter().map(|r| r.train_over_bound.values().copied().fold(0.0, f64::max)).collect();
+    let best_ratios: Vec<f64> =
+        rounds.iter().map(|r| r.train_over_bound.values().copied().fold(0.0, f64::max)).collect();
     let plain_ratios: Vec<f64> = rounds.iter().filter_map(|r| r.plain_actors_over_bound).collect();
     Ok(StudentScalingReport {
         machine: Machine::current(),
