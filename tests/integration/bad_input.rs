@@ -99,6 +99,18 @@ fn edits() -> impl Strategy<Value = Vec<(f64, u8)>> {
     prop::collection::vec((0.0..1.0f64, any::<u8>()), 1..8)
 }
 
+#[test]
+fn a_weights_message_that_claims_an_enormous_length_is_refused_not_allocated() {
+    // The model's byte string claims 2^63 - 1 bytes (bincode's varint: 0xFD, then a u64); the
+    // header's length and checksum are right, as a forged message's would be.
+    let mut bytes = vec![0xFD];
+    bytes.extend_from_slice(&(i64::MAX as u64).to_le_bytes());
+    let (mut header, _) = encode_weights(&tiny_snapshot(), PolicyId::default(), 0);
+    (header.len, header.checksum) = (bytes.len() as u64, crc32(&bytes));
+    let err = decode_weights(&header, &bytes).err().expect("refused");
+    assert!(matches!(err, WireError::Decode(_)), "{err}");
+}
+
 proptest! {
     #![proptest_config(config())]
 

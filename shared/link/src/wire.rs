@@ -480,6 +480,10 @@ pub fn encode_weights(snapshot: &PolicySnapshot, policy: PolicyId, flags: u32) -
     (header, bytes)
 }
 
+/// A weights message's decoding reads at most this many bytes' worth of lengths: room for a
+/// policy of 64 million parameters, far beyond the networks of any config here.
+const WEIGHTS_DECODE_LIMIT: usize = 256 << 20;
+
 /// Checks and decodes a received weights message.
 pub fn decode_weights(header: &WeightsHeader, bytes: &[u8]) -> Result<PolicySnapshot, WireError> {
     if header.layout_version != LAYOUT_VERSION {
@@ -492,9 +496,12 @@ pub fn decode_weights(header: &WeightsHeader, bytes: &[u8]) -> Result<PolicySnap
     if found != header.checksum {
         return Err(WireError::Checksum { found, expected: header.checksum });
     }
+    // A length inside the bytes is believed only up to the limit: the checksum guards against
+    // corruption, not against a forged message, whose length could otherwise ask for more memory
+    // than there is (an abort, not an error).
+    let config = bincode::config::standard().with_limit::<WEIGHTS_DECODE_LIMIT>();
     let (snapshot, used): (PolicySnapshot, usize) =
-        bincode::serde::decode_from_slice(bytes, bincode::config::standard())
-            .map_err(|e| WireError::Decode(e.to_string()))?;
+        bincode::serde::decode_from_slice(bytes, config).map_err(|e| WireError::Decode(e.to_string()))?;
     if used != bytes.len() {
         return Err(WireError::Decode(format!("{} trailing bytes", bytes.len() - used)));
     }
