@@ -366,7 +366,8 @@ pub fn run(
     for actors in [1, 2, 4] {
         train.insert(actors, best(&config, actors, false)?);
     }
-    // Without and with alternate, so a slow spell of the machine lowers both.
+    // Plain actors and the config's share alternate, as without and with the dashboard do
+    // below, so a slow spell of the machine lowers both.
     let plain_config = with_plain_actors(&config);
     let (mut plain_rates, mut shared_rates) = (Vec::new(), Vec::new());
     for _ in 0..repeats {
@@ -382,6 +383,7 @@ pub fn run(
         plain_steps_per_s: plain_rates,
         shared_steps_per_s: shared_rates,
     };
+    // Without and with alternate, so a slow spell of the machine lowers both.
     let dashboard = if dashboard {
         let (mut without, mut with, mut snapshots_served) = (Vec::new(), Vec::new(), 0);
         for _ in 0..pairs {
