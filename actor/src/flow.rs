@@ -60,6 +60,13 @@ impl Flow {
         actor: &mut Actor<P>,
         link: &mut L,
     ) -> Result<bool, ActorError> {
+        let started = std::time::Instant::now();
+        let turn = self.turn(actor, link);
+        actor.count_wait(started.elapsed());
+        turn
+    }
+
+    fn turn<P: ActorCritic, L: ActorLink>(&mut self, actor: &mut Actor<P>, link: &mut L) -> Result<bool, ActorError> {
         loop {
             if link.stop_requested() || actor.learner_finished() {
                 return Ok(false);

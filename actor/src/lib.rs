@@ -209,6 +209,12 @@ impl<P: ActorCritic> Actor<P> {
         &self.summary
     }
 
+    /// Counts `waited` as time spent waiting for its turn.
+    pub(crate) fn count_wait(&mut self, waited: Duration) {
+        let metrics = &mut self.summary.metrics;
+        metrics.waited_for_turn_us = metrics.waited_for_turn_us.saturating_add(waited.as_micros() as u64);
+    }
+
     /// Takes up the newest weights, if any arrived; returns whether a new policy was taken up.
     /// Weights that do not fit are counted, logged and ignored, and so are weights of a policy
     /// older than the one held (the learner's last message repeats its newest policy, with the

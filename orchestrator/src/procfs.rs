@@ -88,6 +88,8 @@ pub struct CpuTimes {
     /// Ticks the hypervisor ran other guests on this machine's virtual CPUs while they had work
     /// (steal).
     stolen: u64,
+    /// Ticks the virtual CPUs ran this machine's work: user, nice, system, irq and softirq.
+    busy: u64,
     /// Ticks of every kind, steal included.
     total: u64,
 }
@@ -100,7 +102,16 @@ impl CpuTimes {
         // user nice system idle iowait irq softirq steal guest guest_nice: guest time is also
         // counted in user and nice, so the sum stops at steal.
         let ticks: Vec<u64> = line.split_whitespace().take(8).map(|t| t.parse().ok()).collect::<Option<_>>()?;
-        (ticks.len() == 8).then(|| CpuTimes { stolen: ticks[7], total: ticks.iter().sum() })
+        (ticks.len() == 8).then(|| CpuTimes {
+            stolen: ticks[7],
+            busy: ticks[0] + ticks[1] + ticks[2] + ticks[5] + ticks[6],
+            total: ticks.iter().sum(),
+        })
+    }
+
+    /// CPU seconds this machine's work took since `earlier`, over all cores.
+    pub fn busy_s_since(&self, earlier: &CpuTimes) -> f64 {
+        self.busy.saturating_sub(earlier.busy) as f64 / ticks_per_s()
     }
 
     /// The share of the CPU time since `earlier` that was stolen (0 when none passed).
@@ -137,7 +148,7 @@ mod tests {
     }
 
     #[test]
-    fn the_machine_s_cpu_time_grows_and_its_stolen_share_is_a_fraction() {
+    fn the_machine_s_cpu_time_grows_with_work_and_its_stolen_share_is_a_fraction() {
         let before = CpuTimes::now().expect("/proc/stat is readable");
         let start = std::time::Instant::now();
         let mut busy = 0u64;
@@ -146,6 +157,11 @@ mod tests {
         }
         let after = CpuTimes::now().expect("/proc/stat is readable");
         assert!(after.total > before.total, "{before:?} {after:?} {busy}");
+        // 50 ms of this loop are about 5 of the kernel's 10 ms ticks of busy time (less what was
+        // stolen), and no core can count more ticks than passed, give or take one at each end.
+        let cores = std::thread::available_parallelism().map_or(1, |n| n.get()) as f64;
+        let busy_s = after.busy_s_since(&before);
+        assert!(busy_s > 0.0 && busy_s <= (start.elapsed().as_secs_f64() + 0.02) * cores, "{busy_s}");
         let share = after.stolen_share_since(&before);
         assert!((0.0..=1.0).contains(&share), "{share}");
         assert_eq!(before.stolen_share_since(&before), 0.0);

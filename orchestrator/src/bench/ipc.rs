@@ -167,6 +167,9 @@ pub enum IpcBenchError {
     /// The network namespace or its sender failed.
     #[error("veth measurement: {0}")]
     Veth(String),
+    /// Ctrl-C or SIGTERM stopped it.
+    #[error("stopped (Ctrl-C or SIGTERM) before the messages arrived")]
+    Stopped,
 }
 
 /// Runs every measurement; `quick` shortens them.
@@ -259,7 +262,9 @@ fn shm(floats: usize, messages: usize) -> Result<f64, IpcBenchError> {
     let mut start = Instant::now();
     let mut checksum = 0.0f32;
     while received < messages + 1 {
-        learner.wait(Duration::from_millis(100))?;
+        if learner.wait(Duration::from_millis(100))? == link::Wake::Stop {
+            return Err(IpcBenchError::Stopped);
+        }
         while let Some(chunk) = learner.receive_chunk()? {
             checksum += touch(chunk.payload());
             received += 1;
@@ -411,7 +416,9 @@ fn receive_over_zenoh(learner: &mut NetLearnerLink, floats: usize, messages: usi
         if Instant::now() > deadline {
             return Err(IpcBenchError::Thread(format!("only {received} of {} messages arrived", messages + 1)));
         }
-        learner.wait(Duration::from_millis(100))?;
+        if learner.wait(Duration::from_millis(100))? == link::Wake::Stop {
+            return Err(IpcBenchError::Stopped);
+        }
         while let Some(chunk) = learner.receive_chunk()? {
             checksum += touch(chunk.payload());
             received += 1;

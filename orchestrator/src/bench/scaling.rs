@@ -102,7 +102,7 @@ pub struct DashboardCost {
 /// more runs than a best-of-3 to see.
 const DASHBOARD_PAIRS: usize = 6;
 
-fn median(values: &[f64]) -> f64 {
+pub(crate) fn median(values: &[f64]) -> f64 {
     let mut sorted = values.to_vec();
     sorted.sort_by(f64::total_cmp);
     let n = sorted.len();

@@ -746,6 +746,10 @@ pub struct ActorMetrics {
     /// Weights messages that named a policy not newer than the one held, ignored (0 unless
     /// policy names went backwards).
     pub weights_out_of_order: u64,
+    /// Microseconds it waited for its turn (flow control: the learner had not yet taken its
+    /// earlier chunks), collecting nothing: where it is held back by the learner or the link.
+    #[serde(default)]
+    pub waited_for_turn_us: u64,
 }
 
 /// The learner's cumulative counters, sent about once a second and after every update.
