@@ -87,6 +87,19 @@ pub struct ZenohFigures {
     pub veth_1gbit_gbps: Option<f64>,
     /// Why the veth figures are missing, if they are.
     pub veth_unavailable: Option<String>,
+    /// The measurements whose messages did not all arrive, lost or stalled (each made again).
+    pub lost: Vec<LostMessages>,
+}
+
+/// A measurement over zenoh whose messages did not all arrive (lost, or stalled on the way).
+#[derive(Debug, Clone, Serialize)]
+pub struct LostMessages {
+    /// Which: "loopback", "loopback QUIC", "veth", "veth 10gbit" or "veth 1gbit".
+    pub measurement: String,
+    /// Messages that arrived.
+    pub received: usize,
+    /// Messages sent.
+    pub expected: usize,
 }
 
 impl IpcReport {
@@ -144,6 +157,14 @@ impl IpcReport {
             if let Some(why) = &z.veth_unavailable {
                 table += &format!("veth figures: n/a ({why})\n");
             }
+            for lost in &z.lost {
+                table += &format!(
+                    "lost or stalled: {} of {} messages did not arrive in a {} measurement (made again)\n",
+                    lost.expected - lost.received,
+                    lost.expected,
+                    lost.measurement
+                );
+            }
         }
         table
     }
@@ -167,9 +188,30 @@ pub enum IpcBenchError {
     /// The network namespace or its sender failed.
     #[error("veth measurement: {0}")]
     Veth(String),
-    /// Ctrl-C or SIGTERM stopped it.
-    #[error("stopped (Ctrl-C or SIGTERM) before the messages arrived")]
-    Stopped,
+    /// Messages sent over the network transport did not arrive.
+    #[error("{received} of the {expected} messages arrived over zenoh; the rest were lost")]
+    Lost {
+        /// Messages that arrived.
+        received: usize,
+        /// Messages sent.
+        expected: usize,
+    },
+    /// Messages stopped coming over the network transport while the sender was still at it.
+    #[error("the transfer over zenoh stalled: {received} of the {expected} messages arrived, then none for 30 s")]
+    Stalled {
+        /// Messages that arrived.
+        received: usize,
+        /// Messages sent.
+        expected: usize,
+    },
+    /// Ctrl-C or SIGTERM stopped it while it waited for messages.
+    #[error("stopped (Ctrl-C or SIGTERM) when {received} of the {expected} messages had arrived")]
+    Stopped {
+        /// Messages that had arrived.
+        received: usize,
+        /// Messages sent.
+        expected: usize,
+    },
 }
 
 /// Runs every measurement; `quick` shortens them.
@@ -263,7 +305,7 @@ fn shm(floats: usize, messages: usize) -> Result<f64, IpcBenchError> {
     let mut checksum = 0.0f32;
     while received < messages + 1 {
         if learner.wait(Duration::from_millis(100))? == link::Wake::Stop {
-            return Err(IpcBenchError::Stopped);
+            return Err(IpcBenchError::Stopped { received, expected: messages + 1 });
         }
         while let Some(chunk) = learner.receive_chunk()? {
             checksum += touch(chunk.payload());
@@ -405,26 +447,48 @@ fn free_port() -> Result<u16, IpcBenchError> {
     Ok(std::net::TcpListener::bind("127.0.0.1:0")?.local_addr()?.port())
 }
 
-/// Receives `messages + 1` rollout messages on a learner link of `run` through `router` and
-/// returns the rate from the first to the last.
-fn receive_over_zenoh(learner: &mut NetLearnerLink, floats: usize, messages: usize) -> Result<f64, IpcBenchError> {
+/// How long the receiver waits for the rest once the sender has finished.
+const AFTER_THE_SENDER: Duration = Duration::from_secs(5);
+
+/// How long the receiver waits for the next message (the first included, which waits for the
+/// sender to connect) before it calls the transfer stalled.
+const STALLED: Duration = Duration::from_secs(30);
+
+/// Receives `messages + 1` rollout messages on `learner` and returns the rate from the first to
+/// the last. `sender_done` says whether the sender has finished: when what is missing has not
+/// arrived [`AFTER_THE_SENDER`] later, the messages were lost, and it says how many came.
+fn receive_over_zenoh(
+    learner: &mut NetLearnerLink,
+    floats: usize,
+    messages: usize,
+    sender_done: &mut dyn FnMut() -> bool,
+) -> Result<f64, IpcBenchError> {
+    let expected = messages + 1;
     let mut received = 0;
     let mut start = Instant::now();
     let mut checksum = 0.0f32;
-    let deadline = Instant::now() + Duration::from_secs(600);
-    while received < messages + 1 {
-        if Instant::now() > deadline {
-            return Err(IpcBenchError::Thread(format!("only {received} of {} messages arrived", messages + 1)));
-        }
+    let mut sender_finished: Option<Instant> = None;
+    let mut last_message = Instant::now();
+    while received < expected {
         if learner.wait(Duration::from_millis(100))? == link::Wake::Stop {
-            return Err(IpcBenchError::Stopped);
+            return Err(IpcBenchError::Stopped { received, expected });
         }
         while let Some(chunk) = learner.receive_chunk()? {
             checksum += touch(chunk.payload());
             received += 1;
+            last_message = Instant::now();
             if received == 1 {
                 start = Instant::now();
             }
+        }
+        if last_message.elapsed() > STALLED {
+            return Err(IpcBenchError::Stalled { received, expected });
+        }
+        if sender_finished.is_none() && sender_done() {
+            sender_finished = Some(Instant::now());
+        }
+        if received < expected && sender_finished.is_some_and(|at| at.elapsed() > AFTER_THE_SENDER) {
+            return Err(IpcBenchError::Lost { received, expected });
         }
     }
     std::hint::black_box(checksum);
@@ -490,9 +554,15 @@ fn zenoh_loopback(floats: usize, messages: usize, certificates: Option<&Path>) -
         let (router, run) = (router.from_same_machine(), run.clone());
         std::thread::spawn(move || send_through(&router, &run, floats, messages))
     };
-    let rate = receive_over_zenoh(&mut learner, floats, messages)?;
+    let received = receive_over_zenoh(&mut learner, floats, messages, &mut || sender.is_finished());
+    if received.is_err() {
+        // A sender blocked on a stalled link returns once the sessions it sends to are gone.
+        drop(learner);
+        drop(_router);
+    }
+    // The sender's own error, if it failed, says more than the messages it did not send.
     sender.join().map_err(|_| IpcBenchError::Thread("the zenoh sender panicked".into()))??;
-    Ok(rate)
+    received
 }
 
 /// The rate from a sender process in another namespace across a veth pair, limited to `rate`.
@@ -515,7 +585,11 @@ fn zenoh_veth(floats: usize, messages: usize, rate: Option<&str>) -> Result<f64,
         .args(["--floats", &floats.to_string(), "--messages", &messages.to_string()])
         .stdin(std::process::Stdio::null())
         .spawn()?;
-    let received = receive_over_zenoh(&mut learner, floats, messages);
+    let received =
+        receive_over_zenoh(&mut learner, floats, messages, &mut || sender.try_wait().is_ok_and(|s| s.is_some()));
+    if received.is_err() {
+        let _ = sender.kill();
+    }
     let status = sender.wait()?;
     let rate = received?;
     if !status.success() {
@@ -557,17 +631,36 @@ fn zenoh_figures(floats: usize, messages: usize, view: &crate::console::View) ->
     let mut quic = 0.0f64;
     let certificates = std::env::temp_dir().join(format!("quadtrack-bench-quic-{}", std::process::id()));
     let unavailable = crate::netns::unavailable();
+    let mut lost = Vec::new();
+    // A measurement whose messages did not all arrive is counted and made again, up to twice.
+    let mut measure = |what: &str, one: &mut dyn FnMut() -> Result<f64, IpcBenchError>| {
+        for _ in 0..3 {
+            match one() {
+                Err(
+                    e @ (IpcBenchError::Lost { received, expected } | IpcBenchError::Stalled { received, expected }),
+                ) => {
+                    view.println(&format!("zenoh {what}: {e}; measuring again"));
+                    lost.push(LostMessages { measurement: what.into(), received, expected });
+                }
+                Err(e @ IpcBenchError::Stopped { .. }) => {
+                    return Err(IpcBenchError::Thread(format!("zenoh {what}: {e}")));
+                }
+                rate => return rate,
+            }
+        }
+        Err(IpcBenchError::Thread(format!("zenoh {what}: messages were lost or stalled three times over")))
+    };
     for _ in 0..REPETITIONS {
-        best[0] = best[0].max(zenoh_loopback(floats, messages, None)?);
+        best[0] = best[0].max(measure("loopback", &mut || zenoh_loopback(floats, messages, None))?);
         view.advance();
-        quic = quic.max(zenoh_loopback(floats, messages, Some(&certificates))?);
+        quic = quic.max(measure("loopback QUIC", &mut || zenoh_loopback(floats, messages, Some(&certificates)))?);
         view.advance();
         if unavailable.is_none() {
-            best[1] = best[1].max(zenoh_veth(floats, messages, None)?);
+            best[1] = best[1].max(measure("veth", &mut || zenoh_veth(floats, messages, None))?);
             view.advance();
-            best[2] = best[2].max(zenoh_veth(floats, limited, Some("10gbit"))?);
+            best[2] = best[2].max(measure("veth 10gbit", &mut || zenoh_veth(floats, limited, Some("10gbit")))?);
             view.advance();
-            best[3] = best[3].max(zenoh_veth(floats, limited, Some("1gbit"))?);
+            best[3] = best[3].max(measure("veth 1gbit", &mut || zenoh_veth(floats, limited, Some("1gbit")))?);
             view.advance();
         }
     }
@@ -580,5 +673,6 @@ fn zenoh_figures(floats: usize, messages: usize, view: &crate::console::View) ->
         veth_10gbit_gbps: veth(best[2]),
         veth_1gbit_gbps: veth(best[3]),
         veth_unavailable: unavailable,
+        lost,
     })
 }
