@@ -676,3 +676,26 @@ fn zenoh_figures(floats: usize, messages: usize, view: &crate::console::View) ->
         lost,
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn messages_that_never_come_are_reported_lost_with_the_counts_not_waited_for() {
+        let port = free_port().unwrap();
+        let endpoint: Endpoint = format!("tcp/127.0.0.1:{port}").parse().unwrap();
+        let run = format!("bench-lost-{}", std::process::id());
+        let (_router, mut learner) = zenoh_receiver(&endpoint, &run).unwrap();
+        // The sender sends 4 messages where the receiver expects 11.
+        let sender = {
+            let (router, run) = (unsecured(&endpoint).unwrap(), run.clone());
+            std::thread::spawn(move || send_through(&router, &run, 1024, 3))
+        };
+        let start = Instant::now();
+        let outcome = receive_over_zenoh(&mut learner, 1024, 10, &mut || sender.is_finished());
+        assert!(matches!(outcome, Err(IpcBenchError::Lost { received: 4, expected: 11 })), "{outcome:?}");
+        assert!(start.elapsed() < AFTER_THE_SENDER + Duration::from_secs(20), "{:?}", start.elapsed());
+        sender.join().unwrap().unwrap();
+    }
+}
