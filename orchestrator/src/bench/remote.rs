@@ -13,7 +13,8 @@
 //!   each actor's share is its share of the run's environment steps.
 //!
 //! Every run also reports the machine's CPU time per environment step (all its processes) and
-//! the share of it the hypervisor stole.
+//! the share of the run each side's actors waited for their turn; the report gives the share of
+//! CPU time the hypervisor stole per lone-actor pair and over the whole benchmark.
 
 use std::path::Path;
 
@@ -22,7 +23,7 @@ use link::wire::{ROLLOUT_HEADER_BYTES, RolloutLayout};
 use nets::{Stage, TrainConfig};
 use serde::Serialize;
 
-use super::scaling::median;
+use super::scaling::{median, stolen_since};
 use super::{GoalRow, goal_rows};
 use crate::console::View;
 use crate::launch::{LaunchOptions, launch};
@@ -304,7 +305,7 @@ fn one_run(
     };
     let waited = |remote: bool| -> f64 {
         let actors: Vec<_> = report.actor_processes.iter().filter(|m| (m.host > 0) == remote).collect();
-        let waited_s = actors.iter().map(|m| m.waited_for_turn_us as f64 / 1e6).fold(0.0, |a, b| a + b);
+        let waited_s = actors.iter().map(|m| m.waited_for_turn_us as f64 / 1e6).sum::<f64>();
         if actors.is_empty() { 0.0 } else { waited_s / (report.wall_s * actors.len() as f64) }
     };
     let (local, remote) = (steps(false) as f64, steps(true) as f64);
@@ -327,14 +328,6 @@ fn one_run(
     ));
     view.advance();
     Ok(figures)
-}
-
-/// The share of CPU time stolen since `start` (0 without `/proc/stat`).
-fn stolen_since(start: Option<CpuTimes>) -> f64 {
-    match (start, CpuTimes::now()) {
-        (Some(start), Some(now)) => now.stolen_share_since(&start),
-        _ => 0.0,
-    }
 }
 
 /// Runs the measurements: `updates` updates per training run (ten times as many collect-only),

@@ -719,7 +719,7 @@ fn mean_of_last_two(values: &[f64]) -> f64 {
 }
 
 /// The share of CPU time stolen since `start` (0 without `/proc/stat`).
-fn stolen_since(start: Option<crate::procfs::CpuTimes>) -> f64 {
+pub(crate) fn stolen_since(start: Option<crate::procfs::CpuTimes>) -> f64 {
     match (start, crate::procfs::CpuTimes::now()) {
         (Some(start), Some(now)) => now.stolen_share_since(&start),
         _ => 0.0,
