@@ -348,7 +348,7 @@ fn spawn_learner(
         args.push("--collect-only".into());
     }
     if let Some(router) = &options.listen {
-        args.extend(["--connect".to_string(), router.from_same_machine().endpoint().to_string()]);
+        args.extend(["--listen".to_string(), router.endpoint().to_string()]);
         if let Some(security) = router.security() {
             args.extend(["--security".to_string(), security.file().display().to_string()]);
         }

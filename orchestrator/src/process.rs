@@ -147,11 +147,12 @@ pub struct LearnerArgs {
     /// view); the config's `run.log_every` when absent.
     #[arg(long)]
     pub log_every: Option<usize>,
-    /// Also take chunks from remote actors through the run's router at this endpoint.
+    /// Also take chunks from remote actors: the run's router listens on this machine at this
+    /// endpoint (`train --listen`), and the learner listens for the actors at its port + 1.
     #[arg(long)]
-    pub connect: Option<Endpoint>,
-    /// The security file of this machine's zenoh sessions (with --connect).
-    #[arg(long, requires = "connect")]
+    pub listen: Option<Endpoint>,
+    /// The security file of this machine's zenoh sessions (with --listen).
+    #[arg(long, requires = "listen")]
     pub security: Option<PathBuf>,
 }
 
@@ -267,10 +268,11 @@ fn serve<M: Learnable>(args: &LearnerArgs, config: &TrainConfig) -> anyhow::Resu
     let scope = Scope::new(&args.run)?;
     // Room to spare in case the encoding of the statistics grows by a few bytes.
     let local = IpcLearnerLink::connect(&scope, weights_len + 4096)?;
-    match &args.connect {
+    match &args.listen {
         None => serve_over(args, config, state, &device, local),
         Some(endpoint) => {
-            let remote = NetLearnerLink::connect(&router(endpoint, args.security.as_deref())?, &args.run)?;
+            let router = crate::remote::listening_router(endpoint, args.security.as_deref())?;
+            let remote = NetLearnerLink::connect(&router, &args.run)?;
             serve_over(args, config, state, &device, JoinedLearnerLink::new(local, remote))
         }
     }

@@ -107,7 +107,7 @@ fn a_weights_message_that_claims_an_enormous_length_is_refused_not_allocated() {
     bytes.extend_from_slice(&(i64::MAX as u64).to_le_bytes());
     let (mut header, _) = encode_weights(&tiny_snapshot(), PolicyId::default(), 0);
     (header.len, header.checksum) = (bytes.len() as u64, crc32(&bytes));
-    let err = decode_weights(&header, &bytes).err().expect("refused");
+    let err = decode_weights(&header, &bytes).expect_err("refused");
     assert!(matches!(err, WireError::Decode(_)), "{err}");
 }
 

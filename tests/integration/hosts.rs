@@ -13,6 +13,7 @@ use orchestrator::netns::{End, Namespace, veth};
 use std::time::{Duration, Instant};
 
 use serde_json::Value;
+use sim::TomlConfig;
 
 use crate::runtime::{quadtrack, refused, tiny_config, unique};
 
@@ -297,6 +298,8 @@ fn bad_endpoints_and_unreachable_routers_get_one_line_errors() {
         (&["actors", "--connect", "udp/127.0.0.1:7447"][..], "only the tcp and quic transports"),
         (&["actors", "--connect", "tcp/127.0.0.1:0"][..], "port 0"),
         (&["train", "--listen", "tcp/:7447"][..], "not an address"),
+        (&["train", "--listen", "tcp/0.0.0.0:65535"][..], "leaves no port for the learner"),
+        (&["actors", "--connect", "tcp/127.0.0.1:65535"][..], "leaves no port for the learner"),
     ] {
         let stderr = refused(args);
         assert!(stderr.lines().next().is_some_and(|l| l.contains(says)), "{args:?}: {stderr}");
@@ -307,4 +310,119 @@ fn bad_endpoints_and_unreachable_routers_get_one_line_errors() {
     assert_eq!(lines.len(), 1, "{stderr}");
     assert!(lines[0].starts_with("quadtrack: connecting failed: tcp/127.0.0.1:1"), "{stderr}");
     assert!(!lines[0].contains(".rs"), "{stderr}");
+}
+
+#[test]
+fn remote_actors_find_a_restarted_learner_at_its_port_and_train_with_it() {
+    let (run, dir) = unique("hosts-restart");
+    let tag = format!("qt{}r", std::process::id() % 100_000);
+    let [host_l, ns_a, ns_b] = match make_hosts(&tag) {
+        Ok(hosts) => hosts,
+        Err(why) => {
+            eprintln!("skipped: cannot make network namespaces ({why})");
+            return;
+        }
+    };
+    let path = tiny_config(&dir, 1_000_000, 3);
+    let mut config = nets::TrainConfig::read(&path).unwrap();
+    config.run.checkpoint_every = 20;
+    config.runtime.learner_restarts = 1;
+    std::fs::write(&path, toml::to_string(&config).unwrap()).unwrap();
+    let (out, log_l, log_a) = (dir.join("run"), dir.join("learner-host.log"), dir.join("host-a.log"));
+    let (left_l, left_a) = (dir.join("left-l"), dir.join("left-a"));
+    // Every actor of the run is remote, so the restarted learner trains only if they find it.
+    let train = [
+        "train",
+        "--run",
+        &run,
+        "--config",
+        path.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--actors",
+        "0",
+        "--listen",
+        "tcp/0.0.0.0:7447",
+        "--report-every",
+        "1",
+    ];
+    let mut learner_host = on_host(&host_l, &train, &log_l, &left_l);
+    wait_for("the learner's host listening", Duration::from_secs(60), || {
+        text(&log_l).contains("listening for remote actors")
+    });
+    let host_out = dir.join("host-a");
+    let mut host_a = on_host(
+        &ns_a,
+        &[
+            "actors",
+            "--connect",
+            "tcp/192.0.2.1:7447",
+            "--actors",
+            "2",
+            "--host",
+            "a",
+            "--out",
+            host_out.to_str().unwrap(),
+        ],
+        &log_a,
+        &left_a,
+    );
+    // Two throughput lines after `seen` (an offset into the log) in which the learner trained on
+    // samples, all of them from host a.
+    let trains_after = |seen: usize| {
+        let log = text(&log_l);
+        let samples = |line: &str| {
+            let rate = line.split_once("| learner ")?.1.split_whitespace().next()?;
+            rate.parse::<f64>().ok()
+        };
+        log.get(seen..).is_some_and(|lines| {
+            lines
+                .lines()
+                .filter(|line| samples(line).is_some_and(|rate| rate > 0.0) && remote_rate(line, "a") > 0.0)
+                .count()
+                >= 2
+        })
+    };
+    wait_for("host a's actors training", Duration::from_secs(90), || trains_after(0));
+    let pid_of = |ns: &Namespace, command: &str| {
+        ns.pids().into_iter().find(|pid| {
+            let cmdline = text(Path::new(&format!("/proc/{pid}/cmdline")));
+            let args: Vec<&str> = cmdline.split('\0').collect();
+            args[0].ends_with("quadtrack") && args.get(1) == Some(&command)
+        })
+    };
+    let learner = pid_of(&host_l, "learner").expect("the learner runs on the learner's host");
+    nix::sys::signal::kill(nix::unistd::Pid::from_raw(learner), nix::sys::signal::Signal::SIGKILL).unwrap();
+    wait_for("the learner restarted", Duration::from_secs(30), || text(&log_l).contains("restarting it (1/1)"));
+    let seen = text(&log_l).find("restarting it (1/1)").unwrap();
+    wait_for("host a's actors training with the new learner", Duration::from_secs(90), || trains_after(seen));
+
+    let orchestrator = pid_of(&host_l, "train").expect("the orchestrator runs on the learner's host");
+    nix::sys::signal::kill(nix::unistd::Pid::from_raw(orchestrator), nix::sys::signal::Signal::SIGTERM).unwrap();
+    let status = join(&mut learner_host, Duration::from_secs(90), &log_l);
+    assert!(status.success(), "the learner's host failed:\n{}", text(&log_l));
+    let status = join(&mut host_a, Duration::from_secs(60), &log_a);
+    assert!(status.success(), "host a failed:\n{}", text(&log_a));
+    for leftovers in [&left_l, &left_a] {
+        assert_eq!(text(leftovers), "", "files left in a host's /dev/shm or /tmp/qt ({})", leftovers.display());
+    }
+
+    // The second learner took chunks from both remote actors, which act with its policy.
+    let second = json(&out.join("summaries").join("learner-1.json"));
+    let by_actor = second["by_actor"].as_object().unwrap_or_else(|| panic!("by_actor in {second}"));
+    let received: Vec<u64> = by_actor.values().map(|c| count(c, "received")).collect();
+    assert!(received.len() == 2 && received.iter().all(|&n| n > 0), "the new learner's chunks by actor: {by_actor:?}");
+    assert_eq!(count(&second["metrics"], "chunks_rejected"), 0);
+    for id in by_actor.keys() {
+        let actor = json(&host_out.join(format!("summaries/actor-{id}-0.json")))["metrics"].clone();
+        assert_eq!(count(&actor, "generation"), 1, "actor {id} acts with the new learner's policy: {actor}");
+    }
+
+    drop((host_l, ns_a, ns_b));
+    let namespaces =
+        String::from_utf8_lossy(&Command::new("ip").args(["netns", "list"]).output().unwrap().stdout).into_owned();
+    assert!(!namespaces.contains(&tag), "namespaces remain: {namespaces}");
+    let links = String::from_utf8_lossy(&Command::new("ip").args(["link"]).output().unwrap().stdout).into_owned();
+    assert!(!links.contains(&tag), "veths remain: {links}");
+    let _ = std::fs::remove_dir_all(&dir);
 }

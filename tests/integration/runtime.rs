@@ -545,7 +545,7 @@ fn a_killed_learner_is_restarted_from_its_checkpoint_and_the_run_finishes() {
         .and_then(|step| step.parse().ok())
         .unwrap_or_else(|| panic!("no checkpoint step said: {stderr}"));
     let steps_per_update = 8 * 16;
-    assert!(from > 0 && from % (50 * steps_per_update) == 0, "checkpoint at step {from}");
+    assert!(from > 0 && from.is_multiple_of(50 * steps_per_update), "checkpoint at step {from}");
     let lost = u(&report["steps_lost_in_restarts"]);
     assert_eq!(lost, u(&dead["global_step"]).saturating_sub(from), "{report:#}");
     for actor in report["actor_processes"].as_array().unwrap() {

@@ -153,7 +153,7 @@ impl IpcReport {
                 ("zenoh_veth_10gbit_gbps", gbps(z.veth_10gbit_gbps), "<= 1.25", true),
                 ("zenoh_veth_1gbit_gbps", gbps(z.veth_1gbit_gbps), "<= 0.125", true),
             ];
-            table += &format!("\nnetwork transport (zenoh: actor -> router -> learner)\n{}", goal_rows(&rows));
+            table += &format!("\nnetwork transport (zenoh: actor -> learner)\n{}", goal_rows(&rows));
             if let Some(why) = &z.veth_unavailable {
                 table += &format!("veth figures: n/a ({why})\n");
             }
@@ -285,6 +285,9 @@ fn shm(floats: usize, messages: usize) -> Result<f64, IpcBenchError> {
     scope.clean()?;
     let mut learner = IpcLearnerLink::connect(&scope, 64)?;
     let ready = Arc::new(Barrier::new(2));
+    // The sender keeps its publisher until the receiver is done (or gone): iceoryx2 takes the
+    // chunks a publisher sent but no subscriber has yet received away with the publisher.
+    let (received_all, wait_for_the_receiver) = std::sync::mpsc::channel::<()>();
     let sender = {
         let (scope, ready) = (scope.clone(), ready.clone());
         std::thread::spawn(move || -> Result<(), IpcBenchError> {
@@ -296,6 +299,7 @@ fn shm(floats: usize, messages: usize) -> Result<f64, IpcBenchError> {
                 chunk.payload_mut().copy_from_slice(&src);
                 actor.send_chunk(chunk)?;
             }
+            let _ = wait_for_the_receiver.recv();
             Ok(())
         })
     };
@@ -318,6 +322,7 @@ fn shm(floats: usize, messages: usize) -> Result<f64, IpcBenchError> {
     }
     let seconds = start.elapsed().as_secs_f64();
     std::hint::black_box(checksum);
+    drop(received_all);
     sender.join().map_err(|_| IpcBenchError::Thread("the shm sender panicked".into()))??;
     drop(learner);
     scope.clean()?;
@@ -528,7 +533,7 @@ fn zenoh_receiver(endpoint: &Endpoint, run: &str) -> Result<(NetMonitor, NetLear
 /// The same with `router` as given (secured or not).
 fn secured_receiver(router: &Router, run: &str) -> Result<(NetMonitor, NetLearnerLink), IpcBenchError> {
     let monitor = NetMonitor::listen(router, run, |_| Err("a benchmark takes no hosts".into()))?;
-    let learner = NetLearnerLink::connect(&router.from_same_machine(), run)?;
+    let learner = NetLearnerLink::connect(router, run)?;
     Ok((monitor, learner))
 }
 

@@ -3,8 +3,15 @@
 //! their heartbeats), and the remote host's [`NetHost`].
 //!
 //! Topology: the orchestrator on the learner's machine opens a zenoh *router* listening on the
-//! run's endpoint; the learner process and every remote actor are zenoh *clients* of it, so
-//! remote hosts stay connected while a learner process is restarted. Key expressions start with
+//! run's endpoint, `PROTOCOL/HOST:PORT`: the run's door for joining hosts and the witness of
+//! their liveliness, which stays up while a learner process is restarted. Remote hosts' own
+//! sessions are its *clients*. The learner process and the remote actors are zenoh *peers*
+//! connected to the router, and the learner listens on the next port, `PORT + 1`
+//! ([`Router::learner_endpoint`]), where every remote actor connects straight to it: rollouts,
+//! weights and the table of chunks taken cross the network once, not twice through the router's
+//! store and forward. zenoh reconnects a peer to the endpoints it was given, so remote actors
+//! find a restarted learner at the same port. Peers find nothing by themselves (no multicast
+//! scouting, no gossip): the run's machines are the ones named. Key expressions start with
 //! `quadtrack/<run>/`, so two runs behind one router never meet ([`keys`]).
 //!
 //! Quality of service, and why:
@@ -156,6 +163,11 @@ impl Endpoint {
         };
         Endpoint { protocol: self.protocol, host: host.into(), port: self.port }
     }
+
+    /// The same host and transport at the next port (None at port 65535).
+    fn next_port(&self) -> Option<Endpoint> {
+        Some(Endpoint { protocol: self.protocol, host: self.host.clone(), port: self.port.checked_add(1)? })
+    }
 }
 
 /// The run's router as this machine reaches it: its endpoint, and how the sessions to it are
@@ -180,6 +192,9 @@ pub enum RouterError {
         /// The security file.
         file: std::path::PathBuf,
     },
+    /// The router's port is the last one, leaving none for the learner.
+    #[error("endpoint {0} leaves no port for the learner, which listens on the router's port + 1: name a lower port")]
+    NoLearnerPort(Endpoint),
     /// The security file does not let a router admit anyone.
     #[error(transparent)]
     Security(#[from] crate::security::SecurityError),
@@ -195,6 +210,7 @@ impl Router {
                 file: security.as_ref().map(|s| s.file().to_path_buf()).unwrap_or_default(),
                 endpoint,
             }),
+            _ if endpoint.next_port().is_none() => Err(RouterError::NoLearnerPort(endpoint)),
             _ => Ok(Router { endpoint, security }),
         }
     }
@@ -212,6 +228,13 @@ impl Router {
     /// Where it listens.
     pub fn endpoint(&self) -> &Endpoint {
         &self.endpoint
+    }
+
+    /// Where the run's learner listens for remote actors: the router's host and transport at
+    /// the next port, secured alike.
+    pub fn learner_endpoint(&self) -> Endpoint {
+        // Checked when the router was made.
+        self.endpoint.next_port().expect("a router's port is below 65535")
     }
 
     /// How sessions to it are secured.
@@ -299,20 +322,46 @@ pub fn check_host_name(host: &str) -> Result<(), TransportError> {
     Ok(())
 }
 
-/// A zenoh session of the run: the router itself, listening, or a client of it.
-fn open(router: &Router, listen: bool) -> Result<Session, TransportError> {
+/// What a zenoh session is to the run.
+enum Part<'a> {
+    /// The run's router, listening on its endpoint.
+    Router,
+    /// A client of the router: a remote host's own session.
+    Client,
+    /// The learner: a peer of the router that listens for remote actors on `listen`.
+    Learner { listen: &'a Endpoint },
+    /// A remote actor: a peer of the router, connected straight to the learner at `learner`.
+    Actor { learner: &'a Endpoint },
+}
+
+/// Opens a zenoh session of the run, as `part` says, with `router` the run's router as this
+/// machine reaches it.
+fn open(router: &Router, part: Part) -> Result<Session, TransportError> {
     let endpoint = &router.endpoint;
+    let list = |endpoints: &[&Endpoint]| {
+        let quoted: Vec<String> = endpoints.iter().map(|e| format!("{:?}", e.to_string())).collect();
+        format!("[{}]", quoted.join(", "))
+    };
+    let (mode, listen, connect) = match part {
+        Part::Router => ("router", list(&[endpoint]), list(&[])),
+        Part::Client => ("client", list(&[]), list(&[endpoint])),
+        Part::Learner { listen } => ("peer", list(&[listen]), list(&[endpoint])),
+        Part::Actor { learner } => ("peer", list(&[]), list(&[endpoint, learner])),
+    };
+    let listens = matches!(part, Part::Router | Part::Learner { .. });
     let mut config = zenoh::Config::default();
-    let (mode, endpoints) = if listen { ("router", "listen/endpoints") } else { ("client", "connect/endpoints") };
     let mut settings = vec![
         ("mode", format!("{mode:?}")),
-        (endpoints, format!("[{:?}]", endpoint.to_string())),
-        // The run's machines are the ones named: nothing is discovered or announced by multicast.
+        ("listen/endpoints", listen),
+        ("connect/endpoints", connect),
+        // The run's machines are the ones named: nothing is discovered or announced, by
+        // multicast or by gossip among peers.
         ("scouting/multicast/enabled", "false".into()),
+        ("scouting/gossip/enabled", "false".into()),
     ];
     if let Some(security) = &router.security {
         let secured = security
-            .zenoh_settings(listen)
+            .zenoh_settings(listens)
             .map_err(|e| TransportError::Net { operation: "configuring zenoh", reason: e.to_string() })?;
         settings.extend(secured);
     }
@@ -324,16 +373,18 @@ fn open(router: &Router, listen: bool) -> Result<Session, TransportError> {
     zenoh::open(config).wait().map_err(|e| {
         // zenoh says only that no endpoint answered; with security, a refused certificate or
         // password looks the same from here.
-        let hint = match (&router.security, listen) {
+        let hint = match (&router.security, listens) {
             (Some(_), false) => {
                 " (is the run's router up there, and does it accept this machine's certificate and password?)"
             }
             _ => "",
         };
-        TransportError::Net {
-            operation: if listen { "listening" } else { "connecting" },
-            reason: format!("{endpoint}: {}{hint}", reason(&e)),
-        }
+        let (operation, at) = match part {
+            Part::Router => ("listening", endpoint),
+            Part::Learner { listen } => ("listening", listen),
+            Part::Client | Part::Actor { .. } => ("connecting", endpoint),
+        };
+        TransportError::Net { operation, reason: format!("{at}: {}{hint}", reason(&e)) }
     })
 }
 
@@ -387,8 +438,11 @@ pub struct NetActorLink {
     rollouts: Publisher<'static>,
     weights: Subscriber<RingChannelHandler<Sample>>,
     chunks_taken: Subscriber<RingChannelHandler<Sample>>,
-    /// The newest weights when the actor joined, from the learner's queryable.
+    /// The newest weights when the actor joined or its link to the learner came back, from the
+    /// learner's queryable.
     joined_with: Option<ReceivedWeights>,
+    /// The run's name, to ask for the newest weights again.
+    run: String,
     /// The policy of the last weights handed out, so a message received twice (by the query
     /// and the subscription) is handed out once.
     delivered: Option<(PolicyId, u32)>,
@@ -396,7 +450,7 @@ pub struct NetActorLink {
     host: u32,
     /// The payload buffer of the last chunk sent, reused for the next.
     spare: Vec<f32>,
-    /// Set when this session stops knowing of the learner's subscriber: the link to the router
+    /// Set when this session stops knowing of the learner's subscriber: the link to the learner
     /// broke (or the learner went), and what was in flight may be lost.
     learner_lost: Arc<AtomicBool>,
     _learner_watch: MatchingListener<()>,
@@ -405,11 +459,13 @@ pub struct NetActorLink {
 }
 
 impl NetActorLink {
-    /// Joins run `run` through `router` as actor `id` of host number `host`.
+    /// Joins run `run` through `router` as actor `id` of host number `host`, connected straight
+    /// to the learner at [`Router::learner_endpoint`].
     pub fn connect(router: &Router, run: &str, id: u32, host: u32) -> Result<NetActorLink, TransportError> {
         // Installs the handler that turns SIGINT and SIGTERM into stop requests.
         stop_requested();
-        let session = open(router, false)?;
+        let learner = router.learner_endpoint();
+        let session = open(router, Part::Actor { learner: &learner })?;
         let rollouts = session
             .declare_publisher(keys::rollouts(run, id))
             .congestion_control(CongestionControl::Block)
@@ -426,7 +482,7 @@ impl NetActorLink {
             .wait()
             .map_err(net("subscribing to the chunks taken"))?;
         let reporter = NetReporter::declare(&session, keys::actor_metrics(run, id), run, Role::Actor, id)?;
-        wait_for_the_learner(&rollouts)?;
+        wait_for_the_learner(&rollouts, &learner)?;
         let learner_lost = Arc::new(AtomicBool::new(false));
         let lost = learner_lost.clone();
         let learner_watch = rollouts
@@ -444,6 +500,7 @@ impl NetActorLink {
             weights,
             chunks_taken,
             joined_with,
+            run: run.to_string(),
             delivered: None,
             reporter,
             host,
@@ -455,18 +512,26 @@ impl NetActorLink {
     }
 }
 
-/// How long a new actor waits for the router to tell its session of the learner's subscriber.
+/// How long a new actor waits to see the learner's subscriber.
 const LEARNER_UNSEEN: Duration = Duration::from_secs(10);
 
-/// Waits until the router has told this session that the learner subscribes to `rollouts`: a
-/// client sends a publication only to subscribers it knows of, and a session learns of them
-/// shortly after it opens, so a chunk sent at once (over an encrypted link, whose handshake makes the
-/// window wider) could go nowhere. Without a learner after [`LEARNER_UNSEEN`] the actor goes on
-/// as it does while a learner is restarted.
-fn wait_for_the_learner(rollouts: &Publisher<'static>) -> Result<(), TransportError> {
+/// Waits until this session knows of the learner's subscriber to `rollouts`, which it learns
+/// over its direct link to the learner at `learner` (the router does not relay between peers):
+/// a peer sends a publication only to subscribers it knows of, and it learns of them shortly
+/// after the link opens, so a chunk sent at once (over an encrypted link, whose handshake makes
+/// the window wider) could go nowhere. Without a learner after [`LEARNER_UNSEEN`] the actor says
+/// so and goes on as it does while a learner is restarted (zenoh keeps trying the endpoint).
+fn wait_for_the_learner(rollouts: &Publisher<'static>, learner: &Endpoint) -> Result<(), TransportError> {
     let start = Instant::now();
     while !rollouts.matching_status().wait().map_err(net("asking for the learner's subscriber"))?.matching() {
-        if stop_requested() || start.elapsed() > LEARNER_UNSEEN {
+        if stop_requested() {
+            break;
+        }
+        if start.elapsed() > LEARNER_UNSEEN {
+            log_line(format_args!(
+                "no learner reached at {learner} after {} s (the router's port + 1 must be open to this host too); waiting for it",
+                LEARNER_UNSEEN.as_secs()
+            ));
             break;
         }
         std::thread::sleep(Duration::from_millis(5));
@@ -562,6 +627,10 @@ impl ActorLink for NetActorLink {
 
     // Once the link broke, what it had in flight is written off when the learner's subscriber
     // is known again, not before: what the actor sent meanwhile would go nowhere, so it waits.
+    // The learner may be a new one, which published its first weights before this actor's link
+    // to it was back: they are asked of its queryable, as on joining, or the actor would go on
+    // with a policy the new learner does not take chunks of, waiting for weights that come only
+    // after an update.
     fn lost_in_flight(&mut self) -> bool {
         if !self.learner_lost.load(Ordering::SeqCst) {
             return false;
@@ -569,6 +638,12 @@ impl ActorLink for NetActorLink {
         let back = self.rollouts.matching_status().wait().is_ok_and(|status| status.matching());
         if back {
             self.learner_lost.store(false, Ordering::SeqCst);
+            match newest_weights_of(&self.session, &self.run) {
+                Ok(newest) => self.joined_with = newest.or(self.joined_with.take()),
+                Err(e) => {
+                    log_line(format_args!("the learner's newest weights not asked for after its link came back: {e}"))
+                }
+            }
         }
         back
     }
@@ -604,10 +679,11 @@ pub struct NetLearnerLink {
 const QUEUED_CHUNKS: usize = 2 * MAX_ACTORS;
 
 impl NetLearnerLink {
-    /// Serves run `run` to the remote actors through `router`.
+    /// Serves run `run` to the remote actors: connected to `router`, a router listening on this
+    /// machine, and listening at its [`Router::learner_endpoint`].
     pub fn connect(router: &Router, run: &str) -> Result<NetLearnerLink, TransportError> {
         stop_requested();
-        let session = open(router, false)?;
+        let session = open(&router.from_same_machine(), Part::Learner { listen: &router.learner_endpoint() })?;
         let rollouts = session
             .declare_subscriber(keys::all_rollouts(run))
             .with(FifoChannel::new(QUEUED_CHUNKS))
@@ -768,7 +844,7 @@ impl NetMonitor {
         run: &str,
         answer: impl Fn(JoinRequest) -> JoinAnswer + Send + Sync + 'static,
     ) -> Result<NetMonitor, TransportError> {
-        let session = open(router, true)?;
+        let session = open(router, Part::Router)?;
         let join = session
             .declare_queryable(keys::join(run))
             .callback(move |query| {
@@ -852,7 +928,7 @@ impl NetHost {
         request: &JoinRequest,
     ) -> Result<(NetHost, JoinReply), TransportError> {
         check_host_name(&request.host)?;
-        let session = open(router, false)?;
+        let session = open(router, Part::Client)?;
         let key = run.map_or_else(|| keys::ANY_JOIN.to_string(), keys::join);
         let replies = session
             .get(key)

@@ -232,28 +232,29 @@ impl Security {
         self.tls.is_some()
     }
 
-    /// zenoh's settings (key, JSON5 value) for a session that listens (`router`) or connects.
-    pub(crate) fn zenoh_settings(&self, router: bool) -> Result<Vec<(&'static str, String)>, SecurityError> {
+    /// zenoh's settings (key, JSON5 value) for a session that connects and, if `listens`,
+    /// also listens (the router, the learner).
+    pub(crate) fn zenoh_settings(&self, listens: bool) -> Result<Vec<(&'static str, String)>, SecurityError> {
         let text = |path: &Path| format!("{:?}", path.to_string_lossy());
         let mut settings = Vec::new();
         if let Some(tls) = &self.tls {
             settings.push(("transport/link/tls/root_ca_certificate", text(&tls.ca_certificate)));
             settings.push(("transport/link/tls/enable_mtls", tls.mutual.to_string()));
-            let (certificate, key) = if router {
-                ("transport/link/tls/listen_certificate", "transport/link/tls/listen_private_key")
-            } else {
-                ("transport/link/tls/connect_certificate", "transport/link/tls/connect_private_key")
-            };
-            // A client presents its certificate only under mutual TLS, where the router asks for it.
-            if router || tls.mutual {
-                settings.push((certificate, text(&tls.certificate)));
-                settings.push((key, text(&tls.private_key)));
+            if listens {
+                settings.push(("transport/link/tls/listen_certificate", text(&tls.certificate)));
+                settings.push(("transport/link/tls/listen_private_key", text(&tls.private_key)));
+            }
+            // A connecting side presents its certificate only under mutual TLS, where the
+            // listening side asks for it.
+            if tls.mutual {
+                settings.push(("transport/link/tls/connect_certificate", text(&tls.certificate)));
+                settings.push(("transport/link/tls/connect_private_key", text(&tls.private_key)));
             }
         }
         if let Some(auth) = &self.auth {
             settings.push(("transport/auth/usrpwd/user", format!("{:?}", auth.user)));
             settings.push(("transport/auth/usrpwd/password", format!("{:?}", auth.password)));
-            if router {
+            if listens {
                 let users =
                     auth.users_file.as_ref().ok_or_else(|| SecurityError::NoUsers { file: self.file.clone() })?;
                 settings.push(("transport/auth/usrpwd/dictionary_file", text(users)));
