@@ -1,20 +1,22 @@
 //! `quadtrack bench scaling --remote`: what an actor on another host delivers and costs. The
 //! other host is a network namespace joined to this one by a veth pair (as root); its actor is
-//! a `quadtrack actors --connect` there, reaching the run's router on this side over TCP. The
-//! same teacher runs as `bench scaling`'s, every actor with 32 environments and one thread:
+//! a `quadtrack actors --connect` there, joining through the run's router on this side and
+//! sending its chunks straight to the learner, over TCP. The same teacher runs as `bench
+//! scaling`'s, every actor with 32 environments and one thread:
 //! - one actor alone, local or remote, collect-only, alternating pair by pair: on a machine
 //!   whose cores both "hosts" share, a lone actor (one pool thread and its main thread) leaves
 //!   most of the other core to the learner's side and the transport, as an actor on a host of
 //!   its own would (the goal's case);
 //! - two actors, both local or one local and one remote: collect-only with the link unlimited
-//!   and limited (tc's token bucket) to 10 and 1 Gbit/s, and full training. Here the actors,
-//!   the learner, the router and zenoh's threads share the machine's cores, which separate
-//!   hosts would not; each figure is the best of a few runs' steady rates, and within a run
-//!   each actor's share is its share of the run's environment steps.
+//!   and limited (tc's token bucket) to 10 and 1 Gbit/s, each figure the best of a few runs'
+//!   steady rates, within a run each actor's share its share of the run's environment steps;
+//!   and full training, in alternating pairs (both local, then one remote), whose median ratio
+//!   is the training goal's figure. Here the actors, the learner, the router and zenoh's
+//!   threads share the machine's cores, which separate hosts would not.
 //!
 //! Every run also reports the machine's CPU time per environment step (all its processes) and
 //! the share of the run each side's actors waited for their turn; the report gives the share of
-//! CPU time the hypervisor stole per lone-actor pair and over the whole benchmark.
+//! CPU time the hypervisor stole per pair and over the whole benchmark.
 
 use std::path::Path;
 
@@ -66,6 +68,19 @@ pub struct LoneActor {
     pub median_ratio: f64,
 }
 
+/// Training runs in alternating pairs: both actors local, then one of them remote.
+#[derive(Debug, Clone, Serialize)]
+pub struct TrainingPairs {
+    /// Env steps/s of each run with both actors on this host, in order.
+    pub local_steps_per_s: Vec<f64>,
+    /// Of each run with one of them on the other host, in order.
+    pub mixed_steps_per_s: Vec<f64>,
+    /// The share of CPU time stolen during each pair.
+    pub stolen_per_pair: Vec<f64>,
+    /// The median over pairs of mixed over local.
+    pub median_ratio: f64,
+}
+
 /// The figures of `bench scaling --remote`.
 #[derive(Debug, Clone, Serialize)]
 pub struct RemoteReport {
@@ -88,12 +103,8 @@ pub struct RemoteReport {
     pub remote_over_local_actor: f64,
     /// The unlimited link's remote actor over the local actor beside it.
     pub remote_over_local_peer: f64,
-    /// Training, 2 local actors.
-    pub train_local_steps_per_s: f64,
-    /// Training, one local and one remote actor.
-    pub train_mixed_steps_per_s: f64,
-    /// Their ratio.
-    pub train_mixed_over_local: f64,
+    /// Training, 2 local actors against one local and one remote.
+    pub training: TrainingPairs,
     /// The share of CPU time stolen over the whole benchmark.
     pub stolen: f64,
 }
@@ -148,11 +159,21 @@ impl RemoteReport {
                 super::fmt_rate(run.remote_steps_per_s)
             );
         }
+        let training = &self.training;
         out += &format!(
-            "\ntraining: 2 local {} steps/s, 1 local + 1 remote {} steps/s\n\n",
-            super::fmt_rate(self.train_local_steps_per_s),
-            super::fmt_rate(self.train_mixed_steps_per_s)
+            "\ntraining, {} alternating pairs: steps/s with 2 local actors, with 1 local + 1 remote, mixed/local, % stolen\n",
+            training.local_steps_per_s.len()
         );
+        for i in 0..training.local_steps_per_s.len() {
+            out += &format!(
+                "  2 local {:>9}  1 + 1 remote {:>9}  {:>5.1}%  {:.0}%\n",
+                super::fmt_rate(training.local_steps_per_s[i]),
+                super::fmt_rate(training.mixed_steps_per_s[i]),
+                100.0 * training.mixed_steps_per_s[i] / training.local_steps_per_s[i],
+                100.0 * training.stolen_per_pair[i]
+            );
+        }
+        out += "\n";
         let rows: [GoalRow; 4] = [
             (
                 "lone_remote_over_local",
@@ -164,9 +185,9 @@ impl RemoteReport {
             ("shared_remote_over_local_actor", format!("{:.0}%", 100.0 * self.remote_over_local_actor), "", true),
             (
                 "train_half_remote_over_local",
-                format!("{:.0}%", 100.0 * self.train_mixed_over_local),
+                format!("{:.0}%", 100.0 * training.median_ratio),
                 ">= 95% (unchanged)",
-                self.train_mixed_over_local >= 0.95,
+                training.median_ratio >= 0.95,
             ),
         ];
         out + &goal_rows(&rows)
@@ -403,8 +424,25 @@ pub fn run(updates: usize, repeats: usize, quick: bool, dir: &Path) -> anyhow::R
         });
     }
     limit_rate(Some(&other.namespace), &other.device, None).map_err(anyhow::Error::msg)?;
-    let train_local = best(&mut || run(&config, false, 2, 0))?;
-    let train_mixed = best(&mut || run(&config, false, 1, 1))?;
+    let mut training = TrainingPairs {
+        local_steps_per_s: Vec::new(),
+        mixed_steps_per_s: Vec::new(),
+        stolen_per_pair: Vec::new(),
+        median_ratio: f64::NAN,
+    };
+    for _ in 0..repeats {
+        let pair_start = CpuTimes::now();
+        training.local_steps_per_s.push(run(&config, false, 2, 0)?.rate);
+        training.mixed_steps_per_s.push(run(&config, false, 1, 1)?.rate);
+        training.stolen_per_pair.push(stolen_since(pair_start));
+    }
+    let ratios: Vec<f64> = training
+        .mixed_steps_per_s
+        .iter()
+        .zip(&training.local_steps_per_s)
+        .map(|(mixed, local)| mixed / local)
+        .collect();
+    training.median_ratio = median(&ratios);
     let bytes = (bytes_per_step(&config, Stage::Teacher), bytes_per_step(&config, Stage::Student));
     let unlimited = &collect_mixed[0];
     Ok(RemoteReport {
@@ -417,9 +455,7 @@ pub fn run(updates: usize, repeats: usize, quick: bool, dir: &Path) -> anyhow::R
         remote_over_local_actor: unlimited.remote_steps_per_s / (collect_local.rate / 2.0),
         remote_over_local_peer: unlimited.remote_steps_per_s / unlimited.local_steps_per_s,
         collect_mixed,
-        train_local_steps_per_s: train_local.rate,
-        train_mixed_steps_per_s: train_mixed.rate,
-        train_mixed_over_local: train_mixed.rate / train_local.rate,
+        training,
         stolen: stolen_since(started),
     })
 }
