@@ -280,10 +280,22 @@ fn touch(payload: &[f32]) -> f32 {
     payload.iter().step_by(1024).sum()
 }
 
-fn shm(floats: usize, messages: usize) -> Result<f64, IpcBenchError> {
-    let scope = bench_scope("shm")?;
+/// Runs `measure` in a fresh scope, which is removed afterwards whether it succeeded or not, so a
+/// benchmark stopped by Ctrl-C or SIGTERM leaves no shared memory.
+fn in_scope<T>(what: &str, measure: impl FnOnce(&Scope) -> Result<T, IpcBenchError>) -> Result<T, IpcBenchError> {
+    let scope = bench_scope(what)?;
     scope.clean()?;
-    let mut learner = IpcLearnerLink::connect(&scope, 64)?;
+    let result = measure(&scope);
+    scope.clean()?;
+    result
+}
+
+fn shm(floats: usize, messages: usize) -> Result<f64, IpcBenchError> {
+    in_scope("shm", |scope| shm_in(scope, floats, messages))
+}
+
+fn shm_in(scope: &Scope, floats: usize, messages: usize) -> Result<f64, IpcBenchError> {
+    let mut learner = IpcLearnerLink::connect(scope, 64)?;
     let ready = Arc::new(Barrier::new(2));
     // The sender keeps its publisher until the receiver is done (or gone): iceoryx2 takes the
     // chunks a publisher sent but no subscriber has yet received away with the publisher.
@@ -304,28 +316,32 @@ fn shm(floats: usize, messages: usize) -> Result<f64, IpcBenchError> {
         })
     };
     ready.wait();
-    let mut received = 0;
-    let mut start = Instant::now();
-    let mut checksum = 0.0f32;
-    while received < messages + 1 {
-        if learner.wait(Duration::from_millis(100))? == link::Wake::Stop {
-            return Err(IpcBenchError::Stopped { received, expected: messages + 1 });
-        }
-        while let Some(chunk) = learner.receive_chunk()? {
-            checksum += touch(chunk.payload());
-            received += 1;
-            // The clock starts at the first message, after connections are set up.
-            if received == 1 {
-                start = Instant::now();
+    let mut receive = || -> Result<f64, IpcBenchError> {
+        let mut received = 0;
+        let mut start = Instant::now();
+        let mut checksum = 0.0f32;
+        while received < messages + 1 {
+            if learner.wait(Duration::from_millis(100))? == link::Wake::Stop {
+                return Err(IpcBenchError::Stopped { received, expected: messages + 1 });
+            }
+            while let Some(chunk) = learner.receive_chunk()? {
+                checksum += touch(chunk.payload());
+                received += 1;
+                // The clock starts at the first message, after connections are set up.
+                if received == 1 {
+                    start = Instant::now();
+                }
             }
         }
-    }
-    let seconds = start.elapsed().as_secs_f64();
-    std::hint::black_box(checksum);
+        std::hint::black_box(checksum);
+        Ok(start.elapsed().as_secs_f64())
+    };
+    let seconds = receive();
+    // The sender ends either way (a stopped one gives up its send), before the scope goes.
     drop(received_all);
-    sender.join().map_err(|_| IpcBenchError::Thread("the shm sender panicked".into()))??;
-    drop(learner);
-    scope.clean()?;
+    let sent = sender.join().map_err(|_| IpcBenchError::Thread("the shm sender panicked".into()))?;
+    let seconds = seconds?;
+    sent?;
     Ok(gbps(floats * 4 * messages, seconds))
 }
 
@@ -366,14 +382,16 @@ fn uds_bincode(floats: usize, messages: usize) -> Result<f64, IpcBenchError> {
 
 /// Broadcasts the default teacher's weights `rounds` times to `actors` receiving threads.
 fn weights(actors: usize, rounds: usize) -> Result<(usize, f64, f64), IpcBenchError> {
+    in_scope("weights", |scope| weights_in(scope, actors, rounds))
+}
+
+fn weights_in(scope: &Scope, actors: usize, rounds: usize) -> Result<(usize, f64, f64), IpcBenchError> {
     let config = nets::TrainConfig::default();
     let device = Device::flex();
     let teacher = MlpActorCritic::init(&config, &device).map_err(|e| IpcBenchError::Thread(e.to_string()))?;
     let (rms, return_rms) = (RunningMeanStd::new(TEACHER_LEN), RunningMeanStd::new(1));
-    let scope = bench_scope("weights")?;
-    scope.clean()?;
     let size = encode_weights(&snapshot(&teacher, &rms, &return_rms)?, PolicyId::default(), 0).1.len();
-    let mut learner_link = IpcLearnerLink::connect(&scope, size + 4096)?;
+    let mut learner_link = IpcLearnerLink::connect(scope, size + 4096)?;
     let start_line = Arc::new(Barrier::new(actors + 1));
     let done = Arc::new(AtomicBool::new(false));
     let mut receivers = Vec::new();
@@ -435,7 +453,6 @@ fn weights(actors: usize, rounds: usize) -> Result<(usize, f64, f64), IpcBenchEr
         .filter_map(|((_, arrived), t0)| arrived.map(|a| (a - *t0).as_secs_f64() * 1e3))
         .collect();
     drop(learner_link);
-    scope.clean()?;
     Ok((size, median(&mut broadcast_ms), median(&mut apply_s) * 1e3))
 }
 
