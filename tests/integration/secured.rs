@@ -132,11 +132,20 @@ fn a_secured_router_admits_the_host_it_knows_and_refuses_strangers() {
         args.iter().map(|a| a.to_string()).collect::<Vec<_>>()
     };
     let plain = format!("tcp/127.0.0.1:{port}");
+    // The learner's own port, the next one, where remote actors connect straight to it, is
+    // secured as the router's: going there instead of the router gets a stranger nowhere.
+    let learner = format!("quic/127.0.0.1:{}", port + 1);
+    assert!(
+        std::net::UdpSocket::bind(("127.0.0.1", port + 1)).is_err(),
+        "the learner listens on the router's port + 1, so the refusals there are its own"
+    );
     for (security, endpoint, who) in [
         (Some(stranger.as_path()), &endpoint, "a stranger's certificate"),
         (Some(guess.as_path()), &endpoint, "a wrong password"),
         (Some(no_password.as_path()), &endpoint, "no password"),
         (None, &plain, "plain TCP"),
+        (Some(stranger.as_path()), &learner, "a stranger's certificate at the learner's port"),
+        (Some(guess.as_path()), &learner, "a wrong password at the learner's port"),
     ] {
         let args = actors(security, endpoint, "s");
         let args: Vec<&str> = args.iter().map(String::as_str).collect();
