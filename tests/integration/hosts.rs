@@ -87,6 +87,33 @@ fn remote_rate(line: &str, host: &str) -> f64 {
         .unwrap_or(0.0)
 }
 
+/// The learner's rate in a throughput line (`| learner 28821 samples/s, ...`).
+fn learner_rate(line: &str) -> Option<f64> {
+    line.split_once("| learner ")?.1.split_whitespace().next()?.parse().ok()
+}
+
+/// The pid of the `quadtrack COMMAND` process on host `ns`.
+fn pid_of(ns: &Namespace, command: &str) -> Option<nix::unistd::Pid> {
+    ns.pids()
+        .into_iter()
+        .find(|pid| {
+            let cmdline = text(Path::new(&format!("/proc/{pid}/cmdline")));
+            let args: Vec<&str> = cmdline.split('\0').collect();
+            args[0].ends_with("quadtrack") && args.get(1) == Some(&command)
+        })
+        .map(nix::unistd::Pid::from_raw)
+}
+
+/// Fails if a namespace or veth whose name holds `tag` is left on the machine.
+fn assert_no_namespace_or_veth_left(tag: &str) {
+    let ip =
+        |args: &[&str]| String::from_utf8_lossy(&Command::new("ip").args(args).output().unwrap().stdout).into_owned();
+    let namespaces = ip(&["netns", "list"]);
+    assert!(!namespaces.contains(tag), "namespaces remain: {namespaces}");
+    let links = ip(&["link"]);
+    assert!(!links.contains(tag), "veths remain: {links}");
+}
+
 fn count(v: &Value, key: &str) -> u64 {
     v[key].as_u64().unwrap_or_else(|| panic!("no count {key} in {v}"))
 }
@@ -196,16 +223,8 @@ fn actors_on_two_other_hosts_join_over_zenoh_and_come_back_after_a_kill_and_a_ne
     std::thread::sleep(Duration::from_secs(2));
 
     // The run ends as a user ends it: SIGTERM to the learner host's orchestrator.
-    let orchestrator = host_l
-        .pids()
-        .into_iter()
-        .find(|pid| {
-            let cmdline = text(Path::new(&format!("/proc/{pid}/cmdline")));
-            let args: Vec<&str> = cmdline.split('\0').collect();
-            args[0].ends_with("quadtrack") && args.get(1) == Some(&"train")
-        })
-        .expect("the orchestrator runs on the learner's host");
-    nix::sys::signal::kill(nix::unistd::Pid::from_raw(orchestrator), nix::sys::signal::Signal::SIGTERM).unwrap();
+    let orchestrator = pid_of(&host_l, "train").expect("the orchestrator runs on the learner's host");
+    nix::sys::signal::kill(orchestrator, nix::sys::signal::Signal::SIGTERM).unwrap();
     let status = join(&mut learner_host, Duration::from_secs(90), &log_l);
     assert!(status.success(), "the learner's host failed:\n{}", text(&log_l));
     for (child, log) in [(&mut host_a, &log_a), (&mut host_b2, &log_b2)] {
@@ -283,11 +302,7 @@ fn actors_on_two_other_hosts_join_over_zenoh_and_come_back_after_a_kill_and_a_ne
 
     // Nothing of the test remains: namespaces and their veths go with the guard.
     drop((host_l, ns_a, ns_b));
-    let namespaces =
-        String::from_utf8_lossy(&Command::new("ip").args(["netns", "list"]).output().unwrap().stdout).into_owned();
-    assert!(!namespaces.contains(&tag), "namespaces remain: {namespaces}");
-    let links = String::from_utf8_lossy(&Command::new("ip").args(["link"]).output().unwrap().stdout).into_owned();
-    assert!(!links.contains(&tag), "veths remain: {links}");
+    assert_no_namespace_or_veth_left(&tag);
     let _ = std::fs::remove_dir_all(&dir);
 }
 
@@ -371,34 +386,23 @@ fn remote_actors_find_a_restarted_learner_at_its_port_and_train_with_it() {
     // samples, all of them from host a.
     let trains_after = |seen: usize| {
         let log = text(&log_l);
-        let samples = |line: &str| {
-            let rate = line.split_once("| learner ")?.1.split_whitespace().next()?;
-            rate.parse::<f64>().ok()
-        };
         log.get(seen..).is_some_and(|lines| {
             lines
                 .lines()
-                .filter(|line| samples(line).is_some_and(|rate| rate > 0.0) && remote_rate(line, "a") > 0.0)
+                .filter(|line| learner_rate(line).is_some_and(|rate| rate > 0.0) && remote_rate(line, "a") > 0.0)
                 .count()
                 >= 2
         })
     };
     wait_for("host a's actors training", Duration::from_secs(90), || trains_after(0));
-    let pid_of = |ns: &Namespace, command: &str| {
-        ns.pids().into_iter().find(|pid| {
-            let cmdline = text(Path::new(&format!("/proc/{pid}/cmdline")));
-            let args: Vec<&str> = cmdline.split('\0').collect();
-            args[0].ends_with("quadtrack") && args.get(1) == Some(&command)
-        })
-    };
     let learner = pid_of(&host_l, "learner").expect("the learner runs on the learner's host");
-    nix::sys::signal::kill(nix::unistd::Pid::from_raw(learner), nix::sys::signal::Signal::SIGKILL).unwrap();
+    nix::sys::signal::kill(learner, nix::sys::signal::Signal::SIGKILL).unwrap();
     wait_for("the learner restarted", Duration::from_secs(30), || text(&log_l).contains("restarting it (1/1)"));
     let seen = text(&log_l).find("restarting it (1/1)").unwrap();
     wait_for("host a's actors training with the new learner", Duration::from_secs(90), || trains_after(seen));
 
     let orchestrator = pid_of(&host_l, "train").expect("the orchestrator runs on the learner's host");
-    nix::sys::signal::kill(nix::unistd::Pid::from_raw(orchestrator), nix::sys::signal::Signal::SIGTERM).unwrap();
+    nix::sys::signal::kill(orchestrator, nix::sys::signal::Signal::SIGTERM).unwrap();
     let status = join(&mut learner_host, Duration::from_secs(90), &log_l);
     assert!(status.success(), "the learner's host failed:\n{}", text(&log_l));
     let status = join(&mut host_a, Duration::from_secs(60), &log_a);
@@ -419,10 +423,6 @@ fn remote_actors_find_a_restarted_learner_at_its_port_and_train_with_it() {
     }
 
     drop((host_l, ns_a, ns_b));
-    let namespaces =
-        String::from_utf8_lossy(&Command::new("ip").args(["netns", "list"]).output().unwrap().stdout).into_owned();
-    assert!(!namespaces.contains(&tag), "namespaces remain: {namespaces}");
-    let links = String::from_utf8_lossy(&Command::new("ip").args(["link"]).output().unwrap().stdout).into_owned();
-    assert!(!links.contains(&tag), "veths remain: {links}");
+    assert_no_namespace_or_veth_left(&tag);
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -194,6 +194,12 @@ impl RemoteReport {
     }
 }
 
+/// The median over alternating pairs of `over[i] / under[i]`.
+fn median_ratio(over: &[f64], under: &[f64]) -> f64 {
+    let ratios: Vec<f64> = over.iter().zip(under).map(|(over, under)| over / under).collect();
+    median(&ratios)
+}
+
 /// Bytes a chunk of `stage` puts on the network per environment step, in `config`'s shape.
 fn bytes_per_step(config: &TrainConfig, stage: Stage) -> f64 {
     let pixels = (config.sim.camera.width_px * config.sim.camera.height_px) as usize;
@@ -397,9 +403,7 @@ pub fn run(updates: usize, repeats: usize, quick: bool, dir: &Path) -> anyhow::R
         lone.remote_waited.push(remote.remote_waited);
         lone.stolen_per_pair.push(stolen_since(pair_start));
     }
-    let ratios: Vec<f64> =
-        lone.remote_steps_per_s.iter().zip(&lone.local_steps_per_s).map(|(remote, local)| remote / local).collect();
-    lone.median_ratio = median(&ratios);
+    lone.median_ratio = median_ratio(&lone.remote_steps_per_s, &lone.local_steps_per_s);
 
     let best = |runs: &mut dyn FnMut() -> anyhow::Result<RunFigures>| -> anyhow::Result<RunFigures> {
         let mut best = RunFigures::default();
@@ -436,13 +440,7 @@ pub fn run(updates: usize, repeats: usize, quick: bool, dir: &Path) -> anyhow::R
         training.mixed_steps_per_s.push(run(&config, false, 1, 1)?.rate);
         training.stolen_per_pair.push(stolen_since(pair_start));
     }
-    let ratios: Vec<f64> = training
-        .mixed_steps_per_s
-        .iter()
-        .zip(&training.local_steps_per_s)
-        .map(|(mixed, local)| mixed / local)
-        .collect();
-    training.median_ratio = median(&ratios);
+    training.median_ratio = median_ratio(&training.mixed_steps_per_s, &training.local_steps_per_s);
     let bytes = (bytes_per_step(&config, Stage::Teacher), bytes_per_step(&config, Stage::Student));
     let unlimited = &collect_mixed[0];
     Ok(RemoteReport {
