@@ -227,7 +227,10 @@ impl<M: Learnable, C: ChunkRef> Learner<M, C> {
     }
 
     /// Receives and checks every chunk that arrived, takes the oldest policy's first into the
-    /// batch, and when the batch is full updates, publishes and calls `on_update`.
+    /// batch, and each time the batch is full updates, publishes and calls `on_update`, until
+    /// the chunks it holds no longer fill the batch: so it never returns holding a chunk while
+    /// the batch has room for it (its actor may be waiting for it to be taken, and no other
+    /// chunk need come to wake the learner).
     pub fn step<L: LearnerLink<Chunk = C>>(
         &mut self,
         link: &mut L,
@@ -252,8 +255,31 @@ impl<M: Learnable, C: ChunkRef> Learner<M, C> {
                 }
             }
         }
-        // The oldest policy's chunks first, so no actor is starved and fewer go stale; the batch
-        // takes whole chunks until it is full, the rest wait for the next update.
+        loop {
+            self.take_staged();
+            if self.taken_changed {
+                link.publish_chunks_taken(&self.taken)?;
+                self.taken_changed = false;
+            }
+            if self.last_report.elapsed() >= REPORT_EVERY {
+                self.summary.metrics.run_s = self.started.elapsed().as_secs_f64();
+                link.report(&self.summary.metrics)?;
+                reset_lag(&mut self.summary.metrics);
+                self.last_report = Instant::now();
+            }
+            if self.batch.samples() < self.config.batch_size() {
+                return Ok(ControlFlow::Continue(()));
+            }
+            let flow = self.update(link, on_update)?;
+            if flow.is_break() || self.done() {
+                return Ok(flow);
+            }
+        }
+    }
+
+    /// Takes staged chunks into the batch, the oldest policy's first (so no actor is starved and
+    /// fewer go stale), whole chunks until it is full; the rest wait for the next update.
+    fn take_staged(&mut self) {
         self.staged.sort_by_key(|(c, _)| c.header().policy_version);
         let mut taken = 0;
         let mut staged = std::mem::take(&mut self.staged);
@@ -267,20 +293,15 @@ impl<M: Learnable, C: ChunkRef> Learner<M, C> {
         // Releasing the chunks hands their memory back to the actors.
         staged.drain(..taken);
         self.staged = staged;
-        if self.taken_changed {
-            link.publish_chunks_taken(&self.taken)?;
-            self.taken_changed = false;
-        }
-        if self.last_report.elapsed() >= REPORT_EVERY {
-            self.summary.metrics.run_s = self.started.elapsed().as_secs_f64();
-            link.report(&self.summary.metrics)?;
-            reset_lag(&mut self.summary.metrics);
-            self.last_report = Instant::now();
-        }
-        if self.batch.samples() < self.config.batch_size() {
-            return Ok(ControlFlow::Continue(()));
-        }
+    }
 
+    /// Trains on the full batch (epochs x minibatches), publishes the new version, then logs
+    /// through `on_update`.
+    fn update<L: LearnerLink<Chunk = C>>(
+        &mut self,
+        link: &mut L,
+        on_update: &mut impl FnMut(&UpdateLog, &RunState<M>) -> ControlFlow<()>,
+    ) -> Result<ControlFlow<()>, LearnerError> {
         // Epochs x minibatches.
         let p = &self.config.ppo;
         let update = self.state().updates_done;

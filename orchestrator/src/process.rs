@@ -194,6 +194,8 @@ pub fn run_actor(args: &ActorArgs) -> anyhow::Result<actor::ActorSummary> {
         None => act_over(&config, args, behavior, &mut IpcActorLink::connect(&scope, args.id, layout.len())?)?,
         Some(endpoint) => {
             let router = router(endpoint, args.security.as_deref())?;
+            let mut config = config.clone();
+            config.runtime.actor_run_ahead = config.runtime.remote_actor_run_ahead;
             act_over(
                 &config,
                 args,

@@ -276,20 +276,21 @@ fn actors_on_two_other_hosts_join_over_zenoh_and_come_back_after_a_kill_and_a_ne
         counted(id_a) + missing(id_a),
         "host a's chunks: sent = received + stale + unused + lost with its link"
     );
-    // An actor starts a chunk only when the learner has taken the one before (the default
-    // runtime.actor_run_ahead, 1), so a broken link loses at most one.
-    assert!(missing(id_a) <= 1, "host a lost {} chunks with its link", missing(id_a));
+    // A remote actor starts a chunk only when the learner has taken all but one of those it sent
+    // (runtime.remote_actor_run_ahead), so a broken link loses at most that many.
+    let in_flight = nets::TrainConfig::default().runtime.remote_actor_run_ahead;
+    assert!(missing(id_a) <= in_flight, "host a lost {} chunks with its link", missing(id_a));
     assert!(count(&a, "weights_taken") >= 2, "host a's actor took up new weights: {a}");
     assert!(of_actor(id_a).iter().all(|m| count(m, "host") == count(host("a"), "index")), "host a's counters name it");
-    // Host b: its first actor was killed with chunks in flight (at most actor_run_ahead of them,
-    // lost), and its last counters are up to half a second old; its second ended cleanly.
+    // Host b: its first actor was killed with chunks in flight (at most in_flight of them, lost),
+    // and its last counters are up to half a second old; its second ended cleanly.
     let b2 = final_of("b", id_b);
     let b_processes = of_actor(id_b);
     assert_eq!(b_processes.len(), 2, "host b's two actor processes: {b_processes:?}");
     let first = b_processes.iter().find(|m| count(m, "pid") != count(&b2, "pid")).expect("the killed actor's counters");
     assert!(count(&b2, "weights_taken") >= 2 && count(&b2, "chunks_sent") > 0, "host b's new actor trained: {b2}");
     assert!(
-        counted(id_b) + 2 >= count(&b2, "chunks_sent") + count(first, "chunks_sent"),
+        counted(id_b) + in_flight + 1 >= count(&b2, "chunks_sent") + count(first, "chunks_sent"),
         "host b's chunks: counted {}, sent {} + {}",
         counted(id_b),
         count(first, "chunks_sent"),

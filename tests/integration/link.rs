@@ -5,6 +5,7 @@ use std::ops::ControlFlow;
 
 use burn::tensor::Device;
 use learner::{Learner, Mode, RunState};
+use link::ActorLink;
 use link::local::{LocalChunk, LocalLink};
 use link::wire::{LAYOUT_VERSION, LearnerMetrics, RolloutHeader, RolloutLayout, stage_code};
 use nets::{MlpActorCritic, Stage, TrainConfig};
@@ -81,4 +82,31 @@ fn the_learner_accepts_rejects_and_counts_chunks_by_their_content() {
     assert_eq!(counts, (4, 1, 4, 2), "received, stale, rejected, missing: {metrics:?}");
     assert_eq!(metrics.updates, 4);
     assert_eq!(metrics.global_step, 4 * 32, "only accepted chunks count as steps");
+}
+
+#[test]
+fn chunks_that_arrive_together_are_all_taken_in_one_step_though_each_fills_a_batch() {
+    let config = config();
+    let device = Device::flex().autodiff();
+    let state = RunState::<MlpActorCritic>::init(&config, &device).unwrap();
+    let link = LocalLink::new();
+    let (mut actor_link, mut learner_link) = (link.actor(), link.learner());
+    let mut learner = Learner::new(&config, state, &device, Mode::CollectOnly, 0, &mut learner_link).unwrap();
+    // Two chunks of actor 0 and one of actor 1, all collected by version 0, arrive before the
+    // learner looks; the batch holds one. No further chunk comes to wake it, and the actors wait
+    // for these to be taken, so one step must take all three.
+    for (actor, sequence) in [(0, 0), (0, 1), (1, 0)] {
+        link.push_chunk(chunk(actor, sequence, 0, unspoilt));
+    }
+    let mut updates = 0;
+    let flow = learner.step(&mut learner_link, &mut |_, _| {
+        updates += 1;
+        ControlFlow::Continue(())
+    });
+    assert!(flow.unwrap().is_continue());
+    assert_eq!(updates, 3, "one update per chunk");
+    let taken = actor_link.newest_chunks_taken().unwrap().expect("the learner published what it took");
+    assert_eq!((taken.of(0, 0, 0), taken.of(1, 0, 0)), (Some(2), Some(1)), "chunks taken of actors 0 and 1");
+    let metrics = learner.finish(&mut learner_link).unwrap().1.metrics;
+    assert_eq!((metrics.chunks_received, metrics.chunks_unused, metrics.chunks_stale), (3, 0, 0));
 }

@@ -212,6 +212,10 @@ pub struct RuntimeConfig {
     /// trains; more queue up at the learner (their lag grows); 0 also waits for a new policy
     /// after each chunk, so collection never overlaps training, like the serial runner.
     pub actor_run_ahead: u64,
+    /// `actor_run_ahead` for an actor on another host than the learner's: over a network a
+    /// chunk's way to the learner and the table of chunks taken's way back take milliseconds
+    /// (through shared memory, microseconds), which a second chunk in collection hides.
+    pub remote_actor_run_ahead: u64,
     /// Restarts allowed per actor before the orchestrator gives up on it.
     pub actor_restarts: u32,
     /// Restarts of the learner (from the run's latest checkpoint) before the orchestrator gives
@@ -236,6 +240,7 @@ impl Default for RuntimeConfig {
         RuntimeConfig {
             max_policy_lag: 2,
             actor_run_ahead: 1,
+            remote_actor_run_ahead: 2,
             actor_restarts: 3,
             learner_restarts: 3,
             heartbeat_timeout_s: 60.0,
