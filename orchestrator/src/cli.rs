@@ -379,6 +379,10 @@ fn clean(run: Option<String>) -> anyhow::Result<()> {
     }
     for scope in scopes {
         let run = scope.run().to_owned();
+        let Some(_claim) = scope.claim()? else {
+            eprintln!("run {run}: its orchestrator is running; left alone");
+            continue;
+        };
         let alive = scope.alive_nodes()?;
         if alive > 0 {
             eprintln!("run {run}: {alive} processes are alive; left alone");

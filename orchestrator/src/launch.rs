@@ -223,11 +223,13 @@ pub fn launch(config: &TrainConfig, options: &LaunchOptions) -> anyhow::Result<L
         options.actors + options.remote_actors
     );
     let scope = Scope::new(&options.run)?;
-    anyhow::ensure!(
-        scope.alive_nodes()? == 0,
-        "run {:?} is already running on this machine (pick another --run)",
-        options.run
-    );
+    let in_use = || anyhow::anyhow!("run {:?} is already running on this machine (pick another --run)", options.run);
+    // Held to the end of the run: no other orchestrator starts or cleans it meanwhile.
+    let _claim = scope.claim()?.ok_or_else(in_use)?;
+    // Processes of a run whose orchestrator was killed may still be alive.
+    if scope.alive_nodes()? > 0 {
+        return Err(in_use());
+    }
     // What a killed run of the same name left is not ours to keep.
     scope.clean()?;
     scope.prepare()?;

@@ -127,6 +127,7 @@ pub(crate) fn assert_scope_clean(run: &str) {
     let scope = Scope::new(run).unwrap();
     assert_eq!(scope.leftovers(), Vec::<PathBuf>::new(), "files of run {run} remain");
     assert!(!scope.root().exists(), "the iceoryx2 root of run {run} remains");
+    assert!(!scope.claim_file().exists(), "the claim of run {run} remains");
 }
 
 fn train(run: &str, dir: &Path, config: &Path, actors: &str) -> Joined {
@@ -671,6 +672,29 @@ fn a_live_runs_files_are_its_owners_alone_and_another_user_cannot_join() {
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let report = json(&dir.join("out/runtime-summary.json"));
     assert_eq!(report["actor_processes"].as_array().unwrap().len(), 2, "nobody else joined: {report:#}");
+    assert_scope_clean(&run);
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn a_run_name_claimed_by_another_process_is_neither_started_nor_cleaned_until_released() {
+    let (run, dir) = unique("claimed");
+    let config = tiny_config(&dir, 3, 0);
+    let scope = Scope::new(&run).unwrap();
+    // As an orchestrator that has just started holds it, before any node of its run exists.
+    let claim = scope.claim().unwrap().expect("nobody holds a new run's name");
+    assert!(scope.claim().unwrap().is_none(), "a name is claimed once");
+    let refused = train(&run, &dir, &config, "1").join(Duration::from_secs(60));
+    let said = String::from_utf8_lossy(&refused.stderr);
+    assert!(!refused.status.success() && said.contains("is already running"), "{said}");
+    let cleaned = Command::new(quadtrack()).args(["clean", "--run", &run]).output().unwrap();
+    let said = String::from_utf8_lossy(&cleaned.stderr);
+    assert!(cleaned.status.success() && said.contains("left alone"), "{said}");
+    assert!(scope.claim_file().exists(), "the claim stays while held");
+    drop(claim);
+    assert!(!scope.claim_file().exists(), "a released claim leaves no file");
+    let trained = train(&run, &dir, &config, "1").join(Duration::from_secs(60));
+    assert!(trained.status.success(), "{}", String::from_utf8_lossy(&trained.stderr));
     assert_scope_clean(&run);
     std::fs::remove_dir_all(&dir).unwrap();
 }

@@ -142,6 +142,49 @@ impl Scope {
         PathBuf::from(format!("{SCOPES_ROOT}/{}.name", self.id))
     }
 
+    /// The file whose lock claims the run's name ([`Scope::claim`]); there only while claimed,
+    /// or after its holder was killed.
+    pub fn claim_file(&self) -> PathBuf {
+        PathBuf::from(format!("{SCOPES_ROOT}/{}.lock", self.id))
+    }
+
+    /// Claims the run's name on this machine for as long as the claim is held, or None if
+    /// another process holds it. The claim is an advisory lock on a file beside the run's root,
+    /// which the kernel releases when its process ends, however it ends; it is not inherited by
+    /// child processes. Whoever starts or cleans a run claims it first, so two orchestrators
+    /// started at once under one name cannot both pass the check for live nodes (which sees no
+    /// node of a run that has only just started) and clean each other's files.
+    pub fn claim(&self) -> Result<Option<RunClaim>, TransportError> {
+        private_dir(std::path::Path::new(SCOPES_ROOT))?;
+        let path = self.claim_file();
+        let io = |error| TransportError::Io { path: path.clone(), error };
+        loop {
+            let file = std::fs::OpenOptions::new()
+                .write(true)
+                .create(true)
+                .truncate(false)
+                .mode(0o600)
+                .open(&path)
+                .map_err(io)?;
+            match file.try_lock() {
+                Ok(()) => {}
+                Err(std::fs::TryLockError::WouldBlock) => return Ok(None),
+                Err(std::fs::TryLockError::Error(error)) => return Err(io(error)),
+            }
+            // A claim released between our open and our lock removed the file we opened: the
+            // lock is then on a file no longer at the path, and the path must be opened again.
+            let held = file.metadata().map_err(io)?;
+            match std::fs::metadata(&path) {
+                Ok(now) if (now.dev(), now.ino()) == (held.dev(), held.ino()) => {
+                    return Ok(Some(RunClaim { path, _file: file }));
+                }
+                Ok(_) => {}
+                Err(error) if error.kind() == std::io::ErrorKind::NotFound => {}
+                Err(error) => return Err(io(error)),
+            }
+        }
+    }
+
     /// A node of this run, named for logs; it handles SIGINT and SIGTERM as stop requests.
     pub fn node(&self, name: &str) -> Result<Node<ipc::Service>, TransportError> {
         let node_name = NodeName::new(name).map_err(|e| ipc("node name")(&e))?;
@@ -236,6 +279,22 @@ impl Scope {
                 Scope::with_id(run, id)
             })
             .collect()
+    }
+}
+
+/// A run's name claimed on this machine ([`Scope::claim`]); dropping it removes the lock file,
+/// then releases the lock.
+#[derive(Debug)]
+pub struct RunClaim {
+    path: PathBuf,
+    _file: std::fs::File,
+}
+
+impl Drop for RunClaim {
+    fn drop(&mut self) {
+        // Removed while still locked, so whoever opened it meanwhile sees, once it has the
+        // lock, that the path no longer names its file.
+        let _ = std::fs::remove_file(&self.path);
     }
 }
 
