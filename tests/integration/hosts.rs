@@ -17,23 +17,24 @@ use sim::TomlConfig;
 
 use crate::runtime::{quadtrack, refused, tiny_config, unique};
 
-/// The learner's host `tag-l` and remote hosts `tag-a`, `tag-b`, each joined to the learner's
-/// by a veth pair: 192.0.2.1 <-> .2 (a) and 192.0.2.5 <-> .6 (b).
-fn make_hosts(tag: &str) -> Result<[Namespace; 3], String> {
+/// The learner's host `tag-l` and the first `N - 1` of the remote hosts `tag-a`, `tag-b`, each
+/// joined to the learner's by a veth pair: 192.0.2.1 <-> .2 (a) and 192.0.2.5 <-> .6 (b).
+fn make_hosts<const N: usize>(tag: &str) -> Result<[Namespace; N], String> {
     if let Some(why) = orchestrator::netns::unavailable() {
         return Err(why);
     }
-    let [l, a, b] = ["l", "a", "b"].map(|suffix| Namespace::create(&format!("{tag}-{suffix}")));
-    let (l, a, b) = (l?, a?, b?);
-    for (far, suffix, near_address, far_address) in
-        [(&a, "a", "192.0.2.1/30", "192.0.2.2/30"), (&b, "b", "192.0.2.5/30", "192.0.2.6/30")]
-    {
+    let remotes = [("a", "192.0.2.1/30", "192.0.2.2/30"), ("b", "192.0.2.5/30", "192.0.2.6/30")];
+    assert!((1..=remotes.len() + 1).contains(&N), "a learner's host and at most {} remote ones", remotes.len());
+    let mut hosts = vec![Namespace::create(&format!("{tag}-l"))?];
+    for &(suffix, near_address, far_address) in &remotes[..N - 1] {
+        let far = Namespace::create(&format!("{tag}-{suffix}"))?;
         veth(
-            &End { namespace: Some(&l), device: format!("{tag}l{suffix}"), address: near_address },
-            &End { namespace: Some(far), device: format!("{tag}{suffix}l"), address: far_address },
+            &End { namespace: Some(&hosts[0]), device: format!("{tag}l{suffix}"), address: near_address },
+            &End { namespace: Some(&far), device: format!("{tag}{suffix}l"), address: far_address },
         )?;
+        hosts.push(far);
     }
-    Ok([l, a, b])
+    Ok(hosts.try_into().unwrap_or_else(|_| unreachable!("N hosts were made")))
 }
 
 /// Starts `quadtrack ARGS` on host `ns` with its own `/dev/shm` and `/tmp/qt` (`ip netns exec`
@@ -332,7 +333,7 @@ fn bad_endpoints_and_unreachable_routers_get_one_line_errors() {
 fn remote_actors_find_a_restarted_learner_at_its_port_and_train_with_it() {
     let (run, dir) = unique("hosts-restart");
     let tag = format!("qt{}r", std::process::id() % 100_000);
-    let [host_l, ns_a, ns_b] = match make_hosts(&tag) {
+    let [host_l, ns_a] = match make_hosts(&tag) {
         Ok(hosts) => hosts,
         Err(why) => {
             eprintln!("skipped: cannot make network namespaces ({why})");
@@ -423,7 +424,7 @@ fn remote_actors_find_a_restarted_learner_at_its_port_and_train_with_it() {
         assert_eq!(count(&actor, "generation"), 1, "actor {id} acts with the new learner's policy: {actor}");
     }
 
-    drop((host_l, ns_a, ns_b));
+    drop((host_l, ns_a));
     assert_no_namespace_or_veth_left(&tag);
     let _ = std::fs::remove_dir_all(&dir);
 }
