@@ -19,10 +19,13 @@
 //! CPU time the hypervisor stole per pair and over the whole benchmark.
 
 use std::path::Path;
+use std::process::Child;
+use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use link::wire::{ROLLOUT_HEADER_BYTES, RolloutLayout};
 use nets::{Stage, TrainConfig};
+use nix::sys::signal::Signal;
 use serde::Serialize;
 
 use super::scaling::{median, stolen_since};
@@ -319,7 +322,7 @@ fn one_run(
     };
     let report = launch(&config, &options);
     if let Some(host) = host.as_mut() {
-        let _ = host.wait();
+        end_host(host)?;
     }
     let report = report?;
     let cpu_s = match (cpu_before, CpuTimes::now()) {
@@ -355,6 +358,34 @@ fn one_run(
     ));
     view.advance();
     Ok(figures)
+}
+
+/// How long the remote host's `quadtrack actors` may take to end by itself once the run has, and
+/// then to end once asked.
+const HOST_GRACE: Duration = Duration::from_secs(10);
+
+/// Waits for the remote host's `quadtrack actors` to end, as it does once it has seen the run's
+/// final weights. One that has not within [`HOST_GRACE`] never will (the run was stopped or
+/// failed before the host joined it), nor one of a benchmark asked to stop: it gets SIGTERM,
+/// which it handles as a Ctrl-C (its actors stop and it cleans up), and SIGKILL if that does not
+/// end it either.
+fn end_host(host: &mut Child) -> anyhow::Result<()> {
+    let signals = [None, Some(Signal::SIGTERM), Some(Signal::SIGKILL)];
+    let first = usize::from(link::ipc::stop_requested());
+    for signal in signals.into_iter().skip(first) {
+        if let Some(signal) = signal {
+            crate::launch::signal(host, signal);
+        }
+        let deadline = Instant::now() + HOST_GRACE;
+        while Instant::now() < deadline {
+            if host.try_wait().context("waiting for the remote host")?.is_some() {
+                return Ok(());
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+    host.wait().context("waiting for the remote host")?;
+    Ok(())
 }
 
 /// Runs the measurements: `updates` updates per training run (ten times as many collect-only),
