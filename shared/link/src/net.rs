@@ -19,9 +19,9 @@
 //!   the actor back; the learner's subscriber is a bounded FIFO whose full state blocks zenoh's
 //!   reader, so backpressure reaches the actor over the network. The actors' own flow control
 //!   keeps at most `runtime.remote_actor_run_ahead` chunks of each remote actor in flight, so
-//!   this rarely acts. What is in flight when a link breaks is lost with its connection: the actor learns
-//!   of it when its session forgets the learner's subscriber, and stops waiting for those
-//!   chunks (the learner counts them missing).
+//!   this rarely acts. What is in flight when a link breaks is lost with its connection: the
+//!   actor learns of it when its session forgets the learner's subscriber, and stops waiting for
+//!   those chunks (the learner counts them missing).
 //! - weights are published with `Block` too and kept by a queryable that answers with the newest
 //!   message, for actors that join late; an actor subscribes through a one-slot ring (only the
 //!   newest policy matters).
