@@ -24,6 +24,10 @@ pub struct Choice<'a> {
     pub logp_behavior: &'a mut [f32],
     /// Out: their log-densities under the teacher (π_ξ); empty where the chunk has no such field.
     pub logp_teacher: &'a mut [f32],
+    /// Out: the teacher's mean actions at the states, `[envs, ACTION_LEN]`; empty as `logp_teacher`.
+    pub teacher_means: &'a mut [f32],
+    /// Out: the teacher's log standard deviations there, `[envs, ACTION_LEN]`; empty as `logp_teacher`.
+    pub teacher_log_std: &'a mut [f32],
     /// Out: the values the advantages are computed from.
     pub values: &'a mut [f32],
 }
@@ -57,6 +61,8 @@ impl Behavior for OnPolicy {
     fn choose(&mut self, choice: Choice<'_>, _rng: &mut Pcg64) {
         choice.logp_behavior.copy_from_slice(choice.logp);
         choice.logp_teacher.fill(0.0);
+        choice.teacher_means.fill(0.0);
+        choice.teacher_log_std.fill(0.0);
         choice.values.copy_from_slice(&choice.policy.values);
     }
 
@@ -65,9 +71,10 @@ impl Behavior for OnPolicy {
     }
 }
 
-/// The paper's variant PPO (Algorithm 1): each environment executes the frozen teacher's sampled
-/// action with probability ε, else the student's; both log-densities of the executed action are
-/// recorded, and the advantages come from the teacher's value function V_ξ (or, with
+/// The paper's variant PPO (Algorithm 1) and DAgger: each environment executes the frozen
+/// teacher's sampled action with probability ε, else the student's; both log-densities of the
+/// executed action are recorded, and the teacher's action distribution at the state (for the
+/// distillation term); the advantages come from the teacher's value function V_ξ (or, with
 /// [`AdvantageValues::Student`], from the student's own).
 pub struct TeacherMixing {
     teacher: Teacher,
@@ -116,8 +123,10 @@ impl Behavior for TeacherMixing {
                 c.actions[a.clone()].copy_from_slice(&self.teacher_actions[a.clone()]);
             }
             c.logp_behavior[e] = log_prob(&c.policy.means[a.clone()], c.log_std, &c.actions[a.clone()]);
-            c.logp_teacher[e] = log_prob(&teacher.means[a.clone()], &self.log_std, &c.actions[a]);
+            c.logp_teacher[e] = log_prob(&teacher.means[a.clone()], &self.log_std, &c.actions[a.clone()]);
+            c.teacher_log_std[a].copy_from_slice(&self.log_std);
         }
+        c.teacher_means.copy_from_slice(&teacher.means);
         c.values.copy_from_slice(match self.advantage_values {
             AdvantageValues::Teacher => &teacher.values,
             AdvantageValues::Student => &c.policy.values,

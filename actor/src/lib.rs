@@ -307,6 +307,8 @@ impl<P: ActorCritic> Actor<P> {
                     actions: &mut self.actions,
                     logp_behavior: &mut f.logp_behavior[at..at + n],
                     logp_teacher: rows_of(f.logp_teacher, at, n),
+                    teacher_means: rows_of(f.teacher_means, at * ACTION_LEN, n * ACTION_LEN),
+                    teacher_log_std: rows_of(f.teacher_log_std, at * ACTION_LEN, n * ACTION_LEN),
                     values: &mut f.values[at..at + n],
                 },
                 &mut self.rng,
@@ -489,7 +491,7 @@ impl ObsAt {
     }
 }
 
-/// Rows `at..at + n` of a per-sample field, or nothing where the chunk has no such field.
+/// Floats `at..at + n` of a per-sample field, or nothing where the chunk has no such field.
 fn rows_of(field: &mut [f32], at: usize, n: usize) -> &mut [f32] {
     if field.is_empty() { field } else { &mut field[at..at + n] }
 }

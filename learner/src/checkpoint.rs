@@ -84,8 +84,11 @@ struct FileSums {
     optimizer: u32,
 }
 
+/// The file of a checkpoint that holds its whole `TrainConfig`.
+pub const CONFIG_FILE: &str = "config.toml";
+
 /// The files of a checkpoint, in the order a save renames them into place.
-const FILES: [&str; 4] = ["config.toml", "model.bpk", "optimizer.bpk", "state.json"];
+const FILES: [&str; 4] = [CONFIG_FILE, "model.bpk", "optimizer.bpk", "state.json"];
 
 /// The suffix of the previous checkpoint's links while a save is under way.
 const PREVIOUS: &str = "prev";
@@ -118,7 +121,7 @@ pub fn save<M: Learnable>(dir: &Path, config: &TrainConfig, state: &RunState<M>)
     }
     std::fs::create_dir_all(dir).map_err(io(dir))?;
     let partial = |name: &str| file(dir, name, Some("partial"));
-    let config_path = partial("config.toml");
+    let config_path = partial(CONFIG_FILE);
     let text = toml::to_string(config).map_err(|e| corrupt(&config_path, e))?;
     std::fs::write(&config_path, text).map_err(io(&config_path))?;
     let model_path = partial("model.bpk");
@@ -159,7 +162,7 @@ pub fn save<M: Learnable>(dir: &Path, config: &TrainConfig, state: &RunState<M>)
 
 /// Reads the config saved in a checkpoint directory.
 pub fn load_config(dir: &Path) -> Result<TrainConfig, CheckpointError> {
-    read_config(&dir.join("config.toml"))
+    read_config(&dir.join(CONFIG_FILE))
 }
 
 fn read_config(path: &Path) -> Result<TrainConfig, CheckpointError> {
@@ -219,7 +222,7 @@ fn load_set<M: Learnable>(
     device: &Device,
 ) -> Result<(TrainConfig, RunState<M>), CheckpointError> {
     let (config_path, model_path, optimizer_path) =
-        (file(dir, "config.toml", suffix), file(dir, "model.bpk", suffix), file(dir, "optimizer.bpk", suffix));
+        (file(dir, CONFIG_FILE, suffix), file(dir, "model.bpk", suffix), file(dir, "optimizer.bpk", suffix));
     let file = read_state_file_at(dir, &file(dir, "state.json", suffix))?;
     if let Some(sums) = file.sums {
         for (path, sum) in [(&config_path, sums.config), (&model_path, sums.model), (&optimizer_path, sums.optimizer)] {

@@ -149,6 +149,8 @@ pub struct Learner<M, C> {
     /// Which learner process of the run this is: the first of a run's policy names.
     generation: u32,
     variant: bool,
+    /// Whether it keeps the teacher's action distributions for the distillation term.
+    distills: bool,
     rng: Pcg64,
     summary: LearnerSummary,
     batch: Batch,
@@ -194,6 +196,7 @@ impl<M: Learnable, C: ChunkRef> Learner<M, C> {
             expected: RolloutLayout::new(M::STAGE, config.ppo.num_steps, 1, pixels),
             generation,
             variant: M::STAGE == Stage::Student && config.student.algorithm == StudentAlgorithm::VariantPpo,
+            distills: M::STAGE == Stage::Student && config.student.distills(),
             rng: Pcg64::seed_from_u64(config.run.seed ^ 0x2545_f491_4f6c_dd1d ^ state.updates_done as u64),
             state: Some(state),
             device: device.clone(),
@@ -418,7 +421,8 @@ impl<M: Learnable, C: ChunkRef> Learner<M, C> {
         metrics.bytes_received += std::mem::size_of_val(payload) as u64;
         // The ε of the update that collected the chunk, for the mixture density.
         let eps = self.variant.then(|| self.config.eps_at(header.policy_version as usize));
-        add_chunk(&self.config, layout, payload, header.reward_term_sums, eps, &mut self.batch, &mut self.episodes);
+        let sample = SampleFields { eps, teacher_actions: self.distills };
+        add_chunk(&self.config, layout, payload, header.reward_term_sums, sample, &mut self.batch, &mut self.episodes);
         let normalize = self.config.ppo.normalize_obs;
         let learn_scale = self.config.ppo.scale_rewards && M::STAGE.learns_reward_scale();
         let state = self.state_mut();
@@ -455,15 +459,23 @@ fn reset_lag(metrics: &mut LearnerMetrics) {
     (metrics.lag_min, metrics.lag_max, metrics.lag_sum, metrics.lag_count) = (u64::MAX, 0, 0, 0);
 }
 
-/// Appends one chunk's samples to the batch, with its advantages and returns (and, for the
-/// variant PPO, collected with `eps`, its importance weights), and its finished episodes and
-/// reward terms to the log.
+/// What the batch takes of a chunk beyond what every PPO batch takes.
+#[derive(Clone, Copy)]
+struct SampleFields {
+    /// The variant PPO's importance weights, with the ε that the chunk was collected with.
+    eps: Option<f64>,
+    /// The teacher's action distributions, for the distillation term.
+    teacher_actions: bool,
+}
+
+/// Appends one chunk's samples to the batch, with its advantages and returns (and what `sample`
+/// asks for), and its finished episodes and reward terms to the log.
 fn add_chunk(
     config: &TrainConfig,
     layout: &RolloutLayout,
     payload: &[f32],
     term_sums: [f64; 4],
-    eps: Option<f64>,
+    sample: SampleFields,
     batch: &mut Batch,
     episodes: &mut EpisodeLog,
 ) {
@@ -484,7 +496,11 @@ fn add_chunk(
     batch.values_old.extend_from_slice(own_values);
     batch.advantages.extend_from_slice(&advantages);
     batch.returns.extend_from_slice(&returns);
-    if let Some(eps) = eps {
+    if sample.teacher_actions {
+        batch.teacher_means.extend_from_slice(field(Field::TeacherMeans));
+        batch.teacher_log_std.extend_from_slice(field(Field::TeacherLogStd));
+    }
+    if let Some(eps) = sample.eps {
         let pairs = field(Field::LogpBehavior).iter().zip(field(Field::LogpTeacher));
         batch.is_weight.extend(pairs.map(|(&lb, &lt)| is_weight(config, eps, lb, lt)));
     }

@@ -1,6 +1,8 @@
-//! The PPO objective and its variant with importance weights (paper Eq. 6), on burn tensors.
+//! The PPO objective, its variant with importance weights (paper Eq. 6), and the distillation
+//! term that pulls the student's action distribution toward its teacher's, on burn tensors.
 
 use burn::tensor::Tensor;
+use nets::config::DistillLoss;
 
 /// Coefficients of the loss.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -15,6 +17,27 @@ pub struct LossCoefficients {
     pub ent_coef: f64,
     /// Value loss coefficient.
     pub vf_coef: f64,
+    /// Whether the clipped surrogate (and the entropy bonus) is in the loss: false for pure
+    /// imitation, whose policy learns from the distillation term alone.
+    pub policy_gradient: bool,
+}
+
+/// The student's and the teacher's action distributions at each sample of a minibatch, and how
+/// much their distance weighs.
+#[derive(Debug, Clone)]
+pub struct DistillInputs {
+    /// How the distance is measured.
+    pub kind: DistillLoss,
+    /// The term's weight in the loss (> 0; a weight of 0 is no term, `None`).
+    pub weight: f64,
+    /// The student's means under the parameters being optimised, `[batch, ACTION_LEN]`.
+    pub means: Tensor<2>,
+    /// The student's state-independent log standard deviation, `[ACTION_LEN]`.
+    pub log_std: Tensor<1>,
+    /// The teacher's means, `[batch, ACTION_LEN]` (clipped to the action box here).
+    pub teacher_means: Tensor<2>,
+    /// The teacher's log standard deviations, `[batch, ACTION_LEN]`.
+    pub teacher_log_std: Tensor<2>,
 }
 
 /// One minibatch's inputs, each `[batch]` unless noted.
@@ -36,12 +59,15 @@ pub struct LossInputs {
     pub entropy: Tensor<1>,
     /// Importance weights π_θk / π_ξ of Eq. 6, held constant; `None` for plain PPO.
     pub is_weight: Option<Tensor<1>>,
+    /// The distillation term's inputs; `None` for no term.
+    pub distill: Option<DistillInputs>,
 }
 
 /// The loss and what is logged about it.
 #[derive(Debug, Clone)]
 pub struct LossTerms {
-    /// What is minimised: policy loss - ent_coef * entropy + vf_coef * value loss, `[1]`.
+    /// What is minimised: policy loss - ent_coef * entropy + vf_coef * value loss (the first
+    /// two only with a policy gradient) + the distillation weight * the distillation loss, `[1]`.
     pub total: Tensor<1>,
     /// The (weighted) clipped surrogate, negated, `[1]`.
     pub policy: Tensor<1>,
@@ -51,6 +77,8 @@ pub struct LossTerms {
     pub approx_kl: Tensor<1>,
     /// Fraction of samples whose ratio was clipped, `[1]`.
     pub clipfrac: Tensor<1>,
+    /// The distillation loss, unweighted, `[1]` (0 without the term).
+    pub distill: Tensor<1>,
 }
 
 /// Largest log-ratio the loss exponentiates: e^20 = 4.9e8 is far past any clip, and f32's exp
@@ -87,8 +115,43 @@ pub fn ppo_loss(c: &LossCoefficients, x: LossInputs) -> LossTerms {
     } else {
         (x.values - x.returns).powf_scalar(2.0).mean() * 0.5
     };
-    let total = policy.clone() - x.entropy * c.ent_coef + value.clone() * c.vf_coef;
+    let mut total = if c.policy_gradient {
+        policy.clone() - x.entropy * c.ent_coef + value.clone() * c.vf_coef
+    } else {
+        value.clone() * c.vf_coef
+    };
+    let distill = match x.distill {
+        Some(d) => {
+            let weight = d.weight;
+            let distill = distill_loss(d);
+            total = total + distill.clone() * weight;
+            distill
+        }
+        None => value.zeros_like(),
+    };
     let approx_kl = ((ratio.clone() - 1.0) - log_ratio).mean().detach();
     let clipfrac = (ratio - 1.0).abs().greater_elem(c.clip_coef).float().mean().detach();
-    LossTerms { total, policy, value, approx_kl, clipfrac }
+    LossTerms { total, policy, value, approx_kl, clipfrac, distill }
+}
+
+/// The distance of the student's action distribution from the teacher's, summed over the action
+/// dimensions and averaged over the samples. The teacher's means are clipped to the box [-1, 1]
+/// that the simulator clamps actions to: past it a mean changes nothing the quadrotor does, and a
+/// student pulled there would only learn to saturate (rl_games found the same).
+pub fn distill_loss(d: DistillInputs) -> Tensor<1> {
+    let teacher_means = d.teacher_means.clamp(-1.0, 1.0);
+    let log_std = d.log_std.unsqueeze_dim::<2>(0);
+    let per_dimension = match d.kind {
+        DistillLoss::Mse => {
+            (d.means - teacher_means).powf_scalar(2.0) + (log_std - d.teacher_log_std).powf_scalar(2.0)
+        }
+        // KL(N(μ_ξ, σ_ξ²) ‖ N(μ_θ, σ_θ²)) = log σ_θ/σ_ξ + (σ_ξ² + (μ_ξ - μ_θ)²) / (2 σ_θ²) - 1/2.
+        DistillLoss::Kl => {
+            let teacher_var = (d.teacher_log_std.clone() * 2.0).exp();
+            let var = (log_std.clone() * 2.0).exp();
+            (log_std - d.teacher_log_std) + (teacher_var + (teacher_means - d.means).powf_scalar(2.0)) / (var * 2.0)
+                - 0.5
+        }
+    };
+    per_dimension.sum_dim(1).mean()
 }

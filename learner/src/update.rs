@@ -5,16 +5,17 @@
 use burn::module::Module;
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::tensor::{Device, Tensor, TensorData};
-use nets::model::{gaussian_entropy, gaussian_log_prob};
+use nets::config::StudentAlgorithm;
+use nets::model::{PolicyOutput, gaussian_entropy, gaussian_log_prob};
 use nets::normalize::RunningMeanStd;
 use nets::policy::{ActorCritic, clip_grad_norm};
-use nets::{CnnActorCritic, MlpActorCritic, TrainConfig};
+use nets::{CnnActorCritic, MlpActorCritic, Stage, TrainConfig};
 use rand::seq::SliceRandom;
 use rand_pcg::Pcg64;
 use sim::ACTION_LEN;
 use sim::obs::{PROPRIO_LEN, TEACHER_LEN};
 
-use crate::loss::{LossCoefficients, LossInputs, LossTerms, ppo_loss};
+use crate::loss::{DistillInputs, LossCoefficients, LossInputs, LossTerms, ppo_loss};
 
 /// Everything a run carries from update to update, and what a checkpoint holds.
 pub struct RunState<M> {
@@ -73,6 +74,9 @@ pub struct UpdateLog {
     pub policy_loss: f64,
     /// Mean value loss over the minibatches of the last epoch.
     pub value_loss: f64,
+    /// Mean distillation loss (unweighted) over the minibatches of the last epoch; None without
+    /// the term.
+    pub distill_loss: Option<f64>,
     /// Policy entropy.
     pub entropy: f64,
     /// Mean approximate KL over the last epoch.
@@ -140,6 +144,11 @@ pub struct Batch {
     pub returns: Vec<f32>,
     /// The variant PPO's clipped importance weights (Eq. 6); empty otherwise.
     pub is_weight: Vec<f32>,
+    /// The teacher's mean actions, `[samples, ACTION_LEN]`, for the distillation term; empty
+    /// without it.
+    pub teacher_means: Vec<f32>,
+    /// The teacher's log standard deviations, `[samples, ACTION_LEN]`; empty as `teacher_means`.
+    pub teacher_log_std: Vec<f32>,
 }
 
 impl Batch {
@@ -160,26 +169,37 @@ impl Batch {
             &mut self.advantages,
             &mut self.returns,
             &mut self.is_weight,
+            &mut self.teacher_means,
+            &mut self.teacher_log_std,
         ] {
             v.clear();
         }
     }
 }
 
+/// What a network makes of a minibatch.
+pub struct Evaluated {
+    /// The log-densities of the minibatch's actions, `[batch]`.
+    pub logp: Tensor<1>,
+    /// Its values, `[batch]`.
+    pub values: Tensor<1>,
+    /// Its mean actions, `[batch, ACTION_LEN]`.
+    pub means: Tensor<2>,
+}
+
 /// A network the learner trains: how it reads a minibatch of the batch.
 pub trait Learnable: ActorCritic {
     /// Its outputs and the log-densities of the minibatch's actions, for rows `mb` of `batch`.
-    fn evaluate(&self, batch: &Batch, mb: &[usize], device: &Device) -> (Tensor<1>, Tensor<1>);
+    fn evaluate(&self, batch: &Batch, mb: &[usize], device: &Device) -> Evaluated;
 
     /// Its state-independent log standard deviation.
     fn log_std(&self) -> Tensor<1>;
 }
 
 impl Learnable for MlpActorCritic {
-    fn evaluate(&self, batch: &Batch, mb: &[usize], device: &Device) -> (Tensor<1>, Tensor<1>) {
+    fn evaluate(&self, batch: &Batch, mb: &[usize], device: &Device) -> Evaluated {
         let out = self.forward(tensor2(gather(&batch.state, TEACHER_LEN, mb), TEACHER_LEN, device));
-        let actions = tensor2(gather(&batch.actions, ACTION_LEN, mb), ACTION_LEN, device);
-        (gaussian_log_prob(out.mean, self.log_std.val(), actions), out.value)
+        evaluated(out, self.log_std.val(), batch, mb, device)
     }
 
     fn log_std(&self) -> Tensor<1> {
@@ -188,18 +208,23 @@ impl Learnable for MlpActorCritic {
 }
 
 impl Learnable for CnnActorCritic {
-    fn evaluate(&self, batch: &Batch, mb: &[usize], device: &Device) -> (Tensor<1>, Tensor<1>) {
+    fn evaluate(&self, batch: &Batch, mb: &[usize], device: &Device) -> Evaluated {
         let [height, width] = self.image();
         let depth = gather(&batch.depth, height * width, mb);
         let depth = Tensor::from_data(TensorData::new(depth, [mb.len(), 1, height, width]), device);
         let out = self.forward(depth, tensor2(gather(&batch.proprio, PROPRIO_LEN, mb), PROPRIO_LEN, device));
-        let actions = tensor2(gather(&batch.actions, ACTION_LEN, mb), ACTION_LEN, device);
-        (gaussian_log_prob(out.mean, self.log_std.val(), actions), out.value)
+        evaluated(out, self.log_std.val(), batch, mb, device)
     }
 
     fn log_std(&self) -> Tensor<1> {
         self.log_std.val()
     }
+}
+
+/// A network's outputs on rows `mb` of `batch`, with the log-densities of their actions.
+fn evaluated(out: PolicyOutput, log_std: Tensor<1>, batch: &Batch, mb: &[usize], device: &Device) -> Evaluated {
+    let actions = tensor2(gather(&batch.actions, ACTION_LEN, mb), ACTION_LEN, device);
+    Evaluated { logp: gaussian_log_prob(out.mean.clone(), log_std, actions), values: out.value, means: out.mean }
 }
 
 /// Why an update was discarded.
@@ -264,13 +289,19 @@ fn try_update<M: Learnable>(
     // A batch with importance weights is the variant PPO's, whose teacher-executed samples need
     // the dual clip.
     let variant = !batch.is_weight.is_empty();
+    let student = M::STAGE == Stage::Student;
     let coefficients = LossCoefficients {
         clip_coef: p.clip_coef,
         dual_clip: if variant { config.student.dual_clip } else { 0.0 },
         clip_vloss: p.clip_vloss,
         ent_coef: p.ent_coef,
         vf_coef: p.vf_coef,
+        policy_gradient: !(student && config.student.algorithm == StudentAlgorithm::Dagger),
     };
+    // A batch with the teacher's actions is a distilling student's; a weight of 0 (at this
+    // update of its schedule) leaves the term out, and the loss as without it.
+    let distill_weight = config.distill_weight_at(state.updates_done);
+    let distills = !batch.teacher_means.is_empty() && distill_weight > 0.0;
     let samples = batch.samples();
     let minibatch = (samples / p.num_minibatches).max(1);
     let mut indices: Vec<usize> = (0..samples).collect();
@@ -283,7 +314,15 @@ fn try_update<M: Learnable>(
             if p.norm_adv {
                 normalise_in_place(&mut advantages);
             }
-            let (logp, values) = state.model.evaluate(batch, mb, device);
+            let Evaluated { logp, values, means } = state.model.evaluate(batch, mb, device);
+            let distill = distills.then(|| DistillInputs {
+                kind: config.student.distill_loss,
+                weight: distill_weight,
+                means,
+                log_std: state.model.log_std(),
+                teacher_means: tensor2(gather(&batch.teacher_means, ACTION_LEN, mb), ACTION_LEN, device),
+                teacher_log_std: tensor2(gather(&batch.teacher_log_std, ACTION_LEN, mb), ACTION_LEN, device),
+            });
             let terms = ppo_loss(
                 &coefficients,
                 LossInputs {
@@ -295,6 +334,7 @@ fn try_update<M: Learnable>(
                     returns: tensor1(gather(&batch.returns, 1, mb), device),
                     entropy: gaussian_entropy(state.model.log_std()),
                     is_weight: (!batch.is_weight.is_empty()).then(|| tensor1(gather(&batch.is_weight, 1, mb), device)),
+                    distill,
                 },
             );
             let stepped =
@@ -308,14 +348,17 @@ fn try_update<M: Learnable>(
             }
         }
     }
+    stats.distills = distills;
     (state, Ok(stats))
 }
 
 /// Loss statistics summed over the minibatches of an epoch.
 #[derive(Default)]
 pub struct EpochStats {
-    sums: [f64; 5],
+    sums: [f64; 6],
     count: usize,
+    /// Whether the loss had the distillation term.
+    distills: bool,
 }
 
 impl EpochStats {
@@ -327,6 +370,7 @@ impl EpochStats {
             terms.approx_kl.into_scalar::<f32>() as f64,
             terms.clipfrac.into_scalar::<f32>() as f64,
             grad_norm,
+            terms.distill.into_scalar::<f32>() as f64,
         ];
         if !values.iter().all(|x| x.is_finite()) {
             return false;
@@ -402,6 +446,7 @@ impl EpisodeLog {
             learning_rate,
             policy_loss: stats.mean(0),
             value_loss: stats.mean(1),
+            distill_loss: stats.distills.then(|| stats.mean(5)),
             entropy: gaussian_entropy(state.model.log_std()).into_scalar::<f32>() as f64,
             approx_kl: stats.mean(2),
             clipfrac: stats.mean(3),

@@ -4,7 +4,10 @@
 //! Each arm is a training config with overrides; each (arm, seed) run trains to the experiment's
 //! step budget in `OUT/ARM-sSEED/` and is then evaluated on the experiment's evaluation task
 //! (`final-eval.json`). Runs already evaluated are skipped, so an interrupted experiment picks up
-//! where it stopped (a run cut short is started again). The report (`report.md`, `report.json`,
+//! where it stopped (a run cut short is started again). With a `record` directory (kept in the
+//! repository), every finished run's curve, config and evaluation are copied there, and a run
+//! found there is taken from it instead of trained: an experiment longer than one machine's
+//! session goes on from its committed runs on another. The report (`report.md`, `report.json`,
 //! `figure.png`) is made from the run directories alone: every figure in it can be redrawn with
 //! `--report-only`.
 
@@ -32,6 +35,10 @@ pub struct ExperimentArgs {
     /// Make the report from the runs already finished; train nothing.
     #[arg(long)]
     pub report_only: bool,
+    /// Train only the runs of these arms (comma-separated names); the report still shows every
+    /// arm's finished runs.
+    #[arg(long, value_delimiter = ',')]
+    pub arms: Vec<String>,
     /// How the runs show their progress.
     #[command(flatten)]
     pub display: crate::console::DisplayArgs,
@@ -56,6 +63,14 @@ pub struct Experiment {
     /// Pairs [A, B] of arm names: the report gives the probability that A's run beats B's.
     #[serde(default)]
     pub compare: Vec<[String; 2]>,
+    /// Returns of the policy alone for which the report gives each run's time to reach them: the
+    /// environment steps and wall clock of its first evaluation during training at or above each.
+    #[serde(default)]
+    pub thresholds: Vec<f64>,
+    /// A directory of finished runs (`ARM-sSEED/` with `curve.csv`, `config.toml` and
+    /// `final-eval.json`), relative to the working directory: runs found there are taken
+    /// instead of trained, and every run trained is copied there as it ends.
+    pub record: Option<PathBuf>,
     /// The configurations compared.
     pub arms: Vec<Arm>,
     /// `evaluate_on`'s simulator, read with the file.
@@ -180,12 +195,22 @@ pub fn run(args: ExperimentArgs) -> anyhow::Result<()> {
     let stem = args.file.file_stem().map_or("experiment".into(), |s| s.to_string_lossy().into_owned());
     let out = args.out.unwrap_or_else(|| PathBuf::from("runs").join(stem));
     std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
+    if let Some(name) = args.arms.iter().find(|name| experiment.arms.iter().all(|a| &a.name != *name)) {
+        anyhow::bail!("--arms: the experiment has no arm named {name:?}");
+    }
     if !args.report_only {
-        let runs = experiment.runs();
+        let mut runs = experiment.runs();
+        runs.retain(|(arm, _)| args.arms.is_empty() || args.arms.contains(&arm.name));
         for (i, (arm, seed)) in runs.iter().enumerate() {
             let dir = arm.dir(&out, *seed);
             if dir.join(RESULT_FILE).is_file() {
                 eprintln!("[{}/{}] {} seed {seed}: done before, kept", i + 1, runs.len(), arm.name);
+                continue;
+            }
+            if let Some(record) = &experiment.record
+                && take_recorded(&experiment, arm, *seed, &arm.dir(record, *seed), &dir)?
+            {
+                eprintln!("[{}/{}] {} seed {seed}: taken from {}", i + 1, runs.len(), arm.name, record.display());
                 continue;
             }
             eprintln!("[{}/{}] {} seed {seed}: training into {}", i + 1, runs.len(), arm.name, dir.display());
@@ -201,6 +226,9 @@ pub fn run(args: ExperimentArgs) -> anyhow::Result<()> {
                 result.eval.std_return,
                 result.eval.episodes
             );
+            if let Some(record) = &experiment.record {
+                copy_run(&dir, &arm.dir(record, *seed))?;
+            }
         }
     }
     let report = report(&experiment, &out)?;
@@ -214,6 +242,37 @@ pub fn run(args: ExperimentArgs) -> anyhow::Result<()> {
 }
 
 const RESULT_FILE: &str = "final-eval.json";
+
+/// What the record keeps of a run: enough for the report, not the weights.
+const RECORDED_FILES: [&str; 3] = ["curve.csv", learner::checkpoint::CONFIG_FILE, RESULT_FILE];
+
+/// Copies the recorded run `recorded` into `dir` if the record holds it whole; false if it does
+/// not. A recorded run of another config than the arm's is an error, not a run to retrain over.
+fn take_recorded(experiment: &Experiment, arm: &Arm, seed: u64, recorded: &Path, dir: &Path) -> anyhow::Result<bool> {
+    if !RECORDED_FILES.iter().all(|f| recorded.join(f).is_file()) {
+        return Ok(false);
+    }
+    let config = learner::checkpoint::load_config(recorded)?;
+    anyhow::ensure!(
+        config == arm.config(experiment, seed)?,
+        "{} was trained with another config than arm {} seed {seed} has now: remove it to train the run again",
+        recorded.display(),
+        arm.name
+    );
+    copy_run(recorded, dir)?;
+    Ok(true)
+}
+
+/// Copies a run's recorded files from `from` to `to`, the result last (its presence marks the
+/// run whole).
+fn copy_run(from: &Path, to: &Path) -> anyhow::Result<()> {
+    std::fs::create_dir_all(to).with_context(|| format!("cannot create {}", to.display()))?;
+    for file in RECORDED_FILES {
+        std::fs::copy(from.join(file), to.join(file))
+            .with_context(|| format!("cannot copy {} to {}", from.join(file).display(), to.display()))?;
+    }
+    Ok(())
+}
 
 /// Trains one run from scratch into `dir` and evaluates it on the experiment's task.
 fn train_and_evaluate(
@@ -293,6 +352,48 @@ pub struct ArmReport {
     /// Each run's return of the policy alone (every `run.eval_every` updates).
     #[serde(skip)]
     pub alone_curves: Vec<Curve>,
+    /// What each run's curve says, in the order of `runs`.
+    pub progress: Vec<RunProgress>,
+}
+
+/// Updates at the end of a run whose ε-mixed training return the report averages.
+const LAST_UPDATES: usize = 20;
+
+/// What one run's curve says about its training.
+#[derive(Debug, Clone, Serialize)]
+pub struct RunProgress {
+    /// The mean ε-mixed training return of its last [`LAST_UPDATES`] updates.
+    pub final_training_return: f64,
+    /// For each of the experiment's thresholds, when the policy alone first reached it.
+    pub reached: Vec<Reached>,
+}
+
+/// When a run's policy alone first evaluated at or above a return during training.
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct Reached {
+    /// The return.
+    pub threshold: f64,
+    /// Environment steps at that evaluation; None if no evaluation reached it.
+    pub steps: Option<f64>,
+    /// Wall clock of the run at that evaluation, in seconds.
+    pub wall_s: Option<f64>,
+}
+
+impl RunProgress {
+    /// Reads a run's curve: its training return, its evaluations and their wall clock.
+    fn of(curve: &Path, train: &Curve, alone: &Curve, thresholds: &[f64]) -> anyhow::Result<RunProgress> {
+        let wall = crate::plot::read_column(curve, "wall_s")?;
+        let tail = &train[train.len().saturating_sub(LAST_UPDATES)..];
+        let reached = thresholds
+            .iter()
+            .map(|&threshold| {
+                let steps = alone.iter().find(|p| p.1 >= threshold).map(|p| p.0);
+                let wall_s = steps.and_then(|x| wall.iter().find(|p| p.0 == x).map(|p| p.1));
+                Reached { threshold, steps, wall_s }
+            })
+            .collect();
+        Ok(RunProgress { final_training_return: mean(&tail.iter().map(|p| p.1).collect::<Vec<_>>()), reached })
+    }
 }
 
 /// A point estimate with a 95% interval.
@@ -314,8 +415,8 @@ pub struct Comparison {
     pub a: String,
     /// The second arm.
     pub b: String,
-    /// P(a's run > b's run).
-    pub probability: f64,
+    /// P(a's run > b's run), with a 95% bootstrap interval (the runs of each arm resampled).
+    pub probability: Estimate,
     /// Pairs of runs compared.
     pub pairs: usize,
 }
@@ -339,7 +440,7 @@ fn report(experiment: &Experiment, out: &Path) -> anyhow::Result<Report> {
     let mut rng = Pcg64::seed_from_u64(0x5eed);
     let mut arms = Vec::new();
     for arm in &experiment.arms {
-        let (mut runs, mut train_curves, mut alone_curves) = (Vec::new(), Vec::new(), Vec::new());
+        let (mut runs, mut train_curves, mut alone_curves, mut progress) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
         for &seed in &arm.seeds {
             let dir = arm.dir(out, seed);
             let path = dir.join(RESULT_FILE);
@@ -349,8 +450,11 @@ fn report(experiment: &Experiment, out: &Path) -> anyhow::Result<Report> {
             let text = std::fs::read_to_string(&path).with_context(|| format!("cannot read {}", path.display()))?;
             runs.push(serde_json::from_str::<RunResult>(&text).with_context(|| format!("{}", path.display()))?);
             let curve = dir.join("curve.csv");
-            train_curves.push(crate::plot::read_column(&curve, "mean_return")?);
-            alone_curves.push(crate::plot::read_column(&curve, "eval_return")?);
+            let (train, alone) =
+                (crate::plot::read_column(&curve, "mean_return")?, crate::plot::read_column(&curve, "eval_return")?);
+            progress.push(RunProgress::of(&curve, &train, &alone, &experiment.thresholds)?);
+            train_curves.push(train);
+            alone_curves.push(alone);
         }
         let means: Vec<f64> = runs.iter().map(|r| r.eval.mean_return).collect();
         let episodes: Vec<&[f64]> = runs.iter().map(|r| r.eval.returns.as_slice()).collect();
@@ -381,6 +485,7 @@ fn report(experiment: &Experiment, out: &Path) -> anyhow::Result<Report> {
             runs,
             train_curves,
             alone_curves,
+            progress,
         });
     }
     let comparisons = experiment
@@ -393,25 +498,38 @@ fn report(experiment: &Experiment, out: &Path) -> anyhow::Result<Report> {
                     .map_or(Vec::new(), |r| r.runs.iter().map(|x| x.eval.mean_return).collect())
             };
             let (xs, ys) = (finals(a), finals(b));
-            let wins: f64 = xs
-                .iter()
-                .flat_map(|x| {
-                    ys.iter().map(move |y| {
-                        if x > y {
-                            1.0
-                        } else if x == y {
-                            0.5
-                        } else {
-                            0.0
-                        }
-                    })
-                })
-                .sum();
-            let pairs = xs.len() * ys.len();
-            Comparison { a: a.clone(), b: b.clone(), probability: wins / pairs.max(1) as f64, pairs }
+            Comparison {
+                a: a.clone(),
+                b: b.clone(),
+                probability: probability_of_improvement(&mut rng, &xs, &ys),
+                pairs: xs.len() * ys.len(),
+            }
         })
         .collect();
     Ok(Report { title: experiment.title.clone(), total_timesteps: experiment.total_timesteps, arms, comparisons })
+}
+
+/// P(X > Y) for a run X of `xs` and a run Y of `ys` over all their pairs (ties count half), with
+/// a 95% bootstrap interval that resamples the runs of each; NaN where an arm has no run.
+fn probability_of_improvement(rng: &mut Pcg64, xs: &[f64], ys: &[f64]) -> Estimate {
+    let wins = |xs: &[f64], ys: &[f64]| -> f64 {
+        let pairs = xs.iter().flat_map(|x| ys.iter().map(move |y| (x, y)));
+        let score: f64 = pairs.map(|(x, y)| if x > y { 1.0 } else if x == y { 0.5 } else { 0.0 }).sum();
+        score / (xs.len() * ys.len()) as f64
+    };
+    if ys.is_empty() {
+        return Estimate { value: f64::NAN, low: f64::NAN, high: f64::NAN };
+    }
+    bootstrap(
+        rng,
+        xs,
+        |rng, picks| {
+            let xs: Vec<f64> = picks.iter().map(|&i| xs[i]).collect();
+            let ys: Vec<f64> = (0..ys.len()).map(|_| ys[rng.random_range(0..ys.len())]).collect();
+            wins(&xs, &ys)
+        },
+        |xs| wins(xs, ys),
+    )
 }
 
 fn mean(values: &[f64]) -> f64 {
@@ -484,7 +602,43 @@ impl Report {
             s += "\n";
         }
         for c in &self.comparisons {
-            s += &format!("- P({} beats {}) over {} pairs of runs: {:.2}\n", c.a, c.b, c.pairs, c.probability);
+            let p = &c.probability;
+            s += &format!(
+                "- P({} beats {}) over {} pairs of runs: {:.2} [{:.2}, {:.2}]\n",
+                c.a, c.b, c.pairs, p.value, p.low, p.high
+            );
+        }
+        s + &self.progress_table()
+    }
+
+    /// Per run: the final evaluation beside the training return and the time to each threshold.
+    fn progress_table(&self) -> String {
+        let Some(thresholds) = self.arms.iter().find_map(|a| a.progress.first()).map(|p| &p.reached) else {
+            return String::new();
+        };
+        let mut s = format!(
+            "\nPer run: the policy alone at the end ({} episodes), the ε-mixed training return of the last {LAST_UPDATES} updates, and the first evaluation during training (`run.eval_episodes` each) at or above each threshold, in environment steps and wall clock (\"-\": never).\n\n| agent | seed | alone, final | training, last {LAST_UPDATES} |",
+            self.arms.iter().find_map(|a| a.runs.first()).map_or(0, |r| r.eval.episodes)
+        );
+        for r in thresholds {
+            s += &format!(" to {:.2} |", r.threshold);
+        }
+        s += &format!("\n|---|---|---|---|{}\n", "---|".repeat(thresholds.len()));
+        for arm in &self.arms {
+            for (run, progress) in arm.runs.iter().zip(&arm.progress) {
+                s += &format!(
+                    "| {} | {} | {:.2} | {:.2} |",
+                    arm.name, run.seed, run.eval.mean_return, progress.final_training_return
+                );
+                for r in &progress.reached {
+                    s += &match (r.steps, r.wall_s) {
+                        (Some(steps), Some(wall)) => format!(" {:.2}M, {wall:.0} s |", steps / 1e6),
+                        (Some(steps), None) => format!(" {:.2}M |", steps / 1e6),
+                        _ => " - |".to_string(),
+                    };
+                }
+                s += "\n";
+            }
         }
         s
     }

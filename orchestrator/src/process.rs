@@ -14,7 +14,7 @@ use link::ipc::{IpcActorLink, IpcLearnerLink, Scope};
 use link::joined::JoinedLearnerLink;
 use link::net::{Endpoint, NetActorLink, NetLearnerLink};
 use link::wire::{PolicyId, RolloutLayout, encode_weights};
-use nets::config::{STUDENT_UPDATE_EPOCHS, StudentAlgorithm};
+use nets::config::STUDENT_UPDATE_EPOCHS;
 use nets::policy::Teacher;
 use nets::snapshot::snapshot;
 use nets::{CnnActorCritic, MlpActorCritic, Stage, TrainConfig};
@@ -156,18 +156,18 @@ pub struct LearnerArgs {
     pub security: Option<PathBuf>,
 }
 
-/// The behaviour of a stage's actors: the variant PPO's teacher mixing, or plain PPO.
+/// The behaviour of a stage's actors: the teacher mixing of the variant PPO and DAgger, or plain PPO.
 pub fn behavior_for(
     config: &TrainConfig,
     stage: Stage,
     teacher: Option<&Path>,
 ) -> anyhow::Result<Box<dyn actor::Behavior>> {
-    if stage == Stage::Teacher || config.student.algorithm == StudentAlgorithm::Ppo {
+    if stage == Stage::Teacher || !config.student.algorithm.mixes_teacher() {
         return Ok(Box::new(actor::OnPolicy));
     }
     let Some(dir) = teacher else {
         anyhow::bail!(
-            "the variant PPO student stage needs --teacher DIR (or set student.algorithm = \"ppo\" for the baseline)"
+            "a student that mixes in its teacher (student.algorithm \"variant_ppo\" or \"dagger\") needs --teacher DIR (or set student.algorithm = \"ppo\" for the baseline)"
         );
     };
     let teacher = load_teacher(dir)?;

@@ -46,7 +46,7 @@ pub enum ProgressError {
 }
 
 /// The first line of `curve.csv`.
-const CURVE_HEADER: &str = "update,global_step,wall_s,mean_return,mean_length,episodes,policy_loss,value_loss,entropy,approx_kl,clipfrac,r_visibility,r_safe_distance,r_occlusion,r_collision,is_weight_mean,is_weight_max,is_weight_clipped,eval_return,eval_length,discarded,learner_generation";
+const CURVE_HEADER: &str = "update,global_step,wall_s,mean_return,mean_length,episodes,policy_loss,value_loss,entropy,approx_kl,clipfrac,r_visibility,r_safe_distance,r_occlusion,r_collision,is_weight_mean,is_weight_max,is_weight_clipped,eval_return,eval_length,discarded,learner_generation,distill_loss";
 
 /// Where the rows of a curve beyond the checkpoint a run went on from are kept.
 const SUPERSEDED: &str = "curve.superseded.csv";
@@ -198,7 +198,7 @@ impl Progress {
         let (er, el) = (opt(eval.as_ref().map(|e| e.mean_return)), opt(eval.as_ref().map(|e| e.mean_length)));
         let discarded = log.discarded.map_or(String::new(), |why| format!("{why:?}").to_lowercase());
         let line = format!(
-            "{},{},{:.3},{},{},{},{},{},{},{},{},{rv},{rs},{ro},{rc},{wm},{wx},{wc},{er},{el},{discarded},{}",
+            "{},{},{:.3},{},{},{},{},{},{},{},{},{rv},{rs},{ro},{rc},{wm},{wx},{wc},{er},{el},{discarded},{},{}",
             log.update,
             log.global_step,
             wall,
@@ -210,7 +210,8 @@ impl Progress {
             log.entropy,
             log.approx_kl,
             log.clipfrac,
-            log.generation
+            log.generation,
+            opt(log.distill_loss)
         );
         if let Err(e) = writeln!(self.curve, "{line}") {
             self.error = Some(ProgressError::Io { path: self.curve_path.clone(), error: e });
@@ -236,6 +237,7 @@ impl Progress {
             ("charts/is_weight_clipped", log.is_weight.map(|w| w.clipped)),
             ("losses/policy_loss", Some(log.policy_loss)),
             ("losses/value_loss", Some(log.value_loss)),
+            ("losses/distill_loss", log.distill_loss),
             ("losses/entropy", Some(log.entropy)),
             ("losses/approx_kl", Some(log.approx_kl)),
             ("losses/clipfrac", Some(log.clipfrac)),

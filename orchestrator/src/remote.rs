@@ -13,7 +13,6 @@ use link::ipc::stop_requested;
 use link::net::{Endpoint, HostEvent, NetHost, NetMonitor, Router};
 use link::security::Security;
 use link::wire::{ActorMetrics, Heartbeat, JoinAnswer, JoinReply, JoinRequest, LAYOUT_VERSION, MAX_ACTORS, Role};
-use nets::config::StudentAlgorithm;
 use nets::{Stage, TrainConfig};
 use nix::sys::signal::Signal;
 use serde::Serialize;
@@ -121,7 +120,7 @@ impl RemoteHosts {
         (local_actors, remote_actors): (usize, usize),
         teacher: Option<&Path>,
     ) -> anyhow::Result<RemoteHosts> {
-        let mixes_teacher = stage == Stage::Student && config.student.algorithm == StudentAlgorithm::VariantPpo;
+        let mixes_teacher = stage == Stage::Student && config.student.algorithm.mixes_teacher();
         let teacher_files = match teacher.filter(|_| mixes_teacher) {
             Some(dir) => teacher_files(dir)?,
             None => Vec::new(),

@@ -133,6 +133,8 @@ total_timesteps = 1024
 eval_episodes = 8
 evaluate_on = "{config}"
 compare = [["plain", "slow"]]
+thresholds = [-1000.0, 1000.0]
+record = "{record}"
 [[arms]]
 name = "plain"
 label = "lr 3e-4"
@@ -147,19 +149,22 @@ config = "{config}"
 set = {{ {set} }}
 seeds = [1]
 "#,
-            config = config.display()
+            config = config.display(),
+            record = record.display()
         )
     };
     let file = dir.join("tiny-experiment.toml");
-    let out = dir.join("out");
-    let run = || {
+    let (out, record) = (dir.join("out"), dir.join("record"));
+    let run_into = |out: &Path, arms: &[&str]| {
         orchestrator::experiment::run(ExperimentArgs {
             file: file.clone(),
-            out: Some(out.clone()),
+            out: Some(out.to_path_buf()),
             report_only: false,
+            arms: arms.iter().map(|a| a.to_string()).collect(),
             display: QUIET_LINES,
         })
     };
+    let run = || run_into(&out, &[]);
 
     // A misspelt key of `set` is named.
     std::fs::write(&file, experiment("ppo.learning_rat = 1e-5")).unwrap();
@@ -195,9 +200,35 @@ seeds = [1]
     assert!(lines.iter().all(|l| l.finished() && l.steps == Some(1024) && l.stage == Some(nets::Stage::Teacher)));
     assert!(lines.iter().all(|l| l.last_eval.is_some()), "{lines:?}");
 
+    // Each run's time to the thresholds: at once to a return of -1000, never to +1000.
+    let reached = &report["arms"][0]["progress"][0]["reached"];
+    assert!(reached[0]["steps"].as_f64().is_some_and(|s| s <= 1024.0) && reached[1]["steps"].is_null(), "{reached}");
+    assert!(table.contains("| plain | 1 | ") && table.contains("to 1000.00"), "{table}");
+
     // Run again: every run is kept, none trained again.
     let curve = std::fs::read_to_string(out.join("plain-s1/curve.csv")).unwrap();
     run().unwrap();
     assert_eq!(std::fs::read_to_string(out.join("plain-s1/curve.csv")).unwrap(), curve);
+
+    // Elsewhere (a fresh clone, say), the runs come from the record, and the report is the same.
+    let elsewhere = dir.join("elsewhere");
+    run_into(&elsewhere, &["slow"]).unwrap();
+    assert!(!elsewhere.join("plain-s1").exists(), "--arms trains and takes only the arms named");
+    run_into(&elsewhere, &[]).unwrap();
+    assert_eq!(std::fs::read_to_string(elsewhere.join("plain-s1/curve.csv")).unwrap(), curve);
+    let again: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(elsewhere.join("report.json")).unwrap()).unwrap();
+    assert_eq!(again["arms"], report["arms"]);
+    let unknown = format!("{:#}", run_into(&dir.join("unused"), &["nope"]).unwrap_err());
+    assert!(unknown.contains("no arm named \"nope\""), "{unknown}");
+
+    // A recorded run of another config than its arm's is refused, not taken or trained over.
+    let mut other = learner::checkpoint::load_config(&record.join("slow-s1")).unwrap();
+    other.ppo.learning_rate = 2e-5;
+    let recorded = record.join("slow-s1/config.toml");
+    std::fs::write(&recorded, toml::to_string(&other).unwrap()).unwrap();
+    let err = format!("{:#}", run_into(&dir.join("third"), &[]).unwrap_err());
+    assert!(err.contains("slow-s1") && err.contains("another config"), "{err}");
+    assert_eq!(learner::checkpoint::load_config(&record.join("slow-s1")).unwrap(), other, "the record is left as it was");
     std::fs::remove_dir_all(&dir).unwrap();
 }

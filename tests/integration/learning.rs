@@ -34,7 +34,7 @@ fn close(got: f64, want: f64, what: &str) {
 }
 
 fn coefficients(clip_vloss: bool) -> LossCoefficients {
-    LossCoefficients { clip_coef: 0.2, dual_clip: 0.0, clip_vloss, ent_coef: 0.01, vf_coef: 0.5 }
+    LossCoefficients { clip_coef: 0.2, dual_clip: 0.0, clip_vloss, ent_coef: 0.01, vf_coef: 0.5, policy_gradient: true }
 }
 
 /// Two samples: ratio e^0.5 = 1.6487 with A = +1 (clipped to 1.2), ratio e^-0.5 = 0.6065 with
@@ -49,6 +49,7 @@ fn inputs(is_weight: Option<&[f32]>) -> LossInputs {
         returns: t1(&[2.0, 0.0]),
         entropy: t1(&[3.0]),
         is_weight: is_weight.map(t1),
+        distill: None,
     }
 }
 
@@ -94,6 +95,7 @@ fn policy_gradient(dual_clip: f64, logp: f32, logp_behavior: f32) -> f64 {
         returns: one(0.0),
         entropy: one(0.0),
         is_weight: Some(one(1.0)),
+        distill: None,
     };
     let terms = ppo_loss(&LossCoefficients { dual_clip, ..coefficients(false) }, inputs);
     let grads = terms.policy.backward();
@@ -175,7 +177,7 @@ fn gae_stops_at_episode_ends() {
 }
 
 /// A small task a test can learn: no obstacles, a slow target, short episodes.
-fn tiny_config() -> TrainConfig {
+pub(crate) fn tiny_config() -> TrainConfig {
     let mut config = TrainConfig::default();
     config.sim.obstacles.count = 0;
     config.sim.target.speed_max_m_s = 0.5;
@@ -305,7 +307,7 @@ fn bad_training_configs_name_the_field() {
 }
 
 /// The tiny task with a tiny camera and CNN, for student runs.
-fn tiny_student_config() -> TrainConfig {
+pub(crate) fn tiny_student_config() -> TrainConfig {
     let mut config = tiny_config();
     config.sim.camera.width_px = 16;
     config.sim.camera.height_px = 12;
@@ -324,7 +326,7 @@ fn tiny_student_config() -> TrainConfig {
 /// the tiny teachers of some seeds still leave the distance band in a fifth of their episodes;
 /// after 120k, seeds 2 to 5 evaluate between -0.65 and -0.19), trained once per test process and
 /// saved for every test that needs it.
-fn trained_teacher(scale_rewards: bool) -> &'static Path {
+pub(crate) fn trained_teacher(scale_rewards: bool) -> &'static Path {
     static DIRS: [OnceLock<PathBuf>; 2] = [OnceLock::new(), OnceLock::new()];
     DIRS[usize::from(scale_rewards)].get_or_init(|| {
         let mut config = tiny_config();
@@ -389,7 +391,7 @@ fn a_networks_initial_weights_follow_from_its_seed_whatever_is_seeded_after_it()
 
 /// The entropy of each update of a tiny student trained with the serial runner from the tiny
 /// teacher, as the config's variant says, with its updates' policy alone evaluated at the end.
-fn student_entropies(config: &TrainConfig) -> (Vec<f64>, f64) {
+pub(crate) fn student_entropies(config: &TrainConfig) -> (Vec<f64>, f64) {
     let teacher = trained_teacher(true);
     let device = Device::flex().autodiff();
     let state = initial_state::<CnnActorCritic>(config, None, Some(teacher), &device).unwrap();
@@ -411,8 +413,9 @@ fn the_papers_variant_grows_more_random_on_a_small_task_and_the_defaults_do_not(
     // The full task's divergence began as a student that grew more random (entropy 1.69 -> 2.0
     // before the NaN) and flew away on its own. The same happens on the tiny task (80k steps,
     // 30 s) to Algorithm 1 as written (advantages from the teacher's V_ξ, the weight π_θk/π_ξ of Eq. 6, ε constant):
-    // V_ξ values a state as if the teacher flew on from it, so the student's own actions look
-    // worse than they are and the update pushes probability away from all of them. The
+    // Why is not established (one hypothesis: V_ξ values a state as if the teacher flew on from
+    // it, so the student's own actions look worse than they are; another: the weight π_θk/π_ξ,
+    // whose expectation is infinite once the student's σ² passes twice the teacher's). The
     // defaults (the student's own values, the true mixture density, ε falling to 0) do not.
     use nets::config::{AdvantageValues, BehaviorDensity};
     let mut paper = tiny_student_config();
@@ -749,7 +752,7 @@ fn tiny_config_with_seed(seed: u64) -> TrainConfig {
 }
 
 /// A teacher batch of `n` samples, every number 0.1 except `returns[0]`.
-fn flat_batch(n: usize, first_return: f32) -> learner::update::Batch {
+pub(crate) fn flat_batch(n: usize, first_return: f32) -> learner::update::Batch {
     let mut returns = vec![0.1; n];
     returns[0] = first_return;
     learner::update::Batch {
@@ -764,7 +767,7 @@ fn flat_batch(n: usize, first_return: f32) -> learner::update::Batch {
 }
 
 /// The mean actions of `state`'s policy on a fixed observation: a fingerprint of its parameters.
-fn fingerprint(state: &RunState<MlpActorCritic>) -> Vec<f32> {
+pub(crate) fn fingerprint(state: &RunState<MlpActorCritic>) -> Vec<f32> {
     use burn::module::Module;
     use nets::policy::{ActorCritic, ObsRows};
     let obs = vec![0.3; 2 * sim::obs::TEACHER_LEN];

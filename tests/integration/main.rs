@@ -3,6 +3,7 @@
 
 mod bad_input;
 mod dashboard;
+mod distill;
 mod episodes;
 mod hosts;
 mod kernels;

@@ -12,7 +12,8 @@ use std::time::{Duration, Instant};
 use burn::module::Module;
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::tensor::{Device, Tensor, TensorData};
-use learner::loss::{LossCoefficients, LossInputs, ppo_loss};
+use learner::loss::{DistillInputs, LossCoefficients, LossInputs, ppo_loss};
+use nets::config::DistillLoss;
 use nets::model::{
     Activation, CnnActorCritic, CnnConfig, MlpActorCritic, MlpConfig, PolicyOutput, gaussian_entropy, gaussian_log_prob,
 };
@@ -47,6 +48,9 @@ pub struct LearnerReport {
     pub teacher_train_samples_per_s: f64,
     /// Training samples per second of the default student (minibatches of 256), 1 thread.
     pub student_train_samples_per_s: f64,
+    /// The same with the distillation term in the loss (MSE toward a teacher's means and
+    /// log-stds), 1 thread, measured beside it.
+    pub student_distill_train_samples_per_s: f64,
     /// Batch-1 inference of the default teacher, with sampling, per second, 1 thread.
     pub teacher_infer_per_s_batch1: f64,
     /// Batch-1 inference of the default student, with sampling, per second, 1 thread.
@@ -144,8 +148,25 @@ fn tensor1(v: Vec<f32>, device: &Device) -> Tensor<1> {
     Tensor::from_data(TensorData::new(v, [n]), device)
 }
 
-/// Training samples per second: forward, PPO loss, backward, global clip, Adam, on `minibatch`.
-fn train_rate(make: &dyn Fn(&Device) -> Net, shape: Shape, minibatch: usize, on: &Device, budget: Duration) -> f64 {
+/// Whether a training step's loss has the distillation term.
+#[derive(Clone, Copy, PartialEq)]
+enum Term {
+    /// PPO's loss alone.
+    Ppo,
+    /// With the distillation term.
+    Distill,
+}
+
+/// Training samples per second: forward, PPO loss (with `term`), backward, global clip, Adam, on
+/// `minibatch`.
+fn train_rate(
+    make: &dyn Fn(&Device) -> Net,
+    shape: Shape,
+    minibatch: usize,
+    term: Term,
+    on: &Device,
+    budget: Duration,
+) -> f64 {
     let device = on.clone().autodiff();
     let mut net = Some(make(&device));
     let mut optimizer = AdamConfig::new().with_epsilon(1e-5).init();
@@ -153,13 +174,32 @@ fn train_rate(make: &dyn Fn(&Device) -> Net, shape: Shape, minibatch: usize, on:
     let actions = uniform(minibatch * ACTION_LEN, 2);
     let old_logp: Vec<f32> = uniform(minibatch, 3).iter().map(|v| v - 4.0).collect();
     let (adv, ret) = (uniform(minibatch, 4), uniform(minibatch, 5));
+    let teacher_means = uniform(minibatch * ACTION_LEN, 8);
     let coefficients =
-        LossCoefficients { clip_coef: 0.2, dual_clip: 0.0, clip_vloss: false, ent_coef: 0.0, vf_coef: 0.5 };
+        LossCoefficients {
+            clip_coef: 0.2,
+            dual_clip: 0.0,
+            clip_vloss: false,
+            ent_coef: 0.0,
+            vf_coef: 0.5,
+            policy_gradient: true,
+        };
     best_rate(budget, minibatch as u64, || {
         let current = net.take().expect("the network is put back after every step");
         let out = current.forward(&x, minibatch, shape, &device);
         let log_std = current.log_std();
         let a = Tensor::from_data(TensorData::new(actions.clone(), [minibatch, ACTION_LEN]), &device);
+        let distill = (term == Term::Distill).then(|| DistillInputs {
+            kind: DistillLoss::Mse,
+            weight: 1.0,
+            means: out.mean.clone(),
+            log_std: log_std.clone(),
+            teacher_means: Tensor::from_data(TensorData::new(teacher_means.clone(), [minibatch, ACTION_LEN]), &device),
+            teacher_log_std: Tensor::from_data(
+                TensorData::new(vec![-1.5f32; minibatch * ACTION_LEN], [minibatch, ACTION_LEN]),
+                &device,
+            ),
+        });
         let terms = ppo_loss(
             &coefficients,
             LossInputs {
@@ -171,6 +211,7 @@ fn train_rate(make: &dyn Fn(&Device) -> Net, shape: Shape, minibatch: usize, on:
                 returns: tensor1(ret.clone(), &device),
                 entropy: gaussian_entropy(log_std),
                 is_weight: None,
+                distill,
             },
         );
         let grads = terms.total.backward();
@@ -183,7 +224,7 @@ fn train_rate(make: &dyn Fn(&Device) -> Net, shape: Shape, minibatch: usize, on:
 /// in minibatches of `minibatch`, on the threads of the current rayon pool: the learner's bound.
 pub(super) fn student_train_rate(config: &CnnConfig, image: [usize; 2], minibatch: usize, budget: Duration) -> f64 {
     let shape = Shape { features: 0, image, proprio: PROPRIO_LEN };
-    train_rate(&cnn(config.clone(), image, PROPRIO_LEN), shape, minibatch, &Device::flex(), budget)
+    train_rate(&cnn(config.clone(), image, PROPRIO_LEN), shape, minibatch, Term::Ppo, &Device::flex(), budget)
 }
 
 /// Inference per second at `batch`, with host-side sampling as an actor does it.
@@ -264,9 +305,9 @@ pub fn run(quick: bool, peer: Option<Peer<'_>>) -> anyhow::Result<LearnerReport>
 
     let (flex, ndarray) = (Device::flex(), ndarray_device());
     let mut figures = Vec::new();
-    let mut defaults = [0.0f64; 4];
-    // 6 figures on 1 and 2 threads, and the 4 of the default networks.
-    let view = crate::console::View::new("bench learner", 16, "figures", 0);
+    let mut defaults = [0.0f64; 5];
+    // 6 figures on 1 and 2 threads, and the 5 of the default networks.
+    let view = crate::console::View::new("bench learner", 17, "figures", 0);
     for threads in [1, 2] {
         let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build()?;
         pool.install(|| {
@@ -282,10 +323,10 @@ pub fn run(quick: bool, peer: Option<Peer<'_>>) -> anyhow::Result<LearnerReport>
             };
             let (mlp, cnn) = (mlp_shape(64), cnn_shape([64, 64], 0));
             let reference: [(&str, &RateOn<'_>); 6] = [
-                ("mlp train mb4096", &|on, b| train_rate(&reference_mlp, mlp, 4096, on, b)),
+                ("mlp train mb4096", &|on, b| train_rate(&reference_mlp, mlp, 4096, Term::Ppo, on, b)),
                 ("mlp infer bs64", &|on, b| infer_rate(&reference_mlp, mlp, 64, on, b)),
                 ("mlp infer bs1", &|on, b| infer_rate(&reference_mlp, mlp, 1, on, b)),
-                ("cnn train mb256", &|on, b| train_rate(&reference_cnn, cnn, 256, on, b)),
+                ("cnn train mb256", &|on, b| train_rate(&reference_cnn, cnn, 256, Term::Ppo, on, b)),
                 ("cnn infer bs1", &|on, b| infer_rate(&reference_cnn, cnn, 1, on, b)),
                 ("cnn infer bs16", &|on, b| infer_rate(&reference_cnn, cnn, 16, on, b)),
             ];
@@ -296,13 +337,15 @@ pub fn run(quick: bool, peer: Option<Peer<'_>>) -> anyhow::Result<LearnerReport>
             if threads == 1 {
                 let (teacher, student) = (mlp_shape(TEACHER_LEN), cnn_shape([48, 64], PROPRIO_LEN));
                 defaults = [
-                    train_rate(&default_mlp, teacher, 4096, &flex, budget),
-                    train_rate(&default_cnn, student, 256, &flex, budget),
+                    train_rate(&default_mlp, teacher, 4096, Term::Ppo, &flex, budget),
+                    train_rate(&default_cnn, student, 256, Term::Ppo, &flex, budget),
                     infer_rate(&default_mlp, teacher, 1, &flex, budget),
                     infer_rate(&default_cnn, student, 1, &flex, budget),
+                    train_rate(&default_cnn, student, 256, Term::Distill, &flex, budget),
                 ];
                 push("teacher (default) train mb4096", defaults[0], None);
                 push("student (default) train mb256", defaults[1], None);
+                push("student (default) train mb256 + distillation", defaults[4], None);
                 push("teacher (default) infer bs1", defaults[2], None);
                 push("student (default) infer bs1", defaults[3], None);
             }
@@ -323,6 +366,7 @@ pub fn run(quick: bool, peer: Option<Peer<'_>>) -> anyhow::Result<LearnerReport>
         machine: Machine::current(),
         teacher_train_samples_per_s: defaults[0],
         student_train_samples_per_s: defaults[1],
+        student_distill_train_samples_per_s: defaults[4],
         teacher_infer_per_s_batch1: defaults[2],
         student_infer_per_s_batch1: defaults[3],
         figures,
@@ -370,14 +414,14 @@ impl LearnerReport {
             out += "(ndarray is not in this build: build with `--features ndarray` to time it)\n\n";
         }
         out += &format!(
-            "{:<32} {:>7} {:>10} {:>10} {:>10} {:>8} {:>10}\n",
+            "{:<46} {:>7} {:>10} {:>10} {:>10} {:>8} {:>10}\n",
             "figure", "threads", "flex", "ndarray", "pytorch", "x torch", "x ndarray"
         );
         let rate = |r: Option<f64>| r.map_or("-".to_string(), |r| format!("{r:.0}"));
         let ratio = |flex: f64, other: Option<f64>| other.map_or("-".to_string(), |o| format!("{:.2}", flex / o));
         for f in &self.figures {
             out += &format!(
-                "{:<32} {:>7} {:>10.0} {:>10} {:>10} {:>8} {:>10}\n",
+                "{:<46} {:>7} {:>10.0} {:>10} {:>10} {:>8} {:>10}\n",
                 f.name,
                 f.threads,
                 f.samples_per_s,

@@ -33,7 +33,7 @@ use sim::ACTION_LEN;
 use sim::obs::{PROPRIO_LEN, TEACHER_LEN};
 
 /// Layout version of every message defined here; a receiver rejects any other.
-pub const LAYOUT_VERSION: u32 = 5;
+pub const LAYOUT_VERSION: u32 = 6;
 
 /// The most actor processes one run may have (publishers on the rollout service).
 pub const MAX_ACTORS: usize = 64;
@@ -112,6 +112,11 @@ pub enum Field {
     LogpBehavior,
     /// Log-probability of the action under the teacher (π_ξ; student stage).
     LogpTeacher,
+    /// The teacher's mean action at the state, `[steps, envs, ACTION_LEN]` (student stage; zero
+    /// where the actors do not mix in a teacher), for the distillation term.
+    TeacherMeans,
+    /// The teacher's log standard deviation there, `[steps, envs, ACTION_LEN]` (as `TeacherMeans`).
+    TeacherLogStd,
     /// The value the advantages are computed from: the teacher's V_ξ in the variant PPO, else the policy's.
     Values,
     /// The trained policy's own value estimate (student stage; used for value clipping).
@@ -134,13 +139,15 @@ pub enum Field {
 
 impl Field {
     /// Every field, in payload order.
-    pub const ALL: [Field; 15] = [
+    pub const ALL: [Field; 17] = [
         Field::TeacherObs,
         Field::Depth,
         Field::Proprio,
         Field::Actions,
         Field::LogpBehavior,
         Field::LogpTeacher,
+        Field::TeacherMeans,
+        Field::TeacherLogStd,
         Field::Values,
         Field::ValuesStudent,
         Field::Rewards,
@@ -180,6 +187,7 @@ impl RolloutLayout {
                 Field::Depth if student => samples * pixels,
                 Field::Proprio if student => samples * PROPRIO_LEN,
                 Field::Actions => samples * ACTION_LEN,
+                Field::TeacherMeans | Field::TeacherLogStd if student => samples * ACTION_LEN,
                 Field::LogpTeacher | Field::ValuesStudent if student => samples,
                 Field::LogpBehavior
                 | Field::Values
@@ -248,6 +256,8 @@ impl RolloutLayout {
             actions: take(Field::Actions),
             logp_behavior: take(Field::LogpBehavior),
             logp_teacher: take(Field::LogpTeacher),
+            teacher_means: take(Field::TeacherMeans),
+            teacher_log_std: take(Field::TeacherLogStd),
             values: take(Field::Values),
             values_student: take(Field::ValuesStudent),
             rewards: take(Field::Rewards),
@@ -270,6 +280,8 @@ pub struct ChunkFields<'a> {
     pub actions: &'a mut [f32],
     pub logp_behavior: &'a mut [f32],
     pub logp_teacher: &'a mut [f32],
+    pub teacher_means: &'a mut [f32],
+    pub teacher_log_std: &'a mut [f32],
     pub values: &'a mut [f32],
     pub values_student: &'a mut [f32],
     pub rewards: &'a mut [f32],

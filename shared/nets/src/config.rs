@@ -95,6 +95,31 @@ pub enum StudentAlgorithm {
     /// Standard PPO on the student's observations without a teacher (the paper's
     /// vision-standard baselines; set `sim.reward.visibility_weight` to 1 or 0.1).
     Ppo,
+    /// Pure imitation (DAgger, Ross et al., 2011): the actors' ε-mixed rollouts, ε playing
+    /// DAgger's β, and a loss of the distillation term alone (and the value head's), no policy
+    /// gradient.
+    Dagger,
+}
+
+impl StudentAlgorithm {
+    /// Whether its actors mix in the teacher (and so record the teacher's action distribution
+    /// at every state they visit).
+    pub fn mixes_teacher(self) -> bool {
+        matches!(self, StudentAlgorithm::VariantPpo | StudentAlgorithm::Dagger)
+    }
+}
+
+/// How the distillation term measures the student's action distribution against the teacher's.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DistillLoss {
+    /// The squared distance of the means (the teacher's clipped to the action box [-1, 1], the
+    /// box the simulator clamps actions to) plus that of the log standard deviations, summed
+    /// over the action dimensions: the stable choice for continuous actions (rl_games PR 378).
+    Mse,
+    /// KL(π_ξ ‖ π_θ) of the two diagonal Gaussians (the teacher's mean clipped as for `mse`):
+    /// the mean error is weighed by 1/σ_θ², so it pulls hard once the student is confident.
+    Kl,
 }
 
 /// The denominator of the importance weight.
@@ -129,6 +154,14 @@ pub struct StudentConfig {
     pub advantage_values: AdvantageValues,
     /// The weight's denominator.
     pub behavior_density: BehaviorDensity,
+    /// Weight of the distillation term (the student's action distribution pulled toward the
+    /// teacher's at every sample) at the start of the run; 0 leaves the variant PPO's loss as
+    /// without it. `dagger` needs it above 0; plain `ppo`, which has no teacher, does not use it.
+    pub distill_weight_start: f64,
+    /// Its weight at the end of the run, reached linearly; equal to the start for a constant one.
+    pub distill_weight_end: f64,
+    /// How the distillation term compares the two distributions.
+    pub distill_loss: DistillLoss,
 }
 
 /// Epochs over each rollout of a student that takes its teacher's config (`quadtrack train
@@ -152,7 +185,18 @@ impl Default for StudentConfig {
             dual_clip: 3.0,
             advantage_values: AdvantageValues::Student,
             behavior_density: BehaviorDensity::Mixture,
+            distill_weight_start: 0.0,
+            distill_weight_end: 0.0,
+            distill_loss: DistillLoss::Mse,
         }
+    }
+}
+
+impl StudentConfig {
+    /// Whether the student's loss has the distillation term at some point of its run (the
+    /// learner then keeps the teacher's action distributions of every sample).
+    pub fn distills(&self) -> bool {
+        self.algorithm.mixes_teacher() && (self.distill_weight_start > 0.0 || self.distill_weight_end > 0.0)
     }
 }
 
@@ -325,6 +369,14 @@ impl TrainConfig {
             "must be > 0",
             st.is_weight_max,
         )?;
+        for (field, value) in
+            [("student.distill_weight_start", st.distill_weight_start), ("student.distill_weight_end", st.distill_weight_end)]
+        {
+            require(value.is_finite() && value >= 0.0, field, "must be >= 0", value)?;
+            if st.algorithm == StudentAlgorithm::Dagger {
+                require(value > 0.0, field, "must be > 0 with student.algorithm = \"dagger\", whose loss it is", value)?;
+            }
+        }
         require(self.run.log_every >= 1, "run.log_every", "must be >= 1", self.run.log_every)?;
         require(self.run.eval_episodes >= 1, "run.eval_episodes", "must be >= 1", self.run.eval_episodes)?;
         let interval = self.run.checkpoint_interval_s;
@@ -358,8 +410,19 @@ impl TrainConfig {
 
     /// ε at update `update` of the run: linear from `eps_start` to `eps_end`.
     pub fn eps_at(&self, update: usize) -> f64 {
+        self.linear_schedule(self.student.eps_start, self.student.eps_end, update)
+    }
+
+    /// The distillation term's weight at update `update` of the run: linear from
+    /// `distill_weight_start` to `distill_weight_end`.
+    pub fn distill_weight_at(&self, update: usize) -> f64 {
+        self.linear_schedule(self.student.distill_weight_start, self.student.distill_weight_end, update)
+    }
+
+    /// `start` at the first update, `end` at the last, linear in between (and after).
+    fn linear_schedule(&self, start: f64, end: f64, update: usize) -> f64 {
         let frac = update as f64 / (self.num_updates().max(2) - 1) as f64;
-        self.student.eps_start + (self.student.eps_end - self.student.eps_start) * frac.min(1.0)
+        start + (end - start) * frac.min(1.0)
     }
 
     /// Rollout-and-update iterations the run takes.
