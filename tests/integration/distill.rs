@@ -205,6 +205,9 @@ fn bad_student_fields_are_named() {
     assert!(!ppo.student.distills());
 }
 
+/// How far below its tiny teacher a tiny student may evaluate and count as its equal.
+const MARGIN: f64 = 1.0;
+
 #[test]
 fn on_the_tiny_task_distillation_brings_the_student_to_its_teacher_where_the_variant_ppo_alone_does_not() {
     let teacher = trained_teacher(true);
@@ -219,15 +222,29 @@ fn on_the_tiny_task_distillation_brings_the_student_to_its_teacher_where_the_var
     )
     .unwrap()
     .mean_return;
+    // The variant PPO with the lab's best settings (own values, mixture density, ε 0.5 -> 0),
+    // with and without the distillation term, and the defaults (DAgger).
     let mut variant = tiny_student_config();
     variant.run.seed = 2;
-    variant.student = nets::config::StudentConfig::default();
-    (variant.student.distill_weight_start, variant.student.distill_weight_end) = (0.0, 0.0);
+    variant.student = nets::config::StudentConfig {
+        algorithm: StudentAlgorithm::VariantPpo,
+        distill_weight_start: 0.0,
+        distill_weight_end: 0.0,
+        ..nets::config::StudentConfig::default()
+    };
     let mut distill = variant.clone();
     (distill.student.distill_weight_start, distill.student.distill_weight_end) = (1.0, 1.0);
+    let mut dagger = variant.clone();
+    dagger.student = nets::config::StudentConfig::default();
+    assert_eq!(dagger.student.algorithm, StudentAlgorithm::Dagger);
     let (_, variant_alone) = student_entropies(&variant);
     let (_, distill_alone) = student_entropies(&distill);
-    eprintln!("tiny teacher {teacher_alone:.2}, variant PPO {variant_alone:.2}, with distillation {distill_alone:.2}");
-    assert!(distill_alone > teacher_alone - 1.0, "distilled {distill_alone:.2}, teacher {teacher_alone:.2}");
-    assert!(variant_alone < teacher_alone - 1.0, "variant PPO {variant_alone:.2}, teacher {teacher_alone:.2}");
+    let (_, dagger_alone) = student_entropies(&dagger);
+    eprintln!(
+        "tiny teacher {teacher_alone:.2}, variant PPO {variant_alone:.2}, with distillation {distill_alone:.2}, DAgger {dagger_alone:.2}"
+    );
+    for (what, alone) in [("with distillation", distill_alone), ("DAgger", dagger_alone)] {
+        assert!(alone > teacher_alone - MARGIN, "{what} {alone:.2}, teacher {teacher_alone:.2}");
+    }
+    assert!(variant_alone < teacher_alone - MARGIN, "variant PPO {variant_alone:.2}, teacher {teacher_alone:.2}");
 }

@@ -317,6 +317,9 @@ pub(crate) fn tiny_student_config() -> TrainConfig {
     config.ppo.num_envs = 16;
     config.ppo.total_timesteps = 80_000;
     config.ppo.update_epochs = 3;
+    // The variant PPO of the lab (docs/student-lab.md), not the defaults (DAgger).
+    config.student.algorithm = nets::config::StudentAlgorithm::VariantPpo;
+    (config.student.distill_weight_start, config.student.distill_weight_end) = (0.0, 0.0);
     config.student.eps_start = 0.3;
     config.student.eps_end = 0.3;
     config
@@ -409,39 +412,45 @@ pub(crate) fn student_entropies(config: &TrainConfig) -> (Vec<f64>, f64) {
 }
 
 #[test]
-fn the_papers_variant_grows_more_random_on_a_small_task_and_the_defaults_do_not() {
+fn the_papers_variant_grows_more_random_on_a_small_task_and_the_labs_best_variant_does_not() {
     // The full task's divergence began as a student that grew more random (entropy 1.69 -> 2.0
     // before the NaN) and flew away on its own. The same happens on the tiny task (80k steps,
     // 30 s) to Algorithm 1 as written (advantages from the teacher's V_ξ, the weight π_θk/π_ξ of Eq. 6, ε constant):
     // Why is not established (one hypothesis: V_ξ values a state as if the teacher flew on from
     // it, so the student's own actions look worse than they are; another: the weight π_θk/π_ξ,
-    // whose expectation is infinite once the student's σ² passes twice the teacher's). The
-    // defaults (the student's own values, the true mixture density, ε falling to 0) do not.
+    // whose expectation is infinite once the student's σ² passes twice the teacher's). The lab's
+    // best variant (the student's own values, the true mixture density, ε falling to 0, the
+    // student's defaults before DAgger) does not.
     use nets::config::{AdvantageValues, BehaviorDensity};
     let mut paper = tiny_student_config();
     // On student seed 2 the entropy rises for Algorithm 1 (1.67 -> 1.87) and its student flies
-    // away on its own (-11.2), while the defaults' falls (1.67 -> 1.56) and it tracks (-2.6).
+    // away on its own (-11.2), while the lab's best variant's falls (1.67 -> 1.56) and it tracks (-2.6).
     paper.run.seed = 2;
     paper.student.advantage_values = AdvantageValues::Teacher;
     paper.student.behavior_density = BehaviorDensity::Teacher;
     let mut defaults = paper.clone();
-    defaults.student = nets::config::StudentConfig::default();
+    defaults.student = nets::config::StudentConfig {
+        algorithm: nets::config::StudentAlgorithm::VariantPpo,
+        distill_weight_start: 0.0,
+        distill_weight_end: 0.0,
+        ..nets::config::StudentConfig::default()
+    };
     let (paper, paper_alone) = student_entropies(&paper);
     let (defaults, defaults_alone) = student_entropies(&defaults);
     let tail = |e: &[f64]| e[e.len() - 10..].iter().sum::<f64>() / 10.0;
     eprintln!(
-        "entropy: paper {:.3} -> {:.3} (alone {paper_alone:.2}), defaults {:.3} -> {:.3} (alone {defaults_alone:.2})",
+        "entropy: paper {:.3} -> {:.3} (alone {paper_alone:.2}), the lab's best {:.3} -> {:.3} (alone {defaults_alone:.2})",
         paper[0],
         tail(&paper),
         defaults[0],
         tail(&defaults)
     );
     assert!(tail(&paper) > paper[0] + 0.15, "the paper's variant: entropy {:.3} -> {:.3}", paper[0], tail(&paper));
-    assert!(tail(&defaults) < defaults[0], "the defaults: entropy {:.3} -> {:.3}", defaults[0], tail(&defaults));
-    // And on its own the paper's student flies away, the defaults' tracks.
+    assert!(tail(&defaults) < defaults[0], "the lab's best: entropy {:.3} -> {:.3}", defaults[0], tail(&defaults));
+    // And on its own the paper's student flies away, the lab's best variant's tracks.
     assert!(
         paper_alone < defaults_alone - 3.0,
-        "alone: the paper's variant {paper_alone:.2}, the defaults {defaults_alone:.2}"
+        "alone: the paper's variant {paper_alone:.2}, the lab's best {defaults_alone:.2}"
     );
 }
 
@@ -678,7 +687,7 @@ fn the_shipped_student_loads_and_flies_on_its_own() {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/student");
     let report = orchestrator::cli::evaluate::<CnnActorCritic>(&dir, 4, true, actor::eval::EVAL_SEED, None).unwrap();
     assert_eq!(report.episodes, 4);
-    // It evaluates at -2.29 over 256 episodes, 484 steps long; an untrained student leaves the
+    // It evaluates at -0.80 over 256 episodes, 492 steps long; an untrained student leaves the
     // distance band within about 50 steps.
     assert!(report.mean_length > 150.0, "{report:?}");
 }

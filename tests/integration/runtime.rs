@@ -818,7 +818,8 @@ fn the_student_stage_runs_over_the_runtime_with_a_teacher() {
     let mut config = TrainConfig::read(&config_path).unwrap();
     config.ppo.update_epochs = 16;
     std::fs::write(&config_path, toml::to_string(&config).unwrap()).unwrap();
-    // An untrained teacher is enough to exercise the ε-mixing and the importance weights.
+    // An untrained teacher is enough to exercise the ε-mixing and the teacher's actions in the
+    // chunks (the default student, DAgger, learns from them).
     let teacher_dir = dir.join("teacher");
     let device = burn::tensor::Device::flex().autodiff();
     let mut teacher = RunState::<MlpActorCritic>::init(&config, &device).unwrap();

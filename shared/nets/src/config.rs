@@ -171,22 +171,24 @@ pub struct StudentConfig {
 /// defaults").
 pub const STUDENT_UPDATE_EPOCHS: usize = 3;
 
-/// The defaults are the variant PPO that teaches the student on this task: the true mixture
-/// density, the student's own values, ε falling from 0.5 to 0 (README, Fig. 9, and
-/// `docs/student-lab.md`). The paper's Algorithm 1 as written is `advantage_values = "teacher"`,
-/// `behavior_density = "teacher"` and a constant ε.
+/// The defaults are the method that met the goal of a student within 0.5 of its teacher soonest
+/// (README, "Fig. 9 that decides"): DAgger on the ε-mixed rollouts, ε falling from 0.5 to 0, the
+/// distillation term (MSE) at weight 1. The variant PPO's fields keep the values that taught it
+/// best before (the true mixture density, the student's own values; `docs/student-lab.md`); the
+/// paper's Algorithm 1 as written is `algorithm = "variant_ppo"`, `advantage_values = "teacher"`,
+/// `behavior_density = "teacher"`, `distill_weight_start = distill_weight_end = 0` and a constant ε.
 impl Default for StudentConfig {
     fn default() -> Self {
         StudentConfig {
-            algorithm: StudentAlgorithm::VariantPpo,
+            algorithm: StudentAlgorithm::Dagger,
             eps_start: 0.5,
             eps_end: 0.0,
             is_weight_max: 5.0,
             dual_clip: 3.0,
             advantage_values: AdvantageValues::Student,
             behavior_density: BehaviorDensity::Mixture,
-            distill_weight_start: 0.0,
-            distill_weight_end: 0.0,
+            distill_weight_start: 1.0,
+            distill_weight_end: 1.0,
             distill_loss: DistillLoss::Mse,
         }
     }
