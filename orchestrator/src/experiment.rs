@@ -579,6 +579,10 @@ impl Report {
         );
         s += "| agent | runs | final return per seed (± std over episodes) | mean [95% CI] | IQM [95% CI] | reach the time limit | wall clock per run |\n|---|---|---|---|---|---|---|\n";
         for arm in &self.arms {
+            if arm.runs.is_empty() {
+                s += &format!("| {} | 0 | not run yet | | | | |\n", arm.label);
+                continue;
+            }
             let per_seed: Vec<String> = arm
                 .runs
                 .iter()
@@ -602,6 +606,10 @@ impl Report {
             s += "\n";
         }
         for c in &self.comparisons {
+            if c.pairs == 0 {
+                s += &format!("- P({} beats {}): no pair of runs yet\n", c.a, c.b);
+                continue;
+            }
             let p = &c.probability;
             s += &format!(
                 "- P({} beats {}) over {} pairs of runs: {:.2} [{:.2}, {:.2}]\n",

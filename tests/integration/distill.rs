@@ -44,7 +44,7 @@ fn the_distillation_losses_by_hand() {
     // MSE: per sample Σ (μ - clip(μ_ξ))² + Σ (log σ - log σ_ξ)², log σ = -1 against -1.5.
     let log_std = || t1(&[-1.0; ACTION_LEN]);
     let mse = scalar(distill_loss(two_samples(DistillLoss::Mse, means(), log_std())));
-    let want = ((0.25 + 1.0) + (1.0 + 0.04)) / 2.0 + ACTION_LEN as f64 * 0.25;
+    let want = (0.25 + (1.0 + 0.04)) / 2.0 + ACTION_LEN as f64 * 0.25;
     assert!((mse - want).abs() < 1e-5, "mse {mse} != {want}");
     // KL(N(μ_ξ, σ_ξ²) ‖ N(μ, σ²)) per dimension: log σ/σ_ξ + (σ_ξ² + (μ_ξ - μ)²) / (2σ²) - 1/2.
     let kl = scalar(distill_loss(two_samples(DistillLoss::Kl, means(), log_std())));
@@ -85,14 +85,14 @@ fn the_mse_term_pulls_each_mean_toward_the_clipped_teacher_mean() {
         teacher_log_std: Tensor::from_data(TensorData::new(vec![-1.5f32; 2 * ACTION_LEN], [2, ACTION_LEN]), &device),
     };
     let grads = distill_loss(inputs).backward();
-    let g_means: Vec<f32> = means.grad(&grads).unwrap().into_data().to_vec().unwrap();
+    let g_means: Vec<f32> = means.grad(&grads).unwrap().into_data().try_to_vec::<f32>().unwrap();
     // d/dμ of mean_b Σ (μ - clip(μ_ξ))² = 2 (μ - clip(μ_ξ)) / B, B = 2.
     let want = [-0.5, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0, 0.2];
     for (g, w) in g_means.iter().zip(want) {
         assert!((g - w).abs() < 1e-6, "means' gradient {g_means:?}, want {want:?}");
     }
     // d/d log σ of mean_b Σ (log σ - log σ_ξ)² = 2 (log σ - log σ_ξ) = 1 per dimension.
-    let g_log_std: Vec<f32> = log_std.grad(&grads).unwrap().into_data().to_vec().unwrap();
+    let g_log_std: Vec<f32> = log_std.grad(&grads).unwrap().into_data().try_to_vec::<f32>().unwrap();
     assert!(g_log_std.iter().all(|g| (g - 1.0).abs() < 1e-6), "log std's gradient {g_log_std:?}");
 }
 
@@ -122,6 +122,8 @@ fn the_weighted_term_adds_to_the_ppo_loss_and_imitation_drops_the_policy_gradien
     let (plain_total, with_total) = (scalar(plain.total.clone()), scalar(with.total));
     assert!((with_total - (plain_total + 0.5 * distill)).abs() < 1e-5, "{with_total} != {plain_total} + 0.5 * {distill}");
     assert_eq!(scalar(plain.distill), 0.0, "no term, nothing logged");
+    let zero = ppo_loss(&coefficients, inputs(Some(term(0.0))));
+    assert_eq!(scalar(zero.total).to_bits(), plain_total.to_bits(), "a weight of 0 adds nothing, bit for bit");
     // Pure imitation: the value loss and the distillation term, no surrogate, no entropy bonus.
     let imitation = ppo_loss(&LossCoefficients { policy_gradient: false, ..coefficients }, inputs(Some(term(1.0))));
     let want = 0.5 * scalar(plain.value) + distill;
@@ -162,7 +164,8 @@ fn a_distillation_weight_of_0_leaves_the_update_bit_for_bit_and_a_weight_moves_i
     // The teacher's actions in the batch, at weight 0: the parameters are those without them.
     let without = update(&config, &plain);
     assert_eq!(update(&config, &with_teacher), without, "weight 0 changes nothing, bit for bit");
-    // A weight moves every mean nearer the teacher's than the update without the term leaves it.
+    // A weight moves the means nearer the teacher's than they were and than the update without
+    // the term leaves them.
     let mut distilling = config.clone();
     (distilling.student.distill_weight_start, distilling.student.distill_weight_end) = (5.0, 5.0);
     let pulled = update(&distilling, &with_teacher);
@@ -170,7 +173,7 @@ fn a_distillation_weight_of_0_leaves_the_update_bit_for_bit_and_a_weight_moves_i
         means.chunks(ACTION_LEN).flat_map(|m| m.iter().zip(teacher_mean).map(|(a, b)| (a - b).powi(2))).sum()
     };
     assert!(
-        distance(&pulled) < distance(&without) && distance(&without) <= distance(&before) + 1e-3,
+        distance(&pulled) < distance(&without) && distance(&pulled) < distance(&before),
         "distance to the teacher: before {:.4}, plain update {:.4}, distilled {:.4}",
         distance(&before),
         distance(&without),
@@ -188,8 +191,8 @@ fn bad_student_fields_are_named() {
     check("[student]\ndistill_loss = \"l1\"", "unknown variant `l1`");
     check("[student]\ndistill_weight_start = -1.0", "student.distill_weight_start");
     check("[student]\ndistill_weight_end = nan", "student.distill_weight_end");
-    check("[student]\nalgorithm = \"dagger\"", "student.distill_weight_start");
-    check("[student]\nalgorithm = \"dagger\"\ndistill_weight_start = 1.0", "student.distill_weight_end");
+    check("[student]\nalgorithm = \"dagger\"\ndistill_weight_start = 0.0", "student.distill_weight_start");
+    check("[student]\nalgorithm = \"dagger\"\ndistill_weight_end = 0.0", "student.distill_weight_end");
     check("[student]\nalgorithm = \"ppo\"\ndistill_weight_end = -1.0", "student.distill_weight_end");
     check("[student]\neps_start = 1.5", "student.eps_start");
     check("[student]\ndistil_weight_start = 1.0", "unknown field");

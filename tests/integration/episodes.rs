@@ -126,6 +126,7 @@ fn an_experiment_runs_every_arm_and_seed_once_and_reports_them() {
     let dir = scratch("experiment");
     let config = dir.join("tiny.toml");
     std::fs::write(&config, toml::to_string(&tiny_teacher_config()).unwrap()).unwrap();
+    let record = dir.join("record");
     let experiment = |set: &str| {
         format!(
             r#"title = "tiny"
@@ -154,7 +155,7 @@ seeds = [1]
         )
     };
     let file = dir.join("tiny-experiment.toml");
-    let (out, record) = (dir.join("out"), dir.join("record"));
+    let out = dir.join("out");
     let run_into = |out: &Path, arms: &[&str]| {
         orchestrator::experiment::run(ExperimentArgs {
             file: file.clone(),

@@ -561,12 +561,14 @@ fn a_killed_learner_is_restarted_from_its_checkpoint_and_the_run_finishes() {
     let (_, state) = load::<MlpActorCritic>(&dir.join("out"), &device).unwrap();
     assert_eq!(state.updates_done as u64, UPDATES_WITH_A_KILL);
     let curve = std::fs::read_to_string(dir.join("out/curve.csv")).unwrap();
+    let column = |name: &str| curve.lines().next().unwrap().split(',').position(|c| c == name).unwrap();
+    let (update, step, generation) = (column("update"), column("global_step"), column("learner_generation"));
     let rows: Vec<(u64, u64, u32)> = curve
         .lines()
         .skip(1)
         .map(|l| {
             let f: Vec<&str> = l.split(',').collect();
-            (f[0].parse().unwrap(), f[1].parse().unwrap(), f.last().unwrap().parse().unwrap())
+            (f[update].parse().unwrap(), f[step].parse().unwrap(), f[generation].parse().unwrap())
         })
         .collect();
     assert!(rows.windows(2).all(|w| w[1].0 == w[0].0 + 1 && w[1].1 > w[0].1), "one row per update, in order");
