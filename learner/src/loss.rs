@@ -142,9 +142,7 @@ pub fn distill_loss(d: DistillInputs) -> Tensor<1> {
     let teacher_means = d.teacher_means.clamp(-1.0, 1.0);
     let log_std = d.log_std.unsqueeze_dim::<2>(0);
     let per_dimension = match d.kind {
-        DistillLoss::Mse => {
-            (d.means - teacher_means).powf_scalar(2.0) + (log_std - d.teacher_log_std).powf_scalar(2.0)
-        }
+        DistillLoss::Mse => (d.means - teacher_means).powf_scalar(2.0) + (log_std - d.teacher_log_std).powf_scalar(2.0),
         // KL(N(μ_ξ, σ_ξ²) ‖ N(μ_θ, σ_θ²)) = log σ_θ/σ_ξ + (σ_ξ² + (μ_ξ - μ_θ)²) / (2 σ_θ²) - 1/2.
         DistillLoss::Kl => {
             let teacher_var = (d.teacher_log_std.clone() * 2.0).exp();

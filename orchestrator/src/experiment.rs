@@ -440,7 +440,8 @@ fn report(experiment: &Experiment, out: &Path) -> anyhow::Result<Report> {
     let mut rng = Pcg64::seed_from_u64(0x5eed);
     let mut arms = Vec::new();
     for arm in &experiment.arms {
-        let (mut runs, mut train_curves, mut alone_curves, mut progress) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        let (mut runs, mut train_curves, mut alone_curves, mut progress) =
+            (Vec::new(), Vec::new(), Vec::new(), Vec::new());
         for &seed in &arm.seeds {
             let dir = arm.dir(out, seed);
             let path = dir.join(RESULT_FILE);
@@ -514,7 +515,17 @@ fn report(experiment: &Experiment, out: &Path) -> anyhow::Result<Report> {
 fn probability_of_improvement(rng: &mut Pcg64, xs: &[f64], ys: &[f64]) -> Estimate {
     let wins = |xs: &[f64], ys: &[f64]| -> f64 {
         let pairs = xs.iter().flat_map(|x| ys.iter().map(move |y| (x, y)));
-        let score: f64 = pairs.map(|(x, y)| if x > y { 1.0 } else if x == y { 0.5 } else { 0.0 }).sum();
+        let score: f64 = pairs
+            .map(|(x, y)| {
+                if x > y {
+                    1.0
+                } else if x == y {
+                    0.5
+                } else {
+                    0.0
+                }
+            })
+            .sum();
         score / (xs.len() * ys.len()) as f64
     };
     if ys.is_empty() {

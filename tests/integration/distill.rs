@@ -69,10 +69,10 @@ fn the_distillation_losses_by_hand() {
 #[test]
 fn the_mse_term_pulls_each_mean_toward_the_clipped_teacher_mean() {
     let device = Device::flex().autodiff();
-    let means = Tensor::<2>::from_data(TensorData::new(vec![0.0f32; 2 * ACTION_LEN], [2, ACTION_LEN]), &device)
-        .require_grad();
-    let log_std = Tensor::<1>::from_data(TensorData::new(vec![-1.0f32; ACTION_LEN], [ACTION_LEN]), &device)
-        .require_grad();
+    let means =
+        Tensor::<2>::from_data(TensorData::new(vec![0.0f32; 2 * ACTION_LEN], [2, ACTION_LEN]), &device).require_grad();
+    let log_std =
+        Tensor::<1>::from_data(TensorData::new(vec![-1.0f32; ACTION_LEN], [ACTION_LEN]), &device).require_grad();
     let inputs = DistillInputs {
         kind: DistillLoss::Mse,
         weight: 1.0,
@@ -98,19 +98,8 @@ fn the_mse_term_pulls_each_mean_toward_the_clipped_teacher_mean() {
 
 #[test]
 fn the_weighted_term_adds_to_the_ppo_loss_and_imitation_drops_the_policy_gradient() {
-    let coefficients =
-        LossCoefficients { clip_coef: 0.2, dual_clip: 0.0, clip_vloss: false, ent_coef: 0.01, vf_coef: 0.5, policy_gradient: true };
-    let inputs = |distill: Option<DistillInputs>| LossInputs {
-        logp: t1(&[-1.0, -2.0]),
-        logp_behavior: t1(&[-1.5, -1.5]),
-        advantages: t1(&[1.0, -2.0]),
-        values: t1(&[1.0, 0.0]),
-        values_old: t1(&[0.5, 0.5]),
-        returns: t1(&[2.0, 0.0]),
-        entropy: t1(&[3.0]),
-        is_weight: None,
-        distill,
-    };
+    let coefficients = crate::learning::coefficients(false);
+    let inputs = |distill: Option<DistillInputs>| LossInputs { distill, ..crate::learning::inputs(None) };
     let term = |weight: f64| {
         let mut d = two_samples(DistillLoss::Mse, t2(&[[0.0; ACTION_LEN]; 2]), t1(&[-1.0; ACTION_LEN]));
         d.weight = weight;
@@ -120,7 +109,10 @@ fn the_weighted_term_adds_to_the_ppo_loss_and_imitation_drops_the_policy_gradien
     let with = ppo_loss(&coefficients, inputs(Some(term(0.5))));
     let distill = scalar(with.distill.clone());
     let (plain_total, with_total) = (scalar(plain.total.clone()), scalar(with.total));
-    assert!((with_total - (plain_total + 0.5 * distill)).abs() < 1e-5, "{with_total} != {plain_total} + 0.5 * {distill}");
+    assert!(
+        (with_total - (plain_total + 0.5 * distill)).abs() < 1e-5,
+        "{with_total} != {plain_total} + 0.5 * {distill}"
+    );
     assert_eq!(scalar(plain.distill), 0.0, "no term, nothing logged");
     let zero = ppo_loss(&coefficients, inputs(Some(term(0.0))));
     assert_eq!(scalar(zero.total).to_bits(), plain_total.to_bits(), "a weight of 0 adds nothing, bit for bit");
@@ -214,7 +206,8 @@ const MARGIN: f64 = 1.0;
 #[test]
 fn on_the_tiny_task_distillation_brings_the_student_to_its_teacher_where_the_variant_ppo_alone_does_not() {
     let teacher = trained_teacher(true);
-    let (teacher_config, teacher_state) = learner::checkpoint::load::<MlpActorCritic>(teacher, &Device::flex()).unwrap();
+    let (teacher_config, teacher_state) =
+        learner::checkpoint::load::<MlpActorCritic>(teacher, &Device::flex()).unwrap();
     let teacher_alone = actor::eval::evaluate_trained(
         &teacher_config,
         &teacher_state.model,

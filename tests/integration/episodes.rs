@@ -230,6 +230,10 @@ seeds = [1]
     std::fs::write(&recorded, toml::to_string(&other).unwrap()).unwrap();
     let err = format!("{:#}", run_into(&dir.join("third"), &[]).unwrap_err());
     assert!(err.contains("slow-s1") && err.contains("another config"), "{err}");
-    assert_eq!(learner::checkpoint::load_config(&record.join("slow-s1")).unwrap(), other, "the record is left as it was");
+    assert_eq!(
+        learner::checkpoint::load_config(&record.join("slow-s1")).unwrap(),
+        other,
+        "the record is left as it was"
+    );
     std::fs::remove_dir_all(&dir).unwrap();
 }

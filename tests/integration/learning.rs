@@ -33,13 +33,13 @@ fn close(got: f64, want: f64, what: &str) {
     assert!((got - want).abs() < 1e-5, "{what}: {got} != {want}");
 }
 
-fn coefficients(clip_vloss: bool) -> LossCoefficients {
+pub(crate) fn coefficients(clip_vloss: bool) -> LossCoefficients {
     LossCoefficients { clip_coef: 0.2, dual_clip: 0.0, clip_vloss, ent_coef: 0.01, vf_coef: 0.5, policy_gradient: true }
 }
 
 /// Two samples: ratio e^0.5 = 1.6487 with A = +1 (clipped to 1.2), ratio e^-0.5 = 0.6065 with
 /// A = -2 (clipped to 0.8, and min(-1.2131, -1.6) = -1.6).
-fn inputs(is_weight: Option<&[f32]>) -> LossInputs {
+pub(crate) fn inputs(is_weight: Option<&[f32]>) -> LossInputs {
     LossInputs {
         logp: t1(&[-1.0, -2.0]),
         logp_behavior: t1(&[-1.5, -1.5]),

@@ -175,15 +175,14 @@ fn train_rate(
     let old_logp: Vec<f32> = uniform(minibatch, 3).iter().map(|v| v - 4.0).collect();
     let (adv, ret) = (uniform(minibatch, 4), uniform(minibatch, 5));
     let teacher_means = uniform(minibatch * ACTION_LEN, 8);
-    let coefficients =
-        LossCoefficients {
-            clip_coef: 0.2,
-            dual_clip: 0.0,
-            clip_vloss: false,
-            ent_coef: 0.0,
-            vf_coef: 0.5,
-            policy_gradient: true,
-        };
+    let coefficients = LossCoefficients {
+        clip_coef: 0.2,
+        dual_clip: 0.0,
+        clip_vloss: false,
+        ent_coef: 0.0,
+        vf_coef: 0.5,
+        policy_gradient: true,
+    };
     best_rate(budget, minibatch as u64, || {
         let current = net.take().expect("the network is put back after every step");
         let out = current.forward(&x, minibatch, shape, &device);

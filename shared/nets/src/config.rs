@@ -371,12 +371,18 @@ impl TrainConfig {
             "must be > 0",
             st.is_weight_max,
         )?;
-        for (field, value) in
-            [("student.distill_weight_start", st.distill_weight_start), ("student.distill_weight_end", st.distill_weight_end)]
-        {
+        for (field, value) in [
+            ("student.distill_weight_start", st.distill_weight_start),
+            ("student.distill_weight_end", st.distill_weight_end),
+        ] {
             require(value.is_finite() && value >= 0.0, field, "must be >= 0", value)?;
             if st.algorithm == StudentAlgorithm::Dagger {
-                require(value > 0.0, field, "must be > 0 with student.algorithm = \"dagger\", whose loss it is", value)?;
+                require(
+                    value > 0.0,
+                    field,
+                    "must be > 0 with student.algorithm = \"dagger\", whose loss it is",
+                    value,
+                )?;
             }
         }
         require(self.run.log_every >= 1, "run.log_every", "must be >= 1", self.run.log_every)?;
