@@ -167,8 +167,8 @@ pub struct StudentConfig {
 /// Epochs over each rollout of a student that takes its teacher's config (`quadtrack train
 /// --stage student` without `--config`). The CNN's update is the student pipeline's
 /// bottleneck, and 3 epochs instead of the teacher's 5 trained a student as good in two thirds
-/// of the wall time (`configs/experiments/student-defaults.toml`, README "The student's
-/// defaults").
+/// of the wall time for the variant PPO (`configs/experiments/student-defaults.toml`, README
+/// "The variant PPO's settings"; DAgger's runs in Fig. 9 used 5).
 pub const STUDENT_UPDATE_EPOCHS: usize = 3;
 
 /// The defaults are the method that met the goal of a student within 0.5 of its teacher soonest
