@@ -109,11 +109,11 @@ pub enum BenchCommand {
         /// Also run the PyTorch peer (needs python3 with torch) and print the ratios.
         #[arg(long)]
         vs_pytorch: bool,
-        /// The PyTorch peer script.
-        #[arg(long, default_value = "../shared/bench/pytorch_peer.py")]
-        peer: PathBuf,
+        /// The PyTorch peer script (the benchmark's PyTorch side, kept outside the repository).
+        #[arg(long, requires = "vs_pytorch")]
+        peer: Option<PathBuf>,
         /// The Python interpreter that runs the peer: one of an environment with torch installed
-        /// (the benchmark's own, never the tests'; see README).
+        /// (the benchmark's own, never the tests'; see docs/benchmarks.md).
         #[arg(long, default_value = "python3")]
         python: PathBuf,
     },
@@ -273,11 +273,15 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             Ok(())
         }
         Command::Bench { which: BenchCommand::Learner { json, quick, vs_pytorch, peer, python } } => {
-            if vs_pytorch && !peer.is_file() {
-                anyhow::bail!("--vs-pytorch: no peer script at {} (pass --peer)", peer.display());
-            }
-            let peer = crate::bench::learner::Peer { python: &python, script: &peer };
-            let report = crate::bench::learner::run(quick, vs_pytorch.then_some(peer))?;
+            let peer = match (vs_pytorch, &peer) {
+                (false, _) => None,
+                (true, None) => anyhow::bail!("--vs-pytorch needs the PyTorch peer script: pass --peer FILE"),
+                (true, Some(script)) if !script.is_file() => {
+                    anyhow::bail!("--vs-pytorch: no peer script at {} (--peer)", script.display())
+                }
+                (true, Some(script)) => Some(crate::bench::learner::Peer { python: &python, script }),
+            };
+            let report = crate::bench::learner::run(quick, peer)?;
             print!("{}", report.table());
             if let Some(path) = json {
                 save_report(&path, &report)?;

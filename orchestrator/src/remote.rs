@@ -301,7 +301,7 @@ pub struct ActorsArgs {
     #[arg(long, default_value_t = 60.0)]
     pub wait_s: f64,
     /// The security file (TOML: TLS certificates, user) of this host's zenoh sessions, as the
-    /// run's router requires (README, "Several machines").
+    /// run's router requires (docs/remote.md).
     #[arg(long)]
     pub security: Option<PathBuf>,
 }

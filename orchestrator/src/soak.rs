@@ -586,7 +586,7 @@ fn summarise(
     }
 }
 
-/// The report as a Markdown table, as README shows it.
+/// The report as a Markdown table, as docs/runtime.md shows it.
 pub fn markdown(r: &SoakReport) -> String {
     let opt = |x: Option<f64>, unit: &str| x.map_or("n/a".to_string(), |v| format!("{v:.1}{unit}"));
     let mut s = format!(

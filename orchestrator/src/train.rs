@@ -37,15 +37,15 @@ pub struct TrainArgs {
     #[arg(long, default_value_t = 2, value_parser = clap::value_parser!(u32).range(0..=64))]
     pub actors: u32,
     /// Also take actors on other hosts: listen on this endpoint (tcp/ADDR:PORT, for example
-    /// tcp/0.0.0.0:7447) for `quadtrack actors --connect` (README, "Several machines").
+    /// tcp/0.0.0.0:7447) for `quadtrack actors --connect` (docs/remote.md).
     #[arg(long, conflicts_with = "in_process")]
     pub listen: Option<link::net::Endpoint>,
     /// Remote actors expected: `ppo.num_envs` is split over the local and these (without it,
     /// each remote actor runs as many environments as a local one, adding to the run's).
     #[arg(long, default_value_t = 0, requires = "listen")]
     pub remote_actors: u32,
-    /// The security file (TOML: TLS certificates, users) of the run's router (README, "Several
-    /// machines"); without it the router's port admits anyone who reaches it, unencrypted.
+    /// The security file (TOML: TLS certificates, users) of the run's router (docs/remote.md);
+    /// without it the router's port admits anyone who reaches it, unencrypted.
     #[arg(long, requires = "listen")]
     pub security: Option<PathBuf>,
     /// Train in this process with the serial runner (one actor, one learner) instead.

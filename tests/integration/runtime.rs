@@ -614,7 +614,7 @@ fn a_minute_of_random_kills_and_stops_is_survived_and_leaves_nothing_behind() {
     let restarts = u(&report["actor_restarts"]) + u(&report["learner_restarts"]);
     assert!(restarts >= kills && restarts >= kills + u(&report["hung"]), "{report:#}");
     for fault in faults {
-        // Ten seconds is the goal (README's long soak); a test on a loaded machine allows more.
+        // Ten seconds is the goal (the long soak of docs/runtime.md); a test on a loaded machine allows more.
         let back = fault["recovered_after_s"].as_f64().unwrap_or_else(|| panic!("never recovered: {fault}"));
         assert!(back <= 30.0, "{fault}");
     }

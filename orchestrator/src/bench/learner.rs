@@ -1,5 +1,5 @@
 //! `quadtrack bench learner`: burn's training and inference throughput for both networks, at the
-//! issue's reference shapes (the same as `../shared/bench/pytorch_peer.py`) and at the project's
+//! reference shapes (the same as the PyTorch peer script's, `--peer`) and at the project's
 //! defaults, on one and two threads, on the flex backend the project uses (with its kernels) and,
 //! for the reference shapes, on burn's other CPU backend that builds here, ndarray (burn's own
 //! operations), in builds with the `ndarray` feature; with `--vs-pytorch`, the PyTorch peer in the
@@ -15,7 +15,8 @@ use burn::tensor::{Device, Tensor, TensorData};
 use learner::loss::{DistillInputs, LossCoefficients, LossInputs, ppo_loss};
 use nets::config::DistillLoss;
 use nets::model::{
-    Activation, CnnActorCritic, CnnConfig, MlpActorCritic, MlpConfig, PolicyOutput, gaussian_entropy, gaussian_log_prob,
+    Activation, CnnActorCritic, CnnConfig, MlpActorCritic, MlpConfig, PolicyOutput, StudentInputs, gaussian_entropy,
+    gaussian_log_prob,
 };
 use nets::policy::{clip_grad_norm, sample};
 use serde::Serialize;
@@ -91,7 +92,7 @@ impl Net {
                 let (image, proprio) = split_cnn_input(x, rows, h * w, shape.proprio);
                 let depth = Tensor::from_data(TensorData::new(image, [rows, 1, h, w]), device);
                 let proprio = Tensor::from_data(TensorData::new(proprio, [rows, shape.proprio]), device);
-                m.forward(depth, proprio)
+                m.forward(depth, proprio, None)
             }
         }
     }
@@ -265,7 +266,8 @@ fn mlp(config: MlpConfig, input: usize) -> impl Fn(&Device) -> Net {
 
 fn cnn(config: CnnConfig, image: [usize; 2], proprio: usize) -> impl Fn(&Device) -> Net {
     move |device| {
-        Net::Cnn(config.init(image[0], image[1], proprio, &[0.0; ACTION_LEN], device).expect("benchmark CNN fits"))
+        let inputs = StudentInputs { height: image[0], width: image[1], proprio, state: TEACHER_LEN };
+        Net::Cnn(config.init(inputs, &[0.0; ACTION_LEN], device).expect("benchmark CNN fits"))
     }
 }
 

@@ -1,7 +1,7 @@
 //! The simulator's configuration: one serde struct per concern, TOML on disk, validated once.
 //!
-//! Every default is the reference value of `../shared/spec/sim.md` (the Flightmare quadrotor, the
-//! paper's task). [`SimConfig::from_toml_str`] rejects unknown keys and values outside their
+//! Every default is the reference value of the simulator's specification (the Flightmare
+//! quadrotor, the paper's task). [`SimConfig::from_toml_str`] rejects unknown keys and values outside their
 //! constraints with an error naming the field; [`crate::SimModel::new`] turns a validated config
 //! into the derived quantities the hot loops use.
 

@@ -1,7 +1,7 @@
 //! Quadrotor rigid body, first-order motors and Flightmare's body-rate controller and mixer.
 //!
 //! One [`QuadrotorModel::step`] is one control step, computed as Flightmare's `Quadrotor::run`
-//! computes it (the order of `../shared/spec/sim.md`): the control period is cut into sub-steps as
+//! computes it (the order the simulator's specification gives): the control period is cut into sub-steps as
 //! Flightmare's loop cuts it, and each sub-step runs the rate controller on the current body rate,
 //! clamps the desired motor speeds, lags the motors, mixes, and integrates with RK4 while the world
 //! acceleration and the body torque found at the start of the sub-step are held constant. The
