@@ -46,6 +46,10 @@ pub trait Behavior {
     /// Values of raw state rows under the value function the advantages use, when that is not
     /// the acting policy's own (`None`).
     fn values(&self, state: &[f32]) -> Option<Vec<f32>>;
+
+    /// Normalises raw state rows in place as the teacher saw them, for the student's state
+    /// critic (called only where [`Behavior::reads_state`]).
+    fn normalise_state(&self, state: &mut [f32]);
 }
 
 /// Plain PPO: the policy's samples are executed and its own values bootstrap the advantages.
@@ -69,6 +73,8 @@ impl Behavior for OnPolicy {
     fn values(&self, _state: &[f32]) -> Option<Vec<f32>> {
         None
     }
+
+    fn normalise_state(&self, _state: &mut [f32]) {}
 }
 
 /// The paper's variant PPO (Algorithm 1) and DAgger: each environment executes the frozen
@@ -138,5 +144,9 @@ impl Behavior for TeacherMixing {
             AdvantageValues::Teacher => Some(self.teacher.decide(state, &self.device).values),
             AdvantageValues::Student => None,
         }
+    }
+
+    fn normalise_state(&self, state: &mut [f32]) {
+        self.teacher.normalise(state);
     }
 }

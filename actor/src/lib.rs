@@ -294,6 +294,9 @@ impl<P: ActorCritic> Actor<P> {
             let at = t * n;
             let obs = ObsAt { at, n, pixels };
             self.normalise_in_chunk(&mut f, obs, &mut moments);
+            if P::STAGE == Stage::Student {
+                self.write_critic_state(&mut f, obs);
+            }
             let reads_state = self.behavior.reads_state();
             let policy = self.policy.as_ref().expect("a policy was there at the start");
             let decision = policy.model.decide(obs.rows(&f), n, &self.device);
@@ -325,7 +328,8 @@ impl<P: ActorCritic> Actor<P> {
                 (Stage::Teacher, false) => {
                     ObsBuffers { teacher: &mut f.teacher_obs[next.state()], proprio: &mut [], depth: &mut [] }
                 }
-                // The state (for the teacher's mixing, if any) is not stored in student chunks.
+                // The student's chunk gets the state normalised as the teacher's (for a state
+                // critic) at the next step; the raw state stays in the buffer for the teacher.
                 (Stage::Student, false) => ObsBuffers {
                     teacher: &mut b.teacher,
                     proprio: &mut f.proprio[next.proprio()],
@@ -422,6 +426,18 @@ impl<P: ActorCritic> Actor<P> {
         }
     }
 
+    /// Writes the student's chunk the state of the step at `obs`, normalised as the teacher
+    /// normalises it, for a state critic; zeros where no teacher is mixed in (no critic reads it).
+    fn write_critic_state(&self, f: &mut ChunkFields<'_>, obs: ObsAt) {
+        let rows = &mut f.teacher_obs[obs.state()];
+        if self.behavior.reads_state() {
+            rows.copy_from_slice(&self.buffers.teacher);
+            self.behavior.normalise_state(rows);
+        } else {
+            rows.fill(0.0);
+        }
+    }
+
     /// The values the advantages use for the environments `envs`, of their final observations
     /// (truncated episodes) or their current ones (the bootstrap after the last step).
     fn advantage_values(&self, which: Rows, envs: &[usize]) -> Vec<f32> {
@@ -440,7 +456,15 @@ impl<P: ActorCritic> Actor<P> {
         let policy = self.policy.as_ref().expect("values are asked for while collecting");
         let (mut state, depth, mut proprio) = match P::STAGE {
             Stage::Teacher => (gather(state, TEACHER_LEN, envs), Vec::new(), Vec::new()),
-            Stage::Student => (Vec::new(), gather(depth, pixels, envs), gather(proprio, PROPRIO_LEN, envs)),
+            Stage::Student => {
+                // The state, for a state critic, normalised as the teacher's.
+                let mut critic_state = Vec::new();
+                if self.behavior.reads_state() {
+                    critic_state = gather(state, TEACHER_LEN, envs);
+                    self.behavior.normalise_state(&mut critic_state);
+                }
+                (critic_state, gather(depth, pixels, envs), gather(proprio, PROPRIO_LEN, envs))
+            }
         };
         if self.config.ppo.normalize_obs {
             let features = if P::STAGE == Stage::Teacher { &mut state } else { &mut proprio };

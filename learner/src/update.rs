@@ -126,7 +126,8 @@ impl WeightStats {
 /// fields of the other stage stay empty.
 #[derive(Default)]
 pub struct Batch {
-    /// Normalised state observations, `[samples, TEACHER_LEN]` (teacher stage).
+    /// State observations normalised as the teacher's, `[samples, TEACHER_LEN]`: the teacher's
+    /// input, and the student's state critic's.
     pub state: Vec<f32>,
     /// Depth images, `[samples, pixels]` (student stage).
     pub depth: Vec<f32>,
@@ -212,7 +213,8 @@ impl Learnable for CnnActorCritic {
         let [height, width] = self.image();
         let depth = gather(&batch.depth, height * width, mb);
         let depth = Tensor::from_data(TensorData::new(depth, [mb.len(), 1, height, width]), device);
-        let out = self.forward(depth, tensor2(gather(&batch.proprio, PROPRIO_LEN, mb), PROPRIO_LEN, device));
+        let state = self.reads_state().then(|| tensor2(gather(&batch.state, TEACHER_LEN, mb), TEACHER_LEN, device));
+        let out = self.forward(depth, tensor2(gather(&batch.proprio, PROPRIO_LEN, mb), PROPRIO_LEN, device), state);
         evaluated(out, self.log_std.val(), batch, mb, device)
     }
 

@@ -2,6 +2,10 @@
 
 use burn::tensor::{Device, Tensor, TensorData};
 use nets::kernels::{tanh, tanh_f32};
+use nets::model::StudentInputs;
+
+/// A student network's inputs: a 48 x 64 image and the 18 proprioceptive features.
+const STUDENT_48X64: StudentInputs = StudentInputs { height: 48, width: 64, proprio: 18, state: 52 };
 
 /// Inputs across tanh's whole range: the tiny-argument branch, the curved part, saturation,
 /// and both signs.
@@ -191,7 +195,7 @@ fn linear_matches_burns_own_forward_and_backward() {
 fn student_inference_split_over_two_threads_matches_one_pass() {
     use nets::model::CnnConfig;
     let device = Device::flex();
-    let net = CnnConfig::default().init(48, 64, 18, &[0.1, 0.0, 0.0, 0.0], &device.clone().autodiff()).expect("fits");
+    let net = CnnConfig::default().init(STUDENT_48X64, &[0.1, 0.0, 0.0, 0.0], &device.clone().autodiff()).expect("fits");
     let net = burn::module::Module::valid(&net);
     let batch = 5;
     let depth =
@@ -199,7 +203,7 @@ fn student_inference_split_over_two_threads_matches_one_pass() {
     let proprio = Tensor::<2>::from_data(TensorData::new(pseudo_random(batch * 18, 13), [batch, 18]), &device);
     let on = |threads: usize| {
         let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().expect("a pool");
-        let out = pool.install(|| net.forward(depth.clone(), proprio.clone()));
+        let out = pool.install(|| net.forward(depth.clone(), proprio.clone(), None));
         let mut values = out.mean.into_data().try_to_vec::<f32>().expect("f32");
         values.extend(out.value.into_data().try_to_vec::<f32>().expect("f32"));
         values
@@ -229,13 +233,13 @@ fn networks_on_ndarray_use_burns_own_operations_and_match_flex() {
     let ndarray = Device::ndarray();
     let flex = Device::flex();
     let batch = 3;
-    let student = CnnConfig::default().init(48, 64, 18, &[0.1, 0.0, 0.0, 0.0], &flex).expect("fits");
+    let student = CnnConfig::default().init(STUDENT_48X64, &[0.1, 0.0, 0.0, 0.0], &flex).expect("fits");
     let depth = pseudo_random(batch * 48 * 64, 14);
     let proprio = pseudo_random(batch * 18, 15);
     let run_student = |device: &Device| {
         let depth = Tensor::<4>::from_data(TensorData::new(depth.clone(), [batch, 1, 48, 64]), device);
         let proprio = Tensor::<2>::from_data(TensorData::new(proprio.clone(), [batch, 18]), device);
-        policy_values(student.clone().to_device(device).forward(depth, proprio))
+        policy_values(student.clone().to_device(device).forward(depth, proprio, None))
     };
     let teacher = MlpConfig { hidden: vec![32, 32], activation: Activation::Tanh, initial_log_std: 0.0 }
         .init(10, &[0.0; 4], &flex)

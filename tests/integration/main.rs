@@ -2,6 +2,7 @@
 //! internals. The simulator's own tests live in its crate (`shared/sim/src/tests`).
 
 mod bad_input;
+mod critic;
 mod dashboard;
 mod distill;
 mod episodes;

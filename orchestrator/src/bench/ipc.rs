@@ -446,22 +446,14 @@ fn weights_in(scope: &Scope, actors: usize, rounds: usize) -> Result<(usize, f64
         }
     }
     // A round counts only if every actor saw it (a newer one can overtake it: history 1).
-    let mut broadcast_ms: Vec<f64> = latest
+    let broadcast_ms: Vec<f64> = latest
         .iter()
         .zip(&sent)
         .filter(|((count, _), _)| *count == actors)
         .filter_map(|((_, arrived), t0)| arrived.map(|a| (a - *t0).as_secs_f64() * 1e3))
         .collect();
     drop(learner_link);
-    Ok((size, median(&mut broadcast_ms), median(&mut apply_s) * 1e3))
-}
-
-fn median(xs: &mut [f64]) -> f64 {
-    if xs.is_empty() {
-        return f64::NAN;
-    }
-    xs.sort_by(f64::total_cmp);
-    xs[xs.len() / 2]
+    Ok((size, super::median(&broadcast_ms), super::median(&apply_s) * 1e3))
 }
 
 /// A free TCP port on this machine's loopback (the system's pick; free until someone takes it).

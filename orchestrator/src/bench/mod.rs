@@ -31,6 +31,19 @@ pub(crate) fn goal_rows(rows: &[GoalRow]) -> String {
     out
 }
 
+/// The median of `values` (the mean of the two middle ones for an even count; NaN for none): the
+/// one every benchmark reports.
+pub(crate) fn median(values: &[f64]) -> f64 {
+    let mut sorted = values.to_vec();
+    sorted.sort_by(f64::total_cmp);
+    let n = sorted.len();
+    match n {
+        0 => f64::NAN,
+        _ if n % 2 == 1 => sorted[n / 2],
+        _ => (sorted[n / 2 - 1] + sorted[n / 2]) / 2.0,
+    }
+}
+
 /// A rate with thousands separators.
 pub(crate) fn fmt_rate(x: f64) -> String {
     let digits = format!("{:.0}", x);

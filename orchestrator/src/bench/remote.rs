@@ -28,7 +28,8 @@ use nets::{Stage, TrainConfig};
 use nix::sys::signal::Signal;
 use serde::Serialize;
 
-use super::scaling::{median, stolen_since};
+use super::median;
+use super::scaling::stolen_since;
 use super::{GoalRow, goal_rows};
 use crate::console::View;
 use crate::launch::{LaunchOptions, launch};

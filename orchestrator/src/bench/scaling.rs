@@ -16,7 +16,7 @@ use nets::{Stage, TrainConfig};
 use plotters::prelude::*;
 use serde::Serialize;
 
-use super::{GoalRow, goal_rows};
+use super::{GoalRow, goal_rows, median};
 use crate::console::View;
 use crate::launch::{LaunchOptions, launch};
 use crate::machine::Machine;
@@ -101,17 +101,6 @@ pub struct DashboardCost {
 /// more `--repeats`): the cost is small beside this machine's run-to-run spread, so it takes
 /// more runs than a best-of-3 to see.
 const DASHBOARD_PAIRS: usize = 6;
-
-pub(crate) fn median(values: &[f64]) -> f64 {
-    let mut sorted = values.to_vec();
-    sorted.sort_by(f64::total_cmp);
-    let n = sorted.len();
-    match n {
-        0 => f64::NAN,
-        _ if n % 2 == 1 => sorted[n / 2],
-        _ => (sorted[n / 2 - 1] + sorted[n / 2]) / 2.0,
-    }
-}
 
 impl ScalingReport {
     /// The table printed by the command.

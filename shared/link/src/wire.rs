@@ -33,7 +33,7 @@ use sim::ACTION_LEN;
 use sim::obs::{PROPRIO_LEN, TEACHER_LEN};
 
 /// Layout version of every message defined here; a receiver rejects any other.
-pub const LAYOUT_VERSION: u32 = 6;
+pub const LAYOUT_VERSION: u32 = 7;
 
 /// The most actor processes one run may have (publishers on the rollout service).
 pub const MAX_ACTORS: usize = 64;
@@ -100,7 +100,9 @@ impl RolloutHeader {
 /// The fields of a rollout payload, in payload order.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Field {
-    /// Normalised teacher observations, `[steps, envs, TEACHER_LEN]` (teacher stage).
+    /// Teacher observations, `[steps, envs, TEACHER_LEN]`, normalised as the teacher normalises
+    /// them: what the teacher trains on, and what a student's state critic reads (zero in
+    /// student chunks whose actors mix in no teacher).
     TeacherObs,
     /// Depth images, `[steps, envs, pixels]` (student stage).
     Depth,
@@ -183,7 +185,7 @@ impl RolloutLayout {
         let mut start = 0;
         let ranges = Field::ALL.map(|field| {
             let len = match field {
-                Field::TeacherObs if !student => samples * TEACHER_LEN,
+                Field::TeacherObs => samples * TEACHER_LEN,
                 Field::Depth if student => samples * pixels,
                 Field::Proprio if student => samples * PROPRIO_LEN,
                 Field::Actions => samples * ACTION_LEN,

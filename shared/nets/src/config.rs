@@ -6,7 +6,7 @@ use serde::{Deserialize, Serialize};
 use sim::config::{ConfigError, TomlConfig, require};
 use sim::{SimConfig, SimModel};
 
-use crate::model::{CnnConfig, MlpConfig};
+use crate::model::{CnnConfig, CriticInput, MlpConfig};
 
 /// PPO hyperparameters, CleanRL's block (`ppo_continuous_action.py`), for many vectorised envs.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -385,6 +385,16 @@ impl TrainConfig {
                 )?;
             }
         }
+        // The state critic reads the state normalised as the teacher normalises it, which only
+        // actors that mix in the teacher have.
+        if self.model.student.critic == CriticInput::State {
+            require(
+                st.algorithm.mixes_teacher(),
+                "model.student.critic",
+                "= \"state\" needs student.algorithm = \"variant_ppo\" or \"dagger\", which mix in the teacher",
+                st.algorithm,
+            )?;
+        }
         require(self.run.log_every >= 1, "run.log_every", "must be >= 1", self.run.log_every)?;
         require(self.run.eval_episodes >= 1, "run.eval_episodes", "must be >= 1", self.run.eval_episodes)?;
         let interval = self.run.checkpoint_interval_s;
@@ -409,11 +419,6 @@ impl TrainConfig {
     /// Samples per rollout.
     pub fn batch_size(&self) -> usize {
         self.ppo.num_envs * self.ppo.num_steps
-    }
-
-    /// Samples per minibatch.
-    pub fn minibatch_size(&self) -> usize {
-        self.batch_size() / self.ppo.num_minibatches
     }
 
     /// ε at update `update` of the run: linear from `eps_start` to `eps_end`.

@@ -66,6 +66,11 @@ pub struct CnnConfig {
     pub activation: Activation,
     /// Initial log standard deviation of every action dimension.
     pub initial_log_std: f64,
+    /// What the value head reads: the depth image through the policy's trunk (Fig. 5), or the
+    /// privileged state, as the teacher's does (an asymmetric critic).
+    pub critic: CriticInput,
+    /// Widths of the hidden layers of the state critic's own MLP (unused with `critic = "depth"`).
+    pub critic_hidden: Vec<usize>,
 }
 
 impl Default for CnnConfig {
@@ -76,8 +81,22 @@ impl Default for CnnConfig {
             hidden: vec![256],
             activation: Activation::Relu,
             initial_log_std: -1.0,
+            critic: CriticInput::Depth,
+            critic_hidden: vec![256, 256],
         }
     }
+}
+
+/// What the student's value head reads.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum CriticInput {
+    /// The policy's own trunk on the depth image and proprioception (paper Fig. 5).
+    Depth,
+    /// An MLP of its own on the teacher's state observation, normalised with the teacher's
+    /// statistics (an asymmetric actor-critic: the value is needed only in training, where the
+    /// state is known). The policy still reads only the depth image and proprioception.
+    State,
 }
 
 /// Why a network config does not fit its input.
@@ -211,7 +230,10 @@ pub struct CnnActorCritic {
     latent: Linear,
     hidden: Vec<Linear>,
     policy_head: Linear,
-    value_head: Linear,
+    /// The value head on the trunk; None with a state critic.
+    value_head: Option<Linear>,
+    /// The asymmetric critic on the state; None with `critic = "depth"`.
+    state_critic: Option<StateCritic>,
     /// State-independent log standard deviation, `[ACTION_LEN]`.
     pub log_std: Param<Tensor<1>>,
     #[module(skip)]
@@ -221,19 +243,63 @@ pub struct CnnActorCritic {
     image: [usize; 2],
 }
 
+/// The student's asymmetric critic: an MLP from the state to the value.
+#[derive(Module, Debug)]
+pub struct StateCritic {
+    trunk: Vec<Linear>,
+    head: Linear,
+    #[module(skip)]
+    activation: Activation,
+}
+
+impl StateCritic {
+    fn new(input: usize, hidden: &[usize], activation: Activation, device: &Device) -> StateCritic {
+        let mut widths = vec![input];
+        widths.extend(hidden);
+        let last = *widths.last().expect("input width");
+        StateCritic {
+            trunk: widths.windows(2).map(|w| linear(w[0], w[1], std::f64::consts::SQRT_2, device)).collect(),
+            head: linear(last, 1, 1.0, device),
+            activation,
+        }
+    }
+
+    fn forward(&self, state: Tensor<2>) -> Tensor<1> {
+        let mut h = state;
+        for layer in &self.trunk {
+            h = self.activation.apply(dense(layer, h));
+        }
+        dense(&self.head, h).squeeze_dim(1)
+    }
+}
+
+/// The sizes a student network is built for.
+#[derive(Debug, Clone, Copy)]
+pub struct StudentInputs {
+    /// Depth image height, pixels.
+    pub height: usize,
+    /// Depth image width, pixels.
+    pub width: usize,
+    /// Proprioception features beside the image.
+    pub proprio: usize,
+    /// State features a state critic reads.
+    pub state: usize,
+}
+
 impl CnnConfig {
-    /// Builds the network for `[height, width]` depth images and `proprio` extra features, its
-    /// initial mean action `mean_bias`.
+    /// Builds the network for `inputs`, its initial mean action `mean_bias`.
     pub fn init(
         &self,
-        height: usize,
-        width: usize,
-        proprio: usize,
+        inputs: StudentInputs,
         mean_bias: &[f32; ACTION_LEN],
         device: &Device,
     ) -> Result<CnnActorCritic, NetConfigError> {
+        let StudentInputs { height, width, proprio, state } = inputs;
         if self.latent == 0 || self.hidden.contains(&0) || self.conv.iter().flatten().any(|&x| x == 0) {
             return Err(NetConfigError::ZeroSize("cnn"));
+        }
+        if self.critic == CriticInput::State && (state == 0 || self.critic_hidden.contains(&0)) {
+            return Err(NetConfigError::ZeroSize("cnn.critic_hidden"));
         }
         let sqrt2 = std::f64::consts::SQRT_2;
         let (mut h, mut w, mut channels) = (height, width, 1);
@@ -259,7 +325,9 @@ impl CnnConfig {
             latent: linear(flat, self.latent, sqrt2, device),
             hidden: widths.windows(2).map(|w| linear(w[0], w[1], sqrt2, device)).collect(),
             policy_head: policy_head(last, mean_bias, device),
-            value_head: linear(last, 1, 1.0, device),
+            value_head: (self.critic == CriticInput::Depth).then(|| linear(last, 1, 1.0, device)),
+            state_critic: (self.critic == CriticInput::State)
+                .then(|| StateCritic::new(state, &self.critic_hidden, self.activation, device)),
             log_std: Param::from_tensor(Tensor::full([ACTION_LEN], self.initial_log_std, device)),
             activation: self.activation,
             image: [height, width],
@@ -273,10 +341,29 @@ impl CnnActorCritic {
         self.image
     }
 
+    /// Whether its value head reads the state (an asymmetric critic).
+    pub fn reads_state(&self) -> bool {
+        self.state_critic.is_some()
+    }
+
     /// # Shapes
     /// - `depth`: `[batch, 1, height, width]`
     /// - `proprio`: `[batch, proprio]` (may have zero columns)
-    pub fn forward(&self, depth: Tensor<4>, proprio: Tensor<2>) -> PolicyOutput {
+    /// - `state`: `[batch, state]` for a state critic. Without it (evaluation, which reads no
+    ///   values) a state critic's values are zero.
+    pub fn forward(&self, depth: Tensor<4>, proprio: Tensor<2>, state: Option<Tensor<2>>) -> PolicyOutput {
+        let mut out = self.forward_policy(depth, proprio);
+        if let Some(critic) = &self.state_critic {
+            out.value = match state {
+                Some(state) => critic.forward(state),
+                None => out.value.zeros_like(),
+            };
+        }
+        out
+    }
+
+    /// The policy and, with a depth critic, the value; a state critic's values are left zero.
+    fn forward_policy(&self, depth: Tensor<4>, proprio: Tensor<2>) -> PolicyOutput {
         let batch = depth.dims()[0];
         // Inference on several threads runs one half of the batch per thread, so that the
         // threads meet once per pass rather than at every operation: waking a rayon thread costs
@@ -307,7 +394,11 @@ impl CnnActorCritic {
         for layer in &self.hidden {
             h = self.activation.apply(dense(layer, h));
         }
-        PolicyOutput { mean: dense(&self.policy_head, h.clone()), value: dense(&self.value_head, h).squeeze_dim(1) }
+        let value = match &self.value_head {
+            Some(head) => dense(head, h.clone()).squeeze_dim(1),
+            None => Tensor::zeros([h.dims()[0]], &h.device()),
+        };
+        PolicyOutput { mean: dense(&self.policy_head, h), value }
     }
 }
 

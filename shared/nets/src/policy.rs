@@ -8,7 +8,7 @@ use rand_distr::{Distribution, StandardNormal};
 use sim::obs::{PROPRIO_LEN, TEACHER_LEN};
 
 use crate::config::TrainConfig;
-use crate::model::{CnnActorCritic, MlpActorCritic, NetConfigError};
+use crate::model::{CnnActorCritic, MlpActorCritic, NetConfigError, StudentInputs};
 use crate::normalize::RunningMeanStd;
 use crate::stage::Stage;
 
@@ -77,7 +77,8 @@ pub fn clip_grad_norm(module: &impl Module, grads: &mut GradientsParams, max_nor
 
 /// One step's observations of a batch of environments, rows of each kind; a kind the network does
 /// not read may be empty. The normalised features (the state for the teacher, the
-/// proprioception for the student) must already be normalised.
+/// proprioception for the student) must already be normalised, and so must the state a student's
+/// state critic reads (with the teacher's statistics).
 #[derive(Debug, Clone, Copy)]
 pub struct ObsRows<'a> {
     /// State observations, `[rows, TEACHER_LEN]`.
@@ -141,9 +142,12 @@ impl ActorCritic for CnnActorCritic {
 
     fn decide(&self, obs: ObsRows<'_>, rows: usize, device: &Device) -> Decision {
         let [height, width] = self.image();
+        let state = (self.reads_state() && !obs.state.is_empty())
+            .then(|| Tensor::from_data(TensorData::new(obs.state.to_vec(), [rows, TEACHER_LEN]), device));
         let out = self.forward(
             Tensor::from_data(TensorData::new(obs.depth.to_vec(), [rows, 1, height, width]), device),
             Tensor::from_data(TensorData::new(obs.proprio.to_vec(), [rows, PROPRIO_LEN]), device),
+            state,
         );
         Decision { means: to_vec(out.mean), values: to_vec(out.value) }
     }
@@ -151,8 +155,13 @@ impl ActorCritic for CnnActorCritic {
     fn init(config: &TrainConfig, device: &Device) -> Result<Self, NetConfigError> {
         let hover = config.sim_model().map_err(NetConfigError::Sim)?.quadrotor.hover_action();
         let camera = &config.sim.camera;
-        let (height, width) = (camera.height_px as usize, camera.width_px as usize);
-        config.model.student.init(height, width, PROPRIO_LEN, &hover, device)
+        let inputs = StudentInputs {
+            height: camera.height_px as usize,
+            width: camera.width_px as usize,
+            proprio: PROPRIO_LEN,
+            state: TEACHER_LEN,
+        };
+        config.model.student.init(inputs, &hover, device)
     }
 }
 
@@ -178,9 +187,15 @@ impl Teacher {
     pub fn decide(&self, raw_state: &[f32], device: &Device) -> Decision {
         let rows = raw_state.len() / TEACHER_LEN;
         let mut state = raw_state.to_vec();
-        if self.normalize_obs {
-            self.obs_rms.normalise_in_place(&mut state);
-        }
+        self.normalise(&mut state);
         self.model.decide(ObsRows { state: &state, depth: &[], proprio: &[] }, rows, device)
+    }
+
+    /// Normalises raw state rows in place as the teacher saw them in training: what the
+    /// student's state critic reads too.
+    pub fn normalise(&self, state: &mut [f32]) {
+        if self.normalize_obs {
+            self.obs_rms.normalise_in_place(state);
+        }
     }
 }
