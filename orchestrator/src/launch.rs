@@ -23,12 +23,6 @@ use crate::dashboard::{LiveStatus, ProcessRow, RunInfo};
 use crate::remote::RemoteHosts;
 use crate::throughput::{Interval, ThroughputLog};
 
-/// Every line the orchestrator prints goes through [`link::log_line`], so that a terminal view
-/// can print it above its progress bar.
-macro_rules! say {
-    ($($arg:tt)*) => { link::log_line(format_args!($($arg)*)) };
-}
-
 /// What a multi-process run needs besides its config.
 #[derive(Debug, Clone)]
 pub struct LaunchOptions {

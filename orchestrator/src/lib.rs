@@ -6,6 +6,12 @@
 //! [`dashboard`] and the terminal view ([`console`]). A library so the integration tests can call
 //! the serial runner; the binary is a thin `main` over [`main_entry`].
 
+/// Every line the orchestrator prints goes through [`link::log_line`], so that a terminal view
+/// can print it above its progress bar. (Defined before the modules, so that every module sees it.)
+macro_rules! say {
+    ($($arg:tt)*) => { link::log_line(format_args!($($arg)*)) };
+}
+
 pub mod bench;
 pub mod cli;
 pub mod console;

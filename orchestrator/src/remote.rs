@@ -17,10 +17,6 @@ use nets::{Stage, TrainConfig};
 use nix::sys::signal::Signal;
 use serde::Serialize;
 
-macro_rules! say {
-    ($($arg:tt)*) => { link::log_line(format_args!($($arg)*)) };
-}
-
 /// One remote host's place in the run.
 #[derive(Debug, Clone)]
 struct Place {
