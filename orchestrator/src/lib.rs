@@ -1,10 +1,15 @@
-//! The orchestrator: the `quadtrack` command. It owns the command line ([`cli`]) and every
-//! process shell: `quadtrack train` ([`train`]: the multi-process run of [`launch`], or the
-//! [`serial`] runner), the actor and learner processes it starts ([`process`]), evaluation,
-//! actors on other hosts ([`remote`]: `quadtrack actors` and the learner machine's side), evaluation,
-//! export, pictures of episodes ([`render`]), plots, experiments over seeds ([`experiment`]), the benchmarks ([`bench`]), the web
-//! [`dashboard`] and the terminal view ([`console`]). A library so the integration tests can call
-//! the serial runner; the binary is a thin `main` over [`main_entry`].
+//! The orchestrator: the `quadtrack` command. The command line ([`cli`]) dispatches to four
+//! concerns, each a folder, every import pointing down this list:
+//!
+//! - [`measure`]: the benchmarks, the soak and the network namespaces they use;
+//! - [`report`]: evaluation, export, pictures, plots, the list of runs, experiments;
+//! - [`run`]: `quadtrack train`, the multi-process run and its supervisor, the process shells,
+//!   the serial runner, remote hosts;
+//! - [`watch`]: the terminal view, the throughput, TensorBoard, the dashboard, `/proc`;
+//!
+//! and below them the run's files ([`files`], [`tables`]), the machine ([`machine`]) and the
+//! figures' font ([`fonts`]). A library so the integration tests can call the serial runner; the
+//! binary is a thin `main` over [`main_entry`].
 
 /// Every line the orchestrator prints goes through [`link::log_line`], so that a terminal view
 /// can print it above its progress bar. (Defined before the modules, so that every module sees it.)
@@ -12,27 +17,15 @@ macro_rules! say {
     ($($arg:tt)*) => { link::log_line(format_args!($($arg)*)) };
 }
 
-pub mod bench;
 pub mod cli;
-pub mod console;
-pub mod dashboard;
-pub mod experiment;
 pub mod files;
-pub mod launch;
+pub mod fonts;
 pub mod machine;
-pub mod netns;
-pub mod plot;
-pub mod process;
-pub mod procfs;
-pub mod progress;
-pub mod remote;
-pub mod render;
-pub mod runs;
-pub mod serial;
-pub mod soak;
-pub mod tensorboard;
-pub mod throughput;
-pub mod train;
+pub mod measure;
+pub mod report;
+pub mod run;
+pub mod tables;
+pub mod watch;
 
 /// The `quadtrack` command: parses the command line, runs it, and maps the outcome to an exit
 /// code with a one-line message.

@@ -242,7 +242,7 @@ proptest! {
     fn curves_and_summaries_of_any_text_are_refused_or_read_without_panicking(text in "[0-9a-z_,.\\-\n]{0,300}") {
         let path = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("fuzzed-curve-{}-{}.csv", std::process::id(), crc32(text.as_bytes())));
         std::fs::write(&path, &text).unwrap();
-        let _ = orchestrator::plot::read_column(&path, "mean_return");
+        let _ = orchestrator::tables::read_column(&path, "mean_return");
         std::fs::remove_file(&path).unwrap();
         let _ = serde_json::from_str::<LearnerMetrics>(&text);
     }

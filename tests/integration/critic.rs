@@ -13,7 +13,7 @@ use nets::config::StudentAlgorithm;
 use nets::model::CriticInput;
 use nets::policy::{ActorCritic, ObsRows};
 use nets::{CnnActorCritic, Stage, TrainConfig};
-use orchestrator::process::{behavior_for, initial_state};
+use orchestrator::run::process::{behavior_for, initial_state};
 use rand::SeedableRng;
 use sim::obs::{PROPRIO_LEN, TEACHER_LEN};
 use sim::{ACTION_LEN, TomlConfig};
@@ -22,7 +22,9 @@ use crate::learning::{tiny_student_config, trained_teacher};
 
 /// Deterministic numbers in [-0.5, 0.5), different for each `salt`.
 fn numbers(n: usize, salt: u64) -> Vec<f32> {
-    (0..n as u64).map(|i| ((i.wrapping_mul(2_654_435_761) ^ salt.wrapping_mul(40_503)) % 1000) as f32 / 1000.0 - 0.5).collect()
+    (0..n as u64)
+        .map(|i| ((i.wrapping_mul(2_654_435_761) ^ salt.wrapping_mul(40_503)) % 1000) as f32 / 1000.0 - 0.5)
+        .collect()
 }
 
 fn pixels(config: &TrainConfig) -> usize {
@@ -100,7 +102,8 @@ fn a_state_critic_reads_the_state_and_without_it_gives_no_values() {
     let model = nets::model::seeded_init(&device, 5, || CnnActorCritic::init(&config, &device)).unwrap();
     assert!(model.reads_state());
     let batch = student_batch(&config, 4);
-    let with = |state: &[f32]| model.decide(ObsRows { state, depth: &batch.depth, proprio: &batch.proprio }, 4, &device);
+    let with =
+        |state: &[f32]| model.decide(ObsRows { state, depth: &batch.depth, proprio: &batch.proprio }, 4, &device);
     let (a, b) = (with(&batch.state), with(&numbers(4 * TEACHER_LEN, 9)));
     assert_eq!(a.means, b.means, "the policy does not read the state");
     assert_ne!(a.values, b.values, "the critic does");
@@ -137,7 +140,7 @@ fn a_student_with_a_state_critic_trains_on_the_tiny_task_and_its_critic_fits_the
     let state = initial_state::<CnnActorCritic>(&config, None, Some(teacher), &device).unwrap();
     let mixing = behavior_for(&config, Stage::Student, Some(teacher)).unwrap();
     let mut value_losses = Vec::new();
-    let (state, _) = orchestrator::serial::train(&config, state, mixing, &device, |log, _| {
+    let (state, _) = orchestrator::run::serial::train(&config, state, mixing, &device, |log, _| {
         assert!(log.discarded.is_none(), "update {} was discarded", log.update);
         value_losses.push(log.value_loss);
         ControlFlow::Continue(())

@@ -5,12 +5,12 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use nets::{MlpActorCritic, TrainConfig};
-use orchestrator::console::DisplayArgs;
-use orchestrator::experiment::{ExperimentArgs, RunResult};
+use orchestrator::report::experiment::{ExperimentArgs, RunResult};
+use orchestrator::watch::console::DisplayArgs;
 
 /// Plain lines, as without a terminal, and none per update.
 const QUIET_LINES: DisplayArgs = DisplayArgs { log_every: Some(0), verbose: false };
-use orchestrator::render::RenderArgs;
+use orchestrator::report::render::RenderArgs;
 
 fn models(name: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../models").join(name)
@@ -46,10 +46,10 @@ fn check_render(name: &str, expected_size: (u32, u32)) {
         out: out.clone(),
         gif: name == "teacher",
     };
-    orchestrator::render::run(args).unwrap();
+    orchestrator::report::render::run(args).unwrap();
     let png = image::open(&out).unwrap().to_rgb8();
     assert_eq!(png.dimensions(), expected_size);
-    let map = orchestrator::render::SIZE.1; // the map is the square at the left
+    let map = orchestrator::report::render::SIZE.1; // the map is the square at the left
     // Obstacles: grey (110, 110, 110) at 55% over white.
     let obstacle = count_colour(&png, [175, 175, 175], map, 3);
     let target = count_colour(&png, [30, 90, 220], map, 0);
@@ -66,23 +66,23 @@ fn check_render(name: &str, expected_size: (u32, u32)) {
 
 #[test]
 fn render_draws_the_teachers_episode() {
-    check_render("teacher", orchestrator::render::SIZE);
+    check_render("teacher", orchestrator::report::render::SIZE);
 }
 
 #[test]
 fn render_draws_the_students_episode_with_its_depth_images() {
-    let (w, h) = orchestrator::render::SIZE;
-    check_render("student", (w, h + orchestrator::render::DEPTH_ROW));
+    let (w, h) = orchestrator::report::render::SIZE;
+    check_render("student", (w, h + orchestrator::report::render::DEPTH_ROW));
 }
 
 #[test]
 fn the_shipped_scenarios_change_the_task_and_bad_ones_are_named() {
     let teacher = models("teacher");
     let scenarios = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/scenarios");
-    let plain = orchestrator::cli::evaluate::<MlpActorCritic>(&teacher, 4, true, 7, None).unwrap();
+    let plain = orchestrator::report::eval::evaluate::<MlpActorCritic>(&teacher, 4, true, 7, None).unwrap();
     for name in ["dense-obstacles.toml", "fast-target.toml"] {
         let path = scenarios.join(name);
-        let report = orchestrator::cli::evaluate::<MlpActorCritic>(&teacher, 4, true, 7, Some(&path)).unwrap();
+        let report = orchestrator::report::eval::evaluate::<MlpActorCritic>(&teacher, 4, true, 7, Some(&path)).unwrap();
         assert_ne!(report.returns, plain.returns, "{name} changes the episodes");
     }
     // Through the command line: one line naming the field, exit code 1.
@@ -157,7 +157,7 @@ seeds = [1]
     let file = dir.join("tiny-experiment.toml");
     let out = dir.join("out");
     let run_into = |out: &Path, arms: &[&str]| {
-        orchestrator::experiment::run(ExperimentArgs {
+        orchestrator::report::experiment::run(ExperimentArgs {
             file: file.clone(),
             out: Some(out.to_path_buf()),
             report_only: false,
@@ -189,13 +189,18 @@ seeds = [1]
     // The final evaluation is `quadtrack eval` of the saved weights on the experiment's task.
     let result: RunResult =
         serde_json::from_str(&std::fs::read_to_string(out.join("plain-s2/final-eval.json")).unwrap()).unwrap();
-    let eval =
-        orchestrator::cli::evaluate::<MlpActorCritic>(&out.join("plain-s2"), 8, true, actor::eval::EVAL_SEED, None)
-            .unwrap();
+    let eval = orchestrator::report::eval::evaluate::<MlpActorCritic>(
+        &out.join("plain-s2"),
+        8,
+        true,
+        actor::eval::EVAL_SEED,
+        None,
+    )
+    .unwrap();
     assert_eq!((result.steps, result.eval.returns), (1024, eval.returns));
 
     // `quadtrack runs` lists the three, finished, from their files.
-    let lines = orchestrator::runs::list(&out);
+    let lines = orchestrator::report::runs::list(&out);
     let names: Vec<&str> = lines.iter().map(|l| l.name.as_str()).collect();
     assert_eq!(names, ["plain-s1", "plain-s2", "slow-s1"]);
     assert!(lines.iter().all(|l| l.finished() && l.steps == Some(1024) && l.stage == Some(nets::Stage::Teacher)));

@@ -9,7 +9,7 @@ use std::fs::File;
 use std::path::Path;
 use std::process::{Child, Command, Stdio};
 
-use orchestrator::netns::{End, Namespace, veth};
+use orchestrator::measure::netns::{End, Namespace, veth};
 use std::time::{Duration, Instant};
 
 use serde_json::Value;
@@ -20,7 +20,7 @@ use crate::runtime::{quadtrack, refused, tiny_config, unique};
 /// The learner's host `tag-l` and the first `N - 1` of the remote hosts `tag-a`, `tag-b`, each
 /// joined to the learner's by a veth pair: 192.0.2.1 <-> .2 (a) and 192.0.2.5 <-> .6 (b).
 fn make_hosts<const N: usize>(tag: &str) -> Result<[Namespace; N], String> {
-    if let Some(why) = orchestrator::netns::unavailable() {
+    if let Some(why) = orchestrator::measure::netns::unavailable() {
         return Err(why);
     }
     let remotes = [("a", "192.0.2.1/30", "192.0.2.2/30"), ("b", "192.0.2.5/30", "192.0.2.6/30")];

@@ -195,7 +195,8 @@ fn linear_matches_burns_own_forward_and_backward() {
 fn student_inference_split_over_two_threads_matches_one_pass() {
     use nets::model::CnnConfig;
     let device = Device::flex();
-    let net = CnnConfig::default().init(STUDENT_48X64, &[0.1, 0.0, 0.0, 0.0], &device.clone().autodiff()).expect("fits");
+    let net =
+        CnnConfig::default().init(STUDENT_48X64, &[0.1, 0.0, 0.0, 0.0], &device.clone().autodiff()).expect("fits");
     let net = burn::module::Module::valid(&net);
     let batch = 5;
     let depth =

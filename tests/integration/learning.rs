@@ -17,8 +17,8 @@ use link::{ChunkRef, LearnerLink};
 use nets::model::{gaussian_entropy, gaussian_log_prob};
 use nets::normalize::RunningMeanStd;
 use nets::{CnnActorCritic, MlpActorCritic, Stage, TrainConfig};
-use orchestrator::console::Display;
-use orchestrator::process::{behavior_for, initial_state};
+use orchestrator::run::process::{behavior_for, initial_state};
+use orchestrator::watch::console::Display;
 use sim::TomlConfig;
 
 fn t1(values: &[f32]) -> Tensor<1> {
@@ -205,7 +205,7 @@ fn train_serial_from<M: Learnable>(
 ) -> (RunState<M>, Vec<f64>) {
     let device = Device::flex().autodiff();
     let mut returns = Vec::new();
-    let (state, summary) = orchestrator::serial::train(config, state, behavior, &device, |log, _| {
+    let (state, summary) = orchestrator::run::serial::train(config, state, behavior, &device, |log, _| {
         returns.extend(log.mean_return);
         ControlFlow::Continue(())
     })
@@ -400,7 +400,7 @@ pub(crate) fn student_entropies(config: &TrainConfig) -> (Vec<f64>, f64) {
     let state = initial_state::<CnnActorCritic>(config, None, Some(teacher), &device).unwrap();
     let mixing = behavior_for(config, Stage::Student, Some(teacher)).unwrap();
     let mut entropies = Vec::new();
-    let (state, _) = orchestrator::serial::train(config, state, mixing, &device, |log, _| {
+    let (state, _) = orchestrator::run::serial::train(config, state, mixing, &device, |log, _| {
         assert!(log.discarded.is_none(), "update {} was discarded", log.update);
         entropies.push(log.entropy);
         ControlFlow::Continue(())
@@ -537,7 +537,7 @@ fn a_student_needs_its_teachers_reward_scale() {
 #[test]
 fn variant_ppo_without_a_teacher_is_refused() {
     let config = tiny_student_config();
-    let err = orchestrator::process::behavior_for(&config, nets::Stage::Student, None).err().expect("no teacher");
+    let err = orchestrator::run::process::behavior_for(&config, nets::Stage::Student, None).err().expect("no teacher");
     assert!(err.to_string().contains("needs --teacher"), "{err}");
 }
 
@@ -648,14 +648,14 @@ pub(crate) fn train_teacher_with_progress(config: &TrainConfig, name: &str) -> P
     let _ = std::fs::remove_dir_all(&dir);
     let device = Device::flex().autodiff();
     let state = RunState::<MlpActorCritic>::init(config, &device).unwrap();
-    orchestrator::process::train_with_progress::<MlpActorCritic, _>(
+    orchestrator::run::bookkeeping::train_with_progress::<MlpActorCritic, _>(
         config,
         state,
         &dir,
         "teacher",
         "test",
         Display::Lines(1),
-        |s, f| Ok(orchestrator::serial::train(config, s, Box::new(OnPolicy), &device, f)?),
+        |s, f| Ok(orchestrator::run::serial::train(config, s, Box::new(OnPolicy), &device, f)?),
     )
     .unwrap();
     dir
@@ -677,7 +677,8 @@ fn the_evaluation_during_training_is_quadtrack_eval_of_the_same_weights() {
     // The last evaluation is of the saved weights: `quadtrack eval` finds the same.
     let last: f64 = evaluated[3].parse().unwrap();
     let length: f64 = rows[3][column("eval_length")].parse().unwrap();
-    let eval = orchestrator::cli::evaluate::<MlpActorCritic>(&dir, 8, true, actor::eval::EVAL_SEED, None).unwrap();
+    let eval =
+        orchestrator::report::eval::evaluate::<MlpActorCritic>(&dir, 8, true, actor::eval::EVAL_SEED, None).unwrap();
     assert_eq!((last, length), (eval.mean_return, eval.mean_length));
     std::fs::remove_dir_all(&dir).unwrap();
 }
@@ -685,7 +686,8 @@ fn the_evaluation_during_training_is_quadtrack_eval_of_the_same_weights() {
 #[test]
 fn the_shipped_student_loads_and_flies_on_its_own() {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/student");
-    let report = orchestrator::cli::evaluate::<CnnActorCritic>(&dir, 4, true, actor::eval::EVAL_SEED, None).unwrap();
+    let report =
+        orchestrator::report::eval::evaluate::<CnnActorCritic>(&dir, 4, true, actor::eval::EVAL_SEED, None).unwrap();
     assert_eq!(report.episodes, 4);
     // It evaluates at -0.80 over 256 episodes, 492 steps long; an untrained student leaves the
     // distance band within about 50 steps.
@@ -695,7 +697,8 @@ fn the_shipped_student_loads_and_flies_on_its_own() {
 #[test]
 fn the_shipped_teacher_loads_and_tracks() {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/teacher");
-    let report = orchestrator::cli::evaluate::<MlpActorCritic>(&dir, 8, true, actor::eval::EVAL_SEED, None).unwrap();
+    let report =
+        orchestrator::report::eval::evaluate::<MlpActorCritic>(&dir, 8, true, actor::eval::EVAL_SEED, None).unwrap();
     assert_eq!(report.episodes, 8);
     // Eight episodes of a policy that evaluates at -0.92 over 256: a broken load would lose the
     // target within a few dozen steps (about -10).
@@ -853,7 +856,7 @@ fn checkpoints_are_saved_during_training_by_the_clock() {
     let device = Device::flex().autodiff();
     let state = RunState::<MlpActorCritic>::init(&config, &device).unwrap();
     let mut saved = Vec::new();
-    orchestrator::process::train_with_progress::<MlpActorCritic, _>(
+    orchestrator::run::bookkeeping::train_with_progress::<MlpActorCritic, _>(
         &config,
         state,
         &dir,
@@ -867,7 +870,7 @@ fn checkpoints_are_saved_during_training_by_the_clock() {
                 saved.push(load::<MlpActorCritic>(&dir, &Device::flex()).map(|(_, st)| st.updates_done).ok());
                 flow
             };
-            Ok(orchestrator::serial::train(&config, s, Box::new(OnPolicy), &device, &mut record)?)
+            Ok(orchestrator::run::serial::train(&config, s, Box::new(OnPolicy), &device, &mut record)?)
         },
     )
     .unwrap();

@@ -60,7 +60,7 @@ pub fn run(config: SimConfig, batch: usize, quick: bool) -> Result<SimReport, si
     let one = pool(1);
     let two = pool(2);
 
-    let view = crate::console::View::new("bench sim", 5, "figures", 0);
+    let view = crate::watch::console::View::new("bench sim", 5, "figures", 0);
     let physics_substeps_per_s = one.install(|| best_rate(budget, || physics_substeps(&model, 20_000)));
     view.advance();
     // One and two threads alternate repetition by repetition, so that a slow spell of this shared

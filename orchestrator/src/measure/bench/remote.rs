@@ -31,11 +31,11 @@ use serde::Serialize;
 use super::median;
 use super::scaling::stolen_since;
 use super::{GoalRow, goal_rows};
-use crate::console::View;
-use crate::launch::{LaunchOptions, launch};
 use crate::machine::Machine;
-use crate::netns::{End, Namespace, limit_rate, veth};
-use crate::procfs::CpuTimes;
+use crate::measure::netns::{End, Namespace, limit_rate, veth};
+use crate::run::launch::{LaunchOptions, launch};
+use crate::watch::console::View;
+use crate::watch::procfs::CpuTimes;
 
 /// One collect-only configuration of the link, with one local and one remote actor.
 #[derive(Debug, Clone, Serialize)]
@@ -219,7 +219,7 @@ struct OtherHost {
 
 impl OtherHost {
     fn make() -> anyhow::Result<OtherHost> {
-        if let Some(why) = crate::netns::unavailable() {
+        if let Some(why) = crate::measure::netns::unavailable() {
             anyhow::bail!("bench scaling --remote needs network namespaces: {why}");
         }
         let tag = format!("qts{}", std::process::id() % 100_000);
@@ -295,7 +295,7 @@ fn one_run(
         actors: placement.local,
         resume: false,
         report_every: std::time::Duration::from_secs(3600),
-        display: crate::console::Display::Quiet,
+        display: crate::watch::console::Display::Quiet,
         live: None,
         listen: listen.clone(),
         remote_actors: placement.remote,
@@ -375,7 +375,7 @@ fn end_host(host: &mut Child) -> anyhow::Result<()> {
     let first = usize::from(link::ipc::stop_requested());
     for signal in signals.into_iter().skip(first) {
         if let Some(signal) = signal {
-            crate::launch::signal(host, signal);
+            crate::run::spawn::signal(host, signal);
         }
         let deadline = Instant::now() + HOST_GRACE;
         while Instant::now() < deadline {

@@ -17,9 +17,9 @@ use plotters::prelude::*;
 use serde::Serialize;
 
 use super::{GoalRow, goal_rows, median};
-use crate::console::View;
-use crate::launch::{LaunchOptions, launch};
 use crate::machine::Machine;
+use crate::run::launch::{LaunchOptions, launch};
+use crate::watch::console::View;
 
 /// Sample Factory 2.x on these 2 cores (APPO, CPU, the same 2 x 256 MLP, an almost free
 /// 64-dimensional environment), as quoted by the issue: its best raw figure.
@@ -248,8 +248,8 @@ fn one_run_of(config: &TrainConfig, kind: RunKind<'_>, dir: &Path, view: &View) 
         actors,
         resume: false,
         report_every: std::time::Duration::from_secs(3600),
-        display: crate::console::Display::Quiet,
-        live: dashboard.then(crate::dashboard::Live::default),
+        display: crate::watch::console::Display::Quiet,
+        live: dashboard.then(crate::watch::dashboard::Live::default),
         listen: None,
         remote_actors: 0,
         collect_only,
@@ -258,8 +258,8 @@ fn one_run_of(config: &TrainConfig, kind: RunKind<'_>, dir: &Path, view: &View) 
     };
     let served = match &options.live {
         Some(live) => {
-            let source = crate::dashboard::Source { dirs: vec![out.clone()], live: Some(live.clone()) };
-            let dashboard = crate::dashboard::Dashboard::serve("127.0.0.1:0".parse()?, source)?;
+            let source = crate::watch::dashboard::Source { dirs: vec![out.clone()], live: Some(live.clone()) };
+            let dashboard = crate::watch::dashboard::Dashboard::serve("127.0.0.1:0".parse()?, source)?;
             Some(Viewer::start(dashboard))
         }
         None => None,
@@ -279,13 +279,13 @@ fn one_run_of(config: &TrainConfig, kind: RunKind<'_>, dir: &Path, view: &View) 
 
 /// A dashboard being served and a viewer fetching its snapshot every second, as the page does.
 struct Viewer {
-    dashboard: crate::dashboard::Dashboard,
+    dashboard: crate::watch::dashboard::Dashboard,
     stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
     thread: std::thread::JoinHandle<u64>,
 }
 
 impl Viewer {
-    fn start(dashboard: crate::dashboard::Dashboard) -> Viewer {
+    fn start(dashboard: crate::watch::dashboard::Dashboard) -> Viewer {
         use std::io::{Read, Write};
         let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
         let (addr, stopping) = (dashboard.addr(), stop.clone());
@@ -414,7 +414,7 @@ pub fn run(
 }
 
 fn draw(report: &ScalingReport, path: &Path) -> anyhow::Result<()> {
-    crate::plot::register_font()?;
+    crate::fonts::register_font()?;
     let root = BitMapBackend::new(path, (800, 500)).into_drawing_area();
     let fail = |e: DrawingAreaErrorKind<_>| anyhow::anyhow!("cannot draw {}: {e:?}", path.display());
     root.fill(&WHITE).map_err(fail)?;
@@ -610,7 +610,7 @@ pub fn run_student(
     dir: &Path,
     teacher: &Path,
 ) -> anyhow::Result<StudentScalingReport> {
-    let mut config = crate::process::student_config_of(teacher)?;
+    let mut config = crate::run::process::student_config_of(teacher)?;
     config.run.log_every = usize::MAX;
     // The evaluation during training would pause the learner inside the measured window.
     config.run.eval_every = 0;
@@ -641,9 +641,9 @@ pub fn run_student(
     };
     let (mut collect, mut best_train) = (BTreeMap::<usize, f64>::new(), BTreeMap::<usize, RunFigures>::new());
     let (mut rounds, mut best_plain) = (Vec::new(), None::<f64>);
-    let started = crate::procfs::CpuTimes::now();
+    let started = crate::watch::procfs::CpuTimes::now();
     for _ in 0..repeats {
-        let round_start = crate::procfs::CpuTimes::now();
+        let round_start = crate::watch::procfs::CpuTimes::now();
         // The bound is measured before every training run and after the last, and each run is
         // held against the mean of the two measurements around it.
         let mut bounds = vec![measure_bound()];
@@ -708,8 +708,8 @@ fn mean_of_last_two(values: &[f64]) -> f64 {
 }
 
 /// The share of CPU time stolen since `start` (0 without `/proc/stat`).
-pub(crate) fn stolen_since(start: Option<crate::procfs::CpuTimes>) -> f64 {
-    match (start, crate::procfs::CpuTimes::now()) {
+pub(crate) fn stolen_since(start: Option<crate::watch::procfs::CpuTimes>) -> f64 {
+    match (start, crate::watch::procfs::CpuTimes::now()) {
         (Some(start), Some(now)) => now.stolen_share_since(&start),
         _ => 0.0,
     }

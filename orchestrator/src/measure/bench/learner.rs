@@ -308,7 +308,7 @@ pub fn run(quick: bool, peer: Option<Peer<'_>>) -> anyhow::Result<LearnerReport>
     let mut figures = Vec::new();
     let mut defaults = [0.0f64; 5];
     // 6 figures on 1 and 2 threads, and the 5 of the default networks.
-    let view = crate::console::View::new("bench learner", 17, "figures", 0);
+    let view = crate::watch::console::View::new("bench learner", 17, "figures", 0);
     for threads in [1, 2] {
         let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build()?;
         pool.install(|| {

@@ -11,7 +11,6 @@ use std::time::{Duration, Instant};
 use anyhow::Context;
 use link::ipc::stop_requested;
 use link::net::{Endpoint, HostEvent, NetHost, NetMonitor, Router};
-use link::security::Security;
 use link::wire::{ActorMetrics, Heartbeat, JoinAnswer, JoinReply, JoinRequest, LAYOUT_VERSION, MAX_ACTORS, Role};
 use nets::{Stage, TrainConfig};
 use nix::sys::signal::Signal;
@@ -229,14 +228,14 @@ impl RemoteHosts {
     }
 
     /// Rows of the dashboard's process table for the remote actors.
-    pub fn rows(&self) -> Vec<crate::dashboard::ProcessRow> {
+    pub fn rows(&self) -> Vec<crate::watch::dashboard::ProcessRow> {
         let mut rows = Vec::new();
         for (up, host) in self.hosts.values() {
             for id in &host.actor_ids {
                 let newest = self.processes.iter().rev().find(|((actor, _), _)| actor == id).map(|(_, m)| *m);
                 let beat = self.beats.get(id);
                 let restarts = self.processes.keys().filter(|(actor, _)| actor == id).count().saturating_sub(1);
-                rows.push(crate::dashboard::ProcessRow {
+                rows.push(crate::watch::dashboard::ProcessRow {
                     label: format!("actor {id} @ {}", host.name),
                     pid: beat.map_or(0, |&(_, pid)| pid),
                     state: if *up { "remote".into() } else { "gone".into() },
@@ -302,19 +301,6 @@ pub struct ActorsArgs {
     pub security: Option<PathBuf>,
 }
 
-/// The run's router at `endpoint`, reached as the security file at `security` says: the file is
-/// read and checked here, once, before anything is started.
-pub fn router(endpoint: &Endpoint, security: Option<&Path>) -> anyhow::Result<Router> {
-    let security = security.map(Security::load).transpose()?;
-    Ok(Router::connecting(endpoint.clone(), security)?)
-}
-
-/// The run's router to open on this machine at `endpoint`, secured as the file at `security` says.
-pub fn listening_router(endpoint: &Endpoint, security: Option<&Path>) -> anyhow::Result<Router> {
-    let security = security.map(Security::load).transpose()?;
-    Ok(Router::listening(endpoint.clone(), security)?)
-}
-
 /// One actor process on this host.
 struct RemoteActor {
     id: u32,
@@ -334,7 +320,7 @@ pub fn run_actors(args: &ActorsArgs) -> anyhow::Result<()> {
             .unwrap_or_else(|_| "host".into()),
     };
     let request = JoinRequest { layout_version: LAYOUT_VERSION, host: host.clone(), actors: args.actors };
-    let router = router(&args.connect, args.security.as_deref())?;
+    let router = crate::run::router::router(&args.connect, args.security.as_deref())?;
     let trying = Instant::now();
     let (mut net, reply) = loop {
         match NetHost::join(&router, args.run.as_deref(), &request) {
@@ -368,7 +354,7 @@ pub fn run_actors(args: &ActorsArgs) -> anyhow::Result<()> {
     );
     let exe = std::env::current_exe().context("cannot find this executable to start the actors")?;
     let spawn_actor = |id: u32, envs: u32, restarts: u32| -> anyhow::Result<Child> {
-        let command_line = crate::process::ActorArgs {
+        let command_line = crate::run::process::ActorArgs {
             run: reply.run.clone(),
             config: config_path.clone(),
             id,
@@ -379,7 +365,7 @@ pub fn run_actors(args: &ActorsArgs) -> anyhow::Result<()> {
             connect: Some(args.connect.clone()),
             host_index: reply.host_index,
             security: router.security().map(|s| s.file().to_path_buf()),
-            threads: Some(crate::process::actor_threads(&config.runtime, reply.actors.len())),
+            threads: Some(crate::run::process::actor_threads(&config.runtime, reply.actors.len())),
         }
         .command_line();
         spawn_with_parent(&exe, &command_line, &format!("{host} actor {id}"))
@@ -415,7 +401,7 @@ pub fn run_actors(args: &ActorsArgs) -> anyhow::Result<()> {
                 }
                 stopping = Some(Instant::now());
                 for a in actors.iter().flatten() {
-                    crate::launch::signal(&a.child, Signal::SIGTERM);
+                    crate::run::spawn::signal(&a.child, Signal::SIGTERM);
                 }
             }
         }
@@ -425,7 +411,7 @@ pub fn run_actors(args: &ActorsArgs) -> anyhow::Result<()> {
             // An actor waits on the learner while it is silent; only then is silence a hang.
             if stopping.is_none() && learner_heard && beat.elapsed() > timeout {
                 say!("[{host}] actor {} sent no heartbeat for {:.0} s; killing it", a.id, timeout.as_secs_f64());
-                crate::launch::signal(&a.child, Signal::SIGKILL);
+                crate::run::spawn::signal(&a.child, Signal::SIGKILL);
             }
             let Some(status) = a.child.try_wait()? else { continue };
             if stopping.is_none() && !status.success() && a.restarts < config.runtime.actor_restarts {
@@ -449,7 +435,7 @@ pub fn run_actors(args: &ActorsArgs) -> anyhow::Result<()> {
             && since.elapsed() > Duration::from_secs(20)
         {
             for a in actors.iter().flatten() {
-                crate::launch::signal(&a.child, Signal::SIGKILL);
+                crate::run::spawn::signal(&a.child, Signal::SIGKILL);
             }
         }
     }
@@ -488,5 +474,5 @@ fn spawn_with_parent(exe: &Path, args: &[String], label: &str) -> anyhow::Result
     unsafe {
         command.pre_exec(|| nix::sys::prctl::set_pdeathsig(Signal::SIGKILL).map_err(std::io::Error::from));
     }
-    crate::launch::spawn_forwarded(command, label).map(|(child, _)| child)
+    crate::run::spawn::spawn_forwarded(command, label).map(|(child, _)| child)
 }

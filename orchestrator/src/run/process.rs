@@ -4,7 +4,6 @@
 
 use std::path::{Path, PathBuf};
 
-use crate::remote::router;
 use anyhow::Context;
 use burn::module::Module;
 use burn::tensor::Device;
@@ -20,8 +19,9 @@ use nets::snapshot::snapshot;
 use nets::{CnnActorCritic, MlpActorCritic, Stage, TrainConfig};
 use sim::TomlConfig;
 
-use crate::console::Display;
-use crate::progress::Progress;
+use crate::run::bookkeeping::train_with_progress;
+use crate::run::router::{listening_router, router};
+use crate::watch::console::Display;
 
 /// Command-line arguments of an actor process.
 #[derive(Debug, Clone, clap::Args)]
@@ -181,8 +181,36 @@ pub fn load_teacher(dir: &Path) -> anyhow::Result<Teacher> {
     Ok(Teacher { model: state.model.valid(), obs_rms: state.obs_rms, normalize_obs: config.ppo.normalize_obs })
 }
 
-/// `quadtrack actor`: acts until the learner finishes or a stop is requested.
-pub fn run_actor(args: &ActorArgs) -> anyhow::Result<actor::ActorSummary> {
+/// `quadtrack actor`: an actor process of a run, which stops with the orchestrator.
+pub fn actor_process(args: &ActorArgs) -> anyhow::Result<()> {
+    die_with_parent()?;
+    let summary = run_actor(args)?;
+    link::log_line(format_args!("{} steps in {} chunks", summary.metrics.env_steps, summary.metrics.chunks_sent));
+    Ok(())
+}
+
+/// `quadtrack learner`: the learner process of a run, which stops with the orchestrator.
+pub fn learner_process(args: &LearnerArgs) -> anyhow::Result<()> {
+    die_with_parent()?;
+    let summary = run_learner(args)?;
+    link::log_line(format_args!("{} updates, {} env steps", summary.metrics.updates, summary.metrics.global_step));
+    Ok(())
+}
+
+/// The actor and learner processes are the orchestrator's children: if it dies (even by SIGKILL),
+/// the kernel sends them SIGTERM, so they stop cleanly instead of running on as orphans.
+fn die_with_parent() -> anyhow::Result<()> {
+    nix::sys::prctl::set_pdeathsig(nix::sys::signal::Signal::SIGTERM)
+        .context("cannot ask to be stopped with the orchestrator")?;
+    // The orchestrator may have died before the request above took effect.
+    if nix::unistd::getppid() == nix::unistd::Pid::from_raw(1) {
+        anyhow::bail!("the orchestrator that started this process is gone");
+    }
+    Ok(())
+}
+
+/// Acts until the learner finishes or a stop is requested.
+fn run_actor(args: &ActorArgs) -> anyhow::Result<actor::ActorSummary> {
     let config = TrainConfig::read(&args.config)?;
     take_actor_share(config.runtime.actor_nice, args.threads)?;
     let envs = args.envs as usize;
@@ -247,8 +275,8 @@ fn act_over(
     })
 }
 
-/// `quadtrack learner`: serves the run's scope, trains and checkpoints into `--out`.
-pub fn run_learner(args: &LearnerArgs) -> anyhow::Result<LearnerSummary> {
+/// Serves the run's scope, trains and checkpoints into `--out`.
+fn run_learner(args: &LearnerArgs) -> anyhow::Result<LearnerSummary> {
     let config = TrainConfig::read(&args.config)?;
     let summary = match args.stage {
         Stage::Teacher => serve::<MlpActorCritic>(args, &config)?,
@@ -273,7 +301,7 @@ fn serve<M: Learnable>(args: &LearnerArgs, config: &TrainConfig) -> anyhow::Resu
     match &args.listen {
         None => serve_over(args, config, state, &device, local),
         Some(endpoint) => {
-            let router = crate::remote::listening_router(endpoint, args.security.as_deref())?;
+            let router = listening_router(endpoint, args.security.as_deref())?;
             let remote = NetLearnerLink::connect(&router, &args.run)?;
             serve_over(args, config, state, &device, JoinedLearnerLink::new(local, remote))
         }
@@ -349,35 +377,4 @@ pub fn teacher_reward_scale(config: &TrainConfig, dir: &Path) -> anyhow::Result<
         teacher_config.ppo.scale_rewards
     );
     Ok(teacher.return_rms)
-}
-
-/// Runs `train` (the multi-process learner's loop or the serial runner) with the per-update
-/// callback that logs, appends to `out/curve.csv` and saves the periodic checkpoints, then saves
-/// the final checkpoint.
-pub fn train_with_progress<M: Learnable, S>(
-    config: &TrainConfig,
-    state: RunState<M>,
-    out: &Path,
-    what: &str,
-    machine: &str,
-    display: Display,
-    train: impl FnOnce(
-        RunState<M>,
-        &mut dyn FnMut(&learner::UpdateLog, &RunState<M>) -> std::ops::ControlFlow<()>,
-    ) -> anyhow::Result<(RunState<M>, S)>,
-) -> anyhow::Result<(RunState<M>, S)> {
-    let mut progress = Progress::new(out, config, state.global_step, what, machine, display)?;
-    let eval_every = config.run.eval_every;
-    let (state, summary) = train(state, &mut |log, state| {
-        // The policy alone, as `quadtrack eval` would find the weights of this update.
-        let eval = (eval_every > 0 && log.update % eval_every == 0).then(|| {
-            let episodes = config.run.eval_episodes;
-            actor::eval::evaluate_trained(config, &state.model, &state.obs_rms, episodes, true, actor::eval::EVAL_SEED)
-        });
-        progress.record(log, eval)?;
-        progress.checkpoint(log.update, || checkpoint::save(out, config, state))
-    })?;
-    progress.finish()?;
-    checkpoint::save(out, config, &state)?;
-    Ok((state, summary))
 }

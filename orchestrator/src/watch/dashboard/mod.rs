@@ -11,7 +11,7 @@ use std::sync::{Arc, Mutex};
 use anyhow::Context;
 use serde::{Deserialize, Serialize};
 
-use crate::plot::Table;
+use crate::tables::Table;
 
 /// The page, served as it is: no build step, no third-party code.
 const PAGE: &str = include_str!("page.html");
@@ -210,7 +210,7 @@ fn view(dir: &Path, live: Option<&Live>) -> RunView {
         config: config.as_ref().map(|c| config_summary(c, stage)).unwrap_or_default(),
         budget_steps: config.map(|c| (c.num_updates() * c.batch_size()) as u64),
         curve: table("curve.csv"),
-        throughput: table(crate::throughput::FILE),
+        throughput: table(crate::watch::throughput::FILE),
         live: live.map(|l| l.lock().unwrap_or_else(|poisoned| poisoned.into_inner()).clone()),
     }
 }
@@ -308,10 +308,10 @@ pub struct DashboardArgs {
 pub fn run(args: DashboardArgs) -> anyhow::Result<()> {
     for dir in &args.dirs {
         anyhow::ensure!(
-            dir.join("curve.csv").is_file() || dir.join(crate::throughput::FILE).is_file(),
+            dir.join("curve.csv").is_file() || dir.join(crate::watch::throughput::FILE).is_file(),
             "{} is not a run directory (no curve.csv or {})",
             dir.display(),
-            crate::throughput::FILE
+            crate::watch::throughput::FILE
         );
     }
     let addr = parse_addr(&args.addr, args.dashboard_public)?;

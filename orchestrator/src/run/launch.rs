@@ -2,11 +2,9 @@
 //! logs forwarded, their throughput printed, dead actors restarted, hung ones killed, and the
 //! scope's shared memory removed at the end, whatever happened.
 
-use std::collections::{HashMap, VecDeque};
-use std::io::{BufRead, BufReader};
+use std::collections::HashMap;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, ExitStatus, Stdio};
-use std::sync::{Arc, Mutex};
+use std::process::{Child, ExitStatus};
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
@@ -14,14 +12,14 @@ use link::ipc::{IpcMonitor, Scope, stop_requested};
 use link::net::Router;
 use link::wire::{ActorMetrics, LearnerMetrics, MAX_ACTORS, Role};
 use nets::{Stage, TrainConfig};
-use nix::sys::signal::{Signal, kill};
-use nix::unistd::Pid;
+use nix::sys::signal::Signal;
 use serde::Serialize;
 
-use crate::console::{Display, View};
-use crate::dashboard::{LiveStatus, ProcessRow, RunInfo};
-use crate::remote::RemoteHosts;
-use crate::throughput::{Interval, ThroughputLog};
+use crate::run::remote::RemoteHosts;
+use crate::run::spawn::{Tail, signal, spawn};
+use crate::watch::console::{Display, View};
+use crate::watch::dashboard::{LiveStatus, ProcessRow, RunInfo};
+use crate::watch::throughput::{Interval, ThroughputLog};
 
 /// What a multi-process run needs besides its config.
 #[derive(Debug, Clone)]
@@ -49,7 +47,7 @@ pub struct LaunchOptions {
     /// PPO, the policy the actors mix in.
     pub teacher: Option<PathBuf>,
     /// Where the run's live status goes for a dashboard, if one is served.
-    pub live: Option<crate::dashboard::Live>,
+    pub live: Option<crate::watch::dashboard::Live>,
     /// Open the run's router for actors on other hosts (`quadtrack actors --connect`).
     pub listen: Option<Router>,
     /// Remote actors the run's environments are split over beside the local ones (each remote
@@ -96,11 +94,11 @@ pub struct LaunchReport {
     /// Environment steps per second over the whole run, all actors together.
     pub mean_steps_per_s: f64,
     /// The last throughput report.
-    pub last_throughput: crate::throughput::Throughput,
+    pub last_throughput: crate::watch::throughput::Throughput,
     /// Share of its run the learner spent waiting for chunks to arrive.
     pub learner_wait_fraction: f64,
     /// The remote hosts that joined (with --listen).
-    pub remote_hosts: Vec<crate::remote::RemoteHostReport>,
+    pub remote_hosts: Vec<crate::run::remote::RemoteHostReport>,
     /// Messages from remote hosts that did not decode (dropped).
     pub remote_messages_malformed: u64,
 }
@@ -119,55 +117,16 @@ struct Proc {
     hung: bool,
 }
 
-/// The last [`TAIL_LINES`] lines a child printed.
-type Tail = Arc<Mutex<VecDeque<String>>>;
-const TAIL_LINES: usize = 5;
-
-fn forward(label: String, stream: impl std::io::Read + Send + 'static, tail: Tail) {
-    std::thread::spawn(move || {
-        for line in BufReader::new(stream).lines().map_while(Result::ok) {
-            say!("[{label}] {line}");
-            let mut tail = tail.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
-            if tail.len() == TAIL_LINES {
-                tail.pop_front();
-            }
-            tail.push_back(line);
-        }
-    });
-}
-
-fn spawn(exe: &Path, args: &[String], label: &str) -> anyhow::Result<(Child, Tail)> {
-    let mut command = Command::new(exe);
-    command.args(args).stdin(Stdio::null()).stdout(Stdio::piped()).stderr(Stdio::piped());
-    spawn_forwarded(command, label)
-}
-
-/// Starts `command` (its output piped) and forwards its lines, each prefixed with `label`.
-pub(crate) fn spawn_forwarded(mut command: Command, label: &str) -> anyhow::Result<(Child, Tail)> {
-    let mut child = command
-        .spawn()
-        .with_context(|| format!("cannot start {label} ({})", command.get_program().to_string_lossy()))?;
-    let tail = Tail::default();
-    forward(label.into(), child.stdout.take().expect("piped"), tail.clone());
-    forward(label.into(), child.stderr.take().expect("piped"), tail.clone());
-    Ok((child, tail))
-}
-
 /// What a process that sent no heartbeat is doing, from the kernel's view of it: its state and
 /// where it waits (`/proc/PID/stat` and `wchan`), and its last log lines. Tells a hung process
 /// (alive: running, sleeping, stopped) from one that is gone.
 fn describe_silent(p: &Proc) -> String {
     let pid = p.child.id();
-    let state = crate::procfs::sample(pid).map_or("gone".to_string(), |s| s.state.to_string());
-    let waits = crate::procfs::wait_channel(pid).map_or(String::new(), |wchan| format!(", waiting in {wchan}"));
+    let state = crate::watch::procfs::sample(pid).map_or("gone".to_string(), |s| s.state.to_string());
+    let waits = crate::watch::procfs::wait_channel(pid).map_or(String::new(), |wchan| format!(", waiting in {wchan}"));
     let tail = p.tail.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
     let lines = if tail.is_empty() { "none".to_string() } else { tail.iter().cloned().collect::<Vec<_>>().join(" | ") };
     format!("{} (pid {pid}) is {state}{waits}; its last lines: {lines}", p.label)
-}
-
-pub(crate) fn signal(child: &Child, signal: Signal) {
-    // The child may have exited already; then there is nothing to signal.
-    let _ = kill(Pid::from_raw(child.id() as i32), signal);
 }
 
 /// Environments of actor `id` when `total` are split over `actors`.
@@ -184,7 +143,7 @@ fn actor_args(
     id: usize,
     summary: &Path,
 ) -> Vec<String> {
-    crate::process::ActorArgs {
+    crate::run::process::ActorArgs {
         run: options.run.clone(),
         config: config_path.to_path_buf(),
         id: id as u32,
@@ -195,7 +154,7 @@ fn actor_args(
         connect: None,
         host_index: 0,
         security: None,
-        threads: Some(crate::process::actor_threads(&config.runtime, options.actors)),
+        threads: Some(crate::run::process::actor_threads(&config.runtime, options.actors)),
     }
     .command_line()
 }
@@ -408,12 +367,12 @@ fn supervise(
         config.ppo.num_envs
     );
 
-    let started_unix_s = crate::dashboard::unix_now_s();
+    let started_unix_s = crate::watch::dashboard::unix_now_s();
     let machine = crate::machine::Machine::current().to_string();
     RunInfo { run: options.run.clone(), stage: options.stage, actors: options.actors, machine, started_unix_s }
         .save(&options.out)?;
     let mut throughput_log = ThroughputLog::open(&options.out, options.actors)
-        .with_context(|| format!("cannot write {}", options.out.join(crate::throughput::FILE).display()))?;
+        .with_context(|| format!("cannot write {}", options.out.join(crate::watch::throughput::FILE).display()))?;
     let budget = (config.num_updates() * config.batch_size()) as u64;
     let view = (options.display == Display::View).then(|| View::new(&options.stage.to_string(), budget, "steps", 3));
     let mut processes = ProcessWatch::default();
@@ -424,7 +383,7 @@ fn supervise(
         None
     } else {
         Some(
-            crate::tensorboard::EventWriter::create(&tb)
+            crate::watch::tensorboard::EventWriter::create(&tb)
                 .with_context(|| format!("cannot write in {}", tb.display()))?,
         )
     };
@@ -627,7 +586,7 @@ fn supervise(
                     view.set_status(&lines);
                 }
                 None if options.display != Display::Quiet => {
-                    let line = crate::throughput::line(&t, &latest_learner);
+                    let line = crate::watch::throughput::line(&t, &latest_learner);
                     match hosts {
                         Some(hosts) => say!("{line} | {hosts}"),
                         None => say!("{line}"),
@@ -636,7 +595,7 @@ fn supervise(
                 None => {}
             }
             if let Some(events) = events.as_mut() {
-                crate::throughput::write_events(events, &t, &latest_learner)
+                crate::watch::throughput::write_events(events, &t, &latest_learner)
                     .with_context(|| format!("cannot write {}", events.path().display()))?;
             }
             report.last_throughput = t;
@@ -726,13 +685,13 @@ fn supervise(
 /// The terminal view's status lines: the latest update (from the curve), the throughput, the
 /// chunks and restarts.
 fn status_lines(
-    t: &crate::throughput::Throughput,
+    t: &crate::watch::throughput::Throughput,
     learner: &LearnerMetrics,
     report: &LaunchReport,
     out: &Path,
 ) -> Vec<String> {
-    use crate::console::rate;
-    let curve = crate::plot::Table::read(&out.join("curve.csv")).ok();
+    use crate::watch::console::rate;
+    let curve = crate::tables::Table::read(&out.join("curve.csv")).ok();
     let update = curve.as_ref().and_then(|c| {
         let last = c.rows.last()?;
         let value = |name: &str| c.column(name).and_then(|i| last[i]);
@@ -809,7 +768,7 @@ impl ProcessWatch {
         let mut seen = HashMap::new();
         for (role, p) in procs {
             let pid = p.child.id();
-            let sample = crate::procfs::sample(pid);
+            let sample = crate::watch::procfs::sample(pid);
             let now = Instant::now();
             let cpu_percent = sample.and_then(|s| {
                 let (at, before) = self.cpu.get(&pid).copied()?;

@@ -41,7 +41,7 @@ pub struct ExperimentArgs {
     pub arms: Vec<String>,
     /// How the runs show their progress.
     #[command(flatten)]
-    pub display: crate::console::DisplayArgs,
+    pub display: crate::watch::console::DisplayArgs,
 }
 
 /// An experiment file.
@@ -280,7 +280,7 @@ fn train_and_evaluate(
     arm: &Arm,
     seed: u64,
     dir: &Path,
-    display: crate::console::DisplayArgs,
+    display: crate::watch::console::DisplayArgs,
 ) -> anyhow::Result<RunResult> {
     if dir.exists() {
         // A run cut short: its curve would be appended to, so it starts again from nothing.
@@ -300,19 +300,24 @@ fn train_one<M: Learnable>(
     config: &TrainConfig,
     seed: u64,
     dir: &Path,
-    display: crate::console::Display,
+    display: crate::watch::console::Display,
 ) -> anyhow::Result<RunResult> {
     let teacher = experiment.teacher.as_deref().filter(|_| arm.stage == Stage::Student);
-    let behavior = crate::process::behavior_for(config, arm.stage, teacher)?;
+    let behavior = crate::run::process::behavior_for(config, arm.stage, teacher)?;
     let device = Device::flex().autodiff();
-    let state = crate::process::initial_state::<M>(config, None, teacher, &device)?;
+    let state = crate::run::process::initial_state::<M>(config, None, teacher, &device)?;
     let machine = crate::machine::Machine::current().to_string();
     let what = format!("{} ({}, seed {seed}, serial runner)", arm.stage, arm.name);
     let start = Instant::now();
-    let (state, _) =
-        crate::process::train_with_progress::<M, _>(config, state, dir, &what, &machine, display, |state, cb| {
-            Ok(crate::serial::train(config, state, behavior, &device, cb)?)
-        })?;
+    let (state, _) = crate::run::bookkeeping::train_with_progress::<M, _>(
+        config,
+        state,
+        dir,
+        &what,
+        &machine,
+        display,
+        |state, cb| Ok(crate::run::serial::train(config, state, behavior, &device, cb)?),
+    )?;
     let wall_s = start.elapsed().as_secs_f64();
     let mut task = config.clone();
     task.sim = experiment.task.clone();
@@ -382,7 +387,7 @@ pub struct Reached {
 impl RunProgress {
     /// Reads a run's curve: its training return, its evaluations and their wall clock.
     fn of(curve: &Path, train: &Curve, alone: &Curve, thresholds: &[f64]) -> anyhow::Result<RunProgress> {
-        let wall = crate::plot::read_column(curve, "wall_s")?;
+        let wall = crate::tables::read_column(curve, "wall_s")?;
         let tail = &train[train.len().saturating_sub(LAST_UPDATES)..];
         let reached = thresholds
             .iter()
@@ -451,8 +456,10 @@ fn report(experiment: &Experiment, out: &Path) -> anyhow::Result<Report> {
             let text = std::fs::read_to_string(&path).with_context(|| format!("cannot read {}", path.display()))?;
             runs.push(serde_json::from_str::<RunResult>(&text).with_context(|| format!("{}", path.display()))?);
             let curve = dir.join("curve.csv");
-            let (train, alone) =
-                (crate::plot::read_column(&curve, "mean_return")?, crate::plot::read_column(&curve, "eval_return")?);
+            let (train, alone) = (
+                crate::tables::read_column(&curve, "mean_return")?,
+                crate::tables::read_column(&curve, "eval_return")?,
+            );
             progress.push(RunProgress::of(&curve, &train, &alone, &experiment.thresholds)?);
             train_curves.push(train);
             alone_curves.push(alone);
@@ -683,7 +690,7 @@ fn at_grid(curve: &Curve, x: f64) -> Option<f64> {
 /// Two panels, training return and the policy alone: each seed thin, the mean over seeds thick
 /// with its 95% bootstrap band.
 fn plot(experiment: &Experiment, report: &Report, path: &Path) -> anyhow::Result<()> {
-    crate::plot::register_font()?;
+    crate::fonts::register_font()?;
     let root = BitMapBackend::new(path, (1600, 640)).into_drawing_area();
     let draw = |e: DrawingAreaErrorKind<_>| anyhow::anyhow!("cannot draw {}: {e:?}", path.display());
     root.fill(&WHITE).map_err(draw)?;
@@ -700,7 +707,7 @@ fn plot(experiment: &Experiment, report: &Report, path: &Path) -> anyhow::Result
             .arms
             .iter()
             .map(|a| match panel {
-                0 => a.train_curves.iter().map(|c| crate::plot::moving_average(c, 20)).collect(),
+                0 => a.train_curves.iter().map(|c| crate::report::plot::moving_average(c, 20)).collect(),
                 _ => a.alone_curves.clone(),
             })
             .collect();

@@ -1,5 +1,5 @@
-//! `quadtrack train`: either stage over the multi-process runtime ([`crate::launch`]), or in this
-//! process with the serial runner ([`crate::serial`]) over the same actor and learner; a log line
+//! `quadtrack train`: either stage over the multi-process runtime ([`crate::run::launch`]), or in this
+//! process with the serial runner ([`crate::run::serial`]) over the same actor and learner; a log line
 //! per update, a CSV of the learning curve and a checkpoint at the end (and every
 //! `run.checkpoint_every` updates and every `run.checkpoint_interval_s` seconds).
 
@@ -59,10 +59,10 @@ pub struct TrainArgs {
     pub report_every: f64,
     /// How the run shows its progress.
     #[command(flatten)]
-    pub display: crate::console::DisplayArgs,
+    pub display: crate::watch::console::DisplayArgs,
     /// Serve a live dashboard of the run on this address (loopback; port 0 picks a free one).
     /// With --in-process it shows the run's files only (the serial runner has no processes to watch).
-    #[arg(long, num_args = 0..=1, default_missing_value = crate::dashboard::DEFAULT_ADDR)]
+    #[arg(long, num_args = 0..=1, default_missing_value = crate::watch::dashboard::DEFAULT_ADDR)]
     pub dashboard: Option<String>,
     /// Let --dashboard listen on an address other machines can reach (it has no authentication).
     #[arg(long, requires = "dashboard")]
@@ -76,7 +76,7 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
     let mut config = match (&args.resume, &args.config, &args.teacher) {
         (Some(dir), _, _) => load_config(dir).with_context(|| format!("cannot resume from {}", dir.display()))?,
         (None, Some(path), _) => TrainConfig::read(path)?,
-        (None, None, Some(teacher)) if student => crate::process::student_config_of(teacher)?,
+        (None, None, Some(teacher)) if student => crate::run::process::student_config_of(teacher)?,
         (None, None, _) => TrainConfig::default(),
     };
     if let Some(steps) = args.total_timesteps {
@@ -84,15 +84,18 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
     }
     config.validate()?;
     // Fail here, with the path named, rather than in every actor.
-    let behavior = crate::process::behavior_for(&config, args.stage, args.teacher.as_deref())?;
-    let addr =
-        args.dashboard.as_deref().map(|addr| crate::dashboard::parse_addr(addr, args.dashboard_public)).transpose()?;
-    let live = (addr.is_some() && !args.in_process).then(crate::dashboard::Live::default);
+    let behavior = crate::run::process::behavior_for(&config, args.stage, args.teacher.as_deref())?;
+    let addr = args
+        .dashboard
+        .as_deref()
+        .map(|addr| crate::watch::dashboard::parse_addr(addr, args.dashboard_public))
+        .transpose()?;
+    let live = (addr.is_some() && !args.in_process).then(crate::watch::dashboard::Live::default);
     // Served from before the run until its end, so a viewer sees it finish.
     let _dashboard = match addr {
         Some(addr) => {
-            let source = crate::dashboard::Source { dirs: vec![out.clone()], live: live.clone() };
-            let dashboard = crate::dashboard::Dashboard::serve(addr, source)?;
+            let source = crate::watch::dashboard::Source { dirs: vec![out.clone()], live: live.clone() };
+            let dashboard = crate::watch::dashboard::Dashboard::serve(addr, source)?;
             eprintln!("dashboard at {}", dashboard.url());
             Some(dashboard)
         }
@@ -118,13 +121,13 @@ fn run_multi_process(
     args: &TrainArgs,
     config: &TrainConfig,
     out: PathBuf,
-    live: Option<crate::dashboard::Live>,
+    live: Option<crate::watch::dashboard::Live>,
 ) -> anyhow::Result<()> {
     anyhow::ensure!(
         args.report_every.is_finite() && args.report_every > 0.0,
         "--report-every must be a positive number of seconds"
     );
-    let options = crate::launch::LaunchOptions {
+    let options = crate::run::launch::LaunchOptions {
         run: args.run.clone().unwrap_or_else(run_name),
         exe: std::env::current_exe().context("cannot find this executable to start the actors and the learner")?,
         out: out.clone(),
@@ -139,7 +142,7 @@ fn run_multi_process(
         listen: args
             .listen
             .as_ref()
-            .map(|endpoint| crate::remote::listening_router(endpoint, args.security.as_deref()))
+            .map(|endpoint| crate::run::router::listening_router(endpoint, args.security.as_deref()))
             .transpose()?,
         remote_actors: args.remote_actors as usize,
     };
@@ -152,7 +155,7 @@ fn run_multi_process(
         config.ppo.total_timesteps,
         crate::machine::Machine::current()
     );
-    let report = crate::launch::launch(config, &options)?;
+    let report = crate::run::launch::launch(config, &options)?;
     let learner = report.learner.unwrap_or_default();
     eprintln!(
         "done in {:.0} s: {} updates, {} env steps ({:.0} steps/s); chunks {} used, {} stale, {} rejected, {} missing; checkpoint in {}",
@@ -176,13 +179,20 @@ fn run_serial<M: Learnable>(
     behavior: Box<dyn actor::Behavior>,
 ) -> anyhow::Result<()> {
     let device = Device::flex().autodiff();
-    let state = crate::process::initial_state::<M>(config, args.resume.as_ref(), args.teacher.as_deref(), &device)?;
+    let state =
+        crate::run::process::initial_state::<M>(config, args.resume.as_ref(), args.teacher.as_deref(), &device)?;
     let machine = crate::machine::Machine::current().to_string();
     let what = format!("{} (serial runner)", args.stage);
     let display = args.display.display(config.run.log_every);
-    crate::process::train_with_progress::<M, _>(config, state, out, &what, &machine, display, |state, on_update| {
-        Ok(crate::serial::train(config, state, behavior, &device, on_update)?)
-    })?;
+    crate::run::bookkeeping::train_with_progress::<M, _>(
+        config,
+        state,
+        out,
+        &what,
+        &machine,
+        display,
+        |state, on_update| Ok(crate::run::serial::train(config, state, behavior, &device, on_update)?),
+    )?;
     eprintln!("saved checkpoint to {}", out.display());
     Ok(())
 }

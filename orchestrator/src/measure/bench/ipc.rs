@@ -220,7 +220,8 @@ pub fn run(message_bytes: usize, actors: usize, quick: bool, zenoh: bool) -> Res
     let messages = if quick { 50 } else { 500 };
     // Each rate is the best of a few repetitions, baselines included, as in `bench sim`.
     let zenoh_steps = if zenoh { 5 * REPETITIONS as u64 } else { 0 };
-    let view = crate::console::View::new("bench ipc", 3 * REPETITIONS as u64 + 1 + zenoh_steps, "measurements", 0);
+    let view =
+        crate::watch::console::View::new("bench ipc", 3 * REPETITIONS as u64 + 1 + zenoh_steps, "measurements", 0);
     let mut best = [0.0f64; 3];
     for _ in 0..REPETITIONS {
         best[0] = best[0].max(memcpy(floats, messages));
@@ -581,7 +582,7 @@ fn zenoh_loopback(floats: usize, messages: usize, certificates: Option<&Path>) -
 
 /// The rate from a sender process in another namespace across a veth pair, limited to `rate`.
 fn zenoh_veth(floats: usize, messages: usize, rate: Option<&str>) -> Result<f64, IpcBenchError> {
-    use crate::netns::{End, Namespace, limit_rate, veth};
+    use crate::measure::netns::{End, Namespace, limit_rate, veth};
     let tag = format!("qtb{}", std::process::id() % 100_000);
     let ns = Namespace::create(&tag).map_err(IpcBenchError::Veth)?;
     let near = End { namespace: None, device: format!("{tag}h"), address: "192.0.2.9/30" };
@@ -638,13 +639,17 @@ fn loopback_certificates(dir: &Path) -> Result<PathBuf, IpcBenchError> {
     Ok(file)
 }
 
-fn zenoh_figures(floats: usize, messages: usize, view: &crate::console::View) -> Result<ZenohFigures, IpcBenchError> {
+fn zenoh_figures(
+    floats: usize,
+    messages: usize,
+    view: &crate::watch::console::View,
+) -> Result<ZenohFigures, IpcBenchError> {
     // Fewer messages over the limited links: 1 Gbit/s moves a 4 MiB message in 34 ms.
     let limited = (messages / 10).max(10);
     let mut best = [0.0f64; 4];
     let mut quic = 0.0f64;
     let certificates = std::env::temp_dir().join(format!("quadtrack-bench-quic-{}", std::process::id()));
-    let unavailable = crate::netns::unavailable();
+    let unavailable = crate::measure::netns::unavailable();
     let mut lost = Vec::new();
     // A measurement whose messages did not all arrive is counted and made again, up to twice.
     let mut measure = |what: &str, one: &mut dyn FnMut() -> Result<f64, IpcBenchError>| {

@@ -16,7 +16,7 @@ use learner::checkpoint::CheckpointError;
 use link::log_line;
 use nets::TrainConfig;
 
-use crate::console::{Display, View};
+use crate::watch::console::{Display, View};
 
 /// Why progress could not be recorded.
 #[derive(Debug, thiserror::Error)]
@@ -99,7 +99,7 @@ pub struct Progress {
     last_checkpoint: Instant,
     curve: File,
     curve_path: PathBuf,
-    events: crate::tensorboard::EventWriter,
+    events: crate::watch::tensorboard::EventWriter,
     error: Option<ProgressError>,
 }
 
@@ -123,7 +123,7 @@ impl Progress {
             writeln!(curve, "{CURVE_HEADER}").map_err(io_at(&curve_path))?;
         }
         let tb = out.join("tb");
-        let events = crate::tensorboard::EventWriter::create(&tb).map_err(io_at(&tb))?;
+        let events = crate::watch::tensorboard::EventWriter::create(&tb).map_err(io_at(&tb))?;
         log_line(format_args!(
             "training the {what}: {} envs x {} steps, {} updates, {} steps; machine: {}",
             config.ppo.num_envs,

@@ -21,7 +21,7 @@ use rand_pcg::Pcg64;
 use serde::{Deserialize, Serialize};
 use sim::TomlConfig;
 
-use crate::launch::{LaunchOptions, LaunchReport};
+use crate::run::launch::{LaunchOptions, LaunchReport};
 
 /// Command-line arguments of `quadtrack soak`.
 #[derive(Debug, Clone, clap::Args)]
@@ -217,7 +217,9 @@ struct Sample {
 
 /// Resident memory (kB) and open descriptors of `pid`, if it is alive.
 fn sample_process(pid: u32) -> Option<(u64, u64)> {
-    crate::procfs::sample(pid).filter(|s| s.state != crate::procfs::ProcState::Zombie).map(|s| (s.rss_kb, s.fds))
+    crate::watch::procfs::sample(pid)
+        .filter(|s| s.state != crate::watch::procfs::ProcState::Zombie)
+        .map(|s| (s.rss_kb, s.fds))
 }
 
 /// Learner steps per second over (from, to], counting only progress within one learner
@@ -320,7 +322,7 @@ pub fn run(args: SoakArgs) -> anyhow::Result<SoakReport> {
         actors: args.actors as usize,
         resume: false,
         report_every: Duration::from_secs(5),
-        display: crate::console::Display::Lines(config.run.log_every),
+        display: crate::watch::console::Display::Lines(config.run.log_every),
         live: None,
         listen: None,
         remote_actors: 0,
@@ -334,7 +336,7 @@ pub fn run(args: SoakArgs) -> anyhow::Result<SoakReport> {
         args.minutes, args.fault_interval_s, args.warmup_s, args.actors
     );
     let (launched, observed) = std::thread::scope(|s| {
-        let training = s.spawn(|| crate::launch::launch(&config, &options));
+        let training = s.spawn(|| crate::run::launch::launch(&config, &options));
         let observed = observe(&args, &run);
         // Whatever happened to the observer, the run is stopped and joined.
         request_stop();

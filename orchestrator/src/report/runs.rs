@@ -40,6 +40,16 @@ impl RunLine {
     }
 }
 
+/// Runs `quadtrack runs`: the table of the runs under `--dir`.
+pub fn run(args: RunsArgs) -> anyhow::Result<()> {
+    let lines = list(&args.dir);
+    if lines.is_empty() {
+        eprintln!("no runs under {}", args.dir.display());
+    }
+    print!("{}", table(&lines));
+    Ok(())
+}
+
 /// The runs under `dir` (a directory with a `curve.csv` or a `state.json`), sorted by name.
 pub fn list(dir: &Path) -> Vec<RunLine> {
     let mut found = Vec::new();
@@ -63,7 +73,7 @@ fn collect(root: &Path, dir: &Path, depth: usize, found: &mut Vec<RunLine>) {
 
 fn describe(root: &Path, dir: &Path) -> RunLine {
     let last = |column: &str| {
-        crate::plot::read_column(&dir.join("curve.csv"), column).ok().and_then(|points| points.last().copied())
+        crate::tables::read_column(&dir.join("curve.csv"), column).ok().and_then(|points| points.last().copied())
     };
     let last_step = last("update").map(|p| p.0);
     RunLine {

@@ -1,7 +1,7 @@
 //! The runtime's throughput: measured from the processes' counters over one report interval,
 //! printed as one line, written as TensorBoard scalars and as a row of `throughput.csv` (the
 //! one place that file's columns are named; the dashboard reads it back through
-//! [`crate::plot::Table`]).
+//! [`crate::tables::Table`]).
 
 use std::collections::HashMap;
 use std::io::Write;
@@ -137,7 +137,7 @@ pub fn line(t: &Throughput, learner: &LearnerMetrics) -> String {
 
 /// One throughput report as TensorBoard scalars at the learner's environment step.
 pub fn write_events(
-    events: &mut crate::tensorboard::EventWriter,
+    events: &mut crate::watch::tensorboard::EventWriter,
     t: &Throughput,
     learner: &LearnerMetrics,
 ) -> std::io::Result<()> {

@@ -64,7 +64,7 @@ pub fn run(args: RenderArgs) -> anyhow::Result<()> {
 fn render<M: Learnable>(args: &RenderArgs) -> anyhow::Result<()> {
     let (mut config, state) = checkpoint::load::<M>(&args.checkpoint, &Device::flex().autodiff())
         .with_context(|| format!("cannot load {}", args.checkpoint.display()))?;
-    config.sim = crate::cli::scenario_task(&config, args.scenario.as_deref())?;
+    config.sim = crate::report::eval::scenario_task(&config, args.scenario.as_deref())?;
     let record = record_episode(&config, &state.model, &state.obs_rms, !args.stochastic, args.seed)?;
     let title = format!(
         "{} {}, seed {}{}: return {:.2} over {} steps ({:.1} s), {}",
@@ -77,7 +77,7 @@ fn render<M: Learnable>(args: &RenderArgs) -> anyhow::Result<()> {
         record.rewards.len() as f64 * config.sim.quadrotor.control_dt_s,
         record.ending
     );
-    crate::plot::register_font()?;
+    crate::fonts::register_font()?;
     let size = picture_size(&record);
     draw_picture(&args.out, size, &record, &config.sim, &title)?;
     eprintln!("{title}\nwrote {} ({} x {})", args.out.display(), size.0, size.1);
