@@ -215,7 +215,9 @@ pub fn launch(config: &TrainConfig, options: &LaunchOptions) -> anyhow::Result<L
         None => None,
     };
     let start = Instant::now();
-    let result = supervise(config, options, &config_path, &summaries, &mut monitor, remote.as_mut(), start);
+    let files = RunFiles { config: &config_path, summaries: &summaries };
+    let result =
+        Supervisor::start(config, options, files, &mut monitor, remote.as_mut(), start).and_then(Supervisor::run);
     drop(monitor);
     let remote_report = remote.map(|hosts| {
         let malformed = hosts.malformed;
@@ -332,354 +334,501 @@ fn checkpoint_saved_since(out: &Path, since: std::time::SystemTime) -> bool {
     std::fs::metadata(out.join("state.json")).and_then(|m| m.modified()).is_ok_and(|saved| saved >= since)
 }
 
-fn supervise(
-    config: &TrainConfig,
-    options: &LaunchOptions,
-    config_path: &Path,
-    summaries: &Path,
-    monitor: &mut IpcMonitor,
-    mut remote: Option<&mut RemoteHosts>,
-    start: Instant,
-) -> anyhow::Result<LaunchReport> {
-    let mut report = LaunchReport { run: options.run.clone(), actors: options.actors, ..LaunchReport::default() };
-    let launched = std::time::SystemTime::now();
-    let mut learner = Some(spawn_learner(options, config_path, summaries, 0, options.resume)?);
-    let mut actors: Vec<Option<Proc>> = Vec::new();
-    for id in 0..options.actors {
-        let summary = summaries.join(format!("actor-{id}-0.json"));
-        let label = format!("actor {id}");
-        let (child, tail) = spawn(&options.exe, &actor_args(options, config, config_path, id, &summary), &label)?;
-        actors.push(Some(Proc {
-            label,
-            id: id as u32,
-            child,
-            tail,
-            summary,
-            started: Instant::now(),
-            restarts: 0,
-            hung: false,
-        }));
+/// How often the supervisor looks at the run.
+const POLL: Duration = Duration::from_millis(50);
+
+/// How long stopping processes have before they are killed.
+const STOP_GRACE: Duration = Duration::from_secs(20);
+
+/// What the supervisor last heard from the run's processes.
+#[derive(Default)]
+struct Heard {
+    /// The last heartbeat of each (role, id).
+    beats: HashMap<(u32, u32), Instant>,
+    /// Each actor's latest counters.
+    actors: HashMap<u32, ActorMetrics>,
+    /// The learner's latest counters (of its current generation).
+    learner: LearnerMetrics,
+}
+
+impl Heard {
+    /// When `p` (of `role`) was last heard of: its last heartbeat, or its start if later.
+    fn beat(&self, role: Role, p: &Proc) -> Instant {
+        self.beats.get(&(role as u32, p.id)).copied().unwrap_or(p.started).max(p.started)
     }
-    say!(
-        "[quadtrack] run {}: learner and {} actors ({} envs in all) started; Ctrl-C stops and saves",
-        options.run,
-        options.actors,
-        config.ppo.num_envs
-    );
+}
 
-    let started_unix_s = crate::watch::dashboard::unix_now_s();
-    let machine = crate::machine::Machine::current().to_string();
-    RunInfo { run: options.run.clone(), stage: options.stage, actors: options.actors, machine, started_unix_s }
-        .save(&options.out)?;
-    let mut throughput_log = ThroughputLog::open(&options.out, options.actors)
-        .with_context(|| format!("cannot write {}", options.out.join(crate::watch::throughput::FILE).display()))?;
-    let budget = (config.num_updates() * config.batch_size()) as u64;
-    let view = (options.display == Display::View).then(|| View::new(&options.stage.to_string(), budget, "steps", 3));
-    let mut processes = ProcessWatch::default();
+/// The paths a run's processes are started with.
+struct RunFiles<'a> {
+    /// The config every process reads.
+    config: &'a Path,
+    /// Where each process writes its summary.
+    summaries: &'a Path,
+}
 
-    // The runtime's own scalars, beside the learner's in the same TensorBoard directory.
-    let tb = options.out.join("tb");
-    let mut events = if options.display == Display::Quiet {
-        None
-    } else {
-        Some(
-            crate::watch::tensorboard::EventWriter::create(&tb)
-                .with_context(|| format!("cannot write in {}", tb.display()))?,
-        )
-    };
-    let timeout = Duration::from_secs_f64(config.runtime.heartbeat_timeout_s);
-    let mut last_beat: HashMap<(u32, u32), Instant> = HashMap::new();
-    let mut latest_actor: HashMap<u32, ActorMetrics> = HashMap::new();
-    let mut latest_learner = LearnerMetrics::default();
-    let mut interval = Interval::start(&latest_actor, LearnerMetrics::default());
-    let mut origin: Option<(Instant, u64)> = None;
-    let mut stopping: Option<Instant> = None;
-    let mut learner_status: Option<ExitStatus> = None;
-    let (mut all_actors_lost, mut actors_done) = (false, false);
-    // When the learner and the local actors had all ended, while remote hosts say goodbye.
-    let mut local_ended: Option<Instant> = None;
+/// The multi-process run's supervisor: it starts the learner and the actors, then, every
+/// [`POLL`], calls one method per concern until every process has ended.
+struct Supervisor<'a> {
+    config: &'a TrainConfig,
+    options: &'a LaunchOptions,
+    files: RunFiles<'a>,
+    monitor: &'a mut IpcMonitor,
+    remote: Option<&'a mut RemoteHosts>,
+    start: Instant,
+    /// When this launch began: a checkpoint saved since is its learner's.
+    launched: std::time::SystemTime,
+    /// The run's environment steps.
+    budget: u64,
+    heartbeat_timeout: Duration,
+    report: LaunchReport,
+    learner: Option<Proc>,
+    actors: Vec<Option<Proc>>,
+    heard: Heard,
+    interval: Interval,
+    /// When the learner first reported, at which step (the ETA counts from there: a resumed run
+    /// starts at its checkpoint).
+    origin: Option<(Instant, u64)>,
+    /// When the run began to stop.
+    stopping: Option<Instant>,
+    /// How the learner that ended the run exited.
+    learner_status: Option<ExitStatus>,
+    /// Every actor failed for good, and the learner was stopped for it.
+    all_actors_lost: bool,
+    /// An actor ended well: the learner had told it the run is over.
+    actors_done: bool,
+    /// When the learner and the local actors had all ended, while remote hosts say goodbye.
+    local_ended: Option<Instant>,
+    throughput_log: ThroughputLog,
+    view: Option<View>,
+    events: Option<crate::watch::tensorboard::EventWriter>,
+    processes: ProcessWatch,
+}
 
-    loop {
-        std::thread::sleep(Duration::from_millis(50));
-        let poll = monitor.poll()?;
+impl<'a> Supervisor<'a> {
+    /// Starts the learner and the actors, and opens what the run writes as it goes.
+    fn start(
+        config: &'a TrainConfig,
+        options: &'a LaunchOptions,
+        files: RunFiles<'a>,
+        monitor: &'a mut IpcMonitor,
+        remote: Option<&'a mut RemoteHosts>,
+        start: Instant,
+    ) -> anyhow::Result<Supervisor<'a>> {
+        let out = &options.out;
+        let machine = crate::machine::Machine::current().to_string();
+        let started_unix_s = crate::watch::dashboard::unix_now_s();
+        RunInfo { run: options.run.clone(), stage: options.stage, actors: options.actors, machine, started_unix_s }
+            .save(out)?;
+        let throughput_log = ThroughputLog::open(out, options.actors)
+            .with_context(|| format!("cannot write {}", out.join(crate::watch::throughput::FILE).display()))?;
+        let budget = (config.num_updates() * config.batch_size()) as u64;
+        let view =
+            (options.display == Display::View).then(|| View::new(&options.stage.to_string(), budget, "steps", 3));
+        // The runtime's own scalars, beside the learner's in the same TensorBoard directory.
+        let tb = out.join("tb");
+        let events = (options.display != Display::Quiet)
+            .then(|| crate::watch::tensorboard::EventWriter::create(&tb))
+            .transpose()
+            .with_context(|| format!("cannot write in {}", tb.display()))?;
+        let heard = Heard::default();
+        let mut supervisor = Supervisor {
+            config,
+            options,
+            files,
+            monitor,
+            remote,
+            start,
+            launched: std::time::SystemTime::now(),
+            budget,
+            heartbeat_timeout: Duration::from_secs_f64(config.runtime.heartbeat_timeout_s),
+            report: LaunchReport { run: options.run.clone(), actors: options.actors, ..LaunchReport::default() },
+            learner: None,
+            actors: Vec::new(),
+            interval: Interval::start(&heard.actors, LearnerMetrics::default()),
+            heard,
+            origin: None,
+            stopping: None,
+            learner_status: None,
+            all_actors_lost: false,
+            actors_done: false,
+            local_ended: None,
+            throughput_log,
+            view,
+            events,
+            processes: ProcessWatch::default(),
+        };
+        supervisor.learner = Some(supervisor.start_learner(0, options.resume)?);
+        for id in 0..options.actors {
+            let actor = supervisor.start_actor(id, 0)?;
+            supervisor.actors.push(Some(actor));
+        }
+        say!(
+            "[quadtrack] run {}: learner and {} actors ({} envs in all) started; Ctrl-C stops and saves",
+            options.run,
+            options.actors,
+            config.ppo.num_envs
+        );
+        Ok(supervisor)
+    }
+
+    /// Supervises the run to its end.
+    fn run(mut self) -> anyhow::Result<LaunchReport> {
+        loop {
+            std::thread::sleep(POLL);
+            self.listen()?;
+            self.stop_if_requested();
+            self.watch_learner_exit()?;
+            self.watch_actors()?;
+            self.watch_learner_heartbeat();
+            self.publish_live_status();
+            self.report_throughput_if_due()?;
+            if self.ended() {
+                break;
+            }
+            self.stop_if_every_actor_is_lost();
+            self.enforce_stop();
+        }
+        self.summary()
+    }
+
+    /// Starts local actor `id` for the `restarts`-th time (0: its first start).
+    fn start_actor(&self, id: usize, restarts: u32) -> anyhow::Result<Proc> {
+        let summary = self.files.summaries.join(format!("actor-{id}-{restarts}.json"));
+        let label = format!("actor {id}");
+        let args = actor_args(self.options, self.config, self.files.config, id, &summary);
+        let (child, tail) = spawn(&self.options.exe, &args, &label)?;
+        Ok(Proc { label, id: id as u32, child, tail, summary, started: Instant::now(), restarts, hung: false })
+    }
+
+    /// Starts learner process `generation` (0 first, one more per restart), resuming from the
+    /// checkpoint in the run directory if `resume`.
+    fn start_learner(&self, generation: u32, resume: bool) -> anyhow::Result<Proc> {
+        spawn_learner(self.options, self.files.config, self.files.summaries, generation, resume)
+    }
+
+    /// Takes in the heartbeats and counters that arrived, from local processes and remote hosts.
+    fn listen(&mut self) -> anyhow::Result<()> {
+        let poll = self.monitor.poll()?;
         for beat in &poll.heartbeats {
-            last_beat.insert((beat.role, beat.id), Instant::now());
+            self.heard.beats.insert((beat.role, beat.id), Instant::now());
         }
         for m in poll.actor_metrics {
-            latest_actor.insert(m.actor_id, m);
+            self.heard.actors.insert(m.actor_id, m);
         }
-        if let Some(hosts) = remote.as_deref_mut() {
-            hosts.poll(&mut last_beat, &mut latest_actor)?;
+        if let Some(hosts) = self.remote.as_deref_mut() {
+            hosts.poll(&mut self.heard.beats, &mut self.heard.actors)?;
         }
         for m in poll.learner_metrics {
-            interval.add_lag(&m);
-            // The ETA counts from the learner's first report: a resumed run starts at its checkpoint.
-            origin.get_or_insert((Instant::now(), m.global_step));
-            latest_learner = m;
+            self.interval.add_lag(&m);
+            self.origin.get_or_insert((Instant::now(), m.global_step));
+            self.heard.learner = m;
         }
-        if let Some(view) = &view {
-            view.set_position(latest_learner.global_step);
+        if let Some(view) = &self.view {
+            view.set_position(self.heard.learner.global_step);
         }
+        Ok(())
+    }
 
-        if stopping.is_none() && stop_requested() {
+    /// On SIGINT or SIGTERM: every process is asked to stop (the learner saves its checkpoint).
+    fn stop_if_requested(&mut self) {
+        if self.stopping.is_none() && stop_requested() {
             say!("[quadtrack] stopping: the learner saves its checkpoint, actors finish");
-            stopping = Some(Instant::now());
-            for p in learner.iter().chain(actors.iter().flatten()) {
+            self.stopping = Some(Instant::now());
+            for p in self.learner.iter().chain(self.actors.iter().flatten()) {
                 signal(&p.child, Signal::SIGTERM);
             }
         }
+    }
 
-        // The learner's end is the run's end, unless it failed and may be restarted.
-        if let Some(p) = learner.as_mut()
-            && let Some(status) = p.child.try_wait()?
-        {
-            let summary = read_summary::<LearnerSummaryFile>(&p.summary).map(|s| s.metrics);
-            if stopping.is_none() && !status.success() && p.restarts < config.runtime.learner_restarts {
-                let generation = p.restarts + 1;
-                // What it last said, if it said anything as this generation.
-                let last = summary.unwrap_or(if latest_learner.generation == u64::from(p.restarts) {
-                    latest_learner
-                } else {
-                    LearnerMetrics::default()
-                });
-                let resume = options.resume || checkpoint_saved_since(&options.out, launched);
-                let from = if resume { learner::checkpoint::load_global_step(&options.out).unwrap_or(0) } else { 0 };
-                say!(
-                    "[quadtrack] the learner exited ({status}) at step {}; restarting it ({generation}/{}) from {}",
-                    last.global_step,
-                    config.runtime.learner_restarts,
-                    if resume {
-                        format!("the checkpoint at step {from}")
-                    } else {
-                        "scratch (no checkpoint yet)".into()
-                    }
-                );
-                report.steps_lost_in_restarts += last.global_step.saturating_sub(from);
-                report.dead_learners.push(last);
-                report.learner_restarts += 1;
-                // Its iceoryx2 resources must go before a new learner takes its place.
-                monitor.cleanup_dead_nodes();
-                *p = spawn_learner(options, config_path, summaries, generation, resume)?;
-                // The new process counts from zero: its rates are against that.
-                interval.learner_restarted();
-                latest_learner = LearnerMetrics::default();
-            } else {
-                learner_status = Some(status);
-                report.learner = summary;
-                learner = None;
-                if stopping.is_none() {
-                    stopping = Some(Instant::now());
-                }
-            }
+    /// The learner's end is the run's end, unless it failed and may be restarted.
+    fn watch_learner_exit(&mut self) -> anyhow::Result<()> {
+        let Some(p) = self.learner.as_mut() else { return Ok(()) };
+        let Some(status) = p.child.try_wait()? else { return Ok(()) };
+        let summary = read_summary::<LearnerSummaryFile>(&p.summary).map(|s| s.metrics);
+        let restarts = p.restarts;
+        if self.stopping.is_none() && !status.success() && restarts < self.config.runtime.learner_restarts {
+            self.restart_learner(status, summary, restarts)
+        } else {
+            self.learner_status = Some(status);
+            self.report.learner = summary;
+            self.learner = None;
+            self.stopping.get_or_insert_with(Instant::now);
+            Ok(())
         }
+    }
 
+    /// Starts the learner's next generation, from the latest checkpoint this launch saved (or
+    /// resumed from), counting what its predecessor had done beyond it as lost.
+    fn restart_learner(
+        &mut self,
+        status: ExitStatus,
+        summary: Option<LearnerMetrics>,
+        restarts: u32,
+    ) -> anyhow::Result<()> {
+        let generation = restarts + 1;
+        // What it last said, if it said anything as this generation.
+        let heard = self.heard.learner;
+        let last =
+            summary.unwrap_or(if heard.generation == u64::from(restarts) { heard } else { LearnerMetrics::default() });
+        let out = &self.options.out;
+        let resume = self.options.resume || checkpoint_saved_since(out, self.launched);
+        let from = if resume { learner::checkpoint::load_global_step(out).unwrap_or(0) } else { 0 };
+        say!(
+            "[quadtrack] the learner exited ({status}) at step {}; restarting it ({generation}/{}) from {}",
+            last.global_step,
+            self.config.runtime.learner_restarts,
+            if resume { format!("the checkpoint at step {from}") } else { "scratch (no checkpoint yet)".into() }
+        );
+        self.report.steps_lost_in_restarts += last.global_step.saturating_sub(from);
+        self.report.dead_learners.push(last);
+        self.report.learner_restarts += 1;
+        // Its iceoryx2 resources must go before a new learner takes its place.
+        self.monitor.cleanup_dead_nodes();
+        self.learner = Some(self.start_learner(generation, resume)?);
+        // The new process counts from zero: its rates are against that.
+        self.interval.learner_restarted();
+        self.heard.learner = LearnerMetrics::default();
+        Ok(())
+    }
+
+    /// Kills actors that hang, and restarts those that failed while they may be.
+    fn watch_actors(&mut self) -> anyhow::Result<()> {
         // An actor waits (sending no heartbeat) while the learner's queue is full; a silent
         // learner explains a silent actor, and it is the learner that is killed.
-        let learner_beat = learner
-            .as_ref()
-            .map(|p| last_beat.get(&(Role::Learner as u32, 0)).copied().unwrap_or(p.started).max(p.started));
-        let learner_heard = learner_beat.is_some_and(|beat| beat.elapsed() < Duration::from_secs(5));
-        for slot in actors.iter_mut() {
-            let Some(p) = slot.as_mut() else { continue };
-            let beat = last_beat.get(&(Role::Actor as u32, p.id)).copied().unwrap_or(p.started).max(p.started);
-            if stopping.is_none() && learner_heard && beat.elapsed() > timeout && !p.hung {
-                say!(
-                    "[quadtrack] {} sent no heartbeat for {:.0} s: {}; killing it",
-                    p.label,
-                    timeout.as_secs_f64(),
-                    describe_silent(p)
-                );
-                p.hung = true;
-                report.hung += 1;
-                signal(&p.child, Signal::SIGKILL);
+        let learner_heard =
+            self.learner.as_ref().is_some_and(|p| self.heard.beat(Role::Learner, p).elapsed() < Duration::from_secs(5));
+        for index in 0..self.actors.len() {
+            if learner_heard {
+                self.kill_if_silent(index);
             }
-            let Some(status) = p.child.try_wait()? else { continue };
-            // A killed actor wrote no summary: its last report stands in (at most half a second old).
-            match read_summary::<ActorSummaryFile>(&p.summary) {
-                Some(s) => report.actor_processes.push(s.metrics),
-                None => report.actor_processes.extend(latest_actor.remove(&p.id)),
-            }
-            let restart = stopping.is_none() && !status.success() && p.restarts < config.runtime.actor_restarts;
-            if stopping.is_none() && !status.success() {
-                say!("[quadtrack] {} exited ({status})", p.label);
-            }
-            if restart {
-                // Its iceoryx2 resources must go before a new process takes its place.
-                monitor.cleanup_dead_nodes();
-                let id = p.id as usize;
-                let restarts = p.restarts + 1;
-                let summary = summaries.join(format!("actor-{id}-{restarts}.json"));
-                say!("[quadtrack] restarting {} ({restarts}/{})", p.label, config.runtime.actor_restarts);
-                let (child, tail) =
-                    spawn(&options.exe, &actor_args(options, config, config_path, id, &summary), &p.label)?;
-                report.restarts += 1;
-                let label = p.label.clone();
-                *slot = Some(Proc {
-                    label,
-                    id: p.id,
-                    child,
-                    tail,
-                    summary,
-                    started: Instant::now(),
-                    restarts,
-                    hung: false,
-                });
-            } else {
-                // An actor ends well only when the learner has told it the run is over.
-                actors_done |= status.success();
-                *slot = None;
-            }
+            self.watch_actor_exit(index)?;
         }
-        if let Some(p) = learner.as_mut() {
-            let beat = last_beat.get(&(Role::Learner as u32, 0)).copied().unwrap_or(p.started).max(p.started);
-            if stopping.is_none() && beat.elapsed() > timeout && !p.hung {
-                p.hung = true;
-                say!(
-                    "[quadtrack] the learner sent no heartbeat for {:.0} s: {}; killing it",
-                    timeout.as_secs_f64(),
-                    describe_silent(p)
-                );
-                report.hung += 1;
-                signal(&p.child, Signal::SIGKILL);
-            }
-        }
+        Ok(())
+    }
 
-        if let Some(live) = &options.live
-            && processes.due()
-        {
-            let mut rows = processes.rows(learner.as_ref(), &actors, &last_beat, &latest_actor, &latest_learner);
-            rows.extend(remote.as_deref().map(RemoteHosts::rows).unwrap_or_default());
-            let mut live = live.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
-            let done = latest_learner.global_step;
-            let eta_s = origin.and_then(|(since, from)| {
-                let rate = done.saturating_sub(from) as f64 / since.elapsed().as_secs_f64().max(1e-9);
-                (rate > 0.0).then(|| budget.saturating_sub(done) as f64 / rate)
-            });
-            *live = LiveStatus {
-                elapsed_s: start.elapsed().as_secs_f64(),
-                global_step: done,
-                budget_steps: budget,
-                steps_per_s: report.last_throughput.total_steps_per_s,
-                eta_s,
-                chunks: [
-                    latest_learner.chunks_received,
-                    latest_learner.chunks_stale,
-                    latest_learner.chunks_rejected,
-                    latest_learner.chunks_missing,
-                ],
-                restarts: (report.restarts, report.learner_restarts),
-                finished: false,
-                processes: rows,
-            };
+    /// Kills actor `index` if it sent no heartbeat for the timeout.
+    fn kill_if_silent(&mut self, index: usize) {
+        let Some(p) = self.actors[index].as_ref() else { return };
+        if self.stopping.is_some() || p.hung || self.heard.beat(Role::Actor, p).elapsed() <= self.heartbeat_timeout {
+            return;
         }
+        say!(
+            "[quadtrack] {} sent no heartbeat for {:.0} s: {}; killing it",
+            p.label,
+            self.heartbeat_timeout.as_secs_f64(),
+            describe_silent(p)
+        );
+        signal(&p.child, Signal::SIGKILL);
+        self.report.hung += 1;
+        if let Some(p) = self.actors[index].as_mut() {
+            p.hung = true;
+        }
+    }
 
-        if interval.elapsed_s() >= options.report_every.as_secs_f64() && stopping.is_none() {
-            let t = interval.measure(&latest_actor, options.actors, &latest_learner, start.elapsed().as_secs_f64());
-            throughput_log
-                .append(&t, &latest_learner)
-                .with_context(|| format!("cannot write {}", throughput_log.path().display()))?;
-            let hosts = remote.as_deref().map(|hosts| hosts.line(&t.remote_actor_steps_per_s));
-            match &view {
-                Some(view) => {
-                    let mut lines = status_lines(&t, &latest_learner, &report, &options.out);
-                    lines.extend(hosts);
-                    view.set_status(&lines);
+    /// If actor `index` has exited: records its counters, and restarts it if it failed and may be.
+    fn watch_actor_exit(&mut self, index: usize) -> anyhow::Result<()> {
+        let Some(p) = self.actors[index].as_mut() else { return Ok(()) };
+        let Some(status) = p.child.try_wait()? else { return Ok(()) };
+        let (id, restarts, label) = (p.id, p.restarts, p.label.clone());
+        // A killed actor wrote no summary: its last report stands in (at most half a second old).
+        match read_summary::<ActorSummaryFile>(&p.summary) {
+            Some(s) => self.report.actor_processes.push(s.metrics),
+            None => self.report.actor_processes.extend(self.heard.actors.remove(&id)),
+        }
+        let failed = self.stopping.is_none() && !status.success();
+        if failed {
+            say!("[quadtrack] {label} exited ({status})");
+        }
+        if failed && restarts < self.config.runtime.actor_restarts {
+            // Its iceoryx2 resources must go before a new process takes its place.
+            self.monitor.cleanup_dead_nodes();
+            say!("[quadtrack] restarting {label} ({}/{})", restarts + 1, self.config.runtime.actor_restarts);
+            self.actors[index] = Some(self.start_actor(id as usize, restarts + 1)?);
+            self.report.restarts += 1;
+        } else {
+            // An actor ends well only when the learner has told it the run is over.
+            self.actors_done |= status.success();
+            self.actors[index] = None;
+        }
+        Ok(())
+    }
+
+    /// Kills the learner if it sent no heartbeat for the timeout.
+    fn watch_learner_heartbeat(&mut self) {
+        let Some(p) = self.learner.as_mut() else { return };
+        let beat = self.heard.beat(Role::Learner, p);
+        if self.stopping.is_none() && beat.elapsed() > self.heartbeat_timeout && !p.hung {
+            p.hung = true;
+            say!(
+                "[quadtrack] the learner sent no heartbeat for {:.0} s: {}; killing it",
+                self.heartbeat_timeout.as_secs_f64(),
+                describe_silent(p)
+            );
+            self.report.hung += 1;
+            signal(&p.child, Signal::SIGKILL);
+        }
+    }
+
+    /// The status a dashboard shows, once a second while one is served.
+    fn publish_live_status(&mut self) {
+        let Some(live) = &self.options.live else { return };
+        if !self.processes.due() {
+            return;
+        }
+        let heard = &self.heard;
+        let mut rows = self.processes.rows(self.learner.as_ref(), &self.actors, heard);
+        rows.extend(self.remote.as_deref().map(RemoteHosts::rows).unwrap_or_default());
+        let done = heard.learner.global_step;
+        let eta_s = self.origin.and_then(|(since, from)| {
+            let rate = done.saturating_sub(from) as f64 / since.elapsed().as_secs_f64().max(1e-9);
+            (rate > 0.0).then(|| self.budget.saturating_sub(done) as f64 / rate)
+        });
+        let status = LiveStatus {
+            elapsed_s: self.start.elapsed().as_secs_f64(),
+            global_step: done,
+            budget_steps: self.budget,
+            steps_per_s: self.report.last_throughput.total_steps_per_s,
+            eta_s,
+            chunks: [
+                heard.learner.chunks_received,
+                heard.learner.chunks_stale,
+                heard.learner.chunks_rejected,
+                heard.learner.chunks_missing,
+            ],
+            restarts: (self.report.restarts, self.report.learner_restarts),
+            finished: false,
+            processes: rows,
+        };
+        *live.lock().unwrap_or_else(|poisoned| poisoned.into_inner()) = status;
+    }
+
+    /// Every `--report-every`: a throughput row, line or status, and TensorBoard scalars.
+    fn report_throughput_if_due(&mut self) -> anyhow::Result<()> {
+        if self.interval.elapsed_s() < self.options.report_every.as_secs_f64() || self.stopping.is_some() {
+            return Ok(());
+        }
+        let learner = &self.heard.learner;
+        let t =
+            self.interval.measure(&self.heard.actors, self.options.actors, learner, self.start.elapsed().as_secs_f64());
+        self.throughput_log
+            .append(&t, learner)
+            .with_context(|| format!("cannot write {}", self.throughput_log.path().display()))?;
+        let hosts = self.remote.as_deref().map(|hosts| hosts.line(&t.remote_actor_steps_per_s));
+        match &self.view {
+            Some(view) => {
+                let mut lines = status_lines(&t, learner, &self.report, &self.options.out);
+                lines.extend(hosts);
+                view.set_status(&lines);
+            }
+            None if self.options.display != Display::Quiet => {
+                let line = crate::watch::throughput::line(&t, learner);
+                match hosts {
+                    Some(hosts) => say!("{line} | {hosts}"),
+                    None => say!("{line}"),
                 }
-                None if options.display != Display::Quiet => {
-                    let line = crate::watch::throughput::line(&t, &latest_learner);
-                    match hosts {
-                        Some(hosts) => say!("{line} | {hosts}"),
-                        None => say!("{line}"),
-                    }
-                }
-                None => {}
             }
-            if let Some(events) = events.as_mut() {
-                crate::watch::throughput::write_events(events, &t, &latest_learner)
-                    .with_context(|| format!("cannot write {}", events.path().display()))?;
-            }
-            report.last_throughput = t;
-            interval = Interval::start(&latest_actor, latest_learner);
+            None => {}
         }
+        if let Some(events) = self.events.as_mut() {
+            crate::watch::throughput::write_events(events, &t, learner)
+                .with_context(|| format!("cannot write {}", events.path().display()))?;
+        }
+        self.report.last_throughput = t;
+        self.interval = Interval::start(&self.heard.actors, *learner);
+        Ok(())
+    }
 
+    /// Whether the run is over: the learner and the local actors have ended, and remote hosts
+    /// have said goodbye (or had 10 s to).
+    fn ended(&mut self) -> bool {
         // Once the run is ending (stopped, its last update reported, or the learner gone),
         // hosts that go are leaving: the final weights reach them before the learner exits.
-        if (learner.is_none() || stopping.is_some() || latest_learner.global_step >= budget)
-            && let Some(hosts) = remote.as_deref_mut()
-        {
+        let ending = self.learner.is_none() || self.stopping.is_some() || self.heard.learner.global_step >= self.budget;
+        if ending && let Some(hosts) = self.remote.as_deref_mut() {
             hosts.run_ended();
         }
-        if learner.is_none() && actors.iter().all(Option::is_none) {
-            // Remote hosts end when the learner's final weights reach them; their actors' last
-            // counters come on the way out.
-            let since = *local_ended.get_or_insert_with(Instant::now);
-            let waiting_for_hosts = remote.as_deref().is_some_and(RemoteHosts::any_up);
-            if !waiting_for_hosts || since.elapsed() > Duration::from_secs(10) {
-                break;
-            }
+        if self.learner.is_some() || self.actors.iter().any(Option::is_some) {
+            return false;
         }
-        // With no actor left the learner would wait for ever: stop it (it saves its checkpoint).
-        // Not while listening: remote hosts may join or come back.
-        if stopping.is_none()
-            && remote.is_none()
-            && !actors_done
-            && actors.iter().all(Option::is_none)
-            && let Some(p) = learner.as_ref()
+        // Remote hosts end when the learner's final weights reach them; their actors' last
+        // counters come on the way out.
+        let since = *self.local_ended.get_or_insert_with(Instant::now);
+        let waiting_for_hosts = self.remote.as_deref().is_some_and(RemoteHosts::any_up);
+        !waiting_for_hosts || since.elapsed() > Duration::from_secs(10)
+    }
+
+    /// With no actor left the learner would wait for ever: it is stopped (and saves its
+    /// checkpoint). Not while listening: remote hosts may join or come back.
+    fn stop_if_every_actor_is_lost(&mut self) {
+        if self.stopping.is_some()
+            || self.remote.is_some()
+            || self.actors_done
+            || self.actors.iter().any(Option::is_some)
         {
+            return;
+        }
+        if let Some(p) = self.learner.as_ref() {
             say!("[quadtrack] every actor is gone and none may be restarted; stopping the learner");
-            all_actors_lost = true;
-            stopping = Some(Instant::now());
+            self.all_actors_lost = true;
+            self.stopping = Some(Instant::now());
             signal(&p.child, Signal::SIGTERM);
         }
-        // Processes that do not stop in time are made to.
-        if let Some(since) = stopping {
-            let grace = Duration::from_secs(20);
-            if since.elapsed() > grace {
-                for p in learner.iter().chain(actors.iter().flatten()) {
-                    say!("[quadtrack] {} did not stop in {} s; killing it", p.label, grace.as_secs());
-                    signal(&p.child, Signal::SIGKILL);
-                }
-            } else if learner.is_none() && since.elapsed() > Duration::from_secs(5) {
-                for p in actors.iter().flatten() {
-                    signal(&p.child, Signal::SIGTERM);
-                }
+    }
+
+    /// Processes that do not stop in time are made to: actors 5 s after the learner has ended,
+    /// everyone after [`STOP_GRACE`].
+    fn enforce_stop(&self) {
+        let Some(since) = self.stopping else { return };
+        if since.elapsed() > STOP_GRACE {
+            for p in self.learner.iter().chain(self.actors.iter().flatten()) {
+                say!("[quadtrack] {} did not stop in {} s; killing it", p.label, STOP_GRACE.as_secs());
+                signal(&p.child, Signal::SIGKILL);
+            }
+        } else if self.learner.is_none() && since.elapsed() > Duration::from_secs(5) {
+            for p in self.actors.iter().flatten() {
+                signal(&p.child, Signal::SIGTERM);
             }
         }
     }
-    report.wall_s = start.elapsed().as_secs_f64();
-    if let (Some(view), Some(learner)) = (&view, &report.learner) {
-        view.set_position(learner.global_step);
-        view.set_status(&status_lines(&report.last_throughput, learner, &report, &options.out));
+
+    /// The run's report, and its last status on the view and the dashboard.
+    fn summary(mut self) -> anyhow::Result<LaunchReport> {
+        let report = &mut self.report;
+        report.wall_s = self.start.elapsed().as_secs_f64();
+        if let (Some(view), Some(learner)) = (&self.view, &report.learner) {
+            view.set_position(learner.global_step);
+            view.set_status(&status_lines(&report.last_throughput, learner, report, &self.options.out));
+        }
+        if let Some(live) = &self.options.live {
+            let mut live = live.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
+            live.elapsed_s = report.wall_s;
+            live.global_step = report.learner.map_or(live.global_step, |m| m.global_step);
+            live.eta_s = Some(0.0);
+            live.finished = true;
+            live.processes.clear();
+        }
+        report.learner_wait_fraction = report.learner.map_or(0.0, |m| m.wait_fraction());
+        let steps: u64 = report.actor_processes.iter().map(|m| m.env_steps).sum();
+        report.mean_steps_per_s = steps as f64 / report.wall_s.max(1e-9);
+        if report.learner_restarts > 0 {
+            let sent: u64 = report.actor_processes.iter().map(|m| m.chunks_sent).sum();
+            let counted: u64 = report
+                .dead_learners
+                .iter()
+                .chain(&report.learner)
+                .map(|m| m.chunks_received + m.chunks_stale + m.chunks_rejected + m.chunks_unused + m.chunks_orphaned)
+                .sum();
+            report.chunks_lost_in_restarts = sent.saturating_sub(counted);
+        }
+        let status = self.learner_status.expect("the loop ends after the learner");
+        if !status.success() {
+            anyhow::bail!("the learner failed ({status}); its log is above");
+        }
+        if self.all_actors_lost {
+            anyhow::bail!("every actor failed (their logs are above); the learner saved its checkpoint");
+        }
+        Ok(self.report)
     }
-    if let Some(live) = &options.live {
-        let mut live = live.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
-        live.elapsed_s = report.wall_s;
-        live.global_step = report.learner.map_or(live.global_step, |m| m.global_step);
-        live.eta_s = Some(0.0);
-        live.finished = true;
-        live.processes.clear();
-    }
-    report.learner_wait_fraction = report.learner.map_or(0.0, |m| m.wait_fraction());
-    let steps: u64 = report.actor_processes.iter().map(|m| m.env_steps).sum();
-    report.mean_steps_per_s = steps as f64 / report.wall_s.max(1e-9);
-    if report.learner_restarts > 0 {
-        let sent: u64 = report.actor_processes.iter().map(|m| m.chunks_sent).sum();
-        let counted: u64 = report
-            .dead_learners
-            .iter()
-            .chain(&report.learner)
-            .map(|m| m.chunks_received + m.chunks_stale + m.chunks_rejected + m.chunks_unused + m.chunks_orphaned)
-            .sum();
-        report.chunks_lost_in_restarts = sent.saturating_sub(counted);
-    }
-    let status = learner_status.expect("the loop ends after the learner");
-    if !status.success() {
-        anyhow::bail!("the learner failed ({status}); its log is above");
-    }
-    if all_actors_lost {
-        anyhow::bail!("every actor failed (their logs are above); the learner saved its checkpoint");
-    }
-    Ok(report)
 }
 
 /// The terminal view's status lines: the latest update (from the curve), the throughput, the
@@ -754,14 +903,8 @@ impl ProcessWatch {
         due
     }
 
-    fn rows(
-        &mut self,
-        learner: Option<&Proc>,
-        actors: &[Option<Proc>],
-        beats: &HashMap<(u32, u32), Instant>,
-        actor_metrics: &HashMap<u32, ActorMetrics>,
-        learner_metrics: &LearnerMetrics,
-    ) -> Vec<ProcessRow> {
+    fn rows(&mut self, learner: Option<&Proc>, actors: &[Option<Proc>], heard: &Heard) -> Vec<ProcessRow> {
+        let (beats, actor_metrics, learner_metrics) = (&heard.beats, &heard.actors, &heard.learner);
         let mut rows = Vec::new();
         let procs =
             learner.map(|p| (Role::Learner, p)).into_iter().chain(actors.iter().flatten().map(|p| (Role::Actor, p)));

@@ -10,8 +10,9 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use link::ipc::stop_requested;
+use link::net::framing::{JoinAnswer, JoinReply, JoinRequest};
 use link::net::{Endpoint, HostEvent, NetHost, NetMonitor, Router};
-use link::wire::{ActorMetrics, Heartbeat, JoinAnswer, JoinReply, JoinRequest, LAYOUT_VERSION, MAX_ACTORS, Role};
+use link::wire::{ActorMetrics, Heartbeat, LAYOUT_VERSION, MAX_ACTORS, Role};
 use nets::{Stage, TrainConfig};
 use nix::sys::signal::Signal;
 use serde::Serialize;
@@ -319,14 +320,19 @@ pub fn run_actors(args: &ActorsArgs) -> anyhow::Result<()> {
             .map(|h| h.trim().chars().map(|c| if c.is_ascii_alphanumeric() || c == '-' { c } else { '-' }).collect())
             .unwrap_or_else(|_| "host".into()),
     };
-    let request = JoinRequest { layout_version: LAYOUT_VERSION, host: host.clone(), actors: args.actors };
     let router = crate::run::router::router(&args.connect, args.security.as_deref())?;
+    let (net, reply) = join(args, &router, &host)?;
+    HostActors::start(args, router, host, net, reply)?.run()
+}
+
+/// Joins the run through `router`, waiting up to `--wait-s` while the router cannot be reached
+/// or has no run yet (a refusal is an answer, not waited for).
+fn join(args: &ActorsArgs, router: &Router, host: &str) -> anyhow::Result<(NetHost, JoinReply)> {
+    let request = JoinRequest { layout_version: LAYOUT_VERSION, host: host.to_owned(), actors: args.actors };
     let trying = Instant::now();
-    let (mut net, reply) = loop {
-        match NetHost::join(&router, args.run.as_deref(), &request) {
-            Ok(joined) => break joined,
-            // Only an unreachable router or one without the run yet is waited for; a refusal is
-            // an answer.
+    loop {
+        match NetHost::join(router, args.run.as_deref(), &request) {
+            Ok(joined) => return Ok(joined),
             Err(link::TransportError::Net { .. } | link::TransportError::NoRun { .. })
                 if trying.elapsed().as_secs_f64() < args.wait_s =>
             {
@@ -334,114 +340,185 @@ pub fn run_actors(args: &ActorsArgs) -> anyhow::Result<()> {
             }
             Err(e) => return Err(e.into()),
         }
-    };
-    let config: TrainConfig = toml::from_str(&reply.config_toml).context("the run's config does not parse")?;
-    config.validate()?;
-    let out = &args.out;
-    let summaries = out.join("summaries");
-    std::fs::create_dir_all(&summaries).with_context(|| format!("cannot create {}", summaries.display()))?;
-    let config_path = out.join("runtime-config.toml");
-    std::fs::write(&config_path, &reply.config_toml)
-        .with_context(|| format!("cannot write {}", config_path.display()))?;
-    let teacher = write_teacher(out, &reply)?;
-    say!(
-        "[{host}] joined run {} as host {}: actors {:?} ({} envs each), stage {}",
-        reply.run,
-        reply.host_index,
-        reply.actors.iter().map(|(id, _)| *id).collect::<Vec<_>>(),
-        reply.actors.first().map_or(0, |a| a.1),
-        reply.stage
-    );
-    let exe = std::env::current_exe().context("cannot find this executable to start the actors")?;
-    let spawn_actor = |id: u32, envs: u32, restarts: u32| -> anyhow::Result<Child> {
-        let command_line = crate::run::process::ActorArgs {
-            run: reply.run.clone(),
-            config: config_path.clone(),
-            id,
-            envs,
-            stage: reply.stage,
-            teacher: teacher.clone(),
-            summary: Some(summaries.join(format!("actor-{id}-{restarts}.json"))),
-            connect: Some(args.connect.clone()),
-            host_index: reply.host_index,
-            security: router.security().map(|s| s.file().to_path_buf()),
-            threads: Some(crate::run::process::actor_threads(&config.runtime, reply.actors.len())),
+    }
+}
+
+/// This host's actor processes of a joined run, started, watched and restarted until the run
+/// ends: every 50 ms its loop calls one method per concern.
+struct HostActors {
+    host: String,
+    connect: Endpoint,
+    router: Router,
+    net: NetHost,
+    reply: JoinReply,
+    config: TrainConfig,
+    exe: PathBuf,
+    config_path: PathBuf,
+    summaries: PathBuf,
+    teacher: Option<PathBuf>,
+    actors: Vec<Option<RemoteActor>>,
+    /// The last heartbeat of each (role, id).
+    beats: HashMap<(u32, u32), Instant>,
+    started: Instant,
+    /// When the actors were asked to stop.
+    stopping: Option<Instant>,
+    /// The learner went silent for `runtime.progress_timeout_s`.
+    learner_gone: bool,
+}
+
+impl HostActors {
+    /// Writes the run's config and teacher files as the join reply sent them, and starts the
+    /// actors it gave this host.
+    fn start(args: &ActorsArgs, router: Router, host: String, net: NetHost, reply: JoinReply) -> anyhow::Result<Self> {
+        let config: TrainConfig = toml::from_str(&reply.config_toml).context("the run's config does not parse")?;
+        config.validate()?;
+        let out = &args.out;
+        let summaries = out.join("summaries");
+        std::fs::create_dir_all(&summaries).with_context(|| format!("cannot create {}", summaries.display()))?;
+        let config_path = out.join("runtime-config.toml");
+        std::fs::write(&config_path, &reply.config_toml)
+            .with_context(|| format!("cannot write {}", config_path.display()))?;
+        let teacher = write_teacher(out, &reply)?;
+        say!(
+            "[{host}] joined run {} as host {}: actors {:?} ({} envs each), stage {}",
+            reply.run,
+            reply.host_index,
+            reply.actors.iter().map(|(id, _)| *id).collect::<Vec<_>>(),
+            reply.actors.first().map_or(0, |a| a.1),
+            reply.stage
+        );
+        let exe = std::env::current_exe().context("cannot find this executable to start the actors")?;
+        let mut this = HostActors {
+            host,
+            connect: args.connect.clone(),
+            router,
+            net,
+            reply,
+            config,
+            exe,
+            config_path,
+            summaries,
+            teacher,
+            actors: Vec::new(),
+            beats: HashMap::new(),
+            started: Instant::now(),
+            stopping: None,
+            learner_gone: false,
+        };
+        for &(id, envs) in &this.reply.actors.clone() {
+            let child = this.spawn_actor(id, envs, 0)?;
+            this.actors.push(Some(RemoteActor { id, envs, child, started: Instant::now(), restarts: 0 }));
         }
-        .command_line();
-        spawn_with_parent(&exe, &command_line, &format!("{host} actor {id}"))
-    };
-    let mut actors: Vec<Option<RemoteActor>> = Vec::new();
-    for &(id, envs) in &reply.actors {
-        let child = spawn_actor(id, envs, 0)?;
-        actors.push(Some(RemoteActor { id, envs, child, started: Instant::now(), restarts: 0 }));
+        Ok(this)
     }
 
-    let timeout = Duration::from_secs_f64(config.runtime.heartbeat_timeout_s);
-    let learner_patience = Duration::from_secs_f64(config.runtime.progress_timeout_s);
-    let started = Instant::now();
-    let mut beats: HashMap<(u32, u32), Instant> = HashMap::new();
-    let mut stopping: Option<Instant> = None;
-    let mut learner_gone = false;
-    while actors.iter().any(Option::is_some) {
-        std::thread::sleep(Duration::from_millis(50));
-        for Heartbeat { role, id, .. } in net.poll()? {
-            beats.insert((role, id), Instant::now());
-        }
-        let learner_beat = beats.get(&(Role::Learner as u32, 0)).copied();
-        let learner_heard = learner_beat.is_some_and(|at| at.elapsed() < Duration::from_secs(5));
-        if stopping.is_none() {
-            let silent_for = learner_beat.map_or(started.elapsed(), |at| at.elapsed());
-            if stop_requested() || silent_for > learner_patience {
-                learner_gone = !stop_requested();
-                if learner_gone {
-                    say!(
-                        "[{host}] no heartbeat from the learner for {:.0} s; stopping the actors",
-                        silent_for.as_secs_f64()
-                    );
-                }
-                stopping = Some(Instant::now());
-                for a in actors.iter().flatten() {
-                    crate::run::spawn::signal(&a.child, Signal::SIGTERM);
-                }
+    /// Watches the actors until every one has ended.
+    fn run(mut self) -> anyhow::Result<()> {
+        while self.actors.iter().any(Option::is_some) {
+            std::thread::sleep(Duration::from_millis(50));
+            for Heartbeat { role, id, .. } in self.net.poll()? {
+                self.beats.insert((role, id), Instant::now());
             }
+            self.stop_if_asked_or_learner_gone();
+            self.watch_actors()?;
+            self.enforce_stop();
         }
-        for slot in actors.iter_mut() {
-            let Some(a) = slot.as_mut() else { continue };
-            let beat = beats.get(&(Role::Actor as u32, a.id)).copied().unwrap_or(a.started).max(a.started);
+        say!("[{}] every actor has ended", self.host);
+        anyhow::ensure!(!self.learner_gone, "the learner of run {} went silent", self.reply.run);
+        Ok(())
+    }
+
+    /// Starts actor `id` with `envs` environments for the `restarts`-th time (0: its first).
+    fn spawn_actor(&self, id: u32, envs: u32, restarts: u32) -> anyhow::Result<Child> {
+        let command_line = crate::run::process::ActorArgs {
+            run: self.reply.run.clone(),
+            config: self.config_path.clone(),
+            id,
+            envs,
+            stage: self.reply.stage,
+            teacher: self.teacher.clone(),
+            summary: Some(self.summaries.join(format!("actor-{id}-{restarts}.json"))),
+            connect: Some(self.connect.clone()),
+            host_index: self.reply.host_index,
+            security: self.router.security().map(|s| s.file().to_path_buf()),
+            threads: Some(crate::run::process::actor_threads(&self.config.runtime, self.reply.actors.len())),
+        }
+        .command_line();
+        spawn_with_parent(&self.exe, &command_line, &format!("{} actor {id}", self.host))
+    }
+
+    /// When the learner was last heard of, if ever.
+    fn learner_beat(&self) -> Option<Instant> {
+        self.beats.get(&(Role::Learner as u32, 0)).copied()
+    }
+
+    /// On a stop request, or a learner silent for `runtime.progress_timeout_s`: the actors are
+    /// asked to stop.
+    fn stop_if_asked_or_learner_gone(&mut self) {
+        if self.stopping.is_some() {
+            return;
+        }
+        let silent_for = self.learner_beat().map_or(self.started.elapsed(), |at| at.elapsed());
+        let patience = Duration::from_secs_f64(self.config.runtime.progress_timeout_s);
+        if !stop_requested() && silent_for <= patience {
+            return;
+        }
+        self.learner_gone = !stop_requested();
+        if self.learner_gone {
+            say!(
+                "[{}] no heartbeat from the learner for {:.0} s; stopping the actors",
+                self.host,
+                silent_for.as_secs_f64()
+            );
+        }
+        self.stopping = Some(Instant::now());
+        for a in self.actors.iter().flatten() {
+            crate::run::spawn::signal(&a.child, Signal::SIGTERM);
+        }
+    }
+
+    /// Kills actors that hang, and restarts those that failed while they may be.
+    fn watch_actors(&mut self) -> anyhow::Result<()> {
+        let timeout = Duration::from_secs_f64(self.config.runtime.heartbeat_timeout_s);
+        let learner_heard = self.learner_beat().is_some_and(|at| at.elapsed() < Duration::from_secs(5));
+        let restarts_allowed = self.config.runtime.actor_restarts;
+        for index in 0..self.actors.len() {
+            let Some(a) = self.actors[index].as_mut() else { continue };
+            let beat = self.beats.get(&(Role::Actor as u32, a.id)).copied().unwrap_or(a.started).max(a.started);
             // An actor waits on the learner while it is silent; only then is silence a hang.
-            if stopping.is_none() && learner_heard && beat.elapsed() > timeout {
-                say!("[{host}] actor {} sent no heartbeat for {:.0} s; killing it", a.id, timeout.as_secs_f64());
+            if self.stopping.is_none() && learner_heard && beat.elapsed() > timeout {
+                say!("[{}] actor {} sent no heartbeat for {:.0} s; killing it", self.host, a.id, timeout.as_secs_f64());
                 crate::run::spawn::signal(&a.child, Signal::SIGKILL);
             }
             let Some(status) = a.child.try_wait()? else { continue };
-            if stopping.is_none() && !status.success() && a.restarts < config.runtime.actor_restarts {
-                a.restarts += 1;
+            let (id, envs, restarts) = (a.id, a.envs, a.restarts);
+            if self.stopping.is_none() && !status.success() && restarts < restarts_allowed {
                 say!(
-                    "[{host}] actor {} exited ({status}); restarting it ({}/{})",
-                    a.id,
-                    a.restarts,
-                    config.runtime.actor_restarts
+                    "[{}] actor {id} exited ({status}); restarting it ({}/{restarts_allowed})",
+                    self.host,
+                    restarts + 1
                 );
-                a.child = spawn_actor(a.id, a.envs, a.restarts)?;
-                a.started = Instant::now();
+                let child = self.spawn_actor(id, envs, restarts + 1)?;
+                self.actors[index] =
+                    Some(RemoteActor { id, envs, child, started: Instant::now(), restarts: restarts + 1 });
             } else {
-                if !status.success() && stopping.is_none() {
-                    say!("[{host}] actor {} exited ({status}) and may not be restarted again", a.id);
+                if !status.success() && self.stopping.is_none() {
+                    say!("[{}] actor {id} exited ({status}) and may not be restarted again", self.host);
                 }
-                *slot = None;
+                self.actors[index] = None;
             }
         }
-        if let Some(since) = stopping
-            && since.elapsed() > Duration::from_secs(20)
-        {
-            for a in actors.iter().flatten() {
+        Ok(())
+    }
+
+    /// Actors that do not stop within 20 s are killed.
+    fn enforce_stop(&self) {
+        if self.stopping.is_some_and(|since| since.elapsed() > Duration::from_secs(20)) {
+            for a in self.actors.iter().flatten() {
                 crate::run::spawn::signal(&a.child, Signal::SIGKILL);
             }
         }
     }
-    say!("[{host}] every actor has ended");
-    anyhow::ensure!(!learner_gone, "the learner of run {} went silent", reply.run);
-    Ok(())
 }
 
 /// Writes the teacher's files sent with the join reply, if any, into `out/teacher`.
