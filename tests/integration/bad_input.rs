@@ -11,11 +11,13 @@ use burn::module::Module;
 use burn::tensor::Device;
 use learner::RunState;
 use learner::checkpoint::{load, save};
+use link::net::framing::{
+    JoinRequest, ROLLOUT_HEADER_BYTES, decode_join_answer, decode_join_request, decode_message, decode_rollout,
+    decode_weights_message, encode_join_request, encode_rollout, encode_weights_message,
+};
 use link::wire::{
-    ChunksTaken, Field, Heartbeat, JoinRequest, LAYOUT_VERSION, LearnerMetrics, PolicyId, ROLLOUT_HEADER_BYTES,
-    RolloutHeader, RolloutLayout, WireError, check_rollout, decode_join_answer, decode_join_request, decode_message,
-    decode_rollout, decode_weights, decode_weights_message, encode_join_request, encode_rollout, encode_weights,
-    encode_weights_message,
+    ChunksTaken, Field, Heartbeat, LAYOUT_VERSION, LearnerMetrics, PolicyId, RolloutHeader, RolloutLayout, WireError,
+    check_rollout, decode_weights, encode_weights,
 };
 use nets::snapshot::{apply, snapshot};
 use nets::{MlpActorCritic, Stage, TrainConfig};

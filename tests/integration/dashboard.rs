@@ -114,13 +114,16 @@ fn column(table: &Value, column: &str) -> Vec<f64> {
     table["rows"].as_array().unwrap().iter().filter_map(|row| row[i].as_f64()).collect()
 }
 
-/// Chromium, if installed: the distribution's names for it.
-fn chromium() -> Option<PathBuf> {
-    ["chromium", "chromium-browser", "google-chrome"].iter().find_map(|name| {
-        let found = Command::new("sh").args(["-c", &format!("command -v {name}")]).output().ok()?;
-        let path = String::from_utf8(found.stdout).ok()?.trim().to_string();
-        (!path.is_empty()).then(|| PathBuf::from(path))
-    })
+/// Chromium, which the build found installed (`tests/build.rs`): the distribution's names for it.
+fn installed_chromium() -> PathBuf {
+    ["chromium", "chromium-browser", "google-chrome"]
+        .iter()
+        .find_map(|name| {
+            let found = Command::new("sh").args(["-c", &format!("command -v {name}")]).output().ok()?;
+            let path = String::from_utf8(found.stdout).ok()?.trim().to_string();
+            (!path.is_empty()).then(|| PathBuf::from(path))
+        })
+        .expect("chromium, which the build found, is on the PATH")
 }
 
 /// The page at `url` as headless Chromium has it after its script ran for a few seconds.
@@ -178,6 +181,7 @@ fn assert_drawn_from(file: &Path, column_name: &str, (points, last): (usize, f64
 }
 
 #[test]
+#[cfg_attr(not(has_chromium), ignore = "needs Chromium, which this machine lacks (.ci/run installs it)")]
 fn a_live_runs_dashboard_page_shows_its_processes_throughput_and_learning_in_chromium() {
     let (run, dir) = unique("dashboard");
     let config = tiny_config(&dir, 1_000_000, 0);
@@ -215,77 +219,89 @@ fn a_live_runs_dashboard_page_shows_its_processes_throughput_and_learning_in_chr
     assert!(status.contains("200") && page.contains("<script>"), "{status}");
     assert!(get(&addr, "/nothing-here").0.contains("404"));
 
-    match chromium() {
-        None => eprintln!("SKIPPED the browser half: no chromium installed (.ci/run installs the distribution's)"),
-        Some(chromium) => {
-            let dom = rendered_dom(&chromium, &format!("http://{addr}/"));
-            // Taken after the page's own fetch, so every figure it drew is in this one.
-            let after = snapshot(&addr);
-            let view = &after["runs"][0];
-            // The process table: the learner and both actors, the run's real children.
-            let children = std::fs::read_to_string(format!("/proc/{0}/task/{0}/children", train.pid())).unwrap();
-            let mut children: Vec<&str> = children.split_whitespace().collect();
-            children.sort();
-            let mut shown = attributes(&dom, "data-pid");
-            shown.sort();
-            assert_eq!(shown, children, "the page's process table against the orchestrator's children");
-            assert_eq!(attributes(&dom, "data-label"), ["learner", "actor 0", "actor 1"]);
-            let live: Vec<String> =
-                view["live"]["processes"].as_array().unwrap().iter().map(|p| p["pid"].to_string()).collect();
-            let mut live: Vec<&str> = live.iter().map(String::as_str).collect();
-            live.sort();
-            assert_eq!(shown, live);
-            // The charts are drawn from the run's own figures.
-            let throughput = &out.join("throughput.csv");
-            let env = chart(&dom, "env_steps_per_s");
-            assert_drawn_from(throughput, "env_steps_per_s", drawn_series(env, "all actors"), "env steps/s");
-            assert_drawn_from(throughput, "actor_1_steps_per_s", drawn_series(env, "actor 1"), "actor 1 steps/s");
-            let learner = drawn_series(chart(&dom, "learner_samples_per_s"), "samples/s");
-            assert_drawn_from(throughput, "learner_samples_per_s", learner, "learner samples/s");
-            let lag = drawn_series(chart(&dom, "lag"), "max");
-            assert_drawn_from(throughput, "lag_max", lag, "policy lag");
-            let curve = &out.join("curve.csv");
-            let training = drawn_series(chart(&dom, "return"), "training");
-            assert_drawn_from(curve, "mean_return", training, "training return");
-            let entropy = drawn_series(chart(&dom, "entropy"), "entropy");
-            assert_drawn_from(curve, "entropy", entropy, "entropy");
-            // The run card: its directory, machine and budget.
-            assert_eq!(attributes(&dom, "data-run"), [out.to_str().unwrap()]);
-            let machine = view["info"]["machine"].as_str().unwrap();
-            assert!(dom.contains(machine), "the machine {machine} is not on the page");
-            assert!(dom.contains("data-field=\"ETA\""), "no ETA on the page");
-        }
-    }
+    let chromium = installed_chromium();
+    let dom = rendered_dom(&chromium, &format!("http://{addr}/"));
+    // Taken after the page's own fetch, so every figure it drew is in this one.
+    let after = snapshot(&addr);
+    let view = &after["runs"][0];
+    // The process table: the learner and both actors, the run's real children.
+    let children = std::fs::read_to_string(format!("/proc/{0}/task/{0}/children", train.pid())).unwrap();
+    let mut children: Vec<&str> = children.split_whitespace().collect();
+    children.sort();
+    let mut shown = attributes(&dom, "data-pid");
+    shown.sort();
+    assert_eq!(shown, children, "the page's process table against the orchestrator's children");
+    assert_eq!(attributes(&dom, "data-label"), ["learner", "actor 0", "actor 1"]);
+    let live: Vec<String> =
+        view["live"]["processes"].as_array().unwrap().iter().map(|p| p["pid"].to_string()).collect();
+    let mut live: Vec<&str> = live.iter().map(String::as_str).collect();
+    live.sort();
+    assert_eq!(shown, live);
+    // The charts are drawn from the run's own figures.
+    let throughput = &out.join("throughput.csv");
+    let env = chart(&dom, "env_steps_per_s");
+    assert_drawn_from(throughput, "env_steps_per_s", drawn_series(env, "all actors"), "env steps/s");
+    assert_drawn_from(throughput, "actor_1_steps_per_s", drawn_series(env, "actor 1"), "actor 1 steps/s");
+    let learner = drawn_series(chart(&dom, "learner_samples_per_s"), "samples/s");
+    assert_drawn_from(throughput, "learner_samples_per_s", learner, "learner samples/s");
+    let lag = drawn_series(chart(&dom, "lag"), "max");
+    assert_drawn_from(throughput, "lag_max", lag, "policy lag");
+    let curve = &out.join("curve.csv");
+    let training = drawn_series(chart(&dom, "return"), "training");
+    assert_drawn_from(curve, "mean_return", training, "training return");
+    let entropy = drawn_series(chart(&dom, "entropy"), "entropy");
+    assert_drawn_from(curve, "entropy", entropy, "entropy");
+    // The run card: its directory, machine and budget.
+    assert_eq!(attributes(&dom, "data-run"), [out.to_str().unwrap()]);
+    let machine = view["info"]["machine"].as_str().unwrap();
+    assert!(dom.contains(machine), "the machine {machine} is not on the page");
+    assert!(dom.contains("data-field=\"ETA\""), "no ETA on the page");
     assert!(train.interrupt_and_join(Duration::from_secs(60)), "the run did not stop cleanly");
     assert_scope_clean(&run);
     let _ = std::fs::remove_dir_all(&dir);
 }
 
-#[test]
-fn finished_runs_are_served_from_their_files_and_overlaid() {
-    let (run, dir) = unique("dashboard-finished");
-    let config = tiny_config(&dir, 6, 0);
-    let outs: Vec<PathBuf> = ["a", "b"].iter().map(|name| dir.join(name)).collect();
-    for (i, out) in outs.iter().enumerate() {
-        let run = format!("{run}-{i}");
-        let output = Command::new(quadtrack())
-            .args(["train", "--run", &run, "--config", config.to_str().unwrap(), "--out", out.to_str().unwrap()])
-            .args(["--report-every", "0.2"])
-            .output()
-            .unwrap();
-        assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
-        // Without a terminal the plain lines are written, and the throughput log beside the curve.
-        let stderr = String::from_utf8_lossy(&output.stderr);
-        assert!(stderr.contains("[quadtrack] ") && stderr.contains("done in"), "{stderr}");
-        assert!(out.join("throughput.csv").is_file() && out.join("run-info.json").is_file());
-    }
+/// Two finished teacher runs of 6 updates each, trained once per test process: their parent
+/// directory and the runs.
+fn two_finished_runs() -> &'static (PathBuf, Vec<PathBuf>) {
+    static RUNS: std::sync::OnceLock<(PathBuf, Vec<PathBuf>)> = std::sync::OnceLock::new();
+    RUNS.get_or_init(|| {
+        let (run, dir) = unique("dashboard-finished");
+        let config = tiny_config(&dir, 6, 0);
+        let outs: Vec<PathBuf> = ["a", "b"].iter().map(|name| dir.join(name)).collect();
+        for (i, out) in outs.iter().enumerate() {
+            let run = format!("{run}-{i}");
+            let output = Command::new(quadtrack())
+                .args(["train", "--run", &run, "--config", config.to_str().unwrap(), "--out", out.to_str().unwrap()])
+                .args(["--report-every", "0.2"])
+                .output()
+                .unwrap();
+            assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
+            // Without a terminal the plain lines are written, and the throughput log beside the curve.
+            let stderr = String::from_utf8_lossy(&output.stderr);
+            assert!(stderr.contains("[quadtrack] ") && stderr.contains("done in"), "{stderr}");
+            assert!(out.join("throughput.csv").is_file() && out.join("run-info.json").is_file());
+        }
+        (dir, outs)
+    })
+}
+
+/// `quadtrack dashboard` serving the two finished runs, and its address.
+fn serve_finished_runs(outs: &[PathBuf]) -> (Watched, String) {
     let (a, b) = (outs[0].to_str().unwrap(), outs[1].to_str().unwrap());
     let served = Watched::spawn(&["dashboard", a, b, "--addr", "127.0.0.1:0"]);
     let addr = served.dashboard_addr(Duration::from_secs(30));
+    (served, addr)
+}
+
+#[test]
+fn finished_runs_are_served_from_their_files() {
+    let (_, outs) = two_finished_runs();
+    let (served, addr) = serve_finished_runs(outs);
     let s = snapshot(&addr);
     let runs = s["runs"].as_array().unwrap();
     assert_eq!(runs.len(), 2);
-    for (view, out) in runs.iter().zip(&outs) {
+    for (view, out) in runs.iter().zip(outs) {
         assert_eq!(view["dir"], out.to_str().unwrap());
         assert!(view["live"].is_null(), "a finished run has no live status");
         let steps = column(&view["curve"], "global_step");
@@ -293,21 +309,24 @@ fn finished_runs_are_served_from_their_files_and_overlaid() {
         assert_eq!(view["info"]["stage"], "teacher");
         assert_eq!(view["stage"], "teacher");
     }
-    if let Some(chromium) = chromium() {
-        let dom = rendered_dom(&chromium, &format!("http://{addr}/"));
-        // Both runs' curves are drawn in one chart, named by run.
-        let returns = chart(&dom, "return");
-        for name in ["a", "b"] {
-            let label = format!("{}/{name}: training", dir.file_name().unwrap().to_str().unwrap());
-            assert_drawn_from(&dir.join(name).join("curve.csv"), "mean_return", drawn_series(returns, &label), &label);
-        }
-        // A finished run has no process table.
-        assert!(attributes(&dom, "data-pid").is_empty());
-    } else {
-        eprintln!("SKIPPED the browser half: no chromium installed");
-    }
     assert!(served.interrupt_and_join(Duration::from_secs(10)));
-    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+#[cfg_attr(not(has_chromium), ignore = "needs Chromium, which this machine lacks (.ci/run installs it)")]
+fn finished_runs_are_overlaid_in_one_chart_in_chromium() {
+    let (dir, outs) = two_finished_runs();
+    let (served, addr) = serve_finished_runs(outs);
+    let dom = rendered_dom(&installed_chromium(), &format!("http://{addr}/"));
+    // Both runs' curves are drawn in one chart, named by run.
+    let returns = chart(&dom, "return");
+    for name in ["a", "b"] {
+        let label = format!("{}/{name}: training", dir.file_name().unwrap().to_str().unwrap());
+        assert_drawn_from(&dir.join(name).join("curve.csv"), "mean_return", drawn_series(returns, &label), &label);
+    }
+    // A finished run has no process table.
+    assert!(attributes(&dom, "data-pid").is_empty());
+    assert!(served.interrupt_and_join(Duration::from_secs(10)));
 }
 
 #[test]
@@ -366,11 +385,8 @@ impl Drop for Tmux {
 }
 
 #[test]
+#[cfg_attr(not(has_tmux), ignore = "needs tmux, which this machine lacks (.ci/run installs it)")]
 fn the_terminal_view_is_a_progress_bar_and_a_status_block_under_tmux() {
-    if Command::new("tmux").arg("-V").output().is_err() {
-        eprintln!("SKIPPED: no tmux installed (.ci/run installs the distribution's)");
-        return;
-    }
     let (run, dir) = unique("terminal");
     let config = tiny_config(&dir, 40, 0);
     let shell = |extra: &str, out: &str, run: &str| {

@@ -17,7 +17,7 @@ pub mod wire;
 use std::path::PathBuf;
 use std::time::Duration;
 
-use crate::wire::services::ServiceError;
+use crate::ipc::services::ServiceError;
 use crate::wire::{ActorMetrics, ChunksTaken, LearnerMetrics, RolloutHeader, WeightsHeader, WireError};
 use nets::snapshot::PolicySnapshot;
 

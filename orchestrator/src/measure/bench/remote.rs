@@ -23,7 +23,8 @@ use std::process::Child;
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
-use link::wire::{ROLLOUT_HEADER_BYTES, RolloutLayout};
+use link::net::framing::ROLLOUT_HEADER_BYTES;
+use link::wire::RolloutLayout;
 use nets::{Stage, TrainConfig};
 use nix::sys::signal::Signal;
 use serde::Serialize;

@@ -27,7 +27,7 @@ use iceoryx2::service::port_factory::{event, publish_subscribe};
 use iceoryx2::waitset::WaitSetRunResult;
 use iceoryx2_bb_posix::signal::SignalHandler;
 
-use crate::wire::services;
+pub mod services;
 use crate::wire::{
     ActorMetrics, ChunksTaken, Heartbeat, LAYOUT_VERSION, LearnerMetrics, Role, RolloutHeader, WeightsHeader,
     decode_weights,
