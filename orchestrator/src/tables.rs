@@ -49,6 +49,11 @@ impl Table {
     }
 }
 
+/// `x` with a negative zero made positive, so that no file shows "-0".
+pub fn signless(x: f64) -> f64 {
+    if x == 0.0 { 0.0 } else { x }
+}
+
 /// (global_step, value) of every row of a `curve.csv` where the column `name` has a value (an
 /// update in which no episode ended has no mean return, one without an evaluation no eval_return).
 pub fn read_column(path: &Path, name: &str) -> anyhow::Result<Vec<(f64, f64)>> {

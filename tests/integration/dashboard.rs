@@ -160,6 +160,40 @@ fn drawn_series(chart: &str, label: &str) -> (usize, f64) {
     (points, last)
 }
 
+/// A chart's y ticks are evenly spaced at a step of 1, 2 or 5 x 10^k, its x ticks too, both
+/// axes are labelled, and a chart of a quantity that cannot be negative starts at 0.
+fn assert_nice_axes(chart: &str, id: &str, non_negative: bool) {
+    let ticks = |axis: &str| -> Vec<f64> {
+        let key = format!("data-tick=\"{axis}\"");
+        chart
+            .match_indices(&key)
+            .map(|(at, _)| {
+                let element = &chart[at..at + chart[at..].find('>').unwrap()];
+                attributes(element, "data-value")[0].parse().unwrap()
+            })
+            .collect()
+    };
+    for axis in ["x", "y"] {
+        let values = ticks(axis);
+        assert!(values.len() >= 2, "{id}: {axis} ticks {values:?}");
+        let step = values[1] - values[0];
+        let mantissa = step / 10f64.powf(step.log10().floor());
+        assert!(
+            [1.0, 2.0, 5.0, 10.0].iter().any(|m| (mantissa - m).abs() < 1e-6),
+            "{id}: {axis} ticks {values:?} step by {step}"
+        );
+        for pair in values.windows(2) {
+            assert!(((pair[1] - pair[0]) - step).abs() <= 1e-9 * step.abs().max(1.0), "{id}: {axis} ticks {values:?}");
+        }
+        assert_eq!(attributes(chart, "data-axis").len(), 2, "{id}: both axes labelled");
+    }
+    let y = ticks("y");
+    if non_negative {
+        assert_eq!(y[0], 0.0, "{id}: a quantity that cannot be negative starts at 0, not {y:?}");
+    }
+    assert!(!chart.contains(">-0<"), "{id}: a tick reads -0");
+}
+
 /// The numbers of `column` in the CSV file at `path`, as the run wrote them.
 fn file_column(path: &Path, column: &str) -> Vec<f64> {
     let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
@@ -251,6 +285,14 @@ fn a_live_runs_dashboard_page_shows_its_processes_throughput_and_learning_in_chr
     assert_drawn_from(curve, "mean_return", training, "training return");
     let entropy = drawn_series(chart(&dom, "entropy"), "entropy");
     assert_drawn_from(curve, "entropy", entropy, "entropy");
+    // Every chart's axes: ticks at 1, 2 or 5 x 10^k, units on both axes, and zero at the
+    // bottom of a quantity that cannot be negative.
+    for id in ["env_steps_per_s", "learner_samples_per_s", "updates_per_s", "learner_wait", "lag", "chunks", "length"] {
+        assert_nice_axes(chart(&dom, id), id, true);
+    }
+    for id in ["return", "entropy"] {
+        assert_nice_axes(chart(&dom, id), id, false);
+    }
     // The run card: its directory, machine and budget.
     assert_eq!(attributes(&dom, "data-run"), [out.to_str().unwrap()]);
     let machine = view["info"]["machine"].as_str().unwrap();
@@ -327,6 +369,26 @@ fn finished_runs_are_overlaid_in_one_chart_in_chromium() {
     // A finished run has no process table.
     assert!(attributes(&dom, "data-pid").is_empty());
     assert!(served.interrupt_and_join(Duration::from_secs(10)));
+}
+
+#[test]
+fn a_run_without_a_budget_reads_unlimited_with_no_eta() {
+    let (_, dir) = unique("dashboard-unlimited");
+    std::fs::create_dir_all(&dir).unwrap();
+    // The soak's config: it trains until it is stopped.
+    let mut config = nets::TrainConfig::default();
+    config.ppo.total_timesteps = u64::MAX / 2;
+    assert_eq!(config.budget_steps(), None);
+    std::fs::write(dir.join("runtime-config.toml"), toml::to_string(&config).unwrap()).unwrap();
+    let served = Watched::spawn(&["dashboard", dir.to_str().unwrap(), "--addr", "127.0.0.1:0"]);
+    let addr = served.dashboard_addr(Duration::from_secs(30));
+    let run = &snapshot(&addr)["runs"][0];
+    assert_eq!(run["unlimited"], true, "{run}");
+    assert!(run["budget_steps"].is_null(), "{run}");
+    let fields = run["config"].as_array().unwrap();
+    assert!(fields.iter().any(|f| f[0] == "total timesteps" && f[1] == "unlimited"), "{fields:?}");
+    assert!(served.interrupt_and_join(Duration::from_secs(10)));
+    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]

@@ -577,6 +577,22 @@ fn a_killed_learner_is_restarted_from_its_checkpoint_and_the_run_finishes() {
     assert!(restarted_at >= 50 && restarted_at % 50 == 0 && rows[..restarted_at].iter().all(|r| r.2 == 0));
     let superseded = std::fs::read_to_string(dir.join("out/curve.superseded.csv")).unwrap();
     assert!(superseded.lines().count() >= 2, "{superseded}");
+    // The run's clock goes on over the restart, while the learner's own starts again; the
+    // throughput log's clock and its chunk counters, cumulative over the run, never go back.
+    let numbers = |text: &str, name: &str| -> Vec<f64> {
+        let i = text.lines().next().unwrap().split(',').position(|c| c == name).unwrap_or_else(|| panic!("{name}"));
+        text.lines().skip(1).filter_map(|l| l.split(',').nth(i)?.parse().ok()).collect()
+    };
+    let rising = |values: &[f64]| values.windows(2).all(|w| w[1] >= w[0]);
+    let (run_wall, wall) = (numbers(&curve, "run_wall_s"), numbers(&curve, "wall_s"));
+    assert!(rising(&run_wall), "curve.csv's run_wall_s goes back: {run_wall:?}");
+    assert!(!rising(&wall), "the learner's own clock starts again with the new learner: {wall:?}");
+    assert!(run_wall[restarted_at] > run_wall[restarted_at - 1] && run_wall.last() > wall.last());
+    let throughput = std::fs::read_to_string(dir.join("out/throughput.csv")).unwrap();
+    for name in ["run_wall_s", "chunks_stale", "chunks_rejected", "chunks_missing", "actor_restarts"] {
+        assert!(rising(&numbers(&throughput, name)), "throughput.csv's {name} goes back");
+    }
+    assert!(!throughput.contains(",-0.0") && !curve.contains(",-0,"), "a negative zero in the files");
     assert_eq!(report["leftovers_before_clean"], Value::Array(vec![]), "{report:#}");
     assert_scope_clean(&run);
     std::fs::remove_dir_all(&dir).unwrap();

@@ -83,7 +83,7 @@ fn describe(root: &Path, dir: &Path) -> RunLine {
         budget: load_config(dir).ok().map(|c| (c.num_updates() * c.batch_size()) as u64),
         last_return: last("mean_return").map(|p| p.1),
         last_eval: last("eval_return").map(|p| p.1),
-        wall_s: last("wall_s").map(|p| p.1),
+        wall_s: last("run_wall_s").or_else(|| last("wall_s")).map(|p| p.1),
     }
 }
 

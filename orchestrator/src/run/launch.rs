@@ -19,7 +19,7 @@ use crate::run::remote::RemoteHosts;
 use crate::run::spawn::{Tail, signal, spawn};
 use crate::watch::console::{Display, View};
 use crate::watch::dashboard::{LiveStatus, ProcessRow, RunInfo};
-use crate::watch::throughput::{Interval, ThroughputLog};
+use crate::watch::throughput::{ChunkCounts, Interval, ThroughputLog};
 
 /// What a multi-process run needs besides its config.
 #[derive(Debug, Clone)]
@@ -377,8 +377,8 @@ struct Supervisor<'a> {
     start: Instant,
     /// When this launch began: a checkpoint saved since is its learner's.
     launched: std::time::SystemTime,
-    /// The run's environment steps.
-    budget: u64,
+    /// The run's environment steps (None: unlimited, until stopped).
+    budget: Option<u64>,
     heartbeat_timeout: Duration,
     report: LaunchReport,
     learner: Option<Proc>,
@@ -421,9 +421,9 @@ impl<'a> Supervisor<'a> {
             .save(out)?;
         let throughput_log = ThroughputLog::open(out, options.actors)
             .with_context(|| format!("cannot write {}", out.join(crate::watch::throughput::FILE).display()))?;
-        let budget = (config.num_updates() * config.batch_size()) as u64;
-        let view =
-            (options.display == Display::View).then(|| View::new(&options.stage.to_string(), budget, "steps", 3));
+        let budget = config.budget_steps();
+        let view = (options.display == Display::View)
+            .then(|| View::new(&options.stage.to_string(), budget.unwrap_or(u64::MAX), "steps", 3));
         // The runtime's own scalars, beside the learner's in the same TensorBoard directory.
         let tb = out.join("tb");
         let events = (options.display != Display::Quiet)
@@ -489,6 +489,19 @@ impl<'a> Supervisor<'a> {
             self.enforce_stop();
         }
         self.summary()
+    }
+
+    /// The run's clock: the seconds of earlier launches (`--resume`) and of this one.
+    fn run_clock_s(&self) -> f64 {
+        self.throughput_log.earlier_s() + self.start.elapsed().as_secs_f64()
+    }
+
+    /// The chunks this launch's learners dropped as stale, rejected and found missing, over
+    /// every generation.
+    fn chunks_this_launch(&self) -> ChunkCounts {
+        let dead =
+            self.report.dead_learners.iter().map(ChunkCounts::of).fold(ChunkCounts::default(), ChunkCounts::plus);
+        dead.plus(ChunkCounts::of(&self.heard.learner))
     }
 
     /// Starts local actor `id` for the `restarts`-th time (0: its first start).
@@ -681,20 +694,20 @@ impl<'a> Supervisor<'a> {
         let done = heard.learner.global_step;
         let eta_s = self.origin.and_then(|(since, from)| {
             let rate = done.saturating_sub(from) as f64 / since.elapsed().as_secs_f64().max(1e-9);
-            (rate > 0.0).then(|| self.budget.saturating_sub(done) as f64 / rate)
+            let budget = self.budget?;
+            (rate > 0.0).then(|| budget.saturating_sub(done) as f64 / rate)
         });
         let status = LiveStatus {
-            elapsed_s: self.start.elapsed().as_secs_f64(),
+            elapsed_s: self.run_clock_s(),
             global_step: done,
             budget_steps: self.budget,
             steps_per_s: self.report.last_throughput.total_steps_per_s,
             eta_s,
-            chunks: [
-                heard.learner.chunks_received,
-                heard.learner.chunks_stale,
-                heard.learner.chunks_rejected,
-                heard.learner.chunks_missing,
-            ],
+            chunks: {
+                let run = self.throughput_log.run_chunks(self.chunks_this_launch());
+                let received = self.report.dead_learners.iter().map(|m| m.chunks_received).sum::<u64>();
+                [received + heard.learner.chunks_received, run.stale, run.rejected, run.missing]
+            },
             restarts: (self.report.restarts, self.report.learner_restarts),
             finished: false,
             processes: rows,
@@ -711,7 +724,7 @@ impl<'a> Supervisor<'a> {
         let t =
             self.interval.measure(&self.heard.actors, self.options.actors, learner, self.start.elapsed().as_secs_f64());
         self.throughput_log
-            .append(&t, learner)
+            .append(&t, learner, self.chunks_this_launch(), self.report.restarts)
             .with_context(|| format!("cannot write {}", self.throughput_log.path().display()))?;
         let hosts = self.remote.as_deref().map(|hosts| hosts.line(&t.remote_actor_steps_per_s));
         match &self.view {
@@ -743,7 +756,8 @@ impl<'a> Supervisor<'a> {
     fn ended(&mut self) -> bool {
         // Once the run is ending (stopped, its last update reported, or the learner gone),
         // hosts that go are leaving: the final weights reach them before the learner exits.
-        let ending = self.learner.is_none() || self.stopping.is_some() || self.heard.learner.global_step >= self.budget;
+        let budget_reached = self.budget.is_some_and(|budget| self.heard.learner.global_step >= budget);
+        let ending = self.learner.is_none() || self.stopping.is_some() || budget_reached;
         if ending && let Some(hosts) = self.remote.as_deref_mut() {
             hosts.run_ended();
         }
@@ -801,7 +815,7 @@ impl<'a> Supervisor<'a> {
         }
         if let Some(live) = &self.options.live {
             let mut live = live.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
-            live.elapsed_s = report.wall_s;
+            live.elapsed_s = self.throughput_log.earlier_s() + report.wall_s;
             live.global_step = report.learner.map_or(live.global_step, |m| m.global_step);
             live.eta_s = Some(0.0);
             live.finished = true;

@@ -46,7 +46,9 @@ pub enum ProgressError {
 }
 
 /// The first line of `curve.csv`.
-const CURVE_HEADER: &str = "update,global_step,wall_s,mean_return,mean_length,episodes,policy_loss,value_loss,entropy,approx_kl,clipfrac,r_visibility,r_safe_distance,r_occlusion,r_collision,is_weight_mean,is_weight_max,is_weight_clipped,eval_return,eval_length,discarded,learner_generation,distill_loss";
+/// `wall_s` is the learner process's own clock (from its start); `run_wall_s` the run's, which
+/// goes on over learner restarts and `--resume` (from the latest time any earlier row recorded).
+const CURVE_HEADER: &str = "update,global_step,wall_s,mean_return,mean_length,episodes,policy_loss,value_loss,entropy,approx_kl,clipfrac,r_visibility,r_safe_distance,r_occlusion,r_collision,is_weight_mean,is_weight_max,is_weight_clipped,eval_return,eval_length,discarded,learner_generation,distill_loss,run_wall_s";
 
 /// Where the rows of a curve beyond the checkpoint a run went on from are kept.
 const SUPERSEDED: &str = "curve.superseded.csv";
@@ -58,23 +60,26 @@ fn io_at(path: &Path) -> impl FnOnce(std::io::Error) -> ProgressError + '_ {
 /// Cuts the curve at `path` back to the rows of at most `start_step` environment steps, the
 /// checkpoint a run goes on from (after a learner restart or `--resume`), so that its steps
 /// only grow; the rows cut off (training lost with a dead learner) are appended, with their
-/// header, to [`SUPERSEDED`] beside it.
-fn cut_curve(path: &Path, start_step: u64) -> Result<(), ProgressError> {
+/// header, to [`SUPERSEDED`] beside it. Returns the run's clock at the latest row, cut or kept
+/// (0 for a new curve), where the run's clock goes on.
+fn cut_curve(path: &Path, start_step: u64) -> Result<f64, ProgressError> {
     let text = match std::fs::read_to_string(path) {
         Ok(text) => text,
-        Err(error) if error.kind() == std::io::ErrorKind::NotFound => return Ok(()),
+        Err(error) if error.kind() == std::io::ErrorKind::NotFound => return Ok(0.0),
         Err(error) => return Err(ProgressError::Io { path: path.to_path_buf(), error }),
     };
     let mut lines = text.lines();
     match lines.next() {
-        None => return Ok(()),
+        None => return Ok(0.0),
         Some(header) if header != CURVE_HEADER => return Err(ProgressError::CurveColumns { path: path.to_path_buf() }),
         Some(_) => {}
     }
+    let run_wall_of = |line: &str| line.rsplit(',').next().and_then(|s| s.parse::<f64>().ok());
+    let clock = lines.clone().filter_map(run_wall_of).fold(0.0, f64::max);
     let step_of = |line: &str| line.split(',').nth(1).and_then(|s| s.parse::<u64>().ok());
     let (kept, cut): (Vec<&str>, Vec<&str>) = lines.partition(|line| step_of(line).is_some_and(|s| s <= start_step));
     if cut.is_empty() {
-        return Ok(());
+        return Ok(clock);
     }
     let superseded = path.with_file_name(SUPERSEDED);
     let mut file =
@@ -83,12 +88,15 @@ fn cut_curve(path: &Path, start_step: u64) -> Result<(), ProgressError> {
     let partial = path.with_extension("csv.partial");
     std::fs::write(&partial, format!("{CURVE_HEADER}\n{}", kept.iter().map(|l| format!("{l}\n")).collect::<String>()))
         .map_err(io_at(&partial))?;
-    std::fs::rename(&partial, path).map_err(io_at(path))
+    std::fs::rename(&partial, path).map_err(io_at(path))?;
+    Ok(clock)
 }
 
 /// Prints, appends to the curve and saves periodic checkpoints, for either stage.
 pub struct Progress {
     start: Instant,
+    /// The run's clock when this process started recording.
+    run_clock_s: f64,
     start_step: u64,
     display: Display,
     view: Option<View>,
@@ -116,7 +124,7 @@ impl Progress {
     ) -> Result<Progress, ProgressError> {
         std::fs::create_dir_all(out).map_err(io_at(out))?;
         let curve_path = out.join("curve.csv");
-        cut_curve(&curve_path, start_step)?;
+        let run_clock_s = cut_curve(&curve_path, start_step)?;
         let mut curve =
             std::fs::OpenOptions::new().create(true).append(true).open(&curve_path).map_err(io_at(&curve_path))?;
         if curve.metadata().map(|m| m.len() == 0).unwrap_or(true) {
@@ -140,6 +148,7 @@ impl Progress {
         });
         Ok(Progress {
             start: Instant::now(),
+            run_clock_s,
             start_step,
             display,
             view,
@@ -191,27 +200,33 @@ impl Progress {
             (_, None) if log.discarded.is_some() => log_line(format_args!("{}", update_line(log))),
             (_, None) => {}
         }
-        let opt = |x: Option<f64>| x.map_or(String::new(), |v| v.to_string());
+        let opt = |x: Option<f64>| x.map_or(String::new(), |v| crate::tables::signless(v).to_string());
+        let num = |x: f64| crate::tables::signless(x).to_string();
         let [rv, rs, ro, rc] = log.reward_terms;
         let w = log.is_weight;
         let (wm, wx, wc) = (opt(w.map(|w| w.mean)), opt(w.map(|w| w.max)), opt(w.map(|w| w.clipped)));
         let (er, el) = (opt(eval.as_ref().map(|e| e.mean_return)), opt(eval.as_ref().map(|e| e.mean_length)));
         let discarded = log.discarded.map_or(String::new(), |why| format!("{why:?}").to_lowercase());
         let line = format!(
-            "{},{},{:.3},{},{},{},{},{},{},{},{},{rv},{rs},{ro},{rc},{wm},{wx},{wc},{er},{el},{discarded},{},{}",
+            "{},{},{:.3},{},{},{},{},{},{},{},{},{},{},{},{},{wm},{wx},{wc},{er},{el},{discarded},{},{},{:.3}",
             log.update,
             log.global_step,
             wall,
             opt(log.mean_return),
             opt(log.mean_length),
             log.episodes,
-            log.policy_loss,
-            log.value_loss,
-            log.entropy,
-            log.approx_kl,
-            log.clipfrac,
+            num(log.policy_loss),
+            num(log.value_loss),
+            num(log.entropy),
+            num(log.approx_kl),
+            num(log.clipfrac),
+            num(rv),
+            num(rs),
+            num(ro),
+            num(rc),
             log.generation,
-            opt(log.distill_loss)
+            opt(log.distill_loss),
+            self.run_clock_s + wall
         );
         if let Err(e) = writeln!(self.curve, "{line}") {
             self.error = Some(ProgressError::Io { path: self.curve_path.clone(), error: e });

@@ -165,7 +165,10 @@ pub fn write_events(
 pub const FILE: &str = "throughput.csv";
 
 /// The columns of `throughput.csv` before the per-actor ones (`actor_ID_steps_per_s`).
-const COLUMNS: &str = "wall_s,global_step,env_steps_per_s,remote_env_steps_per_s,learner_samples_per_s,updates_per_s,ipc_mb_per_s,learner_wait_fraction,lag_min,lag_avg,lag_max,chunks_stale,chunks_rejected,chunks_missing,policy_version,learner_generation";
+/// `run_wall_s` is the run's clock, over learner restarts and `--resume`; the rates are over the
+/// report interval; the chunk counters are cumulative over the run; `actor_restarts` counts this
+/// launch's.
+const COLUMNS: &str = "run_wall_s,global_step,env_steps_per_s,remote_env_steps_per_s,learner_samples_per_s,updates_per_s,ipc_mb_per_s,learner_wait_fraction,lag_min,lag_avg,lag_max,chunks_stale,chunks_rejected,chunks_missing,policy_version,learner_generation,actor_restarts";
 
 /// `throughput.csv` of a run: a row per report interval, appended while the run goes.
 pub struct ThroughputLog {
@@ -173,6 +176,35 @@ pub struct ThroughputLog {
     path: PathBuf,
     /// Seconds of earlier launches in the same file (a resumed run goes on from its last row).
     wall_offset_s: f64,
+    /// The chunk counters (stale, rejected, missing) of earlier launches, which this launch's add to.
+    earlier_chunks: [u64; 3],
+}
+
+/// Chunks the learner dropped as stale, rejected and found missing.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct ChunkCounts {
+    /// Dropped as stale.
+    pub stale: u64,
+    /// Rejected as malformed.
+    pub rejected: u64,
+    /// Missing by sequence number.
+    pub missing: u64,
+}
+
+impl ChunkCounts {
+    /// The counts of one learner process.
+    pub fn of(learner: &LearnerMetrics) -> ChunkCounts {
+        ChunkCounts { stale: learner.chunks_stale, rejected: learner.chunks_rejected, missing: learner.chunks_missing }
+    }
+
+    /// The sum of both.
+    pub fn plus(self, other: ChunkCounts) -> ChunkCounts {
+        ChunkCounts {
+            stale: self.stale + other.stale,
+            rejected: self.rejected + other.rejected,
+            missing: self.missing + other.missing,
+        }
+    }
 }
 
 impl ThroughputLog {
@@ -183,22 +215,37 @@ impl ThroughputLog {
         let path = dir.join(FILE);
         let header = Self::header(actors);
         let existing = std::fs::read_to_string(&path).unwrap_or_default();
-        let wall_offset_s = if existing.lines().next() == Some(header.as_str()) {
-            existing
-                .lines()
-                .last()
-                .and_then(|row| row.split(',').next())
-                .and_then(|wall| wall.parse::<f64>().ok())
-                .unwrap_or(0.0)
+        let (mut wall_offset_s, mut earlier_chunks) = (0.0, [0; 3]);
+        if existing.lines().next() == Some(header.as_str()) {
+            if let Some(last) = existing.lines().skip(1).last() {
+                let cells: Vec<&str> = last.split(',').collect();
+                let column = |name: &str| COLUMNS.split(',').position(|c| c == name).and_then(|i| cells.get(i));
+                wall_offset_s = column("run_wall_s").and_then(|c| c.parse().ok()).unwrap_or(0.0);
+                for (earlier, name) in
+                    earlier_chunks.iter_mut().zip(["chunks_stale", "chunks_rejected", "chunks_missing"])
+                {
+                    *earlier = column(name).and_then(|c| c.parse().ok()).unwrap_or(0);
+                }
+            }
         } else {
             if !existing.is_empty() {
                 std::fs::rename(&path, dir.join("throughput.previous.csv"))?;
             }
             std::fs::write(&path, format!("{header}\n"))?;
-            0.0
-        };
+        }
         let file = std::fs::OpenOptions::new().append(true).open(&path)?;
-        Ok(ThroughputLog { file, path, wall_offset_s })
+        Ok(ThroughputLog { file, path, wall_offset_s, earlier_chunks })
+    }
+
+    /// The run's clock when this launch began: the seconds of earlier launches.
+    pub fn earlier_s(&self) -> f64 {
+        self.wall_offset_s
+    }
+
+    /// The chunk counts of the whole run, given this launch's (over its learner generations).
+    pub fn run_chunks(&self, this_launch: ChunkCounts) -> ChunkCounts {
+        let [stale, rejected, missing] = self.earlier_chunks;
+        this_launch.plus(ChunkCounts { stale, rejected, missing })
     }
 
     fn header(actors: usize) -> String {
@@ -214,30 +261,39 @@ impl ThroughputLog {
         &self.path
     }
 
-    /// Appends one report.
-    pub fn append(&mut self, t: &Throughput, learner: &LearnerMetrics) -> std::io::Result<()> {
+    /// Appends one report; `chunks` are this launch's counts over its learner generations, and
+    /// `actor_restarts` its actor restarts so far.
+    pub fn append(
+        &mut self,
+        t: &Throughput,
+        learner: &LearnerMetrics,
+        chunks: ChunkCounts,
+        actor_restarts: u32,
+    ) -> std::io::Result<()> {
+        use crate::tables::signless;
         let lag = |x: Option<f64>| x.map_or(String::new(), |v| v.to_string());
+        let chunks = self.run_chunks(chunks);
         let mut row = format!(
-            "{:.3},{},{:.1},{:.1},{:.1},{:.4},{:.3},{:.4},{},{},{},{},{},{},{},{}",
+            "{:.3},{},{:.1},{:.1},{:.1},{:.4},{:.3},{:.4},{},{},{},{},{},{},{},{},{actor_restarts}",
             t.wall_s + self.wall_offset_s,
             learner.global_step,
-            t.total_steps_per_s,
-            t.remote_steps_per_s,
-            t.learner_samples_per_s,
-            t.updates_per_s,
-            t.ipc_mb_per_s,
-            t.learner_wait_fraction,
+            signless(t.total_steps_per_s),
+            signless(t.remote_steps_per_s),
+            signless(t.learner_samples_per_s),
+            signless(t.updates_per_s),
+            signless(t.ipc_mb_per_s),
+            signless(t.learner_wait_fraction),
             lag(t.lag.map(|l| l.0 as f64)),
-            lag(t.lag.map(|l| l.1)),
+            lag(t.lag.map(|l| signless(l.1))),
             lag(t.lag.map(|l| l.2 as f64)),
-            learner.chunks_stale,
-            learner.chunks_rejected,
-            learner.chunks_missing,
+            chunks.stale,
+            chunks.rejected,
+            chunks.missing,
             learner.policy_version,
             learner.generation
         );
         for steps in &t.actor_steps_per_s {
-            row += &format!(",{steps:.1}");
+            row += &format!(",{:.1}", signless(*steps));
         }
         writeln!(self.file, "{row}")
     }

@@ -16,7 +16,7 @@ pub struct PpoConfig {
     pub num_envs: usize,
     /// Steps per environment per rollout; a rollout holds `num_envs * num_steps` samples.
     pub num_steps: usize,
-    /// Environment steps to train for, over all environments.
+    /// Environment steps to train for, over all environments (from 10^15 on: until stopped).
     pub total_timesteps: u64,
     /// Adam learning rate (at the start, when annealed).
     pub learning_rate: f64,
@@ -74,6 +74,10 @@ impl Default for PpoConfig {
         }
     }
 }
+
+/// A `ppo.total_timesteps` from which a run counts as unlimited: it trains until stopped (10^15
+/// steps would take 30 years at a million a second).
+pub const UNLIMITED_STEPS: u64 = 1_000_000_000_000_000;
 
 /// Which value function the variant PPO's advantages are computed from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -419,6 +423,13 @@ impl TrainConfig {
     /// Samples per rollout.
     pub fn batch_size(&self) -> usize {
         self.ppo.num_envs * self.ppo.num_steps
+    }
+
+    /// The environment steps the run trains for (its updates' batches), or None for a run that
+    /// trains until it is stopped: one whose `ppo.total_timesteps` is at least
+    /// [`UNLIMITED_STEPS`] (the soak's).
+    pub fn budget_steps(&self) -> Option<u64> {
+        (self.ppo.total_timesteps < UNLIMITED_STEPS).then(|| (self.num_updates() * self.batch_size()) as u64)
     }
 
     /// ε at update `update` of the run: linear from `eps_start` to `eps_end`.

@@ -105,17 +105,18 @@ pub struct ProcessRow {
 /// The orchestrator's view of a live run, refreshed by its watch loop.
 #[derive(Debug, Clone, Default, Serialize)]
 pub struct LiveStatus {
-    /// Seconds since the launch.
+    /// The run's clock: seconds over its launches (`--resume`) and learner generations.
     pub elapsed_s: f64,
     /// The learner's environment step counter.
     pub global_step: u64,
-    /// The steps the run trains for.
-    pub budget_steps: u64,
+    /// The steps the run trains for (None: unlimited, until stopped).
+    pub budget_steps: Option<u64>,
     /// Environment steps per second over the last report interval, all actors.
     pub steps_per_s: f64,
     /// Seconds left at the rate of the run so far (None before any progress).
     pub eta_s: Option<f64>,
-    /// Chunk counters of the learner: received, stale, rejected, missing.
+    /// Chunk counters of the run, over its learner generations: received (this launch), stale,
+    /// rejected, missing.
     pub chunks: [u64; 4],
     /// Actor restarts and learner restarts so far.
     pub restarts: (u32, u32),
@@ -139,14 +140,57 @@ pub struct RunView {
     pub stage: Option<nets::Stage>,
     /// The config's main fields as (name, value).
     pub config: Vec<(String, String)>,
-    /// The steps its config trains for.
+    /// The steps its config trains for (None: unlimited, or no config found).
     pub budget_steps: Option<u64>,
+    /// Whether its config trains until stopped.
+    pub unlimited: bool,
     /// `curve.csv`, thinned.
     pub curve: Option<Table>,
     /// `throughput.csv`, thinned.
     pub throughput: Option<Table>,
     /// The live status, for the run being trained.
     pub live: Option<LiveStatus>,
+    /// Faults a soak injected into it, from its `soak-report.json` (empty for other runs).
+    pub events: Vec<RunEvent>,
+}
+
+/// Something that happened to a run at a point of its clock, marked on its charts.
+#[derive(Debug, Clone, Serialize)]
+pub struct RunEvent {
+    /// The run's clock, seconds.
+    pub run_wall_s: f64,
+    /// What happened, as a person reads it ("fault: kill learner").
+    pub kind: String,
+}
+
+/// The faults of a soak's report in `dir`, if it has one.
+fn soak_faults(dir: &Path) -> Vec<RunEvent> {
+    let Ok(text) = std::fs::read_to_string(dir.join("soak-report.json")) else { return Vec::new() };
+    let Ok(report) = serde_json::from_str::<serde_json::Value>(&text) else { return Vec::new() };
+    let faults = report["faults"].as_array().cloned().unwrap_or_default();
+    // Serde's forms of the soak's enums: "learner" or {"actor": 1}; "kill" or {"stop": {"seconds": 3.0}}.
+    let words = |v: &serde_json::Value| match v {
+        serde_json::Value::String(name) => name.clone(),
+        serde_json::Value::Object(map) => map
+            .iter()
+            .map(|(name, inner)| match inner {
+                serde_json::Value::Object(fields) => {
+                    let fields: Vec<String> = fields.iter().map(|(k, v)| format!("{v} {k}")).collect();
+                    format!("{name} {}", fields.join(" "))
+                }
+                other => format!("{name} {other}"),
+            })
+            .collect::<Vec<_>>()
+            .join(" "),
+        other => other.to_string(),
+    };
+    faults
+        .iter()
+        .filter_map(|f| {
+            let kind = format!("fault: {} {}", words(&f["kind"]), words(&f["target"]));
+            Some(RunEvent { run_wall_s: f["at_s"].as_f64()?, kind })
+        })
+        .collect()
 }
 
 /// What the page polls: `/api/snapshot`.
@@ -173,7 +217,10 @@ fn config_summary(config: &nets::TrainConfig, stage: Option<nets::Stage>) -> Vec
     let p = &config.ppo;
     let mut fields = vec![
         ("envs x steps".to_string(), format!("{} x {}", p.num_envs, p.num_steps)),
-        ("total timesteps".into(), p.total_timesteps.to_string()),
+        (
+            "total timesteps".into(),
+            if config.budget_steps().is_some() { p.total_timesteps.to_string() } else { "unlimited".into() },
+        ),
         ("learning rate".into(), p.learning_rate.to_string()),
         ("epochs x minibatches".into(), format!("{} x {}", p.update_epochs, p.num_minibatches)),
         ("gamma / lambda".into(), format!("{} / {}", p.gamma, p.gae_lambda)),
@@ -208,10 +255,12 @@ fn view(dir: &Path, live: Option<&Live>) -> RunView {
         info,
         stage,
         config: config.as_ref().map(|c| config_summary(c, stage)).unwrap_or_default(),
-        budget_steps: config.map(|c| (c.num_updates() * c.batch_size()) as u64),
+        budget_steps: config.as_ref().and_then(nets::TrainConfig::budget_steps),
+        unlimited: config.as_ref().is_some_and(|c| c.budget_steps().is_none()),
         curve: table("curve.csv"),
         throughput: table(crate::watch::throughput::FILE),
         live: live.map(|l| l.lock().unwrap_or_else(|poisoned| poisoned.into_inner()).clone()),
+        events: soak_faults(dir),
     }
 }
 
