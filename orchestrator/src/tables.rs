@@ -36,6 +36,14 @@ impl Table {
         self.columns.iter().position(|c| c == name)
     }
 
+    /// The table of only the columns `names` (those it has), in that order.
+    pub fn select(self, names: &[&str]) -> Table {
+        let picked: Vec<(String, usize)> =
+            names.iter().filter_map(|&n| Some((n.to_owned(), self.column(n)?))).collect();
+        let rows = self.rows.iter().map(|row| picked.iter().map(|&(_, i)| row[i]).collect()).collect();
+        Table { columns: picked.into_iter().map(|(n, _)| n).collect(), rows }
+    }
+
     /// At most `max` rows spread evenly over the table, the first and the last kept (for
     /// drawing: a long run's thousands of updates are more points than a chart has pixels).
     pub fn thinned(mut self, max: usize) -> Table {

@@ -371,6 +371,83 @@ fn finished_runs_are_overlaid_in_one_chart_in_chromium() {
     assert!(served.interrupt_and_join(Duration::from_secs(10)));
 }
 
+/// Writes a synthetic experiment into `dir`: arm "fast" with seeds 1 and 2 finished and seed 3
+/// halfway (its curve is the newest), arm "slow" with seed 1 finished.
+fn synthetic_experiment(dir: &Path) {
+    let mut config = nets::TrainConfig::default();
+    config.ppo.total_timesteps = 10 * 4096;
+    for (arm, seed, rows, finished) in
+        [("fast", 1, 10, true), ("fast", 2, 10, true), ("slow", 1, 10, true), ("fast", 3, 5, false)]
+    {
+        let run = dir.join(format!("{arm}-s{seed}"));
+        std::fs::create_dir_all(&run).unwrap();
+        std::fs::write(run.join("config.toml"), toml::to_string(&config).unwrap()).unwrap();
+        let slope = if arm == "fast" { 1.0 } else { 0.3 };
+        let mut curve = "global_step,wall_s,mean_return,eval_return\n".to_string();
+        for i in 1..=rows {
+            let eval = if i % 2 == 0 { format!("{}", -8.0 + slope * i as f64) } else { String::new() };
+            curve += &format!("{},{},{},{eval}\n", 4096 * i, 2 * i, -10.0 + slope * i as f64 + 0.1 * seed as f64);
+        }
+        std::fs::write(run.join("curve.csv"), curve).unwrap();
+        if finished {
+            let eval = serde_json::json!({ "eval": { "episodes": 256, "mean_return": -1.5 * slope, "collision_fraction": 0.02 } });
+            std::fs::write(run.join("final-eval.json"), eval.to_string()).unwrap();
+        }
+        // The unfinished run's curve is the newest.
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+#[test]
+fn an_experiment_is_served_with_each_arms_runs_the_one_training_and_its_progress() {
+    let (_, dir) = unique("dashboard-experiment");
+    synthetic_experiment(&dir);
+    let served = Watched::spawn(&["dashboard", dir.to_str().unwrap(), "--addr", "127.0.0.1:0"]);
+    let addr = served.dashboard_addr(Duration::from_secs(30));
+    let s = snapshot(&addr);
+    let x = &s["experiments"][0];
+    let arms: Vec<&str> = x["arms"].as_array().unwrap().iter().map(|a| a["name"].as_str().unwrap()).collect();
+    assert_eq!(arms, ["fast", "slow"], "{x}");
+    let states: Vec<&str> =
+        x["arms"][0]["runs"].as_array().unwrap().iter().map(|r| r["state"].as_str().unwrap()).collect();
+    assert_eq!(states, ["finished", "finished", "training"]);
+    assert_eq!(x["arms"][1]["runs"][0]["eval"]["mean_return"], -0.45);
+    let training = &x["training"];
+    assert_eq!((training["arm"].as_str(), training["seed"].as_u64()), (Some("fast"), Some(3)));
+    // 5 of 10 updates in 10 s: as long again to go.
+    assert_eq!(training["budget_steps"], 40960);
+    assert!((training["eta_s"].as_f64().unwrap() - 10.0).abs() < 1e-9, "{training}");
+    assert!(s["runs"].as_array().unwrap().is_empty());
+    assert!(served.interrupt_and_join(Duration::from_secs(10)));
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+#[cfg_attr(not(has_chromium), ignore = "needs Chromium, which this machine lacks (.ci/run installs it)")]
+fn an_experiment_page_draws_its_arms_seeds_and_means_in_chromium() {
+    let (_, dir) = unique("dashboard-experiment-page");
+    synthetic_experiment(&dir);
+    let served = Watched::spawn(&["dashboard", dir.to_str().unwrap(), "--addr", "127.0.0.1:0"]);
+    let addr = served.dashboard_addr(Duration::from_secs(30));
+    {
+        let dom = rendered_dom(&installed_chromium(), &format!("http://{addr}/"));
+        assert_eq!(attributes(&dom, "data-arm"), ["fast", "slow"], "the arms' rows");
+        assert_eq!(attributes(&dom, "data-training"), ["fast-s3"], "the run being trained");
+        for id in ["experiment_train", "experiment_alone"] {
+            let chart = chart(&dom, id);
+            for seed in ["fast s1", "fast s2", "fast s3", "slow s1"] {
+                assert!(chart.contains(&format!("data-series=\"{seed}\"")), "{id}: no thin line of {seed}");
+            }
+            let (points, _) = drawn_series(chart, "fast (3 seeds)");
+            assert!(points >= 2, "{id}: the mean of fast has {points} points");
+            assert!(chart.contains("data-band=\"fast (3 seeds)\""), "{id}: no band around the mean of fast");
+            assert_nice_axes(chart, id, false);
+        }
+    }
+    assert!(served.interrupt_and_join(Duration::from_secs(10)));
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 #[test]
 fn a_run_without_a_budget_reads_unlimited_with_no_eta() {
     let (_, dir) = unique("dashboard-unlimited");

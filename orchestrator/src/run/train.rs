@@ -94,7 +94,11 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
     // Served from before the run until its end, so a viewer sees it finish.
     let _dashboard = match addr {
         Some(addr) => {
-            let source = crate::watch::dashboard::Source { dirs: vec![out.clone()], live: live.clone() };
+            let source = crate::watch::dashboard::Source {
+                dirs: vec![out.clone()],
+                live: live.clone(),
+                experiments: Vec::new(),
+            };
             let dashboard = crate::watch::dashboard::Dashboard::serve(addr, source)?;
             eprintln!("dashboard at {}", dashboard.url());
             Some(dashboard)

@@ -258,7 +258,11 @@ fn one_run_of(config: &TrainConfig, kind: RunKind<'_>, dir: &Path, view: &View) 
     };
     let served = match &options.live {
         Some(live) => {
-            let source = crate::watch::dashboard::Source { dirs: vec![out.clone()], live: Some(live.clone()) };
+            let source = crate::watch::dashboard::Source {
+                dirs: vec![out.clone()],
+                live: Some(live.clone()),
+                experiments: Vec::new(),
+            };
             let dashboard = crate::watch::dashboard::Dashboard::serve("127.0.0.1:0".parse()?, source)?;
             Some(Viewer::start(dashboard))
         }

@@ -4,6 +4,8 @@
 //! (`curve.csv`, `throughput.csv`, the config, `run-info.json`) and, for a live run, the
 //! orchestrator's view of its processes ([`LiveStatus`]); the server only reads.
 
+mod experiment;
+
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
@@ -12,6 +14,7 @@ use anyhow::Context;
 use serde::{Deserialize, Serialize};
 
 use crate::tables::Table;
+pub use experiment::{ExperimentSource, ExperimentView};
 
 /// The page, served as it is: no build step, no third-party code.
 const PAGE: &str = include_str!("page.html");
@@ -200,6 +203,8 @@ pub struct Snapshot {
     pub now_unix_s: f64,
     /// The runs shown (one for a live run; one or more overlaid for finished ones).
     pub runs: Vec<RunView>,
+    /// The experiments shown.
+    pub experiments: Vec<ExperimentView>,
 }
 
 /// What a dashboard shows: the run directories, and the live status of the first if it is
@@ -210,6 +215,8 @@ pub struct Source {
     pub dirs: Vec<PathBuf>,
     /// The first run's live status.
     pub live: Option<Live>,
+    /// The experiments.
+    pub experiments: Vec<ExperimentSource>,
 }
 
 /// The config fields the page lists.
@@ -269,7 +276,8 @@ pub fn snapshot(source: &Source) -> Snapshot {
     let now_unix_s = unix_now_s();
     let runs =
         source.dirs.iter().enumerate().map(|(i, dir)| view(dir, source.live.as_ref().filter(|_| i == 0))).collect();
-    Snapshot { now_unix_s, runs }
+    let experiments = source.experiments.iter().map(|e| experiment::view(e, MAX_ROWS)).collect();
+    Snapshot { now_unix_s, runs, experiments }
 }
 
 /// A dashboard being served; stops serving when dropped.
@@ -342,7 +350,8 @@ fn respond(request: tiny_http::Request, source: &Source) {
 /// Arguments of `quadtrack dashboard`.
 #[derive(Debug, clap::Args)]
 pub struct DashboardArgs {
-    /// Run directories; their curves are overlaid.
+    /// Run directories, whose curves are overlaid, or experiment directories (of `ARM-sSEED`
+    /// runs, as `quadtrack experiment` writes them).
     #[arg(required = true)]
     pub dirs: Vec<PathBuf>,
     /// The address to serve on.
@@ -355,16 +364,22 @@ pub struct DashboardArgs {
 
 /// Runs `quadtrack dashboard`: serves the runs' files until Ctrl-C.
 pub fn run(args: DashboardArgs) -> anyhow::Result<()> {
-    for dir in &args.dirs {
-        anyhow::ensure!(
-            dir.join("curve.csv").is_file() || dir.join(crate::watch::throughput::FILE).is_file(),
-            "{} is not a run directory (no curve.csv or {})",
-            dir.display(),
-            crate::watch::throughput::FILE
-        );
+    let (mut dirs, mut experiments) = (Vec::new(), Vec::new());
+    for dir in args.dirs {
+        if dir.join("curve.csv").is_file() || dir.join(crate::watch::throughput::FILE).is_file() {
+            dirs.push(dir);
+        } else if let Some(experiment) = ExperimentSource::from_dir(&dir) {
+            experiments.push(experiment);
+        } else {
+            anyhow::bail!(
+                "{} is neither a run directory (no curve.csv or {}) nor an experiment's (no ARM-sSEED runs)",
+                dir.display(),
+                crate::watch::throughput::FILE
+            );
+        }
     }
     let addr = parse_addr(&args.addr, args.dashboard_public)?;
-    let dashboard = Dashboard::serve(addr, Source { dirs: args.dirs, live: None })?;
+    let dashboard = Dashboard::serve(addr, Source { dirs, live: None, experiments })?;
     eprintln!("dashboard at {} (Ctrl-C stops)", dashboard.url());
     // The first question installs the handler of SIGINT and SIGTERM.
     while !link::ipc::stop_requested() {
