@@ -411,7 +411,8 @@ fn an_experiment_is_served_with_each_arms_runs_the_one_training_and_its_progress
     let states: Vec<&str> =
         x["arms"][0]["runs"].as_array().unwrap().iter().map(|r| r["state"].as_str().unwrap()).collect();
     assert_eq!(states, ["finished", "finished", "training"]);
-    assert_eq!(x["arms"][1]["runs"][0]["eval"]["mean_return"], -0.45);
+    let slow = x["arms"][1]["runs"][0]["eval"]["mean_return"].as_f64().unwrap();
+    assert!((slow + 0.45).abs() < 1e-9, "the slow arm's evaluation: {slow}");
     let training = &x["training"];
     assert_eq!((training["arm"].as_str(), training["seed"].as_u64()), (Some("fast"), Some(3)));
     // 5 of 10 updates in 10 s: as long again to go.
@@ -457,6 +458,8 @@ fn a_run_without_a_budget_reads_unlimited_with_no_eta() {
     config.ppo.total_timesteps = u64::MAX / 2;
     assert_eq!(config.budget_steps(), None);
     std::fs::write(dir.join("runtime-config.toml"), toml::to_string(&config).unwrap()).unwrap();
+    // A run that has just started: its throughput log has its header only.
+    std::fs::write(dir.join("throughput.csv"), "run_wall_s,global_step\n").unwrap();
     let served = Watched::spawn(&["dashboard", dir.to_str().unwrap(), "--addr", "127.0.0.1:0"]);
     let addr = served.dashboard_addr(Duration::from_secs(30));
     let run = &snapshot(&addr)["runs"][0];
@@ -473,7 +476,7 @@ fn bad_dashboard_arguments_get_one_line_errors() {
     let cases: [(&[&str], &str); 3] = [
         (&["train", "--dashboard", "0.0.0.0:8600", "--total-timesteps", "1"], "not a loopback address"),
         (&["train", "--dashboard", "localhost", "--total-timesteps", "1"], "not an address and port"),
-        (&["dashboard", "/nonexistent/run"], "is not a run directory"),
+        (&["dashboard", "/nonexistent/run"], "is neither a run directory"),
     ];
     for (args, expected) in cases {
         let out = Command::new(quadtrack()).args(args).output().unwrap();
