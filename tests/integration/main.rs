@@ -10,6 +10,7 @@ mod hosts;
 mod kernels;
 mod learning;
 mod link;
+mod randomize;
 mod runtime;
 mod secured;
 mod tensorboard;

@@ -25,6 +25,122 @@ pub struct SimConfig {
     pub reward: RewardConfig,
     /// Episode length and spawn placement.
     pub episode: EpisodeConfig,
+    /// Ranges the task is drawn from anew for each episode (every draw off by default).
+    pub randomize: RandomizeConfig,
+}
+
+/// Per-episode draws of the task, each from the episode's own seeded generator (so a run stays a
+/// function of its seed), each uniform over its `[low, high]`, and each off when absent: with
+/// none set, every episode is laid out exactly as without this section.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct RandomizeConfig {
+    /// Obstacles per episode, an integer in `[low, high]` (instead of `obstacles.count`).
+    pub obstacle_count: Option<[u32; 2]>,
+    /// A factor on both of `obstacles.radius_min_m` and `radius_max_m`.
+    pub obstacle_radius_scale: Option<[f64; 2]>,
+    /// A factor on both sides of `obstacles.arena_size_m`.
+    pub arena_scale: Option<[f64; 2]>,
+    /// The target's `target.speed_max_m_s`.
+    pub target_speed_max_m_s: Option<[f64; 2]>,
+    /// The target's `target.accel_max_m_s2`.
+    pub target_accel_max_m_s2: Option<[f64; 2]>,
+    /// The tracker's `episode.spawn_distance_m` from the target.
+    pub spawn_distance_m: Option<[f64; 2]>,
+}
+
+/// The parts of the task an episode draws: the config's own, or drawn from [`RandomizeConfig`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct EpisodeTask {
+    /// The target vehicle.
+    pub target: TargetConfig,
+    /// The obstacles and the arena.
+    pub obstacles: ObstacleConfig,
+    /// The tracker's distance from the target at the start.
+    pub spawn_distance_m: f64,
+}
+
+impl EpisodeTask {
+    /// The config's own task, nothing drawn.
+    pub fn nominal(config: &SimConfig) -> EpisodeTask {
+        EpisodeTask {
+            target: config.target.clone(),
+            obstacles: config.obstacles.clone(),
+            spawn_distance_m: config.episode.spawn_distance_m,
+        }
+    }
+}
+
+impl RandomizeConfig {
+    /// Whether any draw is on.
+    pub fn any(&self) -> bool {
+        *self != RandomizeConfig::default()
+    }
+
+    /// The task of one episode of `config`, its draws from `rng` in a fixed order; the config's
+    /// own task, drawing nothing, when no range is set.
+    pub fn draw(&self, config: &SimConfig, rng: &mut impl rand::Rng) -> EpisodeTask {
+        let mut task = EpisodeTask::nominal(config);
+        let mut uniform = |[low, high]: [f64; 2]| low + rng.random::<f64>() * (high - low);
+        if let Some([low, high]) = self.obstacle_count {
+            task.obstacles.count = low + (uniform([0.0, f64::from(high - low + 1)]) as u32).min(high - low);
+        }
+        if let Some(range) = self.obstacle_radius_scale {
+            let scale = uniform(range);
+            task.obstacles.radius_min_m *= scale;
+            task.obstacles.radius_max_m *= scale;
+        }
+        if let Some(range) = self.arena_scale {
+            let scale = uniform(range);
+            task.obstacles.arena_size_m = task.obstacles.arena_size_m.map(|side| side * scale);
+        }
+        if let Some(range) = self.target_speed_max_m_s {
+            task.target.speed_max_m_s = uniform(range);
+        }
+        if let Some(range) = self.target_accel_max_m_s2 {
+            task.target.accel_max_m_s2 = uniform(range);
+        }
+        if let Some(range) = self.spawn_distance_m {
+            task.spawn_distance_m = uniform(range);
+        }
+        task
+    }
+
+    /// Checks that every range is ordered and finite, and that the task at each end of every
+    /// range is a valid task of `config` (the field named is the range's).
+    fn validate(&self, config: &SimConfig) -> Result<(), ConfigError> {
+        let ordered = |r: [f64; 2]| r[0].is_finite() && r[1].is_finite() && r[0] <= r[1];
+        let float_ranges: [(&'static str, Option<[f64; 2]>, fn(&mut SimConfig, f64)); 5] = [
+            ("randomize.obstacle_radius_scale", self.obstacle_radius_scale, |c, x| {
+                c.obstacles.radius_min_m *= x;
+                c.obstacles.radius_max_m *= x;
+            }),
+            ("randomize.arena_scale", self.arena_scale, |c, x| {
+                c.obstacles.arena_size_m = c.obstacles.arena_size_m.map(|side| side * x)
+            }),
+            ("randomize.target_speed_max_m_s", self.target_speed_max_m_s, |c, x| c.target.speed_max_m_s = x),
+            ("randomize.target_accel_max_m_s2", self.target_accel_max_m_s2, |c, x| c.target.accel_max_m_s2 = x),
+            ("randomize.spawn_distance_m", self.spawn_distance_m, |c, x| c.episode.spawn_distance_m = x),
+        ];
+        for (field, range, apply) in float_ranges {
+            let Some(range) = range else { continue };
+            require(ordered(range) && range[0] > 0.0, field, "must be [low, high] with 0 < low <= high", range)?;
+            for end in range {
+                let mut at_end = config.clone();
+                at_end.randomize = RandomizeConfig::default();
+                apply(&mut at_end, end);
+                at_end.validate().map_err(|error| ConfigError::Constraint {
+                    field,
+                    constraint: "must give a valid task at both ends",
+                    value: format!("{range:?}: {error}"),
+                })?;
+            }
+        }
+        if let Some([low, high]) = self.obstacle_count {
+            require(low <= high, "randomize.obstacle_count", "must be [low, high] with low <= high", [low, high])?;
+        }
+        Ok(())
+    }
 }
 
 /// Quadrotor dynamics and low-level control (Flightmare `dev/version_22`).
@@ -618,6 +734,12 @@ impl SimConfig {
         require(e.max_steps >= 1, "episode.max_steps", "must be >= 1", e.max_steps)?;
         require(positive(e.spawn_distance_m), "episode.spawn_distance_m", "must be > 0", e.spawn_distance_m)?;
         require(
+            (self.reward.distance_min_m..=self.reward.distance_max_m).contains(&e.spawn_distance_m),
+            "episode.spawn_distance_m",
+            "must lie in the reward's distance band [reward.distance_min_m, reward.distance_max_m] (an episode outside it ends at once)",
+            e.spawn_distance_m,
+        )?;
+        require(
             e.tracker_spawn_height_m.is_finite() && e.tracker_spawn_height_m > q.collision_radius_m,
             "episode.tracker_spawn_height_m",
             "must be > quadrotor.collision_radius_m (the tracker spawns above the ground)",
@@ -637,6 +759,7 @@ impl SimConfig {
             "must be >= 0 and leave room inside the arena",
             e.target_spawn_margin_m,
         )?;
+        self.randomize.validate(self)?;
         Ok(())
     }
 }

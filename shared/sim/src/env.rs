@@ -3,7 +3,7 @@
 use rand_pcg::Pcg64;
 
 use crate::camera::{Camera, CameraPose, view_angles};
-use crate::config::{ConfigError, SimConfig};
+use crate::config::{ConfigError, EpisodeTask, SimConfig};
 use crate::math::{Real, Vec2, Vec3};
 use crate::obs::{self, OBSTACLE_SLOT_LEN, OBSTACLE_SLOTS, ProprioInputs, TEACHER_OBSTACLES, TEACHER_PROPRIO};
 use crate::obstacles::{self, Sphere};
@@ -86,12 +86,14 @@ pub struct Env {
     run_seed: u64,
     env_index: u32,
     rng: Pcg64,
+    /// This episode's task: the config's, or drawn from its `randomize` ranges.
+    task: EpisodeTask,
 }
 
 impl Env {
     /// Environment `env_index` of a run seeded with `run_seed`, at the start of its episode 0.
     pub fn new(model: &SimModel, run_seed: u64, env_index: u32) -> Env {
-        let count = model.config.obstacles.count as usize;
+        let count = model.config.randomize.obstacle_count.map_or(model.config.obstacles.count, |r| r[1]) as usize;
         let mut env = Env {
             quad: model.quadrotor.hovering(Vec3::zeros(), 0.0, true),
             target: TargetState {
@@ -108,6 +110,7 @@ impl Env {
             run_seed,
             env_index,
             rng: episode_rng(run_seed, env_index, 0),
+            task: EpisodeTask::nominal(&model.config),
         };
         env.spawn(model);
         env
@@ -125,20 +128,24 @@ impl Env {
         self.rng = episode_rng(self.run_seed, self.env_index, self.episode);
         let rng = &mut self.rng;
         use rand::Rng;
+        // Drawn first, and only where a range is set: without one the episode is as before.
+        self.task = c.randomize.draw(c, rng);
+        let task = &self.task;
         let margin = c.episode.target_spawn_margin_m;
-        let [size_x, size_y] = c.obstacles.arena_size_m;
+        let [size_x, size_y] = task.obstacles.arena_size_m;
         let target_xy = Vec2::new(
             (rng.random::<Real>() - 0.5) * (size_x - 2.0 * margin),
             (rng.random::<Real>() - 0.5) * (size_y - 2.0 * margin),
         );
         let bearing = rng.random::<Real>() * std::f64::consts::TAU;
-        let offset = Vec2::new(bearing.cos(), bearing.sin()) * c.episode.spawn_distance_m;
+        let offset = Vec2::new(bearing.cos(), bearing.sin()) * task.spawn_distance_m;
         let tracker = Vec3::new(target_xy.x + offset.x, target_xy.y + offset.y, c.episode.tracker_spawn_height_m);
         let target_world = Vec3::new(target_xy.x, target_xy.y, c.target.altitude_m);
-        obstacles::generate(&c.obstacles, &target_world, &tracker, model.spawn_keep_out_m, rng, &mut self.obstacles);
-        target::blockers(&c.target, &self.obstacles, &mut self.blockers);
+        obstacles::generate(&task.obstacles, &target_world, &tracker, model.spawn_keep_out_m, rng, &mut self.obstacles);
+        target::blockers(&task.target, &self.obstacles, &mut self.blockers);
         self.target = TargetState { position: target_xy, velocity: Vec2::zeros(), goal: target_xy, replan_cooldown: 0 };
-        target::plan(&c.target, model.control_dt_s(), c.obstacles.arena_size_m, &self.blockers, rng, &mut self.target);
+        let arena = task.obstacles.arena_size_m;
+        target::plan(&task.target, model.control_dt_s(), arena, &self.blockers, rng, &mut self.target);
         let yaw = (-offset.y).atan2(-offset.x);
         self.quad = model.quadrotor.hovering(tracker, yaw, c.quadrotor.spawn_motors_at_hover);
         self.pending_command = model.quadrotor.zero_command();
@@ -155,17 +162,18 @@ impl Env {
             wanted
         };
         model.quadrotor.step(&mut self.quad, &command);
-        if target::wants_new_goal(&c.target, &self.target) {
+        let task = &self.task;
+        if target::wants_new_goal(&task.target, &self.target) {
             target::plan(
-                &c.target,
+                &task.target,
                 model.control_dt_s(),
-                c.obstacles.arena_size_m,
+                task.obstacles.arena_size_m,
                 &self.blockers,
                 &mut self.rng,
                 &mut self.target,
             );
         }
-        target::step(&c.target, model.control_dt_s(), &mut self.target);
+        target::step(&task.target, model.control_dt_s(), &mut self.target);
         self.step_count += 1;
         let geometry = self.geometry(model);
         let terminated = reward::terminates(&c.reward, &geometry);
@@ -174,6 +182,11 @@ impl Env {
             terminated,
             truncated: !terminated && self.step_count >= c.episode.max_steps,
         }
+    }
+
+    /// This episode's task: the config's, or drawn from its `randomize` ranges.
+    pub fn task(&self) -> &EpisodeTask {
+        &self.task
     }
 
     /// The target's centre in the world frame.
