@@ -114,10 +114,7 @@ fn a_state_critic_reads_the_state_and_without_it_gives_no_values() {
 
 #[test]
 fn the_critic_field_is_validated_with_its_name() {
-    let check = |toml: &str, needle: &str| {
-        let err = TrainConfig::from_toml_str(toml).expect_err(toml).to_string();
-        assert!(err.contains(needle) && !err.contains('\n'), "{toml}: {err}");
-    };
+    let check = crate::assert_refused::<TrainConfig>;
     check("[model.student]\ncritic = \"lidar\"", "unknown variant `lidar`");
     // Plain PPO's actors mix in no teacher, so nobody normalises the state as the teacher does.
     check("[model.student]\ncritic = \"state\"\n[student]\nalgorithm = \"ppo\"", "model.student.critic");

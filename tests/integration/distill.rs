@@ -175,10 +175,7 @@ fn a_distillation_weight_of_0_leaves_the_update_bit_for_bit_and_a_weight_moves_i
 
 #[test]
 fn bad_student_fields_are_named() {
-    let check = |toml: &str, needle: &str| {
-        let err = TrainConfig::from_toml_str(toml).expect_err(toml).to_string();
-        assert!(err.contains(needle) && !err.contains('\n'), "{toml}: {err}");
-    };
+    let check = crate::assert_refused::<TrainConfig>;
     check("[student]\nalgorithm = \"distillation\"", "unknown variant `distillation`");
     check("[student]\ndistill_loss = \"l1\"", "unknown variant `l1`");
     check("[student]\ndistill_weight_start = -1.0", "student.distill_weight_start");

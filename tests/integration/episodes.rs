@@ -163,8 +163,7 @@ seeds = [1]
             report_only: false,
             arms: arms.iter().map(|a| a.to_string()).collect(),
             display: QUIET_LINES,
-            dashboard: None,
-            dashboard_public: false,
+            serve: Default::default(),
         })
     };
     let run = || run_into(&out, &[]);

@@ -19,7 +19,6 @@ use nets::normalize::RunningMeanStd;
 use nets::{CnnActorCritic, MlpActorCritic, Stage, TrainConfig};
 use orchestrator::run::process::{behavior_for, initial_state};
 use orchestrator::watch::console::Display;
-use sim::TomlConfig;
 
 fn t1(values: &[f32]) -> Tensor<1> {
     Tensor::from_data(TensorData::new(values.to_vec(), [values.len()]), &Device::flex())
@@ -292,10 +291,7 @@ fn checkpoints_round_trip_and_bad_ones_are_named() {
 
 #[test]
 fn bad_training_configs_name_the_field() {
-    let check = |toml: &str, needle: &str| {
-        let err = TrainConfig::from_toml_str(toml).expect_err(toml).to_string();
-        assert!(err.contains(needle), "{toml}: {err}");
-    };
+    let check = crate::assert_refused::<TrainConfig>;
     check("[ppo]\nnum_envs = 0", "ppo.num_envs");
     check("[ppo]\ngamma = 1.5", "ppo.gamma");
     check("[ppo]\nlearning_rate = -1.0", "ppo.learning_rate");

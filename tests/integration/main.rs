@@ -15,6 +15,13 @@ mod runtime;
 mod secured;
 mod tensorboard;
 
+/// Asserts that `toml` is refused as a `C` with a one-line error that contains `needle` (the
+/// field it names, or serde's word for the mistake).
+fn assert_refused<C: sim::TomlConfig + std::fmt::Debug>(toml: &str, needle: &str) {
+    let err = C::from_toml_str(toml).expect_err(toml).to_string();
+    assert!(err.contains(needle) && !err.contains('\n'), "{toml}: {err}");
+}
+
 /// A reflected CRC-32 with `polynomial` (reversed form), bit by bit: slow, and independent of
 /// the crates the code under test uses (IEEE: 0xedb8_8320; Castagnoli: 0x82f6_3b78).
 fn bitwise_crc(polynomial: u32, bytes: &[u8]) -> u32 {

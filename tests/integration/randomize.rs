@@ -76,10 +76,7 @@ fn each_episode_draws_its_task_within_the_ranges_and_as_its_seed_says() {
 
 #[test]
 fn a_bad_range_is_named() {
-    let check = |toml: &str, needle: &str| {
-        let err = SimConfig::from_toml_str(toml).expect_err(toml).to_string();
-        assert!(err.contains(needle) && !err.contains('\n'), "{toml}: {err}");
-    };
+    let check = crate::assert_refused::<SimConfig>;
     check("[randomize]\nobstacle_count = [10, 5]", "randomize.obstacle_count");
     check("[randomize]\ntarget_speed_max_m_s = [3.0, 1.0]", "randomize.target_speed_max_m_s");
     check("[randomize]\nspawn_distance_m = [-1.0, 2.0]", "randomize.spawn_distance_m");

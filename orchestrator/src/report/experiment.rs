@@ -42,13 +42,10 @@ pub struct ExperimentArgs {
     /// How the runs show their progress.
     #[command(flatten)]
     pub display: crate::watch::console::DisplayArgs,
-    /// Serve a dashboard of the experiment on this address while it runs (loopback; port 0
-    /// picks a free one): each arm's runs, the one training with its progress, the curves.
-    #[arg(long, num_args = 0..=1, default_missing_value = crate::watch::dashboard::DEFAULT_ADDR)]
-    pub dashboard: Option<String>,
-    /// Let --dashboard listen on an address other machines can reach (it has no authentication).
-    #[arg(long, requires = "dashboard")]
-    pub dashboard_public: bool,
+    /// A dashboard of the experiment while it runs: each arm's runs, the one training with its
+    /// progress, the curves.
+    #[command(flatten)]
+    pub serve: crate::watch::dashboard::ServeArgs,
 }
 
 /// An experiment file.
@@ -205,9 +202,9 @@ pub fn run(args: ExperimentArgs) -> anyhow::Result<()> {
     if let Some(name) = args.arms.iter().find(|name| experiment.arms.iter().all(|a| &a.name != *name)) {
         anyhow::bail!("--arms: the experiment has no arm named {name:?}");
     }
-    let _dashboard = match &args.dashboard {
+    let _dashboard = match &args.serve.dashboard {
         Some(addr) => {
-            let addr = crate::watch::dashboard::parse_addr(addr, args.dashboard_public)?;
+            let addr = crate::watch::dashboard::parse_addr(addr, args.serve.dashboard_public)?;
             let plan = experiment.arms.iter().map(|a| (a.name.clone(), a.seeds.clone())).collect();
             let experiments = vec![crate::watch::dashboard::ExperimentSource { dir: out.clone(), plan }];
             let source = crate::watch::dashboard::Source { dirs: Vec::new(), live: None, experiments };

@@ -60,13 +60,10 @@ pub struct TrainArgs {
     /// How the run shows its progress.
     #[command(flatten)]
     pub display: crate::watch::console::DisplayArgs,
-    /// Serve a live dashboard of the run on this address (loopback; port 0 picks a free one).
-    /// With --in-process it shows the run's files only (the serial runner has no processes to watch).
-    #[arg(long, num_args = 0..=1, default_missing_value = crate::watch::dashboard::DEFAULT_ADDR)]
-    pub dashboard: Option<String>,
-    /// Let --dashboard listen on an address other machines can reach (it has no authentication).
-    #[arg(long, requires = "dashboard")]
-    pub dashboard_public: bool,
+    /// A live dashboard of the run (with --in-process, of its files only: the serial runner has
+    /// no processes to watch).
+    #[command(flatten)]
+    pub serve: crate::watch::dashboard::ServeArgs,
 }
 
 /// Runs `quadtrack train`.
@@ -86,9 +83,10 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
     // Fail here, with the path named, rather than in every actor.
     let behavior = crate::run::process::behavior_for(&config, args.stage, args.teacher.as_deref())?;
     let addr = args
+        .serve
         .dashboard
         .as_deref()
-        .map(|addr| crate::watch::dashboard::parse_addr(addr, args.dashboard_public))
+        .map(|addr| crate::watch::dashboard::parse_addr(addr, args.serve.dashboard_public))
         .transpose()?;
     let live = (addr.is_some() && !args.in_process).then(crate::watch::dashboard::Live::default);
     // Served from before the run until its end, so a viewer sees it finish.

@@ -25,6 +25,18 @@ const MAX_ROWS: usize = 800;
 /// The address the dashboard listens on by default.
 pub const DEFAULT_ADDR: &str = "127.0.0.1:8600";
 
+/// `--dashboard [ADDR]` and `--dashboard-public`, for the commands that serve a dashboard while
+/// they run.
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct ServeArgs {
+    /// Serve a live dashboard on this address (loopback; port 0 picks a free one).
+    #[arg(long, num_args = 0..=1, default_missing_value = DEFAULT_ADDR)]
+    pub dashboard: Option<String>,
+    /// Let --dashboard listen on an address other machines can reach (it has no authentication).
+    #[arg(long, requires = "dashboard")]
+    pub dashboard_public: bool,
+}
+
 /// Why a dashboard address is refused.
 #[derive(Debug, thiserror::Error)]
 pub enum AddrError {
