@@ -32,7 +32,7 @@ fn with_every_draw_off_nothing_is_drawn_and_the_task_is_the_configs() {
     let model = SimModel::new(config.clone()).unwrap();
     let mut env = Env::new(&model, 7, 0);
     for _ in 0..20 {
-        assert_eq!(env.task(), &sim::config::EpisodeTask::nominal(&config));
+        assert_eq!(env.task(&model), sim::config::EpisodeTask::nominal(&config));
         assert_eq!(env.obstacles.len(), config.obstacles.count as usize);
         env.reset(&model);
     }
@@ -47,9 +47,9 @@ fn each_episode_draws_its_task_within_the_ranges_and_as_its_seed_says() {
     let within = |x: f64, [low, high]: [f64; 2]| (low..=high).contains(&x);
     let (mut counts, mut differs) = (Vec::new(), false);
     for _ in 0..300 {
-        let task = env.task().clone();
-        assert_eq!(&task, twin.task(), "the same environment of the same seed draws the same task");
-        differs |= &task != other.task();
+        let task = env.task(&model);
+        assert_eq!(task, twin.task(&model), "the same environment of the same seed draws the same task");
+        differs |= task != other.task(&model);
         counts.push(task.obstacles.count);
         assert!((5..=40).contains(&task.obstacles.count), "{task:?}");
         assert!(env.obstacles.len() <= task.obstacles.count as usize);

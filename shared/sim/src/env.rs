@@ -86,8 +86,9 @@ pub struct Env {
     run_seed: u64,
     env_index: u32,
     rng: Pcg64,
-    /// This episode's task: the config's, or drawn from its `randomize` ranges.
-    task: EpisodeTask,
+    /// This episode's task when it is drawn from the config's `randomize` ranges; None: the
+    /// config's own (kept out of line, so that an environment stays as small as without it).
+    drawn: Option<Box<EpisodeTask>>,
 }
 
 impl Env {
@@ -110,7 +111,7 @@ impl Env {
             run_seed,
             env_index,
             rng: episode_rng(run_seed, env_index, 0),
-            task: EpisodeTask::nominal(&model.config),
+            drawn: None,
         };
         env.spawn(model);
         env
@@ -129,8 +130,21 @@ impl Env {
         let rng = &mut self.rng;
         use rand::Rng;
         // Drawn first, and only where a range is set: without one the episode is as before.
-        self.task = c.randomize.draw(c, rng);
-        let task = &self.task;
+        if c.randomize.any() {
+            let task = c.randomize.draw(c, rng);
+            match &mut self.drawn {
+                Some(drawn) => **drawn = task,
+                None => self.drawn = Some(Box::new(task)),
+            }
+        }
+        let nominal;
+        let task = match &self.drawn {
+            Some(drawn) => &**drawn,
+            None => {
+                nominal = EpisodeTask::nominal(c);
+                &nominal
+            }
+        };
         let margin = c.episode.target_spawn_margin_m;
         let [size_x, size_y] = task.obstacles.arena_size_m;
         let target_xy = Vec2::new(
@@ -162,18 +176,14 @@ impl Env {
             wanted
         };
         model.quadrotor.step(&mut self.quad, &command);
-        let task = &self.task;
-        if target::wants_new_goal(&task.target, &self.target) {
-            target::plan(
-                &task.target,
-                model.control_dt_s(),
-                task.obstacles.arena_size_m,
-                &self.blockers,
-                &mut self.rng,
-                &mut self.target,
-            );
+        let (target_config, arena) = match &self.drawn {
+            Some(task) => (&task.target, task.obstacles.arena_size_m),
+            None => (&c.target, c.obstacles.arena_size_m),
+        };
+        if target::wants_new_goal(target_config, &self.target) {
+            target::plan(target_config, model.control_dt_s(), arena, &self.blockers, &mut self.rng, &mut self.target);
         }
-        target::step(&task.target, model.control_dt_s(), &mut self.target);
+        target::step(target_config, model.control_dt_s(), &mut self.target);
         self.step_count += 1;
         let geometry = self.geometry(model);
         let terminated = reward::terminates(&c.reward, &geometry);
@@ -184,9 +194,9 @@ impl Env {
         }
     }
 
-    /// This episode's task: the config's, or drawn from its `randomize` ranges.
-    pub fn task(&self) -> &EpisodeTask {
-        &self.task
+    /// This episode's task: the config's (`model`'s), or drawn from its `randomize` ranges.
+    pub fn task(&self, model: &SimModel) -> EpisodeTask {
+        self.drawn.as_deref().cloned().unwrap_or_else(|| EpisodeTask::nominal(&model.config))
     }
 
     /// The target's centre in the world frame.
