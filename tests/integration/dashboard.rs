@@ -449,6 +449,53 @@ fn an_experiment_page_draws_its_arms_seeds_and_means_in_chromium() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// Writes a soak-like run into `dir`: an unlimited budget, and files whose learner was killed
+/// and restarted after 200 s (its own clock starting again), an actor restarted at 300 s, and
+/// 403 s of the run's clock in all.
+fn restarted_unlimited_run(dir: &Path) {
+    std::fs::create_dir_all(dir).unwrap();
+    let mut config = nets::TrainConfig::default();
+    config.ppo.total_timesteps = u64::MAX / 2;
+    std::fs::write(dir.join("runtime-config.toml"), toml::to_string(&config).unwrap()).unwrap();
+    let mut curve = "update,global_step,wall_s,mean_return,learner_generation,run_wall_s\n".to_string();
+    for i in 1..=20u64 {
+        let (generation, run_wall) = (u64::from(i > 10), 20.0 * i as f64 + 3.0);
+        let wall = if generation == 0 { run_wall } else { run_wall - 200.0 };
+        curve += &format!("{i},{},{wall},{},{generation},{run_wall}\n", 4096 * i, -10.0 + i as f64 * 0.3);
+    }
+    std::fs::write(dir.join("curve.csv"), curve).unwrap();
+    let mut throughput = "run_wall_s,global_step,env_steps_per_s,learner_generation,actor_restarts\n".to_string();
+    for i in 1..=20u64 {
+        let t = 20.0 * i as f64 + 3.0;
+        throughput +=
+            &format!("{t},{},{},{},{}\n", 4096 * i, 5000 + 100 * i, u64::from(t > 200.0), u64::from(t > 300.0));
+    }
+    std::fs::write(dir.join("throughput.csv"), throughput).unwrap();
+}
+
+#[test]
+#[cfg_attr(not(has_chromium), ignore = "needs Chromium, which this machine lacks (.ci/run installs it)")]
+fn a_restarted_unlimited_run_reads_unlimited_its_runs_clock_and_its_restarts_in_chromium() {
+    let (_, dir) = unique("dashboard-restarted");
+    restarted_unlimited_run(&dir);
+    let served = Watched::spawn(&["dashboard", dir.to_str().unwrap(), "--addr", "127.0.0.1:0"]);
+    let addr = served.dashboard_addr(Duration::from_secs(30));
+    let dom = rendered_dom(&installed_chromium(), &format!("http://{addr}/"));
+    let field = |name: &str| {
+        let at = dom.find(&format!("data-field=\"{name}\"")).unwrap_or_else(|| panic!("no field {name} on the page"));
+        dom[at..at + dom[at..].find("</tr>").unwrap()].to_string()
+    };
+    assert!(field("steps").contains("of unlimited"), "the budget: {}", field("steps"));
+    assert!(field("total timesteps").contains("unlimited"), "{}", field("total timesteps"));
+    // The run's clock (403 s over both learners), not the second learner's own (203 s).
+    assert!(field("elapsed").contains("6 min 43 s"), "the elapsed time: {}", field("elapsed"));
+    let env = chart(&dom, "env_steps_per_s");
+    assert_eq!(attributes(env, "data-marker"), ["learner restarted", "actor restarted"], "the markers");
+    assert_eq!(attributes(chart(&dom, "return"), "data-marker"), ["learner restarted"], "the curve's marker");
+    assert!(served.interrupt_and_join(Duration::from_secs(10)));
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 #[test]
 fn a_run_without_a_budget_reads_unlimited_with_no_eta() {
     let (_, dir) = unique("dashboard-unlimited");
