@@ -189,7 +189,7 @@ impl Arm {
     }
 
     fn dir(&self, out: &Path, seed: u64) -> PathBuf {
-        out.join(format!("{}-s{seed}", self.name))
+        crate::files::experiment_run_dir(out, &self.name, seed)
     }
 }
 
@@ -257,7 +257,7 @@ pub fn run(args: ExperimentArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-const RESULT_FILE: &str = "final-eval.json";
+const RESULT_FILE: &str = crate::files::EXPERIMENT_RESULT_FILE;
 
 /// What the record keeps of a run: enough for the report, not the weights.
 const RECORDED_FILES: [&str; 3] = ["curve.csv", learner::checkpoint::CONFIG_FILE, RESULT_FILE];

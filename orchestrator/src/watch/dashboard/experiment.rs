@@ -5,10 +5,8 @@ use std::path::{Path, PathBuf};
 
 use serde::Serialize;
 
+use crate::files::{EXPERIMENT_RESULT_FILE as RESULT_FILE, experiment_run_dir, experiment_run_of};
 use crate::tables::Table;
-
-/// The file a finished run of an experiment holds its evaluation in.
-const RESULT_FILE: &str = "final-eval.json";
 
 /// The columns of a run's curve the experiment's charts draw.
 const CURVE_COLUMNS: [&str; 4] = ["global_step", "wall_s", "mean_return", "eval_return"];
@@ -30,7 +28,7 @@ impl ExperimentSource {
         let mut entries: Vec<PathBuf> = std::fs::read_dir(dir).ok()?.flatten().map(|e| e.path()).collect();
         entries.sort();
         for path in entries {
-            let Some((arm, seed)) = arm_and_seed(&path) else { continue };
+            let Some((arm, seed)) = experiment_run_of(&path) else { continue };
             if !path.join("curve.csv").is_file() {
                 continue;
             }
@@ -44,13 +42,6 @@ impl ExperimentSource {
         }
         (!plan.is_empty()).then(|| ExperimentSource { dir: dir.to_path_buf(), plan })
     }
-}
-
-/// The arm and seed of a run directory named `ARM-sSEED`.
-fn arm_and_seed(path: &Path) -> Option<(String, u64)> {
-    let name = path.file_name()?.to_str()?;
-    let (arm, seed) = name.rsplit_once("-s")?;
-    Some((arm.to_owned(), seed.parse().ok()?))
 }
 
 /// An experiment as the page draws it.
@@ -119,7 +110,7 @@ pub fn view(source: &ExperimentSource, max_rows: usize) -> ExperimentView {
     for (name, seeds) in &source.plan {
         let mut runs = Vec::new();
         for &seed in seeds {
-            let dir = source.dir.join(format!("{name}-s{seed}"));
+            let dir = experiment_run_dir(&source.dir, name, seed);
             let curve = Table::read(&dir.join("curve.csv")).ok();
             let eval = final_eval(&dir);
             let state = match (&eval, &curve) {
