@@ -534,22 +534,31 @@ fn bad_dashboard_arguments_get_one_line_errors() {
     }
 }
 
-/// A tmux session that is killed when the test ends, however it ends.
+/// A tmux session on a server of its own, killed when the test ends, however it ends. A server
+/// of its own (`-L`) because a client that starts a session just as the last session of a shared
+/// server ends can meet that server on its way out ("server exited unexpectedly"), and so that
+/// the test never touches a user's sessions.
 struct Tmux(String);
 
 impl Tmux {
-    /// Runs `command` in a detached session of `width` columns.
+    /// Runs `command` in a detached session of 200 x 50 characters.
     fn start(name: &str, command: &str) -> Tmux {
-        let status = Command::new("tmux")
-            .args(["new-session", "-d", "-s", name, "-x", "200", "-y", "50", command])
-            .status()
-            .expect("tmux starts");
-        assert!(status.success(), "tmux could not start a session");
-        Tmux(name.to_string())
+        let tmux = Tmux(name.to_string());
+        let status =
+            tmux.command().args(["new-session", "-d", "-s", name, "-x", "200", "-y", "50", command]).status();
+        assert!(status.expect("tmux starts").success(), "tmux could not start a session");
+        tmux
+    }
+
+    /// tmux, talking to this session's own server.
+    fn command(&self) -> Command {
+        let mut command = Command::new("tmux");
+        command.args(["-L", &self.0, "-f", "/dev/null"]);
+        command
     }
 
     fn screen(&self) -> String {
-        let out = Command::new("tmux").args(["capture-pane", "-p", "-t", &self.0]).output().unwrap();
+        let out = self.command().args(["capture-pane", "-p", "-t", &self.0]).output().unwrap();
         String::from_utf8_lossy(&out.stdout).into_owned()
     }
 
@@ -569,7 +578,7 @@ impl Tmux {
 
 impl Drop for Tmux {
     fn drop(&mut self) {
-        let _ = Command::new("tmux").args(["kill-session", "-t", &self.0]).status();
+        let _ = self.command().arg("kill-server").status();
     }
 }
 

@@ -105,14 +105,15 @@ fn pid_of(ns: &Namespace, command: &str) -> Option<nix::unistd::Pid> {
         .map(nix::unistd::Pid::from_raw)
 }
 
-/// Fails if a namespace or veth whose name holds `tag` is left on the machine.
+/// Fails if a namespace or veth whose name holds `tag` is still on the machine 30 s after the
+/// namespaces were deleted. The kernel destroys a deleted namespace's devices, and with them the
+/// peers of its veths, in the background, later on a busy machine.
 fn assert_no_namespace_or_veth_left(tag: &str) {
     let ip =
         |args: &[&str]| String::from_utf8_lossy(&Command::new("ip").args(args).output().unwrap().stdout).into_owned();
     let namespaces = ip(&["netns", "list"]);
     assert!(!namespaces.contains(tag), "namespaces remain: {namespaces}");
-    let links = ip(&["link"]);
-    assert!(!links.contains(tag), "veths remain: {links}");
+    wait_for("the deleted namespaces' veths to go", Duration::from_secs(30), || !ip(&["link"]).contains(tag));
 }
 
 fn count(v: &Value, key: &str) -> u64 {

@@ -575,8 +575,19 @@ fn a_killed_learner_is_restarted_from_its_checkpoint_and_the_run_finishes() {
     assert_eq!(rows.len() as u64, UPDATES_WITH_A_KILL);
     let restarted_at = rows.iter().position(|r| r.2 == 1).expect("rows of the second learner");
     assert!(restarted_at >= 50 && restarted_at % 50 == 0 && rows[..restarted_at].iter().all(|r| r.2 == 0));
-    let superseded = std::fs::read_to_string(dir.join("out/curve.superseded.csv")).unwrap();
-    assert!(superseded.lines().count() >= 2, "{superseded}");
+    // The dead learner's rows beyond that checkpoint, if it made any (it may have died just after
+    // writing one), are kept beside the curve, in order, and only they.
+    let superseded: Vec<(u64, u64)> = std::fs::read_to_string(dir.join("out/curve.superseded.csv"))
+        .unwrap_or_default()
+        .lines()
+        .filter(|l| !l.starts_with("update,"))
+        .map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            (f[update].parse().unwrap(), f[step].parse().unwrap())
+        })
+        .collect();
+    assert!(superseded.iter().all(|&(_, s)| s > from), "superseded rows at or before step {from}: {superseded:?}");
+    assert!(superseded.windows(2).all(|w| w[1].0 == w[0].0 + 1), "superseded rows out of order: {superseded:?}");
     // The run's clock goes on over the restart, while the learner's own starts again; the
     // throughput log's clock and its chunk counters, cumulative over the run, never go back.
     let numbers = |text: &str, name: &str| -> Vec<f64> {
