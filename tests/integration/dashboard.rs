@@ -496,6 +496,53 @@ fn a_restarted_unlimited_run_reads_unlimited_its_runs_clock_and_its_restarts_in_
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// Seconds in a duration as the page writes it ("42 s", "6 min 43 s", "1 h 2 min").
+fn seconds_of(text: &str) -> f64 {
+    let words: Vec<&str> = text.split_whitespace().collect();
+    words
+        .windows(2)
+        .filter_map(|w| {
+            let unit = match w[1] {
+                "h" => 3600.0,
+                "min" => 60.0,
+                "s" => 1.0,
+                _ => return None,
+            };
+            Some(w[0].parse::<f64>().ok()? * unit)
+        })
+        .sum()
+}
+
+/// Checks, in Chromium, the dashboard of the finished run in `out` whose learner was killed and
+/// restarted once: its elapsed time is the run's clock (`curve.csv`'s `run_wall_s`), not the
+/// second learner's own, and its charts mark the restart.
+pub(crate) fn assert_the_page_of_a_restarted_run(out: &Path) {
+    if cfg!(not(has_chromium)) {
+        eprintln!("the page of the restarted run is not checked: this machine lacks Chromium");
+        return;
+    }
+    let served = Watched::spawn(&["dashboard", out.to_str().unwrap(), "--addr", "127.0.0.1:0"]);
+    let addr = served.dashboard_addr(Duration::from_secs(30));
+    let dom = rendered_dom(&installed_chromium(), &format!("http://{addr}/"));
+    let at = dom.find("data-field=\"elapsed\"").expect("no elapsed field on the page");
+    let elapsed = &dom[at..at + dom[at..].find("</tr>").unwrap()];
+    // The row's text without its tags: "elapsed" and the duration.
+    let text: String =
+        elapsed.split('<').filter_map(|part| part.split_once('>').map(|(_, t)| t)).collect::<Vec<_>>().join(" ");
+    let shown = seconds_of(&text);
+    let run_clock = file_column(&out.join("curve.csv"), "run_wall_s").into_iter().fold(0.0, f64::max);
+    let learners_own = *file_column(&out.join("curve.csv"), "wall_s").last().unwrap();
+    assert!(
+        (shown - run_clock.floor()).abs() <= 1.0 && run_clock - learners_own > 1.0,
+        "elapsed on the page {shown} s ({text}); the run's clock {run_clock} s, the last learner's {learners_own} s"
+    );
+    for id in ["return", "env_steps_per_s"] {
+        let markers = attributes(chart(&dom, id), "data-marker");
+        assert!(markers.contains(&"learner restarted"), "chart {id}: no learner-restart marker ({markers:?})");
+    }
+    assert!(served.interrupt_and_join(Duration::from_secs(10)));
+}
+
 #[test]
 fn a_run_without_a_budget_reads_unlimited_with_no_eta() {
     let (_, dir) = unique("dashboard-unlimited");
@@ -544,8 +591,7 @@ impl Tmux {
     /// Runs `command` in a detached session of 200 x 50 characters.
     fn start(name: &str, command: &str) -> Tmux {
         let tmux = Tmux(name.to_string());
-        let status =
-            tmux.command().args(["new-session", "-d", "-s", name, "-x", "200", "-y", "50", command]).status();
+        let status = tmux.command().args(["new-session", "-d", "-s", name, "-x", "200", "-y", "50", command]).status();
         assert!(status.expect("tmux starts").success(), "tmux could not start a session");
         tmux
     }

@@ -604,6 +604,7 @@ fn a_killed_learner_is_restarted_from_its_checkpoint_and_the_run_finishes() {
         assert!(rising(&numbers(&throughput, name)), "throughput.csv's {name} goes back");
     }
     assert!(!throughput.contains(",-0.0") && !curve.contains(",-0,"), "a negative zero in the files");
+    crate::dashboard::assert_the_page_of_a_restarted_run(&dir.join("out"));
     assert_eq!(report["leftovers_before_clean"], Value::Array(vec![]), "{report:#}");
     assert_scope_clean(&run);
     std::fs::remove_dir_all(&dir).unwrap();
