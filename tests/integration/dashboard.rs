@@ -487,6 +487,7 @@ fn a_restarted_unlimited_run_reads_unlimited_its_runs_clock_and_its_restarts_in_
     };
     assert!(field("steps").contains("of unlimited"), "the budget: {}", field("steps"));
     assert!(field("total timesteps").contains("unlimited"), "{}", field("total timesteps"));
+    assert!(!dom.contains("class=\"bar\""), "a bar for a budget the run does not have");
     // The run's clock (403 s over both learners), not the second learner's own (203 s).
     assert!(field("elapsed").contains("6 min 43 s"), "the elapsed time: {}", field("elapsed"));
     let env = chart(&dom, "env_steps_per_s");

@@ -633,6 +633,8 @@ fn a_minute_of_random_kills_and_stops_is_survived_and_leaves_nothing_behind() {
     .join(Duration::from_secs(240));
     let stderr = String::from_utf8_lossy(&soak.stderr).to_string();
     assert!(soak.status.success(), "the soak failed:\n{stderr}");
+    // It trains until stopped, and says so rather than print a budget of 2^63 steps.
+    assert!(stderr.contains("an unlimited budget") && !stderr.contains("922337"), "{stderr}");
     let report = json(&out.join("soak-report.json"));
     let faults = report["faults"].as_array().unwrap();
     assert!(faults.len() >= 4, "{report:#}");

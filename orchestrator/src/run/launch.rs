@@ -422,8 +422,11 @@ impl<'a> Supervisor<'a> {
         let throughput_log = ThroughputLog::open(out, options.actors)
             .with_context(|| format!("cannot write {}", out.join(crate::watch::throughput::FILE).display()))?;
         let budget = config.budget_steps();
-        let view = (options.display == Display::View)
-            .then(|| View::new(&options.stage.to_string(), budget.unwrap_or(u64::MAX), "steps", 3));
+        let what = options.stage.to_string();
+        let view = (options.display == Display::View).then(|| match budget {
+            Some(steps) => View::new(&what, steps, "steps", 3),
+            None => View::unbounded(&what, "steps", 3),
+        });
         // The runtime's own scalars, beside the learner's in the same TensorBoard directory.
         let tb = out.join("tb");
         let events = (options.display != Display::Quiet)

@@ -149,12 +149,12 @@ fn run_multi_process(
         remote_actors: args.remote_actors as usize,
     };
     eprintln!(
-        "training the {} over {} actor processes: {} envs x {} steps per update, {} steps; machine: {}",
+        "training the {} over {} actor processes: {} envs x {} steps per update, {}; machine: {}",
         args.stage,
         options.actors,
         config.ppo.num_envs,
         config.ppo.num_steps,
-        config.ppo.total_timesteps,
+        crate::watch::progress::budget_words(config),
         crate::machine::Machine::current()
     );
     let report = crate::run::launch::launch(config, &options)?;

@@ -60,12 +60,22 @@ impl View {
     /// A view counting to `total` `unit`s, labelled `what`, with `status_lines` lines under the
     /// bar. Draws to stderr (only if it is a terminal; else nothing, and log lines go to stderr).
     pub fn new(what: &str, total: u64, unit: &str, status_lines: usize) -> View {
-        let multi = MultiProgress::with_draw_target(ProgressDrawTarget::stderr_with_hz(4));
-        let style = ProgressStyle::with_template(&format!(
+        let template = format!(
             "{{prefix}} [{{bar:32.cyan/blue}}] {{human_pos}}/{{human_len}} {unit} | {{per_sec:0}} | {{elapsed}} elapsed, ETA {{eta}}"
-        ))
-        .expect("a valid template")
-        .progress_chars("=> ");
+        );
+        View::with_template(what, total, &template, status_lines)
+    }
+
+    /// A view of a count with no end (a run with an unlimited budget): no bar and no ETA.
+    pub fn unbounded(what: &str, unit: &str, status_lines: usize) -> View {
+        let template =
+            format!("{{prefix}} {{human_pos}} {unit} of an unlimited budget | {{per_sec:0}} | {{elapsed}} elapsed");
+        View::with_template(what, u64::MAX, &template, status_lines)
+    }
+
+    fn with_template(what: &str, total: u64, template: &str, status_lines: usize) -> View {
+        let multi = MultiProgress::with_draw_target(ProgressDrawTarget::stderr_with_hz(4));
+        let style = ProgressStyle::with_template(template).expect("a valid template").progress_chars("=> ");
         let bar = multi.add(ProgressBar::new(total).with_style(style).with_prefix(what.to_string()));
         let line_style = ProgressStyle::with_template("  {msg}").expect("a valid template");
         let status = (0..status_lines).map(|_| multi.add(ProgressBar::new(1).with_style(line_style.clone()))).collect();

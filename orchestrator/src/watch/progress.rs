@@ -92,6 +92,14 @@ fn cut_curve(path: &Path, start_step: u64) -> Result<f64, ProgressError> {
     Ok(clock)
 }
 
+/// A run's budget in words: "360 updates, 1474560 steps", or "an unlimited budget".
+pub fn budget_words(config: &TrainConfig) -> String {
+    match config.budget_steps() {
+        Some(steps) => format!("{} updates, {steps} steps", config.num_updates()),
+        None => "an unlimited budget".to_string(),
+    }
+}
+
 /// Prints, appends to the curve and saves periodic checkpoints, for either stage.
 pub struct Progress {
     start: Instant,
@@ -133,16 +141,17 @@ impl Progress {
         let tb = out.join("tb");
         let events = crate::watch::tensorboard::EventWriter::create(&tb).map_err(io_at(&tb))?;
         log_line(format_args!(
-            "training the {what}: {} envs x {} steps, {} updates, {} steps; machine: {}",
+            "training the {what}: {} envs x {} steps, {}; machine: {}",
             config.ppo.num_envs,
             config.ppo.num_steps,
-            config.num_updates(),
-            config.ppo.total_timesteps,
+            budget_words(config),
             machine
         ));
-        let budget = (config.num_updates() * config.batch_size()) as u64;
         let view = (display == Display::View).then(|| {
-            let view = View::new(what, budget, "steps", 2);
+            let view = match config.budget_steps() {
+                Some(steps) => View::new(what, steps, "steps", 2),
+                None => View::unbounded(what, "steps", 2),
+            };
             view.set_position(start_step);
             view
         });
