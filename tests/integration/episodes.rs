@@ -80,7 +80,7 @@ fn the_shipped_scenarios_change_the_task_and_bad_ones_are_named() {
     let teacher = models("teacher");
     let scenarios = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/scenarios");
     let plain = orchestrator::report::eval::evaluate::<MlpActorCritic>(&teacher, 4, true, 7, None).unwrap();
-    for name in ["dense-obstacles.toml", "fast-target.toml"] {
+    for name in ["dense-obstacles.toml", "fast-target.toml", "perturbed-dynamics.toml"] {
         let path = scenarios.join(name);
         let report = orchestrator::report::eval::evaluate::<MlpActorCritic>(&teacher, 4, true, 7, Some(&path)).unwrap();
         assert_ne!(report.returns, plain.returns, "{name} changes the episodes");
@@ -90,7 +90,10 @@ fn the_shipped_scenarios_change_the_task_and_bad_ones_are_named() {
     for (text, needle) in [
         ("[obstacles]\ncount = -3\n", "obstacles.count"),
         ("[target]\nspeed_max = 3.0\n", "target.speed_max"),
-        ("[camera]\nwidth_px = 8\n", "camera"),
+        ("[camera]\nwidth_px = 8\n", "camera.width_px"),
+        ("[reward]\ncollision_penalty = 1.0\n", "reward"),
+        ("[quadrotor]\nmass_kg = -1.0\n", "quadrotor.mass_kg"),
+        ("[camera.noise]\nedge_dropout = 2.0\n", "camera.noise.edge_dropout"),
         ("[obstacles]\nradius_max_m = 0.1\n", "obstacles.radius_max_m"),
     ] {
         let path = dir.join("bad.toml");

@@ -4,6 +4,7 @@
 mod bad_input;
 mod critic;
 mod dashboard;
+mod depth_noise;
 mod distill;
 mod episodes;
 mod hosts;

@@ -1,5 +1,6 @@
-//! Randomised tasks (`[sim.randomize]`): every draw off changes nothing, each range is drawn
-//! from per episode within its bounds and as the seed says, and a bad range is named.
+//! Randomised tasks and dynamics (`[sim.randomize]`): every draw off changes nothing, each range
+//! is drawn from per episode within its bounds and as the seed says, the drawn quadrotor is the
+//! one that flies, latency delays actions by its steps, and a bad range is named.
 
 use rand::SeedableRng;
 use sim::config::{RandomizeConfig, SimConfig};
@@ -15,6 +16,12 @@ fn randomized() -> SimConfig {
         target_speed_max_m_s: Some([1.0, 3.0]),
         target_accel_max_m_s2: Some([1.0, 3.0]),
         spawn_distance_m: Some([2.0, 4.0]),
+        mass_scale: Some([0.8, 1.25]),
+        inertia_scale: Some([0.7, 1.4]),
+        motor_time_constant_scale: Some([0.5, 2.0]),
+        thrust_coefficient_scale: Some([0.85, 1.15]),
+        rate_gain_scale: Some([0.6, 1.5]),
+        action_latency_steps: Some([0, 2]),
     };
     config.validate().expect("the ranges give valid tasks");
     config
@@ -45,7 +52,8 @@ fn each_episode_draws_its_task_within_the_ranges_and_as_its_seed_says() {
     let model = SimModel::new(config.clone()).unwrap();
     let (mut env, mut twin, mut other) = (Env::new(&model, 7, 0), Env::new(&model, 7, 0), Env::new(&model, 7, 1));
     let within = |x: f64, [low, high]: [f64; 2]| (low..=high).contains(&x);
-    let (mut counts, mut differs) = (Vec::new(), false);
+    let (mut counts, mut latencies, mut differs) = (Vec::new(), Vec::new(), false);
+    let nominal = &config.quadrotor;
     for _ in 0..300 {
         let task = env.task(&model);
         assert_eq!(task, twin.task(&model), "the same environment of the same seed draws the same task");
@@ -63,6 +71,21 @@ fn each_episode_draws_its_task_within_the_ranges_and_as_its_seed_says() {
         assert!(within(task.target.speed_max_m_s, r.target_speed_max_m_s.unwrap()), "{task:?}");
         assert!(within(task.target.accel_max_m_s2, r.target_accel_max_m_s2.unwrap()), "{task:?}");
         assert!(within(task.spawn_distance_m, r.spawn_distance_m.unwrap()), "{task:?}");
+        let q = &task.quadrotor;
+        assert!(within(q.mass_kg / nominal.mass_kg, r.mass_scale.unwrap()), "{q:?}");
+        for axis in 0..3 {
+            assert!(within(q.inertia_kg_m2[axis] / nominal.inertia_kg_m2[axis], r.inertia_scale.unwrap()), "{q:?}");
+            assert!(within(q.rate_gain_per_s[axis] / nominal.rate_gain_per_s[axis], r.rate_gain_scale.unwrap()));
+        }
+        let tau = q.motor_time_constant_s / nominal.motor_time_constant_s;
+        assert!(within(tau, r.motor_time_constant_scale.unwrap()), "{q:?}");
+        let thrust = q.thrust_coefficient_n_s2 / nominal.thrust_coefficient_n_s2;
+        assert!(within(thrust, r.thrust_coefficient_scale.unwrap()), "{q:?}");
+        latencies.push(task.action_latency_steps);
+        // The drawn quadrotor is the one that flies: it spawns with the motor speed at which its
+        // own mass and rotors hover.
+        let hover = (q.mass_kg * q.gravity_m_s2 / 4.0 / q.thrust_coefficient_n_s2).sqrt();
+        assert!(env.quad.motor_speed.iter().all(|&w| (w - hover).abs() < 1e-9), "{:?} against {hover}", env.quad);
         // The tracker starts at the drawn distance from the target, horizontally.
         let offset = env.quad.position - env.target_position(&model);
         assert!((offset.xy().norm() - task.spawn_distance_m).abs() < 1e-9, "{offset:?} against {task:?}");
@@ -72,6 +95,9 @@ fn each_episode_draws_its_task_within_the_ranges_and_as_its_seed_says() {
     }
     assert!(differs, "another environment draws other tasks");
     assert_eq!((counts.iter().min(), counts.iter().max()), (Some(&5), Some(&40)), "both ends of the count are drawn");
+    for latency in 0..=2 {
+        assert!(latencies.contains(&latency), "latency {latency} is drawn");
+    }
 }
 
 #[test]
@@ -86,6 +112,80 @@ fn a_bad_range_is_named() {
     // A spawn distance outside the reward's distance band is not a task.
     check("[randomize]\nspawn_distance_m = [2.0, 50.0]", "randomize.spawn_distance_m");
     check("[randomize]\nobstacle_counts = [1, 2]", "unknown field");
+    check("[randomize]\nmass_scale = [-0.5, 1.0]", "randomize.mass_scale");
+    check("[randomize]\ninertia_scale = [1.5, 1.0]", "randomize.inertia_scale");
+    // Eight times the mass is more than the rotors lift.
+    check("[randomize]\nmass_scale = [1.0, 8.0]", "randomize.mass_scale");
+    check("[randomize]\nmass_scale = [1.0, 1.6]\nthrust_coefficient_scale = [0.2, 1.0]", "randomize.mass_scale");
+    check("[randomize]\naction_latency_steps = [2, 1]", "randomize.action_latency_steps");
+    check("[randomize]\naction_latency_steps = [0, 3]", "randomize.action_latency_steps");
+    check("[quadrotor]\nextra_action_latency_steps = 2", "quadrotor.extra_action_latency_steps");
     let ok = SimConfig::from_toml_str("[randomize]\nobstacle_count = [5, 40]\nspawn_distance_m = [2.0, 4.0]").unwrap();
     assert!(ok.randomize.any());
+}
+
+/// The tracker's states over `actions` in environment 0 of seed 5 of `config`.
+fn trajectory(config: &SimConfig, actions: &[sim::Action]) -> Vec<sim::quadrotor::QuadState> {
+    let model = SimModel::new(config.clone()).unwrap();
+    let mut env = Env::new(&model, 5, 0);
+    actions
+        .iter()
+        .map(|a| {
+            env.step(&model, a);
+            env.quad
+        })
+        .collect()
+}
+
+#[test]
+fn latency_applies_each_action_as_many_steps_late_and_holds_zero_thrust_before_the_first() {
+    let actions: Vec<sim::Action> =
+        (0..30).map(|i| [0.2 + 0.02 * (i % 7) as f32, 0.1 * ((i % 5) as f32 - 2.0), 0.05, -0.1]).collect();
+    // The command an episode holds before its first action: no thrust, no rate.
+    let zero: sim::Action = [-1.0, 0.0, 0.0, 0.0];
+    let at_once = |config: &mut SimConfig| config.quadrotor.action_one_step_late = false;
+    for latency in 0..=2u32 {
+        let mut delayed = SimConfig::default();
+        delayed.quadrotor.action_one_step_late = latency > 0;
+        delayed.quadrotor.extra_action_latency_steps = latency.saturating_sub(1);
+        assert_eq!(delayed.quadrotor.action_latency_steps(), latency);
+        let mut immediate = SimConfig::default();
+        at_once(&mut immediate);
+        let shifted: Vec<sim::Action> =
+            std::iter::repeat_n(zero, latency as usize).chain(actions.iter().copied()).take(actions.len()).collect();
+        assert_eq!(
+            trajectory(&delayed, &actions),
+            trajectory(&immediate, &shifted),
+            "latency {latency}: the same flight as the actions given that many steps later"
+        );
+    }
+    // Drawn, it is the episode's: a drawn latency of 2 against a drawn 0 (the same draws, so the
+    // same episode) with the actions given two steps later.
+    let drawn = |latency: u32| {
+        let mut config = SimConfig::default();
+        config.randomize.action_latency_steps = Some([latency, latency]);
+        config
+    };
+    let model = SimModel::new(drawn(2)).unwrap();
+    assert_eq!(Env::new(&model, 5, 0).task(&model).action_latency_steps, 2);
+    let shifted: Vec<sim::Action> =
+        [zero, zero].into_iter().chain(actions.iter().copied()).take(actions.len()).collect();
+    assert_eq!(trajectory(&drawn(2), &actions), trajectory(&drawn(0), &shifted), "a drawn latency of 2");
+}
+
+#[test]
+fn a_heavier_quadrotor_sinks_on_the_nominal_hover_action_and_a_lighter_one_climbs() {
+    let hover = {
+        let model = SimModel::new(SimConfig::default()).unwrap();
+        model.quadrotor.hover_action()
+    };
+    let climb_after_a_second = |scale: f64| {
+        let mut config = SimConfig::default();
+        config.obstacles.count = 0;
+        config.randomize.mass_scale = Some([scale, scale]);
+        let states = trajectory(&config, &[hover; 50]);
+        states.last().unwrap().position.z - states[0].position.z
+    };
+    let (heavy, nominal, light) = (climb_after_a_second(1.2), climb_after_a_second(1.0), climb_after_a_second(0.8));
+    assert!(heavy < nominal - 0.1 && light > nominal + 0.1, "climb: heavy {heavy}, nominal {nominal}, light {light}");
 }

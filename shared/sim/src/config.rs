@@ -47,7 +47,24 @@ pub struct RandomizeConfig {
     pub target_accel_max_m_s2: Option<[f64; 2]>,
     /// The tracker's `episode.spawn_distance_m` from the target.
     pub spawn_distance_m: Option<[f64; 2]>,
+    /// A factor on `quadrotor.mass_kg`.
+    pub mass_scale: Option<[f64; 2]>,
+    /// A factor on every axis of `quadrotor.inertia_kg_m2`.
+    pub inertia_scale: Option<[f64; 2]>,
+    /// A factor on `quadrotor.motor_time_constant_s`.
+    pub motor_time_constant_scale: Option<[f64; 2]>,
+    /// A factor on `quadrotor.thrust_coefficient_n_s2`.
+    pub thrust_coefficient_scale: Option<[f64; 2]>,
+    /// A factor on every axis of the body-rate controller's `quadrotor.rate_gain_per_s`.
+    pub rate_gain_scale: Option<[f64; 2]>,
+    /// Control steps between a policy's action and the step that applies it, an integer in
+    /// `[low, high]` within 0..=[`MAX_ACTION_LATENCY_STEPS`] (instead of the quadrotor's own,
+    /// [`QuadrotorConfig::action_latency_steps`]).
+    pub action_latency_steps: Option<[u32; 2]>,
 }
+
+/// The longest delay, in control steps, between an action and the step that applies it.
+pub const MAX_ACTION_LATENCY_STEPS: u32 = 2;
 
 /// The parts of the task an episode draws: the config's own, or drawn from [`RandomizeConfig`].
 #[derive(Debug, Clone, PartialEq)]
@@ -58,6 +75,10 @@ pub struct EpisodeTask {
     pub obstacles: ObstacleConfig,
     /// The tracker's distance from the target at the start.
     pub spawn_distance_m: f64,
+    /// The tracker quadrotor: its body, motors and controller.
+    pub quadrotor: QuadrotorConfig,
+    /// Control steps between an action and the step that applies it.
+    pub action_latency_steps: u32,
 }
 
 impl EpisodeTask {
@@ -67,6 +88,8 @@ impl EpisodeTask {
             target: config.target.clone(),
             obstacles: config.obstacles.clone(),
             spawn_distance_m: config.episode.spawn_distance_m,
+            quadrotor: config.quadrotor.clone(),
+            action_latency_steps: config.quadrotor.action_latency_steps(),
         }
     }
 }
@@ -77,13 +100,29 @@ impl RandomizeConfig {
         *self != RandomizeConfig::default()
     }
 
+    /// Whether any draw of the quadrotor's body, motors or controller is on (latency aside).
+    pub fn draws_dynamics(&self) -> bool {
+        [
+            self.mass_scale,
+            self.inertia_scale,
+            self.motor_time_constant_scale,
+            self.thrust_coefficient_scale,
+            self.rate_gain_scale,
+        ]
+        .iter()
+        .any(Option::is_some)
+    }
+
     /// The task of one episode of `config`, its draws from `rng` in a fixed order; the config's
     /// own task, drawing nothing, when no range is set.
     pub fn draw(&self, config: &SimConfig, rng: &mut impl rand::Rng) -> EpisodeTask {
         let mut task = EpisodeTask::nominal(config);
         let mut uniform = |[low, high]: [f64; 2]| low + rng.random::<f64>() * (high - low);
-        if let Some([low, high]) = self.obstacle_count {
-            task.obstacles.count = low + (uniform([0.0, f64::from(high - low + 1)]) as u32).min(high - low);
+        let integer = |[low, high]: [u32; 2], uniform: &mut dyn FnMut([f64; 2]) -> f64| {
+            low + (uniform([0.0, f64::from(high - low + 1)]) as u32).min(high - low)
+        };
+        if let Some(range) = self.obstacle_count {
+            task.obstacles.count = integer(range, &mut uniform);
         }
         if let Some(range) = self.obstacle_radius_scale {
             let scale = uniform(range);
@@ -103,6 +142,27 @@ impl RandomizeConfig {
         if let Some(range) = self.spawn_distance_m {
             task.spawn_distance_m = uniform(range);
         }
+        let q = &mut task.quadrotor;
+        if let Some(range) = self.mass_scale {
+            q.mass_kg *= uniform(range);
+        }
+        if let Some(range) = self.inertia_scale {
+            let scale = uniform(range);
+            q.inertia_kg_m2 = q.inertia_kg_m2.map(|j| j * scale);
+        }
+        if let Some(range) = self.motor_time_constant_scale {
+            q.motor_time_constant_s *= uniform(range);
+        }
+        if let Some(range) = self.thrust_coefficient_scale {
+            q.thrust_coefficient_n_s2 *= uniform(range);
+        }
+        if let Some(range) = self.rate_gain_scale {
+            let scale = uniform(range);
+            q.rate_gain_per_s = q.rate_gain_per_s.map(|k| k * scale);
+        }
+        if let Some(range) = self.action_latency_steps {
+            task.action_latency_steps = integer(range, &mut uniform);
+        }
         task
     }
 
@@ -110,7 +170,7 @@ impl RandomizeConfig {
     /// range is a valid task of `config` (the field named is the range's).
     fn validate(&self, config: &SimConfig) -> Result<(), ConfigError> {
         let ordered = |r: [f64; 2]| r[0].is_finite() && r[1].is_finite() && r[0] <= r[1];
-        let float_ranges: [(&'static str, Option<[f64; 2]>, fn(&mut SimConfig, f64)); 5] = [
+        let float_ranges: [(&'static str, Option<[f64; 2]>, fn(&mut SimConfig, f64)); 10] = [
             ("randomize.obstacle_radius_scale", self.obstacle_radius_scale, |c, x| {
                 c.obstacles.radius_min_m *= x;
                 c.obstacles.radius_max_m *= x;
@@ -121,6 +181,19 @@ impl RandomizeConfig {
             ("randomize.target_speed_max_m_s", self.target_speed_max_m_s, |c, x| c.target.speed_max_m_s = x),
             ("randomize.target_accel_max_m_s2", self.target_accel_max_m_s2, |c, x| c.target.accel_max_m_s2 = x),
             ("randomize.spawn_distance_m", self.spawn_distance_m, |c, x| c.episode.spawn_distance_m = x),
+            ("randomize.mass_scale", self.mass_scale, |c, x| c.quadrotor.mass_kg *= x),
+            ("randomize.inertia_scale", self.inertia_scale, |c, x| {
+                c.quadrotor.inertia_kg_m2 = c.quadrotor.inertia_kg_m2.map(|j| j * x)
+            }),
+            ("randomize.motor_time_constant_scale", self.motor_time_constant_scale, |c, x| {
+                c.quadrotor.motor_time_constant_s *= x
+            }),
+            ("randomize.thrust_coefficient_scale", self.thrust_coefficient_scale, |c, x| {
+                c.quadrotor.thrust_coefficient_n_s2 *= x
+            }),
+            ("randomize.rate_gain_scale", self.rate_gain_scale, |c, x| {
+                c.quadrotor.rate_gain_per_s = c.quadrotor.rate_gain_per_s.map(|k| k * x)
+            }),
         ];
         for (field, range, apply) in float_ranges {
             let Some(range) = range else { continue };
@@ -139,6 +212,25 @@ impl RandomizeConfig {
         if let Some([low, high]) = self.obstacle_count {
             require(low <= high, "randomize.obstacle_count", "must be [low, high] with low <= high", [low, high])?;
         }
+        if let Some([low, high]) = self.action_latency_steps {
+            require(
+                low <= high && high <= MAX_ACTION_LATENCY_STEPS,
+                "randomize.action_latency_steps",
+                "must be [low, high] with low <= high <= 2 (the delay buffer's length)",
+                [low, high],
+            )?;
+        }
+        // The heaviest quadrotor with the weakest rotors must still lift itself.
+        let (mass, thrust) =
+            (self.mass_scale.map_or(1.0, |r| r[1]), self.thrust_coefficient_scale.map_or(1.0, |r| r[0]));
+        let q = &config.quadrotor;
+        require(
+            mass * q.mass_kg * q.gravity_m_s2 / 4.0
+                < thrust * q.thrust_coefficient_n_s2 * q.motor_speed_max_rad_s.powi(2),
+            "randomize.mass_scale",
+            "must leave rotor thrust to hover at the highest mass with the lowest thrust_coefficient_scale",
+            self.mass_scale,
+        )?;
         Ok(())
     }
 }
@@ -181,6 +273,17 @@ pub struct QuadrotorConfig {
     /// first step, as Flightmare's `VisionEnv` (the env the paper trained in) does; false applies
     /// it at once, as Flightmare's `QuadrotorEnv`.
     pub action_one_step_late: bool,
+    /// Further control steps of delay before an action is applied (a slower link or flight
+    /// controller), held zero-thrust at an episode's start like the late action; with
+    /// `action_one_step_late`, at most 2 in all ([`MAX_ACTION_LATENCY_STEPS`]).
+    pub extra_action_latency_steps: u32,
+}
+
+impl QuadrotorConfig {
+    /// Control steps between a policy's action and the step that applies it.
+    pub fn action_latency_steps(&self) -> u32 {
+        u32::from(self.action_one_step_late) + self.extra_action_latency_steps
+    }
 }
 
 impl Default for QuadrotorConfig {
@@ -202,6 +305,7 @@ impl Default for QuadrotorConfig {
             collision_radius_m: 0.2,
             spawn_motors_at_hover: true,
             action_one_step_late: true,
+            extra_action_latency_steps: 0,
         }
     }
 }
@@ -294,11 +398,86 @@ pub struct CameraConfig {
     pub min_range_m: f64,
     /// Farthest measurable depth; depths are divided by it, and no hit reads as 1.
     pub max_range_m: f64,
+    /// The errors of a stereo depth sensor laid over the exact image (all off by default).
+    pub noise: DepthNoiseConfig,
 }
 
 impl Default for CameraConfig {
     fn default() -> Self {
-        CameraConfig { width_px: 64, height_px: 48, hfov_deg: 90.0, min_range_m: 0.1, max_range_m: 10.0 }
+        CameraConfig {
+            width_px: 64,
+            height_px: 48,
+            hfov_deg: 90.0,
+            min_range_m: 0.1,
+            max_range_m: 10.0,
+            noise: DepthNoiseConfig::default(),
+        }
+    }
+}
+
+/// A stereo depth sensor's errors: Gaussian noise whose deviation grows with the square of the
+/// depth (as a stereo pair's does, its disparity error being constant), pixels missing at depth
+/// edges and beyond the range the sensor matches, and depths in steps. A missing pixel reads 0, as
+/// a real sensor's does. Each part is off at its default; the noise of an image is a function of
+/// the episode's seed and the step, so a run stays a function of its seed.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct DepthNoiseConfig {
+    /// The noise's deviation at zero depth.
+    pub sigma_m: f64,
+    /// The growth of the deviation with the squared depth: σ(z) = sigma_m + sigma_per_m * z^2.
+    pub sigma_per_m: f64,
+    /// Depths are rounded to a multiple of this (0: not rounded).
+    pub quantisation_m: f64,
+    /// Pixels whose exact depth is beyond this are missing (absent: none; the sky, which no ray
+    /// hits, is at `max_range_m`).
+    pub dropout_beyond_m: Option<f64>,
+    /// The chance that a pixel at a depth edge is missing.
+    pub edge_dropout: f64,
+    /// A pixel is at an edge where its depth and its right or lower neighbour's differ by more.
+    pub edge_jump_m: f64,
+}
+
+impl DepthNoiseConfig {
+    /// Whether any part of the noise is on.
+    pub fn is_on(&self) -> bool {
+        self.sigma_m > 0.0
+            || self.sigma_per_m > 0.0
+            || self.quantisation_m > 0.0
+            || self.dropout_beyond_m.is_some()
+            || self.edge_dropout > 0.0
+    }
+
+    fn validate(&self, camera: &CameraConfig) -> Result<(), ConfigError> {
+        for (field, value) in [
+            ("camera.noise.sigma_m", self.sigma_m),
+            ("camera.noise.sigma_per_m", self.sigma_per_m),
+            ("camera.noise.quantisation_m", self.quantisation_m),
+            ("camera.noise.edge_jump_m", self.edge_jump_m),
+        ] {
+            require(value.is_finite() && value >= 0.0, field, "must be >= 0", value)?;
+        }
+        require(
+            (0.0..=1.0).contains(&self.edge_dropout),
+            "camera.noise.edge_dropout",
+            "must be a probability in [0, 1]",
+            self.edge_dropout,
+        )?;
+        require(
+            self.edge_dropout == 0.0 || self.edge_jump_m > 0.0,
+            "camera.noise.edge_jump_m",
+            "must be > 0 where camera.noise.edge_dropout is",
+            self.edge_jump_m,
+        )?;
+        if let Some(beyond) = self.dropout_beyond_m {
+            require(
+                beyond.is_finite() && beyond > camera.min_range_m,
+                "camera.noise.dropout_beyond_m",
+                "must be > camera.min_range_m",
+                beyond,
+            )?;
+        }
+        Ok(())
     }
 }
 
@@ -479,16 +658,26 @@ pub trait TomlConfig: Sized + serde::de::DeserializeOwned {
 }
 
 /// Writes every key of `overrides` into `base`, tables merged key by key: the one way a config is
-/// changed by a partial file (a scenario, an experiment's `set`). Every key must already be in
-/// `base` (which holds a whole config, defaults included) with a value of the same type (an
-/// integer may stand for a float); `prefix` is the dotted path of `base`, for the errors.
-pub fn merge_overrides(base: &mut toml::Table, overrides: &toml::Table, prefix: &str) -> Result<(), ConfigError> {
+/// changed by a partial file (a scenario, an experiment's `set`). A key of `base` (which holds a
+/// whole config, defaults included) must keep its type (an integer may stand for a float); a key
+/// `base` lacks, which may be an optional field left out, is added and its path pushed on `added`,
+/// for the typed config to accept or refuse. `prefix` is the dotted path of `base`, for the errors.
+pub fn merge_overrides(
+    base: &mut toml::Table,
+    overrides: &toml::Table,
+    prefix: &str,
+    added: &mut Vec<String>,
+) -> Result<(), ConfigError> {
     for (key, new) in overrides {
         let field = if prefix.is_empty() { key.clone() } else { format!("{prefix}.{key}") };
         let refuse = |problem: String| ConfigError::Override { field: field.clone(), problem };
-        let Some(old) = base.get_mut(key) else { return Err(refuse("is not a key of this config".into())) };
+        let Some(old) = base.get_mut(key) else {
+            base.insert(key.clone(), new.clone());
+            added.push(field);
+            continue;
+        };
         match (old, new) {
-            (toml::Value::Table(old), toml::Value::Table(new)) => merge_overrides(old, new, &field)?,
+            (toml::Value::Table(old), toml::Value::Table(new)) => merge_overrides(old, new, &field, added)?,
             (old @ toml::Value::Float(_), toml::Value::Integer(i)) => *old = toml::Value::Float(*i as f64),
             (old, new) if std::mem::discriminant(old) == std::mem::discriminant(new) => *old = new.clone(),
             (old, new) => {
@@ -502,16 +691,24 @@ pub fn merge_overrides(base: &mut toml::Table, overrides: &toml::Table, prefix: 
 /// `config` with `overrides` merged in ([`merge_overrides`]), then validated.
 pub fn with_overrides<C: TomlConfig + Serialize>(config: &C, overrides: &toml::Table) -> Result<C, ConfigError> {
     let mut table = toml::Table::try_from(config).expect("a config serialises to a TOML table");
-    merge_overrides(&mut table, overrides, "")?;
-    let config: C = toml::Value::Table(table).try_into()?;
+    let mut added = Vec::new();
+    merge_overrides(&mut table, overrides, "", &mut added)?;
+    let config: C = toml::Value::Table(table).try_into().map_err(|error| match added.first() {
+        Some(field) => ConfigError::Override {
+            field: field.clone(),
+            problem: format!("is not a key of this config, or not of its type ({})", one_line(&error)),
+        },
+        None => ConfigError::Parse(error),
+    })?;
     config.validate()?;
     Ok(config)
 }
 
-/// A test scenario: changes to the task a trained policy is evaluated or shown on (obstacles,
-/// target, episode), read from a TOML file of `[obstacles]`, `[target]` and `[episode]` keys. The
-/// quadrotor, the camera and the reward stay the policy's own, since the policy was trained for
-/// them.
+/// A test scenario: changes to the task a trained policy is evaluated or shown on, read from a
+/// TOML file of `[obstacles]`, `[target]` and `[episode]` keys, and, to perturb the quadrotor and
+/// its sensor as the real one may differ from the trained one, `[quadrotor]` keys and the depth
+/// camera's `[camera.noise]`. The rest of the camera and the reward stay the policy's own, since
+/// its networks and its values were made for them.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Scenario {
     overrides: toml::Table,
@@ -519,7 +716,7 @@ pub struct Scenario {
 
 impl Scenario {
     /// The tables a scenario may change.
-    pub const TABLES: [&'static str; 3] = ["obstacles", "target", "episode"];
+    pub const TABLES: [&'static str; 5] = ["obstacles", "target", "episode", "quadrotor", "camera"];
 
     /// Parses a scenario; keys are checked against a config when applied.
     pub fn from_toml_str(text: &str) -> Result<Scenario, ConfigError> {
@@ -528,11 +725,21 @@ impl Scenario {
             if !Scenario::TABLES.contains(&key.as_str()) || !value.is_table() {
                 return Err(ConfigError::Override {
                     field: key.clone(),
-                    problem:
-                        "cannot be set by a scenario, which changes only the [obstacles], [target] and [episode] tables"
-                            .into(),
+                    problem: "cannot be set by a scenario, which changes only the [obstacles], [target], [episode], \
+                              [quadrotor] and [camera.noise] tables"
+                        .into(),
                 });
             }
+        }
+        if let Some(camera) = overrides.get("camera").and_then(toml::Value::as_table)
+            && let Some(key) = camera.keys().find(|key| *key != "noise")
+        {
+            return Err(ConfigError::Override {
+                field: format!("camera.{key}"),
+                problem: "cannot be set by a scenario: the policy's networks were made for its camera; only \
+                          [camera.noise] can change"
+                    .into(),
+            });
         }
         Ok(Scenario { overrides })
     }
@@ -635,6 +842,12 @@ impl SimConfig {
             q.rate_gain_per_s,
         )?;
         require(positive(q.collision_radius_m), "quadrotor.collision_radius_m", "must be > 0", q.collision_radius_m)?;
+        require(
+            q.action_latency_steps() <= MAX_ACTION_LATENCY_STEPS,
+            "quadrotor.extra_action_latency_steps",
+            "must keep the delay within 2 control steps, action_one_step_late's included",
+            q.extra_action_latency_steps,
+        )?;
         let hover_thrust = q.mass_kg * q.gravity_m_s2 / 4.0;
         let max_thrust = q.thrust_coefficient_n_s2 * q.motor_speed_max_rad_s.powi(2);
         require(
@@ -710,6 +923,8 @@ impl SimConfig {
             "must be > camera.min_range_m",
             c.max_range_m,
         )?;
+
+        c.noise.validate(c)?;
 
         let r = &self.reward;
         for (field, value) in [

@@ -3,7 +3,8 @@
 use rand_pcg::Pcg64;
 
 use crate::camera::{Camera, CameraPose, view_angles};
-use crate::config::{ConfigError, EpisodeTask, SimConfig};
+use crate::config::{ConfigError, EpisodeTask, MAX_ACTION_LATENCY_STEPS, SimConfig};
+use crate::depth_noise::DepthNoise;
 use crate::math::{Real, Vec2, Vec3};
 use crate::obs::{self, OBSTACLE_SLOT_LEN, OBSTACLE_SLOTS, ProprioInputs, TEACHER_OBSTACLES, TEACHER_PROPRIO};
 use crate::obstacles::{self, Sphere};
@@ -20,6 +21,8 @@ pub struct SimModel {
     pub quadrotor: QuadrotorModel,
     /// Derived camera intrinsics and tables.
     pub camera: Camera,
+    /// The depth sensor's noise model, where the config turns it on.
+    pub depth_noise: Option<DepthNoise>,
     /// Obstacles keep this far (beyond their radius) from the segment joining the spawn points:
     /// the configured spawn clearance, but never less than the target or tracker needs.
     spawn_keep_out_m: Real,
@@ -37,6 +40,7 @@ impl SimModel {
         Ok(SimModel {
             quadrotor: QuadrotorModel::new(&config.quadrotor),
             camera: Camera::new(&config.camera),
+            depth_noise: DepthNoise::new(&config.camera),
             spawn_keep_out_m,
             config,
         })
@@ -66,6 +70,26 @@ pub struct StepOutcome {
     pub truncated: bool,
 }
 
+/// The seed of the depth noise of step `step` of an episode: a stream of its own beside the
+/// episode's, so that turning the noise on changes no other draw.
+fn image_rng(run_seed: u64, env_index: u32, episode: u32, step: u32) -> Pcg64 {
+    const STREAM: u128 = 0x2f8e_5c3b_91d7_4a06_e1b3_6c4f_0a9d_8257;
+    Pcg64::new(((run_seed as u128) << 64) | ((env_index as u128) << 32) | episode as u128, STREAM + step as u128)
+}
+
+/// An episode's draws from the config's `randomize` ranges, kept out of line.
+#[derive(Debug, Clone)]
+struct Drawn {
+    task: EpisodeTask,
+    /// The drawn quadrotor's derived constants, where its dynamics are drawn.
+    quadrotor: Option<QuadrotorModel>,
+}
+
+/// The quadrotor of an episode: drawn, or the model's.
+fn quadrotor_of<'m>(drawn: Option<&'m Drawn>, model: &'m SimModel) -> &'m QuadrotorModel {
+    drawn.and_then(|drawn| drawn.quadrotor.as_ref()).unwrap_or(&model.quadrotor)
+}
+
 /// One environment: the tracker, the target, the obstacles and the episode's random stream.
 #[derive(Debug, Clone)]
 pub struct Env {
@@ -76,9 +100,11 @@ pub struct Env {
     /// This episode's obstacles.
     pub obstacles: Vec<Sphere>,
     blockers: Vec<Blocker>,
-    /// The command the next step applies when actions act one step late
-    /// ([`crate::config::QuadrotorConfig::action_one_step_late`]): the previous step's action.
-    pending_command: Command,
+    /// The commands of the actions not yet applied, oldest first: the first `latency` of them
+    /// ([`crate::config::QuadrotorConfig::action_latency_steps`]).
+    pending: [Command; MAX_ACTION_LATENCY_STEPS as usize],
+    /// Control steps between an action and the step that applies it, in this episode.
+    latency: u32,
     /// Control steps taken in this episode.
     pub step_count: u32,
     /// Index of the current episode of this environment, from 0.
@@ -88,7 +114,7 @@ pub struct Env {
     rng: Pcg64,
     /// This episode's task when it is drawn from the config's `randomize` ranges; None: the
     /// config's own (kept out of line, so that an environment stays as small as without it).
-    drawn: Option<Box<EpisodeTask>>,
+    drawn: Option<Box<Drawn>>,
 }
 
 impl Env {
@@ -105,7 +131,8 @@ impl Env {
             },
             obstacles: Vec::with_capacity(count),
             blockers: Vec::with_capacity(count),
-            pending_command: model.quadrotor.zero_command(),
+            pending: [model.quadrotor.zero_command(); MAX_ACTION_LATENCY_STEPS as usize],
+            latency: 0,
             step_count: 0,
             episode: 0,
             run_seed,
@@ -132,14 +159,15 @@ impl Env {
         // Drawn first, and only where a range is set: without one the episode is as before.
         if c.randomize.any() {
             let task = c.randomize.draw(c, rng);
+            let quadrotor = c.randomize.draws_dynamics().then(|| QuadrotorModel::new(&task.quadrotor));
             match &mut self.drawn {
-                Some(drawn) => **drawn = task,
-                None => self.drawn = Some(Box::new(task)),
+                Some(drawn) => **drawn = Drawn { task, quadrotor },
+                None => self.drawn = Some(Box::new(Drawn { task, quadrotor })),
             }
         }
         let nominal;
         let task = match &self.drawn {
-            Some(drawn) => &**drawn,
+            Some(drawn) => &drawn.task,
             None => {
                 nominal = EpisodeTask::nominal(c);
                 &nominal
@@ -161,23 +189,35 @@ impl Env {
         let arena = task.obstacles.arena_size_m;
         target::plan(&task.target, model.control_dt_s(), arena, &self.blockers, rng, &mut self.target);
         let yaw = (-offset.y).atan2(-offset.x);
-        self.quad = model.quadrotor.hovering(tracker, yaw, c.quadrotor.spawn_motors_at_hover);
-        self.pending_command = model.quadrotor.zero_command();
+        self.latency = task.action_latency_steps;
+        let quadrotor = quadrotor_of(self.drawn.as_deref(), model);
+        self.quad = quadrotor.hovering(tracker, yaw, c.quadrotor.spawn_motors_at_hover);
+        self.pending = [quadrotor.zero_command(); MAX_ACTION_LATENCY_STEPS as usize];
         self.step_count = 0;
+    }
+
+    /// The command this step applies: `wanted`'s own without latency, else the oldest pending
+    /// one, `wanted` joining the queue.
+    fn delayed(&mut self, wanted: Command) -> Command {
+        match self.latency as usize {
+            0 => wanted,
+            latency => {
+                let applied = self.pending[0];
+                self.pending.copy_within(1..latency, 0);
+                self.pending[latency - 1] = wanted;
+                applied
+            }
+        }
     }
 
     /// Applies `action` for one control step and scores the result. Does not reset.
     pub fn step(&mut self, model: &SimModel, action: &Action) -> StepOutcome {
         let c = &model.config;
-        let wanted = model.quadrotor.command_from_action(action);
-        let command = if c.quadrotor.action_one_step_late {
-            std::mem::replace(&mut self.pending_command, wanted)
-        } else {
-            wanted
-        };
-        model.quadrotor.step(&mut self.quad, &command);
+        let wanted = quadrotor_of(self.drawn.as_deref(), model).command_from_action(action);
+        let command = self.delayed(wanted);
+        quadrotor_of(self.drawn.as_deref(), model).step(&mut self.quad, &command);
         let (target_config, arena) = match &self.drawn {
-            Some(task) => (&task.target, task.obstacles.arena_size_m),
+            Some(drawn) => (&drawn.task.target, drawn.task.obstacles.arena_size_m),
             None => (&c.target, c.obstacles.arena_size_m),
         };
         if target::wants_new_goal(target_config, &self.target) {
@@ -196,7 +236,7 @@ impl Env {
 
     /// This episode's task: the config's (`model`'s), or drawn from its `randomize` ranges.
     pub fn task(&self, model: &SimModel) -> EpisodeTask {
-        self.drawn.as_deref().cloned().unwrap_or_else(|| EpisodeTask::nominal(&model.config))
+        self.drawn.as_ref().map_or_else(|| EpisodeTask::nominal(&model.config), |drawn| drawn.task.clone())
     }
 
     /// The target's centre in the world frame.
@@ -265,5 +305,9 @@ impl Env {
     pub fn render_depth(&self, model: &SimModel, out: &mut [f32]) {
         let target = Sphere { centre: self.target_position(model), radius: model.config.target.radius_m };
         model.camera.render(&self.camera_pose(), &self.obstacles, &target, out);
+        if let Some(noise) = &model.depth_noise {
+            let mut rng = image_rng(self.run_seed, self.env_index, self.episode, self.step_count);
+            noise.apply(&mut rng, model.camera.width, out);
+        }
     }
 }

@@ -12,6 +12,7 @@
 
 pub mod camera;
 pub mod config;
+pub mod depth_noise;
 pub mod env;
 pub mod math;
 pub mod obs;
@@ -27,6 +28,7 @@ mod tests;
 
 pub use camera::{Camera, CameraPose};
 pub use config::{ConfigError, ConfigFileError, Scenario, SimConfig, TomlConfig};
+pub use depth_noise::DepthNoise;
 pub use env::{Env, SimModel, StepOutcome};
 pub use quadrotor::{ACTION_LEN, Action};
 pub use reward::RewardTerms;

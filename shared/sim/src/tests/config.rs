@@ -59,11 +59,29 @@ fn a_scenario_changes_the_task_and_nothing_else() {
 }
 
 #[test]
+fn a_scenario_may_perturb_the_quadrotor_and_the_depth_sensor() {
+    let text = "[quadrotor]\nmass_kg = 0.9\nextra_action_latency_steps = 1\n[camera.noise]\nsigma_m = 0.01\ndropout_beyond_m = 8\n";
+    let changed = crate::Scenario::from_toml_str(text).unwrap().apply(&SimConfig::default()).unwrap();
+    let mut expected = SimConfig::default();
+    expected.quadrotor.mass_kg = 0.9;
+    expected.quadrotor.extra_action_latency_steps = 1;
+    expected.camera.noise.sigma_m = 0.01;
+    expected.camera.noise.dropout_beyond_m = Some(8.0);
+    assert_eq!(changed, expected);
+}
+
+#[test]
 fn bad_scenarios_name_the_field() {
     check_scenario_rejected("[obstacles]\ncont = 40", &["obstacles.cont", "not a key"]);
     check_scenario_rejected("[obstacles]\ncount = \"many\"", &["obstacles.count", "must be integer, not string"]);
     check_scenario_rejected("[obstacles]\nradius_min_m = -1.0", &["obstacles.radius_min_m", "must be > 0"]);
-    check_scenario_rejected("[camera]\nwidth_px = 32", &["camera", "only the [obstacles], [target] and [episode]"]);
+    check_scenario_rejected("[camera]\nwidth_px = 32", &["camera.width_px", "only [camera.noise] can change"]);
+    check_scenario_rejected("[reward]\ncollision_penalty = 1.0", &["reward", "cannot be set by a scenario"]);
+    check_scenario_rejected("[camera.noise]\nsigma = 0.1", &["camera.noise.sigma", "not a key"]);
+    check_scenario_rejected(
+        "[camera.noise]\ndropout_beyond_m = \"far\"",
+        &["camera.noise.dropout_beyond_m", "its type"],
+    );
     check_scenario_rejected("obstacles = 3", &["obstacles", "cannot be set"]);
     check_scenario_rejected("[episode\nmax_steps = 3", &["invalid config"]);
 }
