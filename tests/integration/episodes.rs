@@ -80,7 +80,7 @@ fn the_shipped_scenarios_change_the_task_and_bad_ones_are_named() {
     let teacher = models("teacher");
     let scenarios = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/scenarios");
     let plain = orchestrator::report::eval::evaluate::<MlpActorCritic>(&teacher, 4, true, 7, None).unwrap();
-    for name in ["dense-obstacles.toml", "fast-target.toml", "perturbed-dynamics.toml"] {
+    for name in ["dense-obstacles.toml", "fast-target.toml", "perturbed-dynamics.toml", "sparse-obstacles.toml"] {
         let path = scenarios.join(name);
         let report = orchestrator::report::eval::evaluate::<MlpActorCritic>(&teacher, 4, true, 7, Some(&path)).unwrap();
         assert_ne!(report.returns, plain.returns, "{name} changes the episodes");

@@ -189,3 +189,28 @@ fn a_heavier_quadrotor_sinks_on_the_nominal_hover_action_and_a_lighter_one_climb
     let (heavy, nominal, light) = (climb_after_a_second(1.2), climb_after_a_second(1.0), climb_after_a_second(0.8));
     assert!(heavy < nominal - 0.1 && light > nominal + 0.1, "climb: heavy {heavy}, nominal {nominal}, light {light}");
 }
+
+#[test]
+fn every_shipped_training_config_is_valid_and_the_robust_one_draws_the_task_the_quadrotor_and_the_noise() {
+    let configs = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs");
+    let mut read = 0;
+    for dir in [configs.clone(), configs.join("lab")] {
+        for entry in std::fs::read_dir(&dir).unwrap() {
+            let path = entry.unwrap().path();
+            if path.extension().is_some_and(|e| e == "toml") {
+                nets::TrainConfig::read(&path).unwrap_or_else(|e| panic!("{e}"));
+                read += 1;
+            }
+        }
+    }
+    assert!(read >= 3, "{read} configs");
+    let robust = nets::TrainConfig::read(&configs.join("robust.toml")).unwrap();
+    let r = &robust.sim.randomize;
+    assert!(r.draws_dynamics() && r.obstacle_count.is_some() && r.action_latency_steps.is_some(), "{r:?}");
+    assert!(robust.sim.camera.noise.is_on());
+    // Apart from its ranges and its sensor, the default task.
+    let mut nominal = robust.clone();
+    nominal.sim.randomize = RandomizeConfig::default();
+    nominal.sim.camera.noise = Default::default();
+    assert_eq!(nominal, nets::TrainConfig::default());
+}

@@ -51,6 +51,16 @@ pub struct SimReport {
     pub vecenv_speedup_2_threads: f64,
     /// Student-observation batch throughput on two threads over one thread.
     pub vecenv_speedup_2_threads_student: f64,
+    /// Teacher environment steps per second, one core, with every `[sim.randomize]` range on,
+    /// each at the config's own value, so that only the drawing and the drawn models cost.
+    pub env_steps_per_s_teacher_drawn: f64,
+    /// That over the same run's rate with every range off (alternated with it).
+    pub drawn_over_nominal: f64,
+    /// Microseconds per depth image with the noise of `configs/scenarios/perturbed-dynamics.toml`
+    /// laid over it.
+    pub noisy_depth_image_us: f64,
+    /// The noise's share of a depth image's time: noisy over exact (alternated), less one.
+    pub depth_noise_share: f64,
 }
 
 /// Runs every measurement; `quick` shortens them for smoke tests.
@@ -60,7 +70,7 @@ pub fn run(config: SimConfig, batch: usize, quick: bool) -> Result<SimReport, si
     let one = pool(1);
     let two = pool(2);
 
-    let view = crate::watch::console::View::new("bench sim", 5, "figures", 0);
+    let view = crate::watch::console::View::new("bench sim", 7, "figures", 0);
     let physics_substeps_per_s = one.install(|| best_rate(budget, || physics_substeps(&model, 20_000)));
     view.advance();
     // One and two threads alternate repetition by repetition, so that a slow spell of this shared
@@ -95,6 +105,10 @@ pub fn run(config: SimConfig, batch: usize, quick: bool) -> Result<SimReport, si
         4
     });
     view.advance();
+    let (env_steps_per_s_teacher_drawn, nominal_rate) = drawn_against_nominal(&model, batch, budget, &one);
+    view.advance();
+    let (noisy_images_per_s, exact_images_per_s) = noisy_against_exact(&model, &scenes, budget);
+    view.advance();
     Ok(SimReport {
         machine: Machine::current(),
         batch_envs: batch,
@@ -107,7 +121,70 @@ pub fn run(config: SimConfig, batch: usize, quick: bool) -> Result<SimReport, si
         depth_speedup_vs_parry: depth_images_per_s / depth_images_per_s_parry,
         vecenv_speedup_2_threads,
         vecenv_speedup_2_threads_student,
+        env_steps_per_s_teacher_drawn,
+        drawn_over_nominal: env_steps_per_s_teacher_drawn / nominal_rate,
+        noisy_depth_image_us: 1e6 / noisy_images_per_s,
+        depth_noise_share: exact_images_per_s / noisy_images_per_s - 1.0,
     })
+}
+
+/// Teacher env steps per second with every range of `[sim.randomize]` on at the config's own
+/// values, and with every range off, alternated on one thread.
+fn drawn_against_nominal(model: &SimModel, batch: usize, budget: Duration, one: &rayon::ThreadPool) -> (f64, f64) {
+    let c = &model.config;
+    let mut drawn = c.clone();
+    drawn.randomize = sim::config::RandomizeConfig {
+        obstacle_count: Some([c.obstacles.count; 2]),
+        obstacle_radius_scale: Some([1.0; 2]),
+        arena_scale: Some([1.0; 2]),
+        target_speed_max_m_s: Some([c.target.speed_max_m_s; 2]),
+        target_accel_max_m_s2: Some([c.target.accel_max_m_s2; 2]),
+        spawn_distance_m: Some([c.episode.spawn_distance_m; 2]),
+        mass_scale: Some([1.0; 2]),
+        inertia_scale: Some([1.0; 2]),
+        motor_time_constant_scale: Some([1.0; 2]),
+        thrust_coefficient_scale: Some([1.0; 2]),
+        rate_gain_scale: Some([1.0; 2]),
+        action_latency_steps: Some([c.quadrotor.action_latency_steps(); 2]),
+    };
+    let drawn = SimModel::new(drawn).expect("the config's own values are valid ranges");
+    let steps = (3200 / batch).max(1);
+    let (mut on, mut off) = (EnvBench::new(&drawn, batch, false), EnvBench::new(model, batch, false));
+    best_rates(budget / 2, || one.install(|| on.run(steps)), || one.install(|| off.run(steps)))
+}
+
+/// The shipped scenario whose depth noise the benchmark lays over its images.
+const PERTURBED_SCENARIO: &str = include_str!("../../../../configs/scenarios/perturbed-dynamics.toml");
+
+/// Depth images per second with the perturbed scenario's sensor noise and without, alternated.
+fn noisy_against_exact(model: &SimModel, scenes: &[(CameraPose, Vec<Sphere>, Sphere)], budget: Duration) -> (f64, f64) {
+    let perturbed = sim::Scenario::from_toml_str(PERTURBED_SCENARIO)
+        .and_then(|scenario| scenario.apply(&model.config))
+        .expect("the shipped perturbed scenario is valid");
+    let camera = sim::config::CameraConfig { noise: perturbed.camera.noise, ..model.config.camera.clone() };
+    let noise = sim::DepthNoise::new(&camera).expect("the noise is on");
+    let mut rng = <rand_pcg::Pcg64 as rand::SeedableRng>::seed_from_u64(2);
+    let mut image = vec![0.0f32; model.camera.pixels()];
+    let mut render = |noisy: bool| {
+        for (pose, obstacles, target) in scenes {
+            model.camera.render(pose, obstacles, target, &mut image);
+            if noisy {
+                noise.apply(&mut rng, model.camera.width, &mut image);
+            }
+            black_box(&image);
+        }
+        scenes.len() as u64
+    };
+    let mut rates = (0.0, 0.0);
+    let mut pair = || {
+        let noisy = rate(budget / 2, &mut || render(true));
+        let exact = rate(budget / 2, &mut || render(false));
+        rates = (f64::max(rates.0, noisy), f64::max(rates.1, exact));
+    };
+    for _ in 0..SPEEDUP_REPETITIONS {
+        pair();
+    }
+    rates
 }
 
 fn pool(threads: usize) -> rayon::ThreadPool {
@@ -244,6 +321,20 @@ impl SimReport {
                 format!("{:.2}x", self.vecenv_speedup_2_threads_student),
                 ">= 1.8x",
                 self.vecenv_speedup_2_threads_student >= 1.8,
+            ),
+            ("env_steps_per_s_teacher_drawn", fmt_rate(self.env_steps_per_s_teacher_drawn), "", true),
+            (
+                "drawn_over_nominal",
+                format!("{:.3}", self.drawn_over_nominal),
+                ">= 0.98 (drawing per episode costs nothing per step)",
+                self.drawn_over_nominal >= 0.98,
+            ),
+            ("noisy_depth_image_us", format!("{:.2}", self.noisy_depth_image_us), "", true),
+            (
+                "depth_noise_share",
+                format!("{:.0}%", 100.0 * self.depth_noise_share),
+                "<= 20% of a depth image",
+                self.depth_noise_share <= 0.20,
             ),
         ];
         let mut out = format!(
