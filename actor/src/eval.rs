@@ -11,6 +11,7 @@ use rand::SeedableRng;
 use rand_pcg::Pcg64;
 use sim::math::{Vec2, Vec3};
 use sim::obstacles::Sphere;
+pub use sim::reward::Ending;
 use sim::{ACTION_LEN, Env, ObsBuffers, OwnedBuffers, RewardTerms, SimConfig, SimModel, VecEnv};
 
 use crate::ActorError;
@@ -204,41 +205,6 @@ fn evaluate_with(
         occluded_step_fraction: occluded as f64 / steps.max(1) as f64,
         returns: done.iter().map(|d| d.0).collect(),
     })
-}
-
-/// How an episode ended.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Ending {
-    /// It reached the time limit.
-    TimeLimit,
-    /// The tracker hit an obstacle or the ground.
-    Collision,
-    /// The tracker left the distance band around the target.
-    DistanceBand,
-}
-
-impl Ending {
-    /// The ending of an episode whose last step scored `terms`, `truncated` if by the time limit.
-    pub fn of(terms: &RewardTerms, truncated: bool) -> Ending {
-        if truncated {
-            Ending::TimeLimit
-        } else if terms.collision < 0.0 {
-            Ending::Collision
-        } else {
-            Ending::DistanceBand
-        }
-    }
-}
-
-impl std::fmt::Display for Ending {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(match self {
-            Ending::TimeLimit => "reached the time limit",
-            Ending::Collision => "collided",
-            Ending::DistanceBand => "left the distance band",
-        })
-    }
 }
 
 /// Where things were at one moment of a recorded episode.

@@ -27,7 +27,7 @@ pub struct EvalArgs {
     /// Also write the report to this JSON file.
     #[arg(long)]
     pub json: Option<PathBuf>,
-    /// A scenario file (TOML: `[obstacles]`, `[target]`, `[episode]` changes to the task).
+    /// A scenario file (TOML: changes to `[obstacles]`, `[target]`, `[episode]`, `[quadrotor]`, `[camera.noise]`).
     #[arg(long)]
     pub scenario: Option<PathBuf>,
 }

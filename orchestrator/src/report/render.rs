@@ -24,7 +24,7 @@ pub struct RenderArgs {
     /// The episode: environment 0's first episode of `quadtrack eval --seed S`.
     #[arg(long, default_value_t = actor::eval::EVAL_SEED)]
     pub seed: u64,
-    /// A scenario file (TOML: `[obstacles]`, `[target]`, `[episode]` changes to the task).
+    /// A scenario file (TOML: changes to `[obstacles]`, `[target]`, `[episode]`, `[quadrotor]`, `[camera.noise]`).
     #[arg(long)]
     pub scenario: Option<PathBuf>,
     /// Sample actions from the policy instead of taking its mean.

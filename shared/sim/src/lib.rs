@@ -31,5 +31,5 @@ pub use config::{ConfigError, ConfigFileError, Scenario, SimConfig, TomlConfig};
 pub use depth_noise::DepthNoise;
 pub use env::{Env, SimModel, StepOutcome};
 pub use quadrotor::{ACTION_LEN, Action};
-pub use reward::RewardTerms;
+pub use reward::{Ending, RewardTerms};
 pub use vecenv::{BufferError, ObsBuffers, OwnedBuffers, StepBuffers, VecEnv};

@@ -72,3 +72,38 @@ pub fn reward(config: &RewardConfig, hfov_rad: Real, vfov_rad: Real, g: &StepGeo
 pub fn terminates(config: &RewardConfig, g: &StepGeometry) -> bool {
     g.collided || !(config.distance_min_m..=config.distance_max_m).contains(&g.distance_m)
 }
+
+/// How an episode ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Ending {
+    /// It reached the time limit.
+    TimeLimit,
+    /// The tracker hit an obstacle or the ground.
+    Collision,
+    /// The tracker left the distance band around the target.
+    DistanceBand,
+}
+
+impl Ending {
+    /// The ending of an episode whose last step scored `terms`, `truncated` if by the time limit.
+    pub fn of(terms: &RewardTerms, truncated: bool) -> Ending {
+        if truncated {
+            Ending::TimeLimit
+        } else if terms.collision < 0.0 {
+            Ending::Collision
+        } else {
+            Ending::DistanceBand
+        }
+    }
+}
+
+impl std::fmt::Display for Ending {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Ending::TimeLimit => "reached the time limit",
+            Ending::Collision => "collided",
+            Ending::DistanceBand => "left the distance band",
+        })
+    }
+}

@@ -1,0 +1,16 @@
+"""quadtrack from Python: the quadrotor target-tracking simulator as Gymnasium environments.
+
+`TrackingVectorEnv` is a `gymnasium.vector.VectorEnv` over the simulator's own batch of
+environments (Rust, stepped without the GIL); `TrackingEnv`, one of them, is registered as
+`gymnasium.make("quadtrack/Tracking-v0")`.
+"""
+
+import gymnasium
+
+from ._quadtrack import VecCore, __version__
+from .env import ENDINGS, OBSERVATIONS, REWARD_TERMS, TrackingEnv, TrackingVectorEnv
+
+__all__ = ["ENDINGS", "OBSERVATIONS", "REWARD_TERMS", "TrackingEnv", "TrackingVectorEnv", "VecCore", "__version__"]
+
+if "quadtrack/Tracking-v0" not in gymnasium.registry:
+    gymnasium.register(id="quadtrack/Tracking-v0", entry_point="quadtrack.env:TrackingEnv", max_episode_steps=None)

@@ -1,0 +1,57 @@
+"""The simulator's batch of environments (Rust), stepped with arrays the caller owns."""
+
+import numpy as np
+import numpy.typing as npt
+
+__version__: str
+
+class VecCore:
+    """A batch of tracking environments with one model; episodes reset on their own when they end."""
+
+    def __init__(self, num_envs: int, config_toml: str | None = None, scenario_toml: str | None = None) -> None:
+        """`num_envs` environments of the task of `config_toml` (a training config's text, or its
+        `[sim]` table's; None: the defaults) changed by `scenario_toml`. Raises ValueError naming
+        a bad field."""
+    @property
+    def num_envs(self) -> int:
+        """Environments in the batch."""
+    @property
+    def state_len(self) -> int:
+        """Floats of the teacher's state observation."""
+    @property
+    def proprio_len(self) -> int:
+        """Floats of the proprioception beside the depth image."""
+    @property
+    def depth_shape(self) -> tuple[int, int]:
+        """(height, width) of the depth image."""
+    @property
+    def action_len(self) -> int:
+        """Floats of an action."""
+    @property
+    def max_steps(self) -> int:
+        """Control steps of an episode before its time limit."""
+    @property
+    def control_dt_s(self) -> float:
+        """Seconds of one control step."""
+    def reset(self, seed: int) -> None:
+        """Starts every environment's first episode of a run seeded with `seed`."""
+    def observe(
+        self, state: npt.NDArray[np.float32], proprio: npt.NDArray[np.float32], depth: npt.NDArray[np.float32]
+    ) -> None:
+        """Writes the current observations into the arrays given (an empty array: not wanted)."""
+    def step(
+        self,
+        actions: npt.NDArray[np.float32],
+        state: npt.NDArray[np.float32],
+        proprio: npt.NDArray[np.float32],
+        depth: npt.NDArray[np.float32],
+        final_state: npt.NDArray[np.float32],
+        final_proprio: npt.NDArray[np.float32],
+        final_depth: npt.NDArray[np.float32],
+        reward: npt.NDArray[np.float32],
+        terms: npt.NDArray[np.float32],
+        terminated: npt.NDArray[np.bool_],
+        truncated: npt.NDArray[np.bool_],
+        ending: npt.NDArray[np.uint8],
+    ) -> None:
+        """Steps every environment without the GIL and writes the results into the arrays given."""

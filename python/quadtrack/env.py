@@ -1,0 +1,219 @@
+"""The tracking task as Gymnasium environments: `TrackingVectorEnv` over the simulator's own
+batch (`VecCore`), and `TrackingEnv`, one environment, for `gymnasium.make`."""
+
+from __future__ import annotations
+
+import os
+from typing import Any
+
+import gymnasium
+import numpy as np
+from gymnasium import spaces
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from ._quadtrack import VecCore
+
+#: The observations an environment can give.
+OBSERVATIONS = ("state", "depth", "both")
+
+#: The reward terms in `infos["reward_terms"]`, in the order the simulator writes them; they sum
+#: to the reward.
+REWARD_TERMS = ("visibility", "safe_distance", "occlusion", "collision")
+
+#: How an episode ended, by the code `VecCore.step` writes (0: it did not).
+ENDINGS = {1: "time_limit", 2: "collision", 3: "lost_target"}
+
+
+def _text(path: str | os.PathLike[str] | None, what: str) -> str | None:
+    if path is None:
+        return None
+    try:
+        with open(path, encoding="utf-8") as file:
+            return file.read()
+    except OSError as error:
+        raise ValueError(f"cannot read {what} {os.fspath(path)}: {error.strerror}") from None
+
+
+class TrackingVectorEnv(VectorEnv):
+    """`num_envs` quadrotors tracking a moving target through clutter: the task `quadtrack train`
+    trains on, with the same dynamics, reward and episodes (seed `s` gives the episodes of the
+    Rust vector environment of seed `s`).
+
+    `observation` is "state" (the teacher's state vector), "depth" (the student's depth image
+    and proprioception, a dict) or "both". `config` is a TOML file (a training config, whose
+    `[sim]` is used, or a simulator config); `scenario` a scenario file (`configs/scenarios/`).
+    Episodes reset in the step that ends them (`AutoresetMode.SAME_STEP`): that step returns the
+    next episode's first observation, and the ended one's last in `infos["final_obs"]`.
+
+    With `copy=False` the observation arrays returned are the environment's own buffers, which
+    the next `step` overwrites; with `copy=True` (the default) each step returns fresh arrays.
+    """
+
+    metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": []}
+
+    def __init__(
+        self,
+        num_envs: int = 1,
+        observation: str = "state",
+        config: str | os.PathLike[str] | None = None,
+        scenario: str | os.PathLike[str] | None = None,
+        copy: bool = True,
+    ) -> None:
+        if observation not in OBSERVATIONS:
+            raise ValueError(f"observation: must be one of {', '.join(OBSERVATIONS)}, not {observation!r}")
+        if not isinstance(num_envs, int) or num_envs < 1:
+            raise ValueError(f"num_envs: must be a positive integer, not {num_envs!r}")
+        self._core = VecCore(num_envs, _text(config, "config"), _text(scenario, "scenario"))
+        self.num_envs = num_envs
+        self.observation = observation
+        self.copy = copy
+        self.single_action_space = spaces.Box(-1.0, 1.0, (self._core.action_len,), np.float32)
+        self.action_space = batch_space(self.single_action_space, num_envs)
+        state = spaces.Box(-np.inf, np.inf, (self._core.state_len,), np.float32)
+        proprio = spaces.Box(-np.inf, np.inf, (self._core.proprio_len,), np.float32)
+        depth = spaces.Box(0.0, 1.0, self._core.depth_shape, np.float32)
+        self.single_observation_space = {
+            "state": state,
+            "depth": spaces.Dict({"proprio": proprio, "depth": depth}),
+            "both": spaces.Dict({"state": state, "proprio": proprio, "depth": depth}),
+        }[observation]
+        self.observation_space = batch_space(self.single_observation_space, num_envs)
+        wants_state, wants_depth = observation in ("state", "both"), observation in ("depth", "both")
+        n = num_envs
+
+        def buffer(wanted: bool, shape: tuple[int, ...]) -> np.ndarray:
+            return np.zeros((n, *shape) if wanted else (0,), np.float32)
+
+        self._obs = {
+            "state": buffer(wants_state, (self._core.state_len,)),
+            "proprio": buffer(wants_depth, (self._core.proprio_len,)),
+            "depth": buffer(wants_depth, self._core.depth_shape),
+        }
+        self._final = {key: np.zeros_like(value) for key, value in self._obs.items()}
+        self._reward = np.zeros(n, np.float32)
+        self._terms = np.zeros((n, len(REWARD_TERMS)), np.float32)
+        self._terminated = np.zeros(n, np.bool_)
+        self._truncated = np.zeros(n, np.bool_)
+        self._ending = np.zeros(n, np.uint8)
+        self._started = False
+
+    def _observation(self, source: dict[str, np.ndarray], index: int | None = None) -> Any:
+        """The observation in `source` (all environments', or environment `index`'s)."""
+        pick = (lambda a: a) if index is None else (lambda a: a[index])
+        copy = (lambda a: a.copy()) if self.copy or index is not None else (lambda a: a)
+        if self.observation == "state":
+            return copy(pick(source["state"]))
+        keys = ("proprio", "depth") if self.observation == "depth" else ("state", "proprio", "depth")
+        return {key: copy(pick(source[key])) for key in keys}
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
+        """Starts every environment's first episode; `seed` (an int of 0 to 2^64 - 1) gives
+        the same episodes as the Rust vector environment of that seed, None a fresh seed."""
+        if options:
+            raise ValueError(f"options: none are taken, got {sorted(options)}")
+        if seed is None:
+            seed = int(np.random.SeedSequence().generate_state(1, np.uint64)[0])
+        if not isinstance(seed, (int, np.integer)) or not 0 <= int(seed) < 2**64:
+            raise ValueError(f"seed: must be an integer in [0, 2^64), not {seed!r}")
+        self._core.reset(int(seed))
+        self._core.observe(self._obs["state"], self._obs["proprio"], self._obs["depth"])
+        self._started = True
+        return self._observation(self._obs), {}
+
+    def _actions(self, actions: Any) -> np.ndarray:
+        array = np.asarray(actions)
+        if not (np.issubdtype(array.dtype, np.floating) or np.issubdtype(array.dtype, np.integer)):
+            raise TypeError(f"actions: must be numbers (float32), not {array.dtype}")
+        expected = (self.num_envs, self._core.action_len)
+        if array.shape != expected:
+            raise ValueError(f"actions: expected shape {expected}, got {array.shape}")
+        array = np.ascontiguousarray(array, dtype=np.float32)
+        if not np.isfinite(array).all():
+            env, component = np.argwhere(~np.isfinite(array))[0]
+            raise ValueError(f"actions: not finite at environment {env}, component {component}")
+        return array
+
+    def step(self, actions: Any) -> tuple[Any, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        """One control step of every environment; actions in [-1, 1]^4 (values outside are
+        clipped): (thrust, body rate x, y, z)."""
+        if not self._started:
+            raise RuntimeError("step before reset: call reset() first")
+        actions = self._actions(actions)
+        o, f = self._obs, self._final
+        self._core.step(
+            actions, o["state"], o["proprio"], o["depth"], f["state"], f["proprio"], f["depth"],
+            self._reward, self._terms, self._terminated, self._truncated, self._ending,
+        )  # fmt: skip
+        return (
+            self._observation(o),
+            self._reward.astype(np.float64),
+            self._terminated.copy(),
+            self._truncated.copy(),
+            self._infos(),
+        )
+
+    def _infos(self) -> dict[str, Any]:
+        n = self.num_envs
+        every = np.ones(n, np.bool_)
+        terms = {name: self._terms[:, i].copy() for i, name in enumerate(REWARD_TERMS)}
+        terms.update({f"_{name}": every for name in REWARD_TERMS})
+        infos: dict[str, Any] = {"reward_terms": terms, "_reward_terms": every}
+        ended = self._ending != 0
+        if ended.any():
+            final_obs = np.full(n, None, dtype=object)
+            for i in np.flatnonzero(ended):
+                final_obs[i] = self._observation(self._final, int(i))
+            outcome = {name: self._ending == code for code, name in ENDINGS.items()}
+            outcome.update({f"_{name}": ended for name in ENDINGS.values()})
+            infos.update({"final_obs": final_obs, "_final_obs": ended, "final_info": outcome, "_final_info": ended})
+        return infos
+
+    def close_extras(self, **kwargs: Any) -> None:
+        """Nothing to release beyond the batch itself."""
+
+
+class TrackingEnv(gymnasium.Env):
+    """One tracking environment (`gymnasium.make("quadtrack/Tracking-v0")`): the vector
+    environment of one, its episode's end reported, and the next started, at `reset`."""
+
+    metadata = {"render_modes": []}
+
+    def __init__(
+        self,
+        observation: str = "state",
+        config: str | os.PathLike[str] | None = None,
+        scenario: str | os.PathLike[str] | None = None,
+    ) -> None:
+        self._vector = TrackingVectorEnv(1, observation, config, scenario)
+        self.observation_space = self._vector.single_observation_space
+        self.action_space = self._vector.single_action_space
+        self._pending: tuple[Any, dict[str, Any]] | None = None
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
+        """Starts an episode: with `seed`, the first of that seed; without, the next one."""
+        super().reset(seed=seed)
+        if seed is None and self._pending is not None:
+            obs, info = self._pending
+            self._pending = None
+            return obs, info
+        if seed is None:
+            seed = int(self.np_random.integers(0, 2**63))
+        obs, info = self._vector.reset(seed=seed, options=options)
+        return self._first(obs), info
+
+    def _first(self, batch: Any) -> Any:
+        return batch[0] if not isinstance(batch, dict) else {key: value[0] for key, value in batch.items()}
+
+    def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
+        """One control step; at an episode's end the observation is its last, and `reset()`
+        starts the next."""
+        obs, reward, terminated, truncated, infos = self._vector.step(np.asarray(action)[None])
+        info = {name: float(values[0]) for name, values in infos["reward_terms"].items() if not name.startswith("_")}
+        if terminated[0] or truncated[0]:
+            self._pending = (self._first(obs), {})
+            info.update({name: bool(flag[0]) for name, flag in infos["final_info"].items() if not name.startswith("_")})
+            obs = infos["final_obs"][0]
+        else:
+            obs = self._first(obs)
+        return obs, float(reward[0]), bool(terminated[0]), bool(truncated[0]), info

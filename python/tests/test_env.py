@@ -1,0 +1,189 @@
+"""The Gymnasium environments: spaces, Gymnasium's own checker, seeding, autoreset, the reward
+terms, a released GIL and bad input."""
+
+import threading
+import time
+from pathlib import Path
+
+import gymnasium
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import quadtrack
+
+CONFIGS = Path(__file__).resolve().parents[2] / "configs"
+
+
+def hover_actions(env, rng):
+    """Actions around hover, as a policy starts: thrust near the hover command, small rates."""
+    actions = rng.uniform(-0.2, 0.2, (env.num_envs, 4)).astype(np.float32)
+    actions[:, 0] += -0.7
+    return actions
+
+
+def test_spaces_and_dtypes_of_every_observation():
+    for observation in quadtrack.OBSERVATIONS:
+        env = quadtrack.TrackingVectorEnv(3, observation=observation)
+        obs, info = env.reset(seed=1)
+        assert env.observation_space.contains(obs), observation
+        assert env.action_space.shape == (3, 4) and env.action_space.dtype == np.float32
+        obs, reward, terminated, truncated, infos = env.step(np.zeros((3, 4), np.float32))
+        assert env.observation_space.contains(obs), observation
+        assert reward.shape == (3,) and terminated.dtype == np.bool_ and truncated.dtype == np.bool_
+    depth = quadtrack.TrackingVectorEnv(2, observation="depth").reset(seed=1)[0]["depth"]
+    assert depth.shape == (2, 48, 64) and depth.dtype == np.float32 and 0.0 <= depth.min() and depth.max() <= 1.0
+
+
+def test_the_single_environment_passes_gymnasiums_checker():
+    for observation in quadtrack.OBSERVATIONS:
+        env = gymnasium.make("quadtrack/Tracking-v0", observation=observation)
+        check_env(env.unwrapped, skip_render_check=True)
+
+
+def test_the_same_seed_gives_the_same_episodes_and_another_seed_others():
+    def rollout(seed):
+        env = quadtrack.TrackingVectorEnv(4, observation="both")
+        obs, _ = env.reset(seed=seed)
+        rng = np.random.default_rng(0)
+        frames = [obs["state"].copy()]
+        for _ in range(60):
+            obs, reward, *_ = env.step(hover_actions(env, rng))
+            frames.append(np.concatenate([obs["state"].ravel(), obs["depth"].ravel()[::97], reward]))
+        return frames
+
+    a, b, c = rollout(7), rollout(7), rollout(8)
+    assert all(np.array_equal(x, y) for x, y in zip(a, b))
+    assert not np.array_equal(a[0], c[0])
+
+
+def test_an_episode_that_ends_resets_in_the_same_step_and_reports_how_it_ended():
+    env = quadtrack.TrackingVectorEnv(2, observation="state")
+    env.reset(seed=3)
+    # No thrust: both quadrotors fall and hit the ground.
+    fall = np.tile(np.array([-1.0, 0.0, 0.0, 0.0], np.float32), (2, 1))
+    for step in range(200):
+        obs, reward, terminated, truncated, infos = env.step(fall)
+        if terminated.any():
+            break
+    else:
+        pytest.fail("no episode ended in 200 steps of free fall")
+    ended = terminated | truncated
+    assert np.array_equal(infos["_final_obs"], ended)
+    for i in np.flatnonzero(ended):
+        final = infos["final_obs"][i]
+        assert final.shape == (env.single_observation_space.shape[0],)
+        assert not np.array_equal(final, obs[i]), "the step returns the next episode's first observation"
+        assert infos["final_info"]["collision"][i] and infos["_final_info"][i]
+        assert infos["reward_terms"]["collision"][i] < 0
+    # The next step is the new episode's: the quadrotor is back in the air, flying.
+    obs, reward, terminated, truncated, infos = env.step(np.zeros((2, 4), np.float32))
+    assert not terminated[ended].any()
+
+
+def test_the_reward_terms_sum_to_the_reward():
+    env = quadtrack.TrackingVectorEnv(8)
+    env.reset(seed=5)
+    rng = np.random.default_rng(1)
+    for _ in range(100):
+        _, reward, _, _, infos = env.step(hover_actions(env, rng))
+        total = sum(infos["reward_terms"][name] for name in quadtrack.REWARD_TERMS)
+        np.testing.assert_allclose(total, reward, rtol=1e-5, atol=1e-6)
+
+
+def test_copy_false_returns_the_environments_own_buffers():
+    env = quadtrack.TrackingVectorEnv(2, copy=False)
+    first, _ = env.reset(seed=1)
+    second, *_ = env.step(np.zeros((2, 4), np.float32))
+    assert second is first, "one buffer, written in place"
+    copied = quadtrack.TrackingVectorEnv(2)
+    a, _ = copied.reset(seed=1)
+    b, *_ = copied.step(np.zeros((2, 4), np.float32))
+    assert b is not a
+
+
+def test_the_gil_is_released_while_the_environments_step():
+    env = quadtrack.TrackingVectorEnv(256, observation="depth")
+    env.reset(seed=1)
+    actions = np.zeros((256, 4), np.float32)
+    ticks = []
+    stop = threading.Event()
+
+    def count():
+        while not stop.is_set():
+            ticks.append(time.perf_counter())
+            time.sleep(0.0005)
+
+    thread = threading.Thread(target=count)
+    thread.start()
+    time.sleep(0.01)
+    start = time.perf_counter()
+    for _ in range(5):
+        env.step(actions)
+    end = time.perf_counter()
+    stop.set()
+    thread.join()
+    during = [t for t in ticks if start < t < end]
+    # With the GIL held the thread could not run at all during a step.
+    assert len(during) >= 5, f"{len(during)} ticks of another thread during {end - start:.3f} s of steps"
+
+
+def test_a_scenario_and_a_config_change_the_task():
+    plain = quadtrack.TrackingVectorEnv(4, observation="depth")
+    dense = quadtrack.TrackingVectorEnv(4, observation="depth", scenario=CONFIGS / "scenarios/dense-obstacles.toml")
+    robust = quadtrack.TrackingVectorEnv(4, observation="depth", config=CONFIGS / "robust.toml")
+    images = [env.reset(seed=2)[0]["depth"] for env in (plain, dense, robust)]
+    assert not np.array_equal(images[0], images[1])
+    assert not np.array_equal(images[0], images[2])
+    assert (images[2] == 0.0).any(), "the robust config's sensor drops pixels"
+
+
+@pytest.mark.parametrize(
+    "make, error, needle",
+    [
+        (lambda: quadtrack.TrackingVectorEnv(0), ValueError, "num_envs"),
+        (lambda: quadtrack.TrackingVectorEnv(1, observation="rgb"), ValueError, "observation"),
+        (lambda: quadtrack.TrackingVectorEnv(1, config="/nonexistent.toml"), ValueError, "cannot read config"),
+    ],
+)
+def test_bad_construction_raises_with_one_line(make, error, needle):
+    with pytest.raises(error) as raised:
+        make()
+    assert needle in str(raised.value) and "\n" not in str(raised.value)
+
+
+def test_bad_configs_and_scenarios_name_the_field(tmp_path):
+    cases = [
+        ("config", "[sim.obstacles]\ncont = 3\n", "cont"),
+        ("config", "[sim.reward]\ndistance_max_m = 0.5\n", "reward.distance_max_m"),
+        ("config", "[ppo_typo]\nx = 1\n[sim]\n", "ppo_typo"),
+        ("scenario", "[reward]\ncollision_penalty = 1.0\n", "cannot be set by a scenario"),
+        ("scenario", "[camera]\nwidth_px = 8\n", "camera.width_px"),
+    ]
+    for kind, text, needle in cases:
+        path = tmp_path / "bad.toml"
+        path.write_text(text)
+        with pytest.raises(ValueError) as raised:
+            quadtrack.TrackingVectorEnv(1, **{kind: path})
+        message = str(raised.value)
+        assert needle in message and "\n" not in message, (text, message)
+
+
+def test_bad_actions_and_a_step_before_reset_raise_with_one_line():
+    env = quadtrack.TrackingVectorEnv(2)
+    with pytest.raises(RuntimeError, match="step before reset"):
+        env.step(np.zeros((2, 4), np.float32))
+    env.reset(seed=1)
+    nan = np.zeros((2, 4), np.float32)
+    nan[1, 2] = np.nan
+    for actions, error, needle in [
+        (np.zeros((2, 3), np.float32), ValueError, "expected shape (2, 4)"),
+        (np.zeros(8, np.float32), ValueError, "expected shape"),
+        (np.array([["a"] * 4] * 2), TypeError, "must be numbers"),
+        (nan, ValueError, "not finite at environment 1, component 2"),
+    ]:
+        with pytest.raises(error) as raised:
+            env.step(actions)
+        assert needle in str(raised.value) and "\n" not in str(raised.value)
+    # Nothing was stepped by the refused calls, and float64 actions are taken.
+    env.step(np.zeros((2, 4), np.float64))
