@@ -533,8 +533,10 @@ pub(crate) fn assert_the_page_of_a_restarted_run(out: &Path) {
     let shown = seconds_of(&text);
     let run_clock = file_column(&out.join("curve.csv"), "run_wall_s").into_iter().fold(0.0, f64::max);
     let learners_own = *file_column(&out.join("curve.csv"), "wall_s").last().unwrap();
+    // The page writes seconds rounded under a minute and whole ones (floored) beyond.
+    let as_shown = |s: f64| if s < 60.0 { s.round() } else { s.floor() };
     assert!(
-        (shown - run_clock.floor()).abs() <= 1.0 && run_clock - learners_own > 1.0,
+        shown == as_shown(run_clock) && run_clock > learners_own,
         "elapsed on the page {shown} s ({text}); the run's clock {run_clock} s, the last learner's {learners_own} s"
     );
     for id in ["return", "env_steps_per_s"] {

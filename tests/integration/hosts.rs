@@ -140,7 +140,8 @@ pub(crate) fn join(child: &mut Child, limit: Duration, log: &Path) -> std::proce
 #[test]
 fn actors_on_two_other_hosts_join_over_zenoh_and_come_back_after_a_kill_and_a_network_cut() {
     let (run, dir) = unique("hosts");
-    let tag = format!("qt{}", std::process::id() % 100_000);
+    // Each test's tag ends in its own letter, so that neither is a prefix of the other's names.
+    let tag = format!("qt{}h", std::process::id() % 100_000);
     let [host_l, ns_a, ns_b] = match make_hosts(&tag) {
         Ok(hosts) => hosts,
         Err(why) => {

@@ -214,3 +214,20 @@ fn every_shipped_training_config_is_valid_and_the_robust_one_draws_the_task_the_
     nominal.sim.camera.noise = Default::default();
     assert_eq!(nominal, nets::TrainConfig::default());
 }
+
+#[test]
+fn a_policy_trained_with_randomisation_is_evaluated_on_the_nominal_task_with_its_own_sensor() {
+    let configs = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs");
+    let robust = nets::TrainConfig::read(&configs.join("robust.toml")).unwrap();
+    let nominal = orchestrator::report::eval::scenario_task(&robust, None).unwrap();
+    assert!(!nominal.randomize.any(), "no draw");
+    assert_eq!(nominal.camera.noise, robust.sim.camera.noise, "the policy's own sensor");
+    let mut exact = nominal.clone();
+    exact.camera.noise = Default::default();
+    assert_eq!(exact, SimConfig::default());
+    let perturbed = configs.join("scenarios/perturbed-dynamics.toml");
+    let task = orchestrator::report::eval::scenario_task(&robust, Some(&perturbed)).unwrap();
+    assert!(!task.randomize.any() && task.camera.noise.is_on());
+    assert_eq!(task.quadrotor.action_latency_steps(), 2);
+    assert!((task.quadrotor.mass_kg / SimConfig::default().quadrotor.mass_kg - 1.2).abs() < 1e-12);
+}

@@ -55,13 +55,16 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
     crate::files::emit_report(&line, json.as_deref(), &report)
 }
 
-/// The task a policy trained on `config` is tested on: its own, or with a scenario's changes.
+/// The task a policy trained on `config` is tested on: its nominal task (the config's, with
+/// every `[sim.randomize]` draw off, so that a policy trained with randomisation is judged on the
+/// same task as one trained without; its camera, the sensor's noise included, stays its own), or
+/// that with a scenario's changes.
 pub fn scenario_task(config: &TrainConfig, scenario: Option<&Path>) -> anyhow::Result<SimConfig> {
+    let mut nominal = config.sim.clone();
+    nominal.randomize = Default::default();
     Ok(match scenario {
-        Some(path) => {
-            Scenario::read(path)?.apply(&config.sim).with_context(|| format!("scenario {}", path.display()))?
-        }
-        None => config.sim.clone(),
+        Some(path) => Scenario::read(path)?.apply(&nominal).with_context(|| format!("scenario {}", path.display()))?,
+        None => nominal,
     })
 }
 

@@ -15,6 +15,9 @@ use crate::config::{CameraConfig, DepthNoiseConfig};
 /// Numbers in each table beyond an image's length: the offsets an image may start from.
 const OFFSETS: usize = 1 << 14;
 
+/// The widest image the noise takes (the camera's own limit).
+const MAX_WIDTH: usize = 4096;
+
 /// The seed the tables are drawn from (any fixed number: the tables are part of the model).
 const TABLE_SEED: u64 = 0xdec0_de5e_ed00_0001;
 
@@ -56,30 +59,38 @@ impl DepthNoise {
         let uniform = &self.uniform[rng.random_range(0..OFFSETS)..][..pixels];
         let c = &self.config;
         let (min, max) = (self.min_range_m, self.max_range_m);
-        let (sigma_0, sigma_2, jump, dropout) =
-            (c.sigma_m as f32, c.sigma_per_m as f32, c.edge_jump_m as f32, c.edge_dropout as f32);
+        let (sigma_0, sigma_2, dropout) = (c.sigma_m as f32, c.sigma_per_m as f32, c.edge_dropout as f32);
+        // An edge is a jump in normalised depth of more than this.
+        let jump = c.edge_jump_m as f32 / max;
         let beyond = c.dropout_beyond_m.map_or(f32::INFINITY, |m| m as f32);
         let step = c.quantisation_m as f32;
-        // Row-major, each pixel reading its right and lower neighbours, which come later and so
-        // are still exact when it reads them.
+        let inverse_step = if step > 0.0 { 1.0 / step } else { 0.0 };
+        let mut edge = [false; MAX_WIDTH];
+        let edge = &mut edge[..width];
         let height = pixels / width;
         for row in 0..height {
-            for col in 0..width {
-                let i = row * width + col;
-                let exact = image[i];
-                let right = if col + 1 < width { image[i + 1] } else { exact };
-                let below = if row + 1 < height { image[i + width] } else { exact };
-                let z = exact * max;
-                let at_edge = ((exact - right).abs() * max > jump) | ((exact - below).abs() * max > jump);
-                let missing = (z > beyond) | (at_edge & (uniform[i] < dropout));
-                let mut noisy = z + (sigma_0 + sigma_2 * z * z) * normal[i];
-                if step > 0.0 {
-                    // Rounding a positive number by truncation after adding a half, which vectorises.
-                    noisy = ((noisy / step + 0.5) as i32) as f32 * step;
+            // This row's edges first, from the exact depths of the row and of the one below (which
+            // this loop has not reached yet); then the row's pixels, each on its own.
+            let (upto, after) = image.split_at_mut((row + 1) * width);
+            let current = &mut upto[row * width..];
+            for (e, pair) in edge.iter_mut().zip(current.windows(2)) {
+                *e = (pair[0] - pair[1]).abs() > jump;
+            }
+            edge[width - 1] = false;
+            if let Some(below) = after.get(..width) {
+                for ((e, d), b) in edge.iter_mut().zip(current.iter()).zip(below) {
+                    *e |= (d - b).abs() > jump;
                 }
+            }
+            let row_noise = normal[row * width..][..width].iter().zip(&uniform[row * width..][..width]);
+            for ((d, &at_edge), (&n, &u)) in current.iter_mut().zip(edge.iter()).zip(row_noise) {
+                let z = *d * max;
+                let noisy = z + (sigma_0 + sigma_2 * z * z) * n;
+                let stepped = if step > 0.0 { (noisy * inverse_step).round_ties_even() * step } else { noisy };
                 // The sky (no ray hit, 1) has no depth to be wrong about.
-                let depth = if exact >= 1.0 { max } else { noisy.clamp(min, max) };
-                image[i] = if missing { 0.0 } else { depth / max };
+                let depth = if *d >= 1.0 { max } else { stepped.clamp(min, max) };
+                let missing = (z > beyond) | (at_edge & (u < dropout));
+                *d = if missing { 0.0 } else { depth / max };
             }
         }
     }
