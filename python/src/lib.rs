@@ -83,7 +83,11 @@ struct VecCore {
     num_envs: usize,
     /// None until the first reset.
     envs: Option<VecEnv>,
+    /// The last step's reward terms and end flags as the simulator writes them, kept between
+    /// steps so that a step allocates nothing.
     terms: Vec<RewardTerms>,
+    terminated: Vec<u8>,
+    truncated: Vec<u8>,
 }
 
 #[pymethods]
@@ -97,7 +101,14 @@ impl VecCore {
             return Err(refused("num_envs: must be at least 1"));
         }
         let model = SimModel::new(sim_config(config_toml, scenario_toml)?).map_err(refused)?;
-        Ok(VecCore { model, num_envs, envs: None, terms: vec![RewardTerms::default(); num_envs] })
+        Ok(VecCore {
+            model,
+            num_envs,
+            envs: None,
+            terms: vec![RewardTerms::default(); num_envs],
+            terminated: vec![0; num_envs],
+            truncated: vec![0; num_envs],
+        })
     }
 
     /// Environments in the batch.
@@ -209,7 +220,6 @@ impl VecCore {
         if [reward.len(), terminated.len(), truncated.len(), ending.len(), terms_out.len() / TERMS] != [n; 5] {
             return Err(refused("reward, terms, terminated, truncated, ending: must hold num_envs (x 4) elements"));
         }
-        let (mut ended, mut timed_out) = (vec![0u8; n], vec![0u8; n]);
         let buffers = StepBuffers {
             obs: ObsBuffers {
                 teacher: slice_of(&mut state, "state", n * TEACHER_LEN)?,
@@ -223,15 +233,15 @@ impl VecCore {
             },
             reward,
             reward_terms: &mut self.terms,
-            terminated: &mut ended,
-            truncated: &mut timed_out,
+            terminated: &mut self.terminated,
+            truncated: &mut self.truncated,
         };
         let envs = self.envs.as_mut().expect("checked above");
         py.detach(|| envs.step(actions, buffers)).map_err(refused)?;
         for (i, t) in self.terms.iter().enumerate() {
             terms_out[i * TERMS..(i + 1) * TERMS].copy_from_slice(&[t.visibility, t.safe_distance, t.occlusion, t.collision]);
-            terminated[i] = ended[i] != 0;
-            truncated[i] = timed_out[i] != 0;
+            terminated[i] = self.terminated[i] != 0;
+            truncated[i] = self.truncated[i] != 0;
             ending[i] = ending_code(t, terminated[i], truncated[i]);
         }
         Ok(())

@@ -81,7 +81,7 @@ fn each_episode_draws_its_task_within_the_ranges_and_as_its_seed_says() {
         assert!(within(tau, r.motor_time_constant_scale.unwrap()), "{q:?}");
         let thrust = q.thrust_coefficient_n_s2 / nominal.thrust_coefficient_n_s2;
         assert!(within(thrust, r.thrust_coefficient_scale.unwrap()), "{q:?}");
-        latencies.push(task.action_latency_steps);
+        latencies.push(task.quadrotor.action_latency_steps());
         // The drawn quadrotor is the one that flies: it spawns with the motor speed at which its
         // own mass and rotors hover.
         let hover = (q.mass_kg * q.gravity_m_s2 / 4.0 / q.thrust_coefficient_n_s2).sqrt();
@@ -146,9 +146,11 @@ fn latency_applies_each_action_as_many_steps_late_and_holds_zero_thrust_before_t
     let at_once = |config: &mut SimConfig| config.quadrotor.action_one_step_late = false;
     for latency in 0..=2u32 {
         let mut delayed = SimConfig::default();
-        delayed.quadrotor.action_one_step_late = latency > 0;
-        delayed.quadrotor.extra_action_latency_steps = latency.saturating_sub(1);
-        assert_eq!(delayed.quadrotor.action_latency_steps(), latency);
+        delayed.quadrotor.set_action_latency_steps(latency);
+        assert_eq!(
+            (delayed.quadrotor.action_one_step_late, delayed.quadrotor.extra_action_latency_steps),
+            (latency > 0, latency.saturating_sub(1))
+        );
         let mut immediate = SimConfig::default();
         at_once(&mut immediate);
         let shifted: Vec<sim::Action> =
@@ -167,7 +169,7 @@ fn latency_applies_each_action_as_many_steps_late_and_holds_zero_thrust_before_t
         config
     };
     let model = SimModel::new(drawn(2)).unwrap();
-    assert_eq!(Env::new(&model, 5, 0).task(&model).action_latency_steps, 2);
+    assert_eq!(Env::new(&model, 5, 0).task(&model).quadrotor.action_latency_steps(), 2);
     let shifted: Vec<sim::Action> =
         [zero, zero].into_iter().chain(actions.iter().copied()).take(actions.len()).collect();
     assert_eq!(trajectory(&drawn(2), &actions), trajectory(&drawn(0), &shifted), "a drawn latency of 2");

@@ -75,10 +75,8 @@ pub struct EpisodeTask {
     pub obstacles: ObstacleConfig,
     /// The tracker's distance from the target at the start.
     pub spawn_distance_m: f64,
-    /// The tracker quadrotor: its body, motors and controller.
+    /// The tracker quadrotor: its body, motors, controller and action latency.
     pub quadrotor: QuadrotorConfig,
-    /// Control steps between an action and the step that applies it.
-    pub action_latency_steps: u32,
 }
 
 impl EpisodeTask {
@@ -89,7 +87,6 @@ impl EpisodeTask {
             obstacles: config.obstacles.clone(),
             spawn_distance_m: config.episode.spawn_distance_m,
             quadrotor: config.quadrotor.clone(),
-            action_latency_steps: config.quadrotor.action_latency_steps(),
         }
     }
 }
@@ -161,7 +158,7 @@ impl RandomizeConfig {
             q.rate_gain_per_s = q.rate_gain_per_s.map(|k| k * scale);
         }
         if let Some(range) = self.action_latency_steps {
-            task.action_latency_steps = integer(range, &mut uniform);
+            q.set_action_latency_steps(integer(range, &mut uniform));
         }
         task
     }
@@ -283,6 +280,13 @@ impl QuadrotorConfig {
     /// Control steps between a policy's action and the step that applies it.
     pub fn action_latency_steps(&self) -> u32 {
         u32::from(self.action_one_step_late) + self.extra_action_latency_steps
+    }
+
+    /// Sets the latency to `steps` control steps: the late action for the first, extra steps
+    /// beyond it.
+    pub fn set_action_latency_steps(&mut self, steps: u32) {
+        self.action_one_step_late = steps > 0;
+        self.extra_action_latency_steps = steps.saturating_sub(1);
     }
 }
 

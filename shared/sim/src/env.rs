@@ -100,11 +100,9 @@ pub struct Env {
     /// This episode's obstacles.
     pub obstacles: Vec<Sphere>,
     blockers: Vec<Blocker>,
-    /// The commands of the actions not yet applied, oldest first: the first `latency` of them
-    /// ([`crate::config::QuadrotorConfig::action_latency_steps`]).
+    /// The commands of the actions not yet applied, oldest first: as many as the episode's
+    /// quadrotor has steps of latency ([`crate::config::QuadrotorConfig::action_latency_steps`]).
     pending: [Command; MAX_ACTION_LATENCY_STEPS as usize],
-    /// Control steps between an action and the step that applies it, in this episode.
-    latency: u32,
     /// Control steps taken in this episode.
     pub step_count: u32,
     /// Index of the current episode of this environment, from 0.
@@ -132,7 +130,6 @@ impl Env {
             obstacles: Vec::with_capacity(count),
             blockers: Vec::with_capacity(count),
             pending: [model.quadrotor.zero_command(); MAX_ACTION_LATENCY_STEPS as usize],
-            latency: 0,
             step_count: 0,
             episode: 0,
             run_seed,
@@ -189,17 +186,16 @@ impl Env {
         let arena = task.obstacles.arena_size_m;
         target::plan(&task.target, model.control_dt_s(), arena, &self.blockers, rng, &mut self.target);
         let yaw = (-offset.y).atan2(-offset.x);
-        self.latency = task.action_latency_steps;
         let quadrotor = quadrotor_of(self.drawn.as_deref(), model);
         self.quad = quadrotor.hovering(tracker, yaw, c.quadrotor.spawn_motors_at_hover);
         self.pending = [quadrotor.zero_command(); MAX_ACTION_LATENCY_STEPS as usize];
         self.step_count = 0;
     }
 
-    /// The command this step applies: `wanted`'s own without latency, else the oldest pending
-    /// one, `wanted` joining the queue.
-    fn delayed(&mut self, wanted: Command) -> Command {
-        match self.latency as usize {
+    /// The command this step applies with `latency` steps of it: `wanted` itself without
+    /// latency, else the oldest pending one, `wanted` joining the queue.
+    fn delayed(&mut self, latency: u32, wanted: Command) -> Command {
+        match latency as usize {
             0 => wanted,
             latency => {
                 let applied = self.pending[0];
@@ -214,7 +210,8 @@ impl Env {
     pub fn step(&mut self, model: &SimModel, action: &Action) -> StepOutcome {
         let c = &model.config;
         let wanted = quadrotor_of(self.drawn.as_deref(), model).command_from_action(action);
-        let command = self.delayed(wanted);
+        let latency = self.drawn.as_ref().map_or(&c.quadrotor, |drawn| &drawn.task.quadrotor).action_latency_steps();
+        let command = self.delayed(latency, wanted);
         quadrotor_of(self.drawn.as_deref(), model).step(&mut self.quad, &command);
         let (target_config, arena) = match &self.drawn {
             Some(drawn) => (&drawn.task.target, drawn.task.obstacles.arena_size_m),

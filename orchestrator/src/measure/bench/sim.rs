@@ -89,13 +89,7 @@ pub fn run(config: SimConfig, batch: usize, quick: bool) -> Result<SimReport, si
 
     let scenes = spawn_scenes(&model, 64);
     let mut image = vec![0.0f32; model.camera.pixels()];
-    let depth_images_per_s = best_rate(budget, || {
-        for (pose, obstacles, target) in &scenes {
-            model.camera.render(pose, obstacles, target, &mut image);
-            black_box(&image);
-        }
-        scenes.len() as u64
-    });
+    let depth_images_per_s = best_rate(budget, || render_scenes(&model, &scenes, &mut image, None));
     view.advance();
     let depth_images_per_s_parry = best_rate(budget, || {
         for (pose, obstacles, target) in scenes.iter().take(4) {
@@ -164,27 +158,29 @@ fn noisy_against_exact(model: &SimModel, scenes: &[(CameraPose, Vec<Sphere>, Sph
     let camera = sim::config::CameraConfig { noise: perturbed.camera.noise, ..model.config.camera.clone() };
     let noise = sim::DepthNoise::new(&camera).expect("the noise is on");
     let mut rng = <rand_pcg::Pcg64 as rand::SeedableRng>::seed_from_u64(2);
-    let mut image = vec![0.0f32; model.camera.pixels()];
-    let mut render = |noisy: bool| {
-        for (pose, obstacles, target) in scenes {
-            model.camera.render(pose, obstacles, target, &mut image);
-            if noisy {
-                noise.apply(&mut rng, model.camera.width, &mut image);
-            }
-            black_box(&image);
+    let (mut noisy, mut exact) = (vec![0.0f32; model.camera.pixels()], vec![0.0f32; model.camera.pixels()]);
+    best_rates(
+        budget / 2,
+        || render_scenes(model, scenes, &mut noisy, Some((&noise, &mut rng))),
+        || render_scenes(model, scenes, &mut exact, None),
+    )
+}
+
+/// Renders every scene into `image`, with `noise` laid over each if given; returns the images.
+fn render_scenes(
+    model: &SimModel,
+    scenes: &[(CameraPose, Vec<Sphere>, Sphere)],
+    image: &mut [f32],
+    mut noise: Option<(&sim::DepthNoise, &mut rand_pcg::Pcg64)>,
+) -> u64 {
+    for (pose, obstacles, target) in scenes {
+        model.camera.render(pose, obstacles, target, image);
+        if let Some((noise, rng)) = &mut noise {
+            noise.apply(*rng, model.camera.width, image);
         }
-        scenes.len() as u64
-    };
-    let mut rates = (0.0, 0.0);
-    let mut pair = || {
-        let noisy = rate(budget / 2, &mut || render(true));
-        let exact = rate(budget / 2, &mut || render(false));
-        rates = (f64::max(rates.0, noisy), f64::max(rates.1, exact));
-    };
-    for _ in 0..SPEEDUP_REPETITIONS {
-        pair();
+        black_box(&image);
     }
-    rates
+    scenes.len() as u64
 }
 
 fn pool(threads: usize) -> rayon::ThreadPool {
