@@ -294,3 +294,53 @@ pub fn record_episode<P: ActorCritic>(
         }
     }
 }
+
+/// A short rollout of a policy's mean actions from a known seed: the raw observations it saw and
+/// the means it gave. Shipped inside an export, it lets any other runtime of the policy (the
+/// Python package, an ONNX graph on a drone) check itself against this one, and the Python
+/// environment check its episodes against this simulator's.
+#[derive(Debug, Clone)]
+pub struct Probe {
+    /// Environments side by side.
+    pub envs: usize,
+    /// Control steps recorded.
+    pub steps: usize,
+    /// The seed the environments were built with.
+    pub seed: u64,
+    /// The teacher's state rows, `[steps * envs, TEACHER_LEN]` (empty for a student).
+    pub teacher: Vec<f32>,
+    /// The student's proprioception rows, `[steps * envs, PROPRIO_LEN]` (empty for a teacher).
+    pub proprio: Vec<f32>,
+    /// The student's depth images, `[steps * envs, height * width]` (empty for a teacher).
+    pub depth: Vec<f32>,
+    /// The policy's mean actions, `[steps * envs, ACTION_LEN]`: also the actions executed.
+    pub means: Vec<f32>,
+}
+
+/// Runs `steps` control steps of `model`'s mean actions in `envs` environments seeded with
+/// `seed`, normalising as the run's config says, and keeps what went in and came out.
+pub fn probe<P: ActorCritic>(
+    config: &TrainConfig,
+    model: &P,
+    obs_rms: &RunningMeanStd,
+    envs: usize,
+    steps: usize,
+    seed: u64,
+) -> Result<Probe, ActorError> {
+    let rms = config.ppo.normalize_obs.then_some(obs_rms);
+    let policy = model.valid();
+    let (teacher, student) = (P::STAGE == Stage::Teacher, P::STAGE == Stage::Student);
+    let mut batch = VecEnv::new(SimModel::new(config.sim.clone())?, envs, seed);
+    let mut out = OwnedBuffers::new(&batch, teacher, student);
+    let mut probe = Probe { envs, steps, seed, teacher: vec![], proprio: vec![], depth: vec![], means: vec![] };
+    batch.observe(ObsBuffers { teacher: &mut out.teacher, proprio: &mut out.proprio, depth: &mut out.depth })?;
+    for _ in 0..steps {
+        let means = mean_actions(&policy, rms, &out, envs);
+        probe.teacher.extend_from_slice(&out.teacher);
+        probe.proprio.extend_from_slice(&out.proprio);
+        probe.depth.extend_from_slice(&out.depth);
+        batch.step(&means, out.step_buffers())?;
+        probe.means.extend_from_slice(&means);
+    }
+    Ok(probe)
+}

@@ -2,15 +2,20 @@
 
 `TrackingVectorEnv` is a `gymnasium.vector.VectorEnv` over the simulator's own batch of
 environments (Rust, stepped without the GIL); `TrackingEnv`, one of them, is registered as
-`gymnasium.make("quadtrack/Tracking-v0")`.
+`gymnasium.make("quadtrack/Tracking-v0")`. `Policy.load` runs a trained checkpoint's policy
+(as an ONNX graph, with onnxruntime) and `evaluate` judges it as `quadtrack eval` does.
 """
 
 import gymnasium
 
 from ._quadtrack import VecCore, __version__
 from .env import ENDINGS, OBSERVATIONS, REWARD_TERMS, TrackingEnv, TrackingVectorEnv
+from .policy import EVAL_SEED, Policy, evaluate
 
-__all__ = ["ENDINGS", "OBSERVATIONS", "REWARD_TERMS", "TrackingEnv", "TrackingVectorEnv", "VecCore", "__version__"]
+__all__ = [
+    "ENDINGS", "EVAL_SEED", "OBSERVATIONS", "REWARD_TERMS", "Policy", "TrackingEnv", "TrackingVectorEnv", "VecCore",
+    "__version__", "evaluate",
+]  # fmt: skip
 
 if "quadtrack/Tracking-v0" not in gymnasium.registry:
     gymnasium.register(id="quadtrack/Tracking-v0", entry_point="quadtrack.env:TrackingEnv", max_episode_steps=None)

@@ -542,7 +542,7 @@ fn safetensors_export_holds_every_parameter_in_pytorch_layout() {
     let config = tiny_config();
     let device = Device::flex().autodiff();
     let state = RunState::<MlpActorCritic>::init(&config, &device).unwrap();
-    let bytes = learner::export::to_safetensors(&state.model, &state.obs_rms, Default::default()).unwrap();
+    let bytes = learner::export::to_safetensors(&state.model, &state.obs_rms, vec![], Default::default()).unwrap();
     let file = safetensors::SafeTensors::deserialize(&bytes).unwrap();
     let shape = |name: &str| file.tensor(name).unwrap_or_else(|e| panic!("{name}: {e}")).shape().to_vec();
     // Hidden 64 x 64 on the 50-float state: nn.Linear weights are [out, in].
@@ -699,6 +699,33 @@ fn the_shipped_teacher_loads_and_tracks() {
     // Eight episodes of a policy that evaluates at -0.92 over 256: a broken load would lose the
     // target within a few dozen steps (about -10).
     assert!(report.mean_return > -5.0 && report.mean_length > 300.0, "{report:?}");
+}
+
+#[test]
+fn the_shipped_exports_are_their_checkpoints_with_a_probe_of_their_own_rollout() {
+    use orchestrator::report::export::{ExportArgs, run};
+    for stage in ["teacher", "student", "teacher-robust", "student-robust"] {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../models").join(stage);
+        let out = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("export-{stage}-{}.safetensors", std::process::id()));
+        run(ExportArgs { checkpoint: dir.clone(), out: Some(out.clone()) }).unwrap();
+        let (fresh, shipped) = (std::fs::read(&out).unwrap(), std::fs::read(dir.join("policy.safetensors")).unwrap());
+        std::fs::remove_file(&out).unwrap();
+        let (fresh, shipped) = (
+            safetensors::SafeTensors::deserialize(&fresh).unwrap(),
+            safetensors::SafeTensors::deserialize(&shipped).unwrap(),
+        );
+        let mut names = fresh.names();
+        names.sort();
+        let mut shipped_names = shipped.names();
+        shipped_names.sort();
+        // The Python package checks its policy and environment against the probe (python/tests).
+        assert_eq!(names, shipped_names, "{stage}: the shipped export is `quadtrack export`'s");
+        assert!(names.iter().any(|n| *n == "probe.action_mean"), "{names:?}");
+        for name in names {
+            let (a, b) = (fresh.tensor(name).unwrap(), shipped.tensor(name).unwrap());
+            assert!(a.shape() == b.shape() && a.data() == b.data(), "{stage}: {name} differs from a fresh export");
+        }
+    }
 }
 
 /// Removes the file sums from a checkpoint's `state.json`, as checkpoints written before them.
