@@ -55,3 +55,7 @@ class VecCore:
         ending: npt.NDArray[np.uint8],
     ) -> None:
         """Steps every environment without the GIL and writes the results into the arrays given."""
+    def step_random(self, steps: int, seed: int, state: bool, depth: bool) -> None:
+        """Steps every environment `steps` times with uniform random actions drawn in Rust, without
+        the GIL, writing the observations asked for into buffers of its own: the simulator's own
+        rate, for `python/bench.py`."""

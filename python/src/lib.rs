@@ -7,7 +7,12 @@ use numpy::{PyReadonlyArray2, PyReadwriteArray1, PyReadwriteArray2, PyReadwriteA
 use pyo3::exceptions::{PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
 use sim::obs::{PROPRIO_LEN, TEACHER_LEN};
-use sim::{ACTION_LEN, ConfigError, ObsBuffers, RewardTerms, Scenario, SimConfig, SimModel, StepBuffers, TomlConfig, VecEnv};
+use rand::{Rng, SeedableRng};
+use rand_pcg::Pcg64;
+use sim::{
+    ACTION_LEN, ConfigError, ObsBuffers, OwnedBuffers, RewardTerms, Scenario, SimConfig, SimModel, StepBuffers, TomlConfig,
+    VecEnv,
+};
 
 /// The sections of a training config (`quadtrack train --config`); the environment reads its
 /// `[sim]` and leaves the rest to training.
@@ -245,6 +250,26 @@ impl VecCore {
             ending[i] = ending_code(t, terminated[i], truncated[i]);
         }
         Ok(())
+    }
+
+    /// Steps every environment `steps` times with uniform random actions drawn in Rust (from
+    /// `seed`), without the GIL, writing the observations asked for into buffers of its own and
+    /// returning nothing: the simulator's own rate, beside which `python/bench.py` times `step`.
+    #[pyo3(signature = (steps, seed, state, depth))]
+    fn step_random(&mut self, py: Python<'_>, steps: usize, seed: u64, state: bool, depth: bool) -> PyResult<()> {
+        let n = self.num_envs;
+        let envs = self.envs.as_mut().ok_or_else(|| PyRuntimeError::new_err("step before reset: call reset() first"))?;
+        py.detach(|| {
+            let mut rng = Pcg64::seed_from_u64(seed);
+            let mut out = OwnedBuffers::new(envs, state, depth);
+            let mut actions = vec![0.0f32; n * ACTION_LEN];
+            for _ in 0..steps {
+                actions.iter_mut().for_each(|a| *a = rng.random_range(-1.0..=1.0));
+                envs.step(&actions, out.step_buffers())?;
+            }
+            Ok::<(), sim::BufferError>(())
+        })
+        .map_err(refused)
     }
 }
 

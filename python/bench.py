@@ -1,0 +1,84 @@
+"""The Python API's speed against the simulator's own: environment steps per second through
+`TrackingVectorEnv.step` (random actions drawn with numpy, as a user's loop would) and through
+`VecCore.step_random` (the same batch stepped in Rust, random actions drawn there), for the state
+and the depth observation, 1 and 64 environments. The two are alternated, best of `--rounds`
+each, in one run, and the machine is printed.
+
+    python python/bench.py [--json docs/bench_python.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import time
+
+import numpy as np
+
+import quadtrack
+
+
+def machine() -> str:
+    """The CPU's model name and the cores this process may use."""
+    model = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as cpuinfo:
+            model = next(line.split(":", 1)[1].strip() for line in cpuinfo if line.startswith("model name"))
+    except (OSError, StopIteration):
+        pass
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return f"{model} ({cores} cores, {platform.system().lower()} {platform.machine()})"
+
+
+def python_rate(env: quadtrack.TrackingVectorEnv, steps: int, rng: np.random.Generator) -> float:
+    """Environment steps per second through `step`, random actions drawn each step."""
+    start = time.perf_counter()
+    for _ in range(steps):
+        env.step(rng.uniform(-1.0, 1.0, (env.num_envs, 4)).astype(np.float32))
+    return steps * env.num_envs / (time.perf_counter() - start)
+
+
+def native_rate(env: quadtrack.TrackingVectorEnv, steps: int, observation: str) -> float:
+    """Environment steps per second of the same batch stepped in Rust."""
+    start = time.perf_counter()
+    env._core.step_random(steps, 7, observation == "state", observation == "depth")
+    return steps * env.num_envs / (time.perf_counter() - start)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--json", help="also write the results to this file")
+    parser.add_argument("--rounds", type=int, default=5, help="alternations of the two; the best of each counts")
+    parser.add_argument("--seconds", type=float, default=0.5, help="about how long each timing runs")
+    args = parser.parse_args()
+    print(f"machine: {machine()}")
+    rows = []
+    for observation in ("state", "depth"):
+        for num_envs in (1, 64):
+            env = quadtrack.TrackingVectorEnv(num_envs, observation, copy=False)
+            env.reset(seed=1)
+            rng = np.random.default_rng(1)
+            # Steps for about `seconds` of each, from a short first timing.
+            steps = max(10, int(args.seconds * python_rate(env, 20, rng) / num_envs))
+            best_python = best_native = 0.0
+            for _ in range(args.rounds):
+                best_python = max(best_python, python_rate(env, steps, rng))
+                best_native = max(best_native, native_rate(env, steps, observation))
+            row = {
+                "observation": observation,
+                "num_envs": num_envs,
+                "python_steps_per_s": best_python,
+                "rust_steps_per_s": best_native,
+                "python_over_rust": best_python / best_native,
+            }
+            rows.append(row)
+            print(f"{observation:5} {num_envs:3} envs: Python {best_python:11,.0f} steps/s, Rust {best_native:11,.0f}, ratio {row['python_over_rust']:.2f}")
+    if args.json:
+        with open(args.json, "w", encoding="utf-8") as file:
+            json.dump({"machine": machine(), "rows": rows}, file, indent=2)
+
+
+if __name__ == "__main__":
+    main()
