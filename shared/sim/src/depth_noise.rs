@@ -15,11 +15,11 @@ use crate::config::{CameraConfig, DepthNoiseConfig};
 /// Numbers in each table beyond an image's length: the offsets an image may start from.
 const OFFSETS: usize = 1 << 14;
 
-/// The widest image the noise takes (the camera's own limit).
-const MAX_WIDTH: usize = 4096;
-
 /// The seed the tables are drawn from (any fixed number: the tables are part of the model).
 const TABLE_SEED: u64 = 0xdec0_de5e_ed00_0001;
+
+/// The widest image the noise takes (the camera's own limit).
+const MAX_WIDTH: usize = 4096;
 
 /// The noise model of one camera, with its tables.
 #[derive(Debug, Clone)]
@@ -65,6 +65,7 @@ impl DepthNoise {
         let beyond = c.dropout_beyond_m.map_or(f32::INFINITY, |m| m as f32);
         let step = c.quantisation_m as f32;
         let inverse_step = if step > 0.0 { 1.0 / step } else { 0.0 };
+        let inverse_max = 1.0 / max;
         let mut edge = [false; MAX_WIDTH];
         let edge = &mut edge[..width];
         let height = pixels / width;
@@ -72,7 +73,7 @@ impl DepthNoise {
             // This row's edges first, from the exact depths of the row and of the one below (which
             // this loop has not reached yet); then the row's pixels, each on its own.
             let (upto, after) = image.split_at_mut((row + 1) * width);
-            let current = &mut upto[row * width..];
+            let current = &mut upto[row * width..][..width];
             for (e, pair) in edge.iter_mut().zip(current.windows(2)) {
                 *e = (pair[0] - pair[1]).abs() > jump;
             }
@@ -82,15 +83,22 @@ impl DepthNoise {
                     *e |= (d - b).abs() > jump;
                 }
             }
-            let row_noise = normal[row * width..][..width].iter().zip(&uniform[row * width..][..width]);
-            for ((d, &at_edge), (&n, &u)) in current.iter_mut().zip(edge.iter()).zip(row_noise) {
-                let z = *d * max;
-                let noisy = z + (sigma_0 + sigma_2 * z * z) * n;
+            // Indexed over slices of one length, without branches, clamped by comparisons (which
+            // compile to single min/max instructions, where `clamp` keeps its check of the bounds
+            // in the loop and `f32::max` a fix-up for NaN), and multiplied rather than divided, so
+            // that the loop compiles to fast vector code.
+            let (normal, uniform) = (&normal[row * width..][..width], &uniform[row * width..][..width]);
+            let edge = &edge[..width];
+            for i in 0..width {
+                let exact = current[i];
+                let z = exact * max;
+                let noisy = z + (sigma_0 + sigma_2 * z * z) * normal[i];
                 let stepped = if step > 0.0 { (noisy * inverse_step).round_ties_even() * step } else { noisy };
                 // The sky (no ray hit, 1) has no depth to be wrong about.
-                let depth = if *d >= 1.0 { max } else { stepped.clamp(min, max) };
-                let missing = (z > beyond) | (at_edge & (u < dropout));
-                *d = if missing { 0.0 } else { depth / max };
+                let above_min = if stepped > min { stepped } else { min };
+                let depth = if exact >= 1.0 { max } else if above_min < max { above_min } else { max };
+                let missing = (z > beyond) | (edge[i] & (uniform[i] < dropout));
+                current[i] = if missing { 0.0 } else { depth * inverse_max };
             }
         }
     }
