@@ -288,11 +288,14 @@ impl Env {
         let filled = obstacles::nearest(&self.quad.position, &self.obstacles, &mut nearest);
         let slots = &mut out[TEACHER_OBSTACLES];
         for (slot, out) in slots.chunks_exact_mut(OBSTACLE_SLOT_LEN).enumerate() {
-            if slot < filled {
-                let sphere = &self.obstacles[nearest[slot].1 as usize];
-                obs::write_obstacle_slot(&rotation, &(sphere.centre - self.quad.position), sphere.radius, out);
-            } else {
-                out.fill(0.0);
+            // With fewer obstacles than slots, the farthest of them fills the rest: a slot of
+            // zeros would read as an obstacle at the tracker's own position.
+            match nearest[..filled].get(slot).or(nearest[..filled].last()) {
+                Some(&(_, index)) => {
+                    let sphere = &self.obstacles[index as usize];
+                    obs::write_obstacle_slot(&rotation, &(sphere.centre - self.quad.position), sphere.radius, out);
+                }
+                None => out.fill(0.0),
             }
         }
         self.write_proprio(model, &mut out[TEACHER_PROPRIO]);

@@ -15,9 +15,10 @@
 //!
 //! Teacher state, [`TEACHER_LEN`] = 50 floats: [`OBSTACLE_SLOTS`] obstacle slots of
 //! [`OBSTACLE_SLOT_LEN`] floats, nearest by surface distance first, each the centre minus the
-//! tracker position in the body frame, then the radius; an empty slot (fewer obstacles than
-//! slots) is all zeros, which no real obstacle can be since radii are positive. Then the
-//! proprioception block, at [`TEACHER_PROPRIO`].
+//! tracker position in the body frame, then the radius. With fewer obstacles than slots, the
+//! farthest of them fills the rest (a slot of zeros would read as an obstacle at the tracker's
+//! own position); with none, every slot is zeros. Then the proprioception block, at
+//! [`TEACHER_PROPRIO`].
 
 use crate::math::{Mat3, Vec3};
 use std::ops::Range;

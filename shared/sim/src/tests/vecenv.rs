@@ -125,6 +125,16 @@ fn wrong_buffer_sizes_are_named() {
 }
 
 #[test]
+fn with_no_obstacles_every_teacher_slot_is_zeros() {
+    let mut config = SimConfig::default();
+    config.obstacles.count = 0;
+    let envs = VecEnv::new(SimModel::new(config).unwrap(), 1, 9);
+    let mut teacher = vec![1.0; TEACHER_LEN];
+    envs.observe(ObsBuffers { teacher: &mut teacher, proprio: &mut [], depth: &mut [] }).unwrap();
+    assert!(teacher[..32].iter().all(|&x| x == 0.0));
+}
+
+#[test]
 fn teacher_obstacle_slots_are_nearest_first_and_padded() {
     let mut config = SimConfig::default();
     config.obstacles.count = 3;
@@ -136,7 +146,9 @@ fn teacher_obstacle_slots_are_nearest_first_and_padded() {
     let slots: Vec<&[f32]> = teacher[..32].chunks(4).collect();
     assert!(surface(slots[0]) <= surface(slots[1]) && surface(slots[1]) <= surface(slots[2]));
     assert!(slots[..3].iter().all(|s| s[3] > 0.0));
-    assert!(slots[3..].iter().all(|s| s.iter().all(|&x| x == 0.0)), "empty slots are zeros");
+    // The slots beyond the obstacles there are repeat the farthest of them, rather than read as
+    // an obstacle of radius 0 at the tracker's own position.
+    assert!(slots[3..].iter().all(|s| s == &slots[2]), "empty slots repeat the last: {slots:?}");
     // Body-frame offsets preserve distances: the nearest slot matches the world geometry.
     let env = &envs.envs()[0];
     let nearest =
