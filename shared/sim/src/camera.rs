@@ -178,9 +178,11 @@ impl Camera {
                 let b = xn * cx + by;
                 let disc = b * b - (xn * xn + yn_sq_plus_one) * cc;
                 let t = (b - disc.max(0.0).sqrt()) * inv_a;
-                if disc >= 0.0 && t >= 0.0 && t < *depth {
-                    *depth = t;
-                }
+                // Every pixel is written with the nearer of its depth and the hit (infinitely far
+                // for a miss): a store only where the sphere is hit compiles to a masked store,
+                // which AMD's cores take tens of cycles for (Intel's one or two).
+                let hit = if (disc >= 0.0) & (t >= 0.0) { t } else { f32::INFINITY };
+                *depth = depth.min(hit);
             }
         }
     }
