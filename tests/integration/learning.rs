@@ -706,7 +706,8 @@ fn the_shipped_exports_are_their_checkpoints_with_a_probe_of_their_own_rollout()
     use orchestrator::report::export::{ExportArgs, run};
     for stage in ["teacher", "student", "teacher-robust", "student-robust"] {
         let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../models").join(stage);
-        let out = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("export-{stage}-{}.safetensors", std::process::id()));
+        let out =
+            Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("export-{stage}-{}.safetensors", std::process::id()));
         run(ExportArgs { checkpoint: dir.clone(), out: Some(out.clone()) }).unwrap();
         let (fresh, shipped) = (std::fs::read(&out).unwrap(), std::fs::read(dir.join("policy.safetensors")).unwrap());
         std::fs::remove_file(&out).unwrap();

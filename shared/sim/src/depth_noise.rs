@@ -96,7 +96,13 @@ impl DepthNoise {
                 let stepped = if step > 0.0 { (noisy * inverse_step).round_ties_even() * step } else { noisy };
                 // The sky (no ray hit, 1) has no depth to be wrong about.
                 let above_min = if stepped > min { stepped } else { min };
-                let depth = if exact >= 1.0 { max } else if above_min < max { above_min } else { max };
+                let depth = if exact >= 1.0 {
+                    max
+                } else if above_min < max {
+                    above_min
+                } else {
+                    max
+                };
                 let missing = (z > beyond) | (edge[i] & (uniform[i] < dropout));
                 current[i] = if missing { 0.0 } else { depth * inverse_max };
             }
