@@ -85,7 +85,10 @@ class Policy:
         if stage not in ("teacher", "student"):
             raise ValueError(f"{file}: metadata `policy` must be teacher or student, not {stage!r}")
         config = _read_toml(metadata.get("config", ""))
-        graph = policy_graph(stage, tensors, config)
+        try:
+            graph = policy_graph(stage, tensors, config)
+        except KeyError as missing:
+            raise ValueError(f"{file}: the export has no {missing}") from None
         probe = {name.removeprefix("probe."): t for name, t in tensors.items() if name.startswith("probe.")}
         for key in ("probe_seed", "probe_envs", "probe_steps"):
             if key in metadata:
@@ -162,9 +165,10 @@ def policy_graph(stage: str, tensors: dict[str, np.ndarray], config: dict[str, A
     onnx = _needs("onnx")
     from onnx import TensorProto, helper, numpy_helper
 
-    model_config = config.get("model", {}).get(stage, {})
-    activation = {"relu": "Relu", "tanh": "Tanh"}[model_config.get("activation", "relu")]
-    normalise = config.get("ppo", {}).get("normalize_obs", True)
+    # The export's config is the whole training config, every field written out.
+    model_config = config["model"][stage]
+    activation = {"relu": "Relu", "tanh": "Tanh"}[model_config["activation"]]
+    normalise = config["ppo"]["normalize_obs"]
     nodes: list[Any] = []
     initializers: list[Any] = []
 
@@ -201,14 +205,15 @@ def policy_graph(stage: str, tensors: dict[str, np.ndarray], config: dict[str, A
         for i in range(count("trunk.")):
             h = node(activation, [dense(h, f"trunk.{i}")], f"trunk.{i}.act")
     else:
-        height, width = tensors["probe.depth"].shape[-2:] if "probe.depth" in tensors else _image(config)
+        camera = config["sim"]["camera"]
+        height, width = int(camera["height_px"]), int(camera["width_px"])
         proprio = tensors["obs_mean"].shape[0]
         inputs = [
             helper.make_tensor_value_info("depth", TensorProto.FLOAT, ["batch", 1, height, width]),
             helper.make_tensor_value_info("proprio", TensorProto.FLOAT, ["batch", proprio]),
         ]
         x = "depth"
-        for i, (_, kernel, stride) in enumerate(model_config.get("conv", [])):
+        for i, (_, kernel, stride) in enumerate(model_config["conv"]):
             weight, bias = constant(f"conv.{i}.weight", tensors[f"conv.{i}.weight"]), constant(f"conv.{i}.bias", tensors[f"conv.{i}.bias"])
             conv = node("Conv", [x, weight, bias], f"conv.{i}.out", kernel_shape=[kernel, kernel], strides=[stride, stride])
             x = node("Relu", [conv], f"conv.{i}.act")
@@ -225,11 +230,6 @@ def policy_graph(stage: str, tensors: dict[str, np.ndarray], config: dict[str, A
     helper.set_model_props(model, {"stage": stage, "normalised_inside": str(bool(normalise)).lower()})
     onnx.checker.check_model(model)
     return model
-
-
-def _image(config: dict[str, Any]) -> tuple[int, int]:
-    camera = config.get("sim", {}).get("camera", {})
-    return int(camera.get("height_px", 48)), int(camera.get("width_px", 64))
 
 
 def evaluate(

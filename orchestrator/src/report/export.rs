@@ -51,7 +51,7 @@ fn export<M: Learnable>(dir: &Path) -> anyhow::Result<Vec<u8>> {
         .with_context(|| format!("cannot load {}", dir.display()))?;
     let seed = actor::eval::EVAL_SEED;
     let probe = actor::eval::probe(&config, &state.model, &state.obs_rms, PROBE_ENVS, PROBE_STEPS, seed)?;
-    let rows = PROBE_ENVS * PROBE_STEPS;
+    let rows = probe.envs * probe.steps;
     let camera = &config.sim.camera;
     let tensor = |name: &str, shape: Vec<usize>, data: Vec<f32>| NamedTensor { name: name.into(), shape, data };
     let mut tensors = vec![tensor("probe.action_mean", vec![rows, ACTION_LEN], probe.means)];
@@ -66,9 +66,9 @@ fn export<M: Learnable>(dir: &Path) -> anyhow::Result<Vec<u8>> {
     let metadata = HashMap::from([
         ("config".to_string(), toml::to_string(&config)?),
         ("policy".to_string(), M::STAGE.to_string()),
-        ("probe_seed".to_string(), seed.to_string()),
-        ("probe_envs".to_string(), PROBE_ENVS.to_string()),
-        ("probe_steps".to_string(), PROBE_STEPS.to_string()),
+        ("probe_seed".to_string(), probe.seed.to_string()),
+        ("probe_envs".to_string(), probe.envs.to_string()),
+        ("probe_steps".to_string(), probe.steps.to_string()),
     ]);
     Ok(learner::export::to_safetensors(&state.model, &state.obs_rms, tensors, metadata)?)
 }
