@@ -721,7 +721,7 @@ fn the_shipped_exports_are_their_checkpoints_with_a_probe_of_their_own_rollout()
         shipped_names.sort();
         // The Python package checks its policy and environment against the probe (python/tests).
         assert_eq!(names, shipped_names, "{stage}: the shipped export is `quadtrack export`'s");
-        assert!(names.iter().any(|n| *n == "probe.action_mean"), "{names:?}");
+        assert!(names.contains(&"probe.action_mean"), "{names:?}");
         for name in names {
             let (a, b) = (fresh.tensor(name).unwrap(), shipped.tensor(name).unwrap());
             assert!(a.shape() == b.shape() && a.data() == b.data(), "{stage}: {name} differs from a fresh export");
