@@ -1,8 +1,10 @@
 """The Python API's speed against the simulator's own: environment steps per second through
-`TrackingVectorEnv.step` (random actions drawn with numpy, as a user's loop would) and through
-`VecCore.step_random` (the same batch stepped in Rust, random actions drawn there), for the state
-and the depth observation, 1 and 64 environments. The two are alternated, best of `--rounds`
-each, in one run, and the machine is printed.
+`TrackingVectorEnv.step` and through `VecCore.step_random` (the same batch stepped in Rust,
+uniform random actions drawn there), for the state and the depth observation, 1 and 64
+environments. The Python loop is timed twice: with its random actions drawn by numpy in each
+step, as a user's loop would, and with them drawn in advance (64 batches, cycled), which leaves
+the API alone. The three are alternated, best of `--rounds` each, in one run, and the machine
+is printed.
 
     python python/bench.py [--json docs/bench_python.json]
 """
@@ -40,6 +42,14 @@ def python_rate(env: quadtrack.TrackingVectorEnv, steps: int, rng: np.random.Gen
     return steps * env.num_envs / (time.perf_counter() - start)
 
 
+def api_rate(env: quadtrack.TrackingVectorEnv, steps: int, drawn: list[np.ndarray]) -> float:
+    """Environment steps per second through `step`, random actions drawn in advance."""
+    start = time.perf_counter()
+    for i in range(steps):
+        env.step(drawn[i % len(drawn)])
+    return steps * env.num_envs / (time.perf_counter() - start)
+
+
 def native_rate(env: quadtrack.TrackingVectorEnv, steps: int, observation: str) -> float:
     """Environment steps per second of the same batch stepped in Rust."""
     start = time.perf_counter()
@@ -62,19 +72,27 @@ def main() -> None:
             rng = np.random.default_rng(1)
             # Steps for about `seconds` of each, from a short first timing.
             steps = max(10, int(args.seconds * python_rate(env, 20, rng) / num_envs))
-            best_python = best_native = 0.0
+            drawn = [rng.uniform(-1.0, 1.0, (num_envs, 4)).astype(np.float32) for _ in range(64)]
+            best_python = best_api = best_native = 0.0
             for _ in range(args.rounds):
                 best_python = max(best_python, python_rate(env, steps, rng))
+                best_api = max(best_api, api_rate(env, steps, drawn))
                 best_native = max(best_native, native_rate(env, steps, observation))
             row = {
                 "observation": observation,
                 "num_envs": num_envs,
                 "python_steps_per_s": best_python,
+                "python_api_steps_per_s": best_api,
                 "rust_steps_per_s": best_native,
                 "python_over_rust": best_python / best_native,
+                "python_api_over_rust": best_api / best_native,
             }
             rows.append(row)
-            print(f"{observation:5} {num_envs:3} envs: Python {best_python:11,.0f} steps/s, Rust {best_native:11,.0f}, ratio {row['python_over_rust']:.2f}")
+            print(
+                f"{observation:5} {num_envs:3} envs: Rust {best_native:9,.0f} steps/s; Python, numpy drawing: "
+                f"{best_python:9,.0f} ({row['python_over_rust']:.2f}); actions drawn in advance: {best_api:9,.0f} "
+                f"({row['python_api_over_rust']:.2f})"
+            )
     if args.json:
         with open(args.json, "w", encoding="utf-8") as file:
             json.dump({"machine": machine(), "rows": rows}, file, indent=2)

@@ -1,9 +1,17 @@
 """The simulator's batch of environments (Rust), stepped with arrays the caller owns."""
 
+from typing import Any
+
 import numpy as np
 import numpy.typing as npt
 
 __version__: str
+
+#: The reward terms in `infos["reward_terms"]`, in the simulator's order; they sum to the reward.
+REWARD_TERMS: tuple[str, ...]
+
+#: How an episode can end, the keys of `infos["final_info"]`.
+ENDINGS: tuple[str, ...]
 
 class VecCore:
     """A batch of tracking environments with one model; episodes reset on their own when they end."""
@@ -45,16 +53,10 @@ class VecCore:
         state: npt.NDArray[np.float32],
         proprio: npt.NDArray[np.float32],
         depth: npt.NDArray[np.float32],
-        final_state: npt.NDArray[np.float32],
-        final_proprio: npt.NDArray[np.float32],
-        final_depth: npt.NDArray[np.float32],
-        reward: npt.NDArray[np.float32],
-        terms: npt.NDArray[np.float32],
-        terminated: npt.NDArray[np.bool_],
-        truncated: npt.NDArray[np.bool_],
-        ending: npt.NDArray[np.uint8],
-    ) -> None:
-        """Steps every environment without the GIL and writes the results into the arrays given."""
+    ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.bool_], npt.NDArray[np.bool_], dict[str, Any]]:
+        """Steps every environment without the GIL, writes the observations into the arrays
+        given (an empty array: not wanted) and returns new arrays of the rewards, terminations
+        and truncations, and the step's infos in Gymnasium's layout."""
     def step_random(self, steps: int, seed: int, state: bool, depth: bool) -> None:
         """Steps every environment `steps` times with uniform random actions drawn in Rust, without
         the GIL, writing the observations asked for into buffers of its own: the simulator's own

@@ -12,17 +12,10 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from ._quadtrack import VecCore
+from ._quadtrack import ENDINGS, REWARD_TERMS, VecCore
 
 #: The observations an environment can give.
 OBSERVATIONS = ("state", "depth", "both")
-
-#: The reward terms in `infos["reward_terms"]`, in the order the simulator writes them; they sum
-#: to the reward.
-REWARD_TERMS = ("visibility", "safe_distance", "occlusion", "collision")
-
-#: How an episode ended, by the code `VecCore.step` writes (0: it did not).
-ENDINGS = {1: "time_limit", 2: "collision", 3: "lost_target"}
 
 
 def _text(path: str | os.PathLike[str] | None, what: str) -> str | None:
@@ -90,22 +83,18 @@ class TrackingVectorEnv(VectorEnv):
             "proprio": buffer(wants_depth, (self._core.proprio_len,)),
             "depth": buffer(wants_depth, self._core.depth_shape),
         }
-        self._final = {key: np.zeros_like(value) for key, value in self._obs.items()}
-        self._reward = np.zeros(n, np.float32)
-        self._terms = np.zeros((n, len(REWARD_TERMS)), np.float32)
-        self._terminated = np.zeros(n, np.bool_)
-        self._truncated = np.zeros(n, np.bool_)
-        self._ending = np.zeros(n, np.uint8)
+        # The buffers in the order `VecCore` takes them.
+        self._buffers = (self._obs["state"], self._obs["proprio"], self._obs["depth"])
+        self._action_shape = (num_envs, self._core.action_len)
+        self._keys = {"state": ("state",), "depth": ("proprio", "depth"), "both": ("state", "proprio", "depth")}[observation]
         self._started = False
 
-    def _observation(self, source: dict[str, np.ndarray], index: int | None = None) -> Any:
-        """The observation in `source` (all environments', or environment `index`'s)."""
-        pick = (lambda a: a) if index is None else (lambda a: a[index])
-        copy = (lambda a: a.copy()) if self.copy or index is not None else (lambda a: a)
+    def _observation(self) -> Any:
+        """Every environment's current observation: the buffers themselves, or copies."""
         if self.observation == "state":
-            return copy(pick(source["state"]))
-        keys = ("proprio", "depth") if self.observation == "depth" else ("state", "proprio", "depth")
-        return {key: copy(pick(source[key])) for key in keys}
+            state = self._obs["state"]
+            return state.copy() if self.copy else state
+        return {key: self._obs[key].copy() if self.copy else self._obs[key] for key in self._keys}
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
         """Starts every environment's first episode; `seed` (an int of 0 to 2^64 - 1) gives
@@ -117,57 +106,29 @@ class TrackingVectorEnv(VectorEnv):
         if not isinstance(seed, (int, np.integer)) or not 0 <= int(seed) < 2**64:
             raise ValueError(f"seed: must be an integer in [0, 2^64), not {seed!r}")
         self._core.reset(int(seed))
-        self._core.observe(self._obs["state"], self._obs["proprio"], self._obs["depth"])
+        self._core.observe(*self._buffers)
         self._started = True
-        return self._observation(self._obs), {}
+        return self._observation(), {}
 
     def _actions(self, actions: Any) -> np.ndarray:
-        array = np.asarray(actions)
-        if not (np.issubdtype(array.dtype, np.floating) or np.issubdtype(array.dtype, np.integer)):
-            raise TypeError(f"actions: must be numbers (float32), not {array.dtype}")
-        expected = (self.num_envs, self._core.action_len)
-        if array.shape != expected:
-            raise ValueError(f"actions: expected shape {expected}, got {array.shape}")
-        array = np.ascontiguousarray(array, dtype=np.float32)
-        if not np.isfinite(array).all():
-            env, component = np.argwhere(~np.isfinite(array))[0]
-            raise ValueError(f"actions: not finite at environment {env}, component {component}")
-        return array
+        """`actions` as the C-contiguous float32 array of the batch's shape that `VecCore.step`
+        takes (which checks that it is finite); the caller's own array where it is one."""
+        if not (type(actions) is np.ndarray and actions.dtype == np.float32 and actions.flags.c_contiguous):
+            array = np.asarray(actions)
+            if not (np.issubdtype(array.dtype, np.floating) or np.issubdtype(array.dtype, np.integer)):
+                raise TypeError(f"actions: must be numbers (float32), not {array.dtype}")
+            actions = np.ascontiguousarray(array, dtype=np.float32)
+        if actions.shape != self._action_shape:
+            raise ValueError(f"actions: expected shape {self._action_shape}, got {actions.shape}")
+        return actions
 
     def step(self, actions: Any) -> tuple[Any, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         """One control step of every environment; actions in [-1, 1]^4 (values outside are
         clipped): (thrust, body rate x, y, z)."""
         if not self._started:
             raise RuntimeError("step before reset: call reset() first")
-        actions = self._actions(actions)
-        o, f = self._obs, self._final
-        self._core.step(
-            actions, o["state"], o["proprio"], o["depth"], f["state"], f["proprio"], f["depth"],
-            self._reward, self._terms, self._terminated, self._truncated, self._ending,
-        )  # fmt: skip
-        return (
-            self._observation(o),
-            self._reward.astype(np.float64),
-            self._terminated.copy(),
-            self._truncated.copy(),
-            self._infos(),
-        )
-
-    def _infos(self) -> dict[str, Any]:
-        n = self.num_envs
-        every = np.ones(n, np.bool_)
-        terms = {name: self._terms[:, i].copy() for i, name in enumerate(REWARD_TERMS)}
-        terms.update({f"_{name}": every for name in REWARD_TERMS})
-        infos: dict[str, Any] = {"reward_terms": terms, "_reward_terms": every}
-        ended = self._ending != 0
-        if ended.any():
-            final_obs = np.full(n, None, dtype=object)
-            for i in np.flatnonzero(ended):
-                final_obs[i] = self._observation(self._final, int(i))
-            outcome = {name: self._ending == code for code, name in ENDINGS.items()}
-            outcome.update({f"_{name}": ended for name in ENDINGS.values()})
-            infos.update({"final_obs": final_obs, "_final_obs": ended, "final_info": outcome, "_final_info": ended})
-        return infos
+        rewards, terminated, truncated, infos = self._core.step(self._actions(actions), *self._buffers)
+        return self._observation(), rewards, terminated, truncated, infos
 
     def close_extras(self, **kwargs: Any) -> None:
         """Nothing to release beyond the batch itself."""

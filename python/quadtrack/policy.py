@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from .env import ENDINGS, REWARD_TERMS, TrackingVectorEnv
+from .env import ENDINGS, TrackingVectorEnv
 
 #: The ONNX operator set the exported graphs use.
 OPSET = 17
@@ -252,22 +252,21 @@ def evaluate(
     counted = np.zeros(n, np.int64)
     returns, lengths = np.zeros(n), np.zeros(n, np.int64)
     done: list[tuple[float, int]] = []
-    endings = {name: 0 for name in ENDINGS.values()}
+    endings = {name: 0 for name in ENDINGS}
     steps = occluded = 0
     rng = np.random.default_rng(seed)
     obs, _ = env.reset(seed=seed)
-    occlusion = REWARD_TERMS.index("occlusion")
     while len(done) < episodes:
         obs, reward, terminated, truncated, infos = env.step(policy.act(obs, deterministic, rng))
         live = counted < quota
         returns[live] += reward[live]
         lengths[live] += 1
         steps += int(live.sum())
-        occluded += int((live & (infos["reward_terms"][REWARD_TERMS[occlusion]] < 0)).sum())
+        occluded += int((live & (infos["reward_terms"]["occlusion"] < 0)).sum())
         for e in np.flatnonzero(live & (terminated | truncated)):
             counted[e] += 1
             done.append((float(returns[e]), int(lengths[e])))
-            for name in ENDINGS.values():
+            for name in ENDINGS:
                 endings[name] += bool(infos["final_info"][name][e])
             returns[e], lengths[e] = 0.0, 0
     total = np.array([d[0] for d in done])

@@ -3,35 +3,94 @@
 //! copied between the simulator and the caller's arrays. The Gymnasium interface is Python code
 //! over it (`quadtrack/env.py`).
 
-use numpy::{PyReadonlyArray2, PyReadwriteArray1, PyReadwriteArray2, PyReadwriteArrayDyn};
+use numpy::ndarray::ArrayView2;
+use numpy::{PyArray1, PyArray2, PyReadonlyArray2, PyReadwriteArrayDyn};
 use pyo3::exceptions::{PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
-use sim::obs::{PROPRIO_LEN, TEACHER_LEN};
+use pyo3::types::{PyDict, PyString, PyTuple};
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64;
+use rayon::{ThreadPool, ThreadPoolBuilder};
+use sim::obs::{PROPRIO_LEN, TEACHER_LEN};
 use sim::{
-    ACTION_LEN, ConfigError, ObsBuffers, OwnedBuffers, RewardTerms, Scenario, SimConfig, SimModel, StepBuffers, TomlConfig,
-    VecEnv,
+    ACTION_LEN, ConfigError, Ending, ObsBuffers, OwnedBuffers, RewardTerms, Scenario, SimConfig, SimModel, StepBuffers,
+    TomlConfig, VecEnv,
 };
 
 /// The sections of a training config (`quadtrack train --config`); the environment reads its
 /// `[sim]` and leaves the rest to training.
 const TRAIN_SECTIONS: [&str; 6] = ["sim", "ppo", "model", "student", "run", "runtime"];
 
-/// Reward terms written per environment: visibility, safe distance, occlusion, collision.
-const TERMS: usize = 4;
+/// The reward terms `step` reports, by their name in `infos["reward_terms"]` (the mask key
+/// beside it) and how each is read; they sum to the reward.
+const REWARD_TERMS: [(&str, &str, fn(&RewardTerms) -> f32); 4] = [
+    ("visibility", "_visibility", |t| t.visibility),
+    ("safe_distance", "_safe_distance", |t| t.safe_distance),
+    ("occlusion", "_occlusion", |t| t.occlusion),
+    ("collision", "_collision", |t| t.collision),
+];
 
-/// How a step ended an episode, as `step` writes it: not at all, at the time limit, in a
-/// collision, or by leaving the distance band (the target lost).
-fn ending_code(terms: &RewardTerms, terminated: bool, truncated: bool) -> u8 {
-    if !(terminated || truncated) {
-        return 0;
+/// How an episode can end, by its name in `infos["final_info"]` (and the mask key beside it).
+const ENDINGS: [(&str, &str, Ending); 3] = [
+    ("time_limit", "_time_limit", Ending::TimeLimit),
+    ("collision", "_collision", Ending::Collision),
+    ("lost_target", "_lost_target", Ending::DistanceBand),
+];
+
+/// The infos dict's keys as Python strings, made once, where a `&str` key would be converted
+/// anew on every `set_item`.
+struct InfoKeys {
+    reward_terms: Py<PyString>,
+    reward_terms_mask: Py<PyString>,
+    final_obs: Py<PyString>,
+    final_obs_mask: Py<PyString>,
+    final_info: Py<PyString>,
+    final_info_mask: Py<PyString>,
+    /// Each reward term's name and mask key, in `REWARD_TERMS`' order.
+    terms: Vec<(Py<PyString>, Py<PyString>)>,
+    /// Each ending's name and mask key, in `ENDINGS`' order.
+    endings: Vec<(Py<PyString>, Py<PyString>)>,
+}
+
+impl InfoKeys {
+    fn new(py: Python<'_>) -> InfoKeys {
+        let key = |name: &str| PyString::new(py, name).unbind();
+        InfoKeys {
+            reward_terms: key("reward_terms"),
+            reward_terms_mask: key("_reward_terms"),
+            final_obs: key("final_obs"),
+            final_obs_mask: key("_final_obs"),
+            final_info: key("final_info"),
+            final_info_mask: key("_final_info"),
+            terms: REWARD_TERMS.iter().map(|(name, mask, _)| (key(name), key(mask))).collect(),
+            endings: ENDINGS.iter().map(|(name, mask, _)| (key(name), key(mask))).collect(),
+        }
     }
-    match sim::Ending::of(terms, truncated) {
-        sim::Ending::TimeLimit => 1,
-        sim::Ending::Collision => 2,
-        sim::Ending::DistanceBand => 3,
-    }
+}
+
+/// A new numpy array of `values`, which numpy owns: one Python object, where
+/// `PyArray1::from_iter` adds a second for the Rust buffer behind it.
+fn array_of<T: numpy::Element + Copy>(py: Python<'_>, values: impl Iterator<Item = T>) -> Bound<'_, PyArray1<T>> {
+    let values: Vec<T> = values.collect();
+    PyArray1::from_slice(py, &values)
+}
+
+thread_local! {
+    /// The threads that step environments for calls from this thread: the thread itself and one
+    /// helper per further core (`RAYON_NUM_THREADS` sets the count). The caller works on its
+    /// step instead of waiting for woken workers: a worker left idle while Python runs between
+    /// two steps falls asleep after some tens of microseconds, and waking it takes as long, which
+    /// in the global pool delayed every step by that much.
+    static POOL: Result<ThreadPool, String> =
+        ThreadPoolBuilder::new().use_current_thread().build().map_err(|error| error.to_string());
+}
+
+/// Runs `work` on this thread's pool.
+fn on_pool<R: Send>(work: impl FnOnce() -> R + Send) -> Result<R, String> {
+    POOL.with(|pool| match pool {
+        Ok(pool) => Ok(pool.install(work)),
+        Err(error) => Err(format!("cannot start the simulator's threads: {error}")),
+    })
 }
 
 fn refused(error: impl std::fmt::Display) -> PyErr {
@@ -88,11 +147,21 @@ struct VecCore {
     num_envs: usize,
     /// None until the first reset.
     envs: Option<VecEnv>,
-    /// The last step's reward terms and end flags as the simulator writes them, kept between
-    /// steps so that a step allocates nothing.
+    /// What the simulator writes besides the observations, kept between steps so that a step
+    /// allocates nothing but the arrays it returns.
+    reward: Vec<f32>,
     terms: Vec<RewardTerms>,
     terminated: Vec<u8>,
     truncated: Vec<u8>,
+    /// The final observations of the episodes a step ended, each buffer empty where the caller
+    /// does not want that observation.
+    final_state: Vec<f32>,
+    final_proprio: Vec<f32>,
+    final_depth: Vec<f32>,
+    /// An all-true mask of the batch, read-only, which every step's infos carry beside the
+    /// reward terms.
+    every: Py<PyArray1<bool>>,
+    keys: InfoKeys,
 }
 
 #[pymethods]
@@ -101,18 +170,26 @@ impl VecCore {
     /// of its `[sim]` table; None: the defaults) with the changes of `scenario_toml`.
     #[new]
     #[pyo3(signature = (num_envs, config_toml=None, scenario_toml=None))]
-    fn new(num_envs: usize, config_toml: Option<&str>, scenario_toml: Option<&str>) -> PyResult<Self> {
+    fn new(py: Python<'_>, num_envs: usize, config_toml: Option<&str>, scenario_toml: Option<&str>) -> PyResult<Self> {
         if num_envs == 0 {
             return Err(refused("num_envs: must be at least 1"));
         }
         let model = SimModel::new(sim_config(config_toml, scenario_toml)?).map_err(refused)?;
+        let every = PyArray1::from_vec(py, vec![true; num_envs]);
+        every.call_method1("setflags", (false,))?;
         Ok(VecCore {
             model,
             num_envs,
             envs: None,
+            reward: vec![0.0; num_envs],
             terms: vec![RewardTerms::default(); num_envs],
             terminated: vec![0; num_envs],
             truncated: vec![0; num_envs],
+            final_state: Vec::new(),
+            final_proprio: Vec::new(),
+            final_depth: Vec::new(),
+            every: every.unbind(),
+            keys: InfoKeys::new(py),
         })
     }
 
@@ -183,73 +260,63 @@ impl VecCore {
     }
 
     /// Steps every environment with its row of `actions` (num_envs x 4, finite), without the
-    /// GIL, on the simulator's own threads, and writes the results into the arrays given; an
-    /// environment whose episode ended has its final observation in the `final_` arrays and its
-    /// next episode's first in the others; `ending` says how each episode that ended did (0: it
-    /// did not, 1: time limit, 2: collision, 3: left the distance band).
-    #[allow(clippy::too_many_arguments)]
-    #[pyo3(signature = (actions, state, proprio, depth, final_state, final_proprio, final_depth, reward, terms, terminated, truncated, ending))]
-    fn step(
+    /// GIL, on this thread and its pool's helpers, and writes the observations into the arrays
+    /// given (an empty array: not wanted); an environment whose episode ended has its next
+    /// episode's first observation there. Returns Gymnasium's rest of a step, in new arrays:
+    /// rewards (float64), terminations, truncations and the infos (`TrackingVectorEnv.step`).
+    fn step<'py>(
         &mut self,
-        py: Python<'_>,
+        py: Python<'py>,
         actions: PyReadonlyArray2<'_, f32>,
         mut state: PyReadwriteArrayDyn<'_, f32>,
         mut proprio: PyReadwriteArrayDyn<'_, f32>,
         mut depth: PyReadwriteArrayDyn<'_, f32>,
-        mut final_state: PyReadwriteArrayDyn<'_, f32>,
-        mut final_proprio: PyReadwriteArrayDyn<'_, f32>,
-        mut final_depth: PyReadwriteArrayDyn<'_, f32>,
-        mut reward: PyReadwriteArray1<'_, f32>,
-        mut terms: PyReadwriteArray2<'_, f32>,
-        mut terminated: PyReadwriteArray1<'_, bool>,
-        mut truncated: PyReadwriteArray1<'_, bool>,
-        mut ending: PyReadwriteArray1<'_, u8>,
-    ) -> PyResult<()> {
+    ) -> PyResult<Bound<'py, PyTuple>> {
         let n = self.num_envs;
         let pixels = self.model.camera.pixels();
-        if self.envs.is_none() {
+        let Some(envs) = self.envs.as_mut() else {
             return Err(PyRuntimeError::new_err("step before reset: call reset() first"));
-        }
+        };
         let actions = actions.as_slice().map_err(|_| refused("actions: must be a C-contiguous array"))?;
         if actions.len() != n * ACTION_LEN {
             return Err(refused(format!("actions: expected shape ({n}, {ACTION_LEN})")));
         }
         if let Some(at) = actions.iter().position(|a| !a.is_finite()) {
-            return Err(refused(format!("actions: not finite at environment {}, component {}", at / ACTION_LEN, at % ACTION_LEN)));
+            return Err(refused(format!(
+                "actions: not finite at environment {}, component {}",
+                at / ACTION_LEN,
+                at % ACTION_LEN
+            )));
         }
-        let reward = reward.as_slice_mut().map_err(|_| refused("reward: must be C-contiguous"))?;
-        let terms_out = terms.as_slice_mut().map_err(|_| refused("terms: must be C-contiguous"))?;
-        let terminated = terminated.as_slice_mut().map_err(|_| refused("terminated: must be C-contiguous"))?;
-        let truncated = truncated.as_slice_mut().map_err(|_| refused("truncated: must be C-contiguous"))?;
-        let ending = ending.as_slice_mut().map_err(|_| refused("ending: must be C-contiguous"))?;
-        if [reward.len(), terminated.len(), truncated.len(), ending.len(), terms_out.len() / TERMS] != [n; 5] {
-            return Err(refused("reward, terms, terminated, truncated, ending: must hold num_envs (x 4) elements"));
-        }
+        let obs = ObsBuffers {
+            teacher: slice_of(&mut state, "state", n * TEACHER_LEN)?,
+            proprio: slice_of(&mut proprio, "proprio", n * PROPRIO_LEN)?,
+            depth: slice_of(&mut depth, "depth", n * pixels)?,
+        };
+        // The final observations are wanted where the observations are.
+        self.final_state.resize(obs.teacher.len(), 0.0);
+        self.final_proprio.resize(obs.proprio.len(), 0.0);
+        self.final_depth.resize(obs.depth.len(), 0.0);
         let buffers = StepBuffers {
-            obs: ObsBuffers {
-                teacher: slice_of(&mut state, "state", n * TEACHER_LEN)?,
-                proprio: slice_of(&mut proprio, "proprio", n * PROPRIO_LEN)?,
-                depth: slice_of(&mut depth, "depth", n * pixels)?,
-            },
+            obs,
             final_obs: ObsBuffers {
-                teacher: slice_of(&mut final_state, "final_state", n * TEACHER_LEN)?,
-                proprio: slice_of(&mut final_proprio, "final_proprio", n * PROPRIO_LEN)?,
-                depth: slice_of(&mut final_depth, "final_depth", n * pixels)?,
+                teacher: &mut self.final_state,
+                proprio: &mut self.final_proprio,
+                depth: &mut self.final_depth,
             },
-            reward,
+            reward: &mut self.reward,
             reward_terms: &mut self.terms,
             terminated: &mut self.terminated,
             truncated: &mut self.truncated,
         };
-        let envs = self.envs.as_mut().expect("checked above");
-        py.detach(|| envs.step(actions, buffers)).map_err(refused)?;
-        for (i, t) in self.terms.iter().enumerate() {
-            terms_out[i * TERMS..(i + 1) * TERMS].copy_from_slice(&[t.visibility, t.safe_distance, t.occlusion, t.collision]);
-            terminated[i] = self.terminated[i] != 0;
-            truncated[i] = self.truncated[i] != 0;
-            ending[i] = ending_code(t, terminated[i], truncated[i]);
-        }
-        Ok(())
+        py.detach(|| on_pool(|| envs.step(actions, buffers).map_err(|error| error.to_string())))
+            .and_then(|stepped| stepped)
+            .map_err(refused)?;
+        let rewards = array_of(py, self.reward.iter().map(|&r| f64::from(r)));
+        let terminated = array_of(py, self.terminated.iter().map(|&t| t != 0));
+        let truncated = array_of(py, self.truncated.iter().map(|&t| t != 0));
+        let infos = self.infos(py)?;
+        PyTuple::new(py, [rewards.into_any(), terminated.into_any(), truncated.into_any(), infos.into_any()])
     }
 
     /// Steps every environment `steps` times with uniform random actions drawn in Rust (from
@@ -258,22 +325,87 @@ impl VecCore {
     #[pyo3(signature = (steps, seed, state, depth))]
     fn step_random(&mut self, py: Python<'_>, steps: usize, seed: u64, state: bool, depth: bool) -> PyResult<()> {
         let n = self.num_envs;
-        let envs = self.envs.as_mut().ok_or_else(|| PyRuntimeError::new_err("step before reset: call reset() first"))?;
-        py.detach(|| {
+        let envs =
+            self.envs.as_mut().ok_or_else(|| PyRuntimeError::new_err("step before reset: call reset() first"))?;
+        let run = || {
             let mut rng = Pcg64::seed_from_u64(seed);
             let mut out = OwnedBuffers::new(envs, state, depth);
             let mut actions = vec![0.0f32; n * ACTION_LEN];
             for _ in 0..steps {
                 actions.iter_mut().for_each(|a| *a = rng.random_range(-1.0..=1.0));
-                envs.step(&actions, out.step_buffers())?;
+                envs.step(&actions, out.step_buffers()).map_err(|error| error.to_string())?;
             }
-            Ok::<(), sim::BufferError>(())
-        })
-        .map_err(refused)
+            Ok(())
+        };
+        py.detach(|| on_pool(run)).and_then(|stepped| stepped).map_err(refused)
     }
 }
 
 impl VecCore {
+    /// The infos of the step just taken, in Gymnasium's layout for a vector environment: the
+    /// reward terms of every environment and, where episodes ended, their final observations
+    /// and how each ended (`final_obs`, `final_info`), each beside its mask of environments.
+    /// Built here rather than in Python, where the same dict cost a third of a 64-environment
+    /// step.
+    fn infos<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let (every, keys) = (self.every.bind(py), &self.keys);
+        let terms = PyDict::new(py);
+        for ((_, _, read), (name, mask)) in REWARD_TERMS.iter().zip(&keys.terms) {
+            terms.set_item(name, array_of(py, self.terms.iter().map(read)))?;
+            terms.set_item(mask, every)?;
+        }
+        let infos = PyDict::new(py);
+        infos.set_item(&keys.reward_terms, terms)?;
+        infos.set_item(&keys.reward_terms_mask, every)?;
+        let endings: Vec<Option<Ending>> = (self.terms.iter().zip(&self.terminated).zip(&self.truncated))
+            .map(|((terms, &terminated), &truncated)| {
+                (terminated != 0 || truncated != 0).then(|| Ending::of(terms, truncated != 0))
+            })
+            .collect();
+        if endings.iter().all(Option::is_none) {
+            return Ok(infos);
+        }
+        let ended = array_of(py, endings.iter().map(Option::is_some));
+        let final_obs: Vec<Py<PyAny>> = (0..self.num_envs)
+            .map(|i| if endings[i].is_some() { self.final_observation(py, i) } else { Ok(py.None()) })
+            .collect::<PyResult<_>>()?;
+        let outcome = PyDict::new(py);
+        for ((_, _, ending), (name, mask)) in ENDINGS.iter().zip(&keys.endings) {
+            outcome.set_item(name, array_of(py, endings.iter().map(|e| *e == Some(*ending))))?;
+            outcome.set_item(mask, &ended)?;
+        }
+        infos.set_item(&keys.final_obs, PyArray1::from_vec(py, final_obs))?;
+        infos.set_item(&keys.final_obs_mask, &ended)?;
+        infos.set_item(&keys.final_info, outcome)?;
+        infos.set_item(&keys.final_info_mask, &ended)?;
+        Ok(infos)
+    }
+
+    /// Environment `i`'s final observation, copied out of the final buffers: the state vector
+    /// alone where only it is wanted, else a dict of what is (state, proprio, depth image).
+    fn final_observation(&self, py: Python<'_>, i: usize) -> PyResult<Py<PyAny>> {
+        let state = (!self.final_state.is_empty())
+            .then(|| PyArray1::from_slice(py, &self.final_state[i * TEACHER_LEN..][..TEACHER_LEN]));
+        if self.final_proprio.is_empty() && self.final_depth.is_empty() {
+            return Ok(state.map_or_else(|| py.None(), |state| state.into_any().unbind()));
+        }
+        let obs = PyDict::new(py);
+        if let Some(state) = state {
+            obs.set_item("state", state)?;
+        }
+        if !self.final_proprio.is_empty() {
+            obs.set_item("proprio", PyArray1::from_slice(py, &self.final_proprio[i * PROPRIO_LEN..][..PROPRIO_LEN]))?;
+        }
+        if !self.final_depth.is_empty() {
+            let (height, width) = (self.model.camera.height, self.model.camera.width);
+            let pixels = height * width;
+            let image = ArrayView2::from_shape((height, width), &self.final_depth[i * pixels..][..pixels])
+                .map_err(|error| PyRuntimeError::new_err(error.to_string()))?;
+            obs.set_item("depth", PyArray2::from_array(py, &image))?;
+        }
+        Ok(obs.into_any().unbind())
+    }
+
     fn started(&self) -> PyResult<&VecEnv> {
         self.envs.as_ref().ok_or_else(|| PyRuntimeError::new_err("observe before reset: call reset() first"))
     }
@@ -283,6 +415,8 @@ impl VecCore {
 #[pymodule]
 fn _quadtrack(module: &Bound<'_, PyModule>) -> PyResult<()> {
     module.add_class::<VecCore>()?;
+    module.add("REWARD_TERMS", PyTuple::new(module.py(), REWARD_TERMS.map(|(name, _, _)| name))?)?;
+    module.add("ENDINGS", PyTuple::new(module.py(), ENDINGS.map(|(name, _, _)| name))?)?;
     module.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())
 }

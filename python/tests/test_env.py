@@ -57,8 +57,9 @@ def test_the_same_seed_gives_the_same_episodes_and_another_seed_others():
     assert not np.array_equal(a[0], c[0])
 
 
-def test_an_episode_that_ends_resets_in_the_same_step_and_reports_how_it_ended():
-    env = quadtrack.TrackingVectorEnv(2, observation="state")
+@pytest.mark.parametrize("observation", quadtrack.OBSERVATIONS)
+def test_an_episode_that_ends_resets_in_the_same_step_and_reports_how_it_ended(observation):
+    env = quadtrack.TrackingVectorEnv(2, observation=observation)
     env.reset(seed=3)
     # No thrust: both quadrotors fall and hit the ground.
     fall = np.tile(np.array([-1.0, 0.0, 0.0, 0.0], np.float32), (2, 1))
@@ -70,15 +71,39 @@ def test_an_episode_that_ends_resets_in_the_same_step_and_reports_how_it_ended()
         pytest.fail("no episode ended in 200 steps of free fall")
     ended = terminated | truncated
     assert np.array_equal(infos["_final_obs"], ended)
+    state = obs if observation == "state" else obs.get("state", obs["proprio"])
     for i in np.flatnonzero(ended):
         final = infos["final_obs"][i]
-        assert final.shape == (env.single_observation_space.shape[0],)
-        assert not np.array_equal(final, obs[i]), "the step returns the next episode's first observation"
+        assert env.single_observation_space.contains(final), final
+        final_state = final if observation == "state" else final.get("state", final["proprio"])
+        assert not np.array_equal(final_state, state[i]), "the step returns the next episode's first observation"
         assert infos["final_info"]["collision"][i] and infos["_final_info"][i]
         assert infos["reward_terms"]["collision"][i] < 0
+    for i in np.flatnonzero(~ended):
+        assert infos["final_obs"][i] is None
     # The next step is the new episode's: the quadrotor is back in the air, flying.
-    obs, reward, terminated, truncated, infos = env.step(np.zeros((2, 4), np.float32))
+    kept = {name: values.copy() for name, values in infos["final_info"].items()}
+    obs, reward, terminated, truncated, next_infos = env.step(np.zeros((2, 4), np.float32))
     assert not terminated[ended].any()
+    # A step's infos are its own: the next step leaves them as they were.
+    assert all(np.array_equal(infos["final_info"][name], kept[name]) for name in kept)
+
+
+def test_steps_from_another_thread_give_the_same_episodes():
+    def rollout(into):
+        env = quadtrack.TrackingVectorEnv(16, observation="both")
+        env.reset(seed=11)
+        rng = np.random.default_rng(2)
+        for _ in range(40):
+            obs, reward, *_ = env.step(hover_actions(env, rng))
+            into.append(np.concatenate([obs["state"].ravel(), obs["depth"].ravel()[::31], reward]))
+
+    here, there = [], []
+    rollout(here)
+    thread = threading.Thread(target=rollout, args=(there,))
+    thread.start()
+    thread.join()
+    assert len(there) == len(here) and all(np.array_equal(a, b) for a, b in zip(here, there))
 
 
 def test_the_reward_terms_sum_to_the_reward():
