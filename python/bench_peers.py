@@ -7,13 +7,15 @@ instead, each on its own vectorised CPU path, in one run on one machine (printed
 - l2f (the Learning to Fly simulator's bindings): `vectorN.step` + `observe`, one step = 10 ms of
   its quadrotor (motor lag, RK4), with its observation;
 - crazyflow (JAX, CPU): `Sim.body_rate_control` + `step`, one step = 2 ms of the Crazyflie
-  (Euler), no observation beyond its state arrays.
+  (Euler), no observation beyond its state arrays;
+- rotorpy (PyTorch, CPU, one thread): its vector environment (`QuadrotorEnv`, over
+  `BatchedMultirotor`) with collective thrust and body rates, one step = 10 ms of the Crazyflie
+  with rotor lag and aerodynamic drag (RK4), its 13-float state and its hover reward.
 
-rotorpy's vectorised path (`BatchedMultirotor`) runs on PyTorch, which this benchmark does not
-install; its numpy path simulates one vehicle through scipy's ODE solver. Rates are per process
-(pinned to one core where the OS allows), random actions, best of `--rounds`.
+Rates are per process (pinned to one core where the OS allows), random actions, best of
+`--rounds`. A simulator that is not installed is reported as not measured.
 
-    python python/bench_peers.py [--json FILE]      # needs: pip install l2f crazyflow
+    python python/bench_peers.py [--json FILE]      # needs: pip install l2f crazyflow rotorpy
 """
 
 from __future__ import annotations
@@ -89,6 +91,18 @@ def crazyflow_step(n: int):
     return step, 1.0 / sim.freq
 
 
+def rotorpy_step(n: int):
+    import torch
+    from rotorpy.learning.quadrotor_environments import make_default_vec_env
+    from rotorpy.vehicles.crazyflie_params import quad_params
+
+    torch.set_num_threads(1)
+    env = make_default_vec_env(n, quad_params, "cmd_ctbr", torch.device("cpu"), render_mode="None")
+    env.reset()
+    rng = np.random.default_rng(1)
+    return lambda: env.step(rng.uniform(-1, 1, (n, 4)).astype(np.float32)), 1.0 / env.sim_rate
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--json", help="also write the results to this file")
@@ -100,7 +114,7 @@ def main() -> None:
         os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
     print(f"machine: {where}; this process pinned to one core")
     rows = []
-    for name, make in (("quadtrack", quadtrack_step), ("l2f", l2f_step), ("crazyflow", crazyflow_step)):
+    for name, make in (("quadtrack", quadtrack_step), ("l2f", l2f_step), ("crazyflow", crazyflow_step), ("rotorpy", rotorpy_step)):
         for n in (1, 64):
             try:
                 step, dt = make(n)

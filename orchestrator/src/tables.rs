@@ -65,12 +65,17 @@ pub fn signless(x: f64) -> f64 {
 /// (global_step, value) of every row of a `curve.csv` where the column `name` has a value (an
 /// update in which no episode ended has no mean return, one without an evaluation no eval_return).
 pub fn read_column(path: &Path, name: &str) -> anyhow::Result<Vec<(f64, f64)>> {
+    read_pairs(path, "global_step", name)
+}
+
+/// The (`x`, `y`) pairs of the rows of the CSV at `path` where both columns hold a number.
+pub fn read_pairs(path: &Path, x: &str, y: &str) -> anyhow::Result<Vec<(f64, f64)>> {
     let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
     let mut lines = text.lines();
     let header: Vec<&str> = lines.next().unwrap_or("").split(',').collect();
     let column = |n: &str| header.iter().position(|h| *h == n);
-    let (Some(step), Some(value)) = (column("global_step"), column(name)) else {
-        bail!("{} has no global_step and {name} columns", path.display());
+    let (Some(step), Some(value)) = (column(x), column(y)) else {
+        bail!("{} has no {x} and {y} columns", path.display());
     };
     let mut points = Vec::new();
     for (number, line) in lines.enumerate() {

@@ -1,5 +1,6 @@
-//! `quadtrack plot`: mean episode return against environment steps, from `curve.csv` files, as a
-//! PNG for the docs. Each curve is drawn raw (thin) and as a moving average over updates (thick).
+//! `quadtrack plot`: mean episode return against environment steps or wall clock, from
+//! `curve.csv` files, as a PNG for the docs. Each curve is drawn raw (thin) and as a moving
+//! average over updates (thick).
 
 use std::path::{Path, PathBuf};
 
@@ -24,6 +25,42 @@ pub struct PlotArgs {
     /// A horizontal reference line, such as a goal return.
     #[arg(long, allow_hyphen_values = true)]
     pub reference: Option<f64>,
+    /// What the x axis shows.
+    #[arg(long, value_enum, default_value_t = XAxis::Steps)]
+    pub x: XAxis,
+}
+
+/// The x axis of a plot.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum XAxis {
+    /// Environment steps (`global_step`).
+    Steps,
+    /// Seconds of the run's wall clock (`wall_s`).
+    Wall,
+}
+
+impl XAxis {
+    fn column(self) -> &'static str {
+        match self {
+            XAxis::Steps => "global_step",
+            XAxis::Wall => "wall_s",
+        }
+    }
+
+    fn description(self) -> &'static str {
+        match self {
+            XAxis::Steps => "environment steps",
+            XAxis::Wall => "wall clock (s)",
+        }
+    }
+
+    fn label(self, x: f64, x_max: f64) -> String {
+        match self {
+            XAxis::Steps if x_max >= 2e6 => format!("{:.0}M", x / 1e6),
+            XAxis::Steps => format!("{:.0}k", x / 1e3),
+            XAxis::Wall => format!("{x:.0}"),
+        }
+    }
 }
 
 /// The mean of each point's last `window` values (fewer at the start), at the point's x.
@@ -43,7 +80,7 @@ pub fn run(args: PlotArgs) -> anyhow::Result<()> {
     let mut curves = Vec::new();
     for spec in &args.curves {
         let (label, path) = spec.split_once('=').unwrap_or((spec.as_str(), spec.as_str()));
-        let points = crate::tables::read_column(Path::new(path), "mean_return")?;
+        let points = crate::tables::read_pairs(Path::new(path), args.x.column(), "mean_return")?;
         if points.is_empty() {
             bail!("{path} has no update with a finished episode");
         }
@@ -70,9 +107,9 @@ pub fn run(args: PlotArgs) -> anyhow::Result<()> {
         .map_err(draw)?;
     chart
         .configure_mesh()
-        .x_desc("environment steps")
+        .x_desc(args.x.description())
         .y_desc("mean episode return")
-        .x_label_formatter(&|x| if x_max >= 2e6 { format!("{:.0}M", x / 1e6) } else { format!("{:.0}k", x / 1e3) })
+        .x_label_formatter(&|x| args.x.label(*x, x_max))
         .draw()
         .map_err(draw)?;
     if let Some(r) = args.reference {
