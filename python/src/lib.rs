@@ -21,9 +21,12 @@ use sim::{
 /// `[sim]` and leaves the rest to training.
 const TRAIN_SECTIONS: [&str; 6] = ["sim", "ppo", "model", "student", "run", "runtime"];
 
+/// Reads one reward term.
+type TermReader = fn(&RewardTerms) -> f32;
+
 /// The reward terms `step` reports, by their name in `infos["reward_terms"]` (the mask key
 /// beside it) and how each is read; they sum to the reward.
-const REWARD_TERMS: [(&str, &str, fn(&RewardTerms) -> f32); 4] = [
+const REWARD_TERMS: [(&str, &str, TermReader); 4] = [
     ("visibility", "_visibility", |t| t.visibility),
     ("safe_distance", "_safe_distance", |t| t.safe_distance),
     ("occlusion", "_occlusion", |t| t.occlusion),
