@@ -8,20 +8,22 @@ use sim::{Env, SimModel, TomlConfig};
 
 /// Every range of the task on, wide.
 fn randomized() -> SimConfig {
-    let mut config = SimConfig::default();
-    config.randomize = RandomizeConfig {
-        obstacle_count: Some([5, 40]),
-        obstacle_radius_scale: Some([0.5, 1.2]),
-        arena_scale: Some([0.8, 1.2]),
-        target_speed_max_m_s: Some([1.0, 3.0]),
-        target_accel_max_m_s2: Some([1.0, 3.0]),
-        spawn_distance_m: Some([2.0, 4.0]),
-        mass_scale: Some([0.8, 1.25]),
-        inertia_scale: Some([0.7, 1.4]),
-        motor_time_constant_scale: Some([0.5, 2.0]),
-        thrust_coefficient_scale: Some([0.85, 1.15]),
-        rate_gain_scale: Some([0.6, 1.5]),
-        action_latency_steps: Some([0, 2]),
+    let config = SimConfig {
+        randomize: RandomizeConfig {
+            obstacle_count: Some([5, 40]),
+            obstacle_radius_scale: Some([0.5, 1.2]),
+            arena_scale: Some([0.8, 1.2]),
+            target_speed_max_m_s: Some([1.0, 3.0]),
+            target_accel_max_m_s2: Some([1.0, 3.0]),
+            spawn_distance_m: Some([2.0, 4.0]),
+            mass_scale: Some([0.8, 1.25]),
+            inertia_scale: Some([0.7, 1.4]),
+            motor_time_constant_scale: Some([0.5, 2.0]),
+            thrust_coefficient_scale: Some([0.85, 1.15]),
+            rate_gain_scale: Some([0.6, 1.5]),
+            action_latency_steps: Some([0, 2]),
+        },
+        ..SimConfig::default()
     };
     config.validate().expect("the ranges give valid tasks");
     config
