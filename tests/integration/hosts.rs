@@ -299,9 +299,16 @@ fn actors_on_two_other_hosts_join_over_zenoh_and_come_back_after_a_kill_and_a_ne
         count(first, "chunks_sent"),
         count(&b2, "chunks_sent")
     );
+    // The killed actor's counters are up to half a second old, and in half a second an actor of
+    // the tiny task sends a hundred chunks or more on a fast machine: a tenth of what host b
+    // sent bounds that, and still catches chunks counted twice.
+    let sent_b = count(&b2, "chunks_sent") + count(first, "chunks_sent");
     assert!(
-        counted(id_b) <= count(&b2, "chunks_sent") + count(first, "chunks_sent") + 50,
-        "host b's chunks counted beyond what was sent"
+        counted(id_b) <= sent_b + (sent_b / 10).max(50),
+        "host b's chunks counted beyond what was sent: counted {}, sent {} + {}",
+        counted(id_b),
+        count(first, "chunks_sent"),
+        count(&b2, "chunks_sent")
     );
 
     // Nothing of the test remains: namespaces and their veths go with the guard.

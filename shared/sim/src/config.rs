@@ -91,6 +91,9 @@ impl EpisodeTask {
     }
 }
 
+/// Sets one drawn value of a range into a config (to check the task at the range's ends).
+type ApplyDraw = fn(&mut SimConfig, f64);
+
 impl RandomizeConfig {
     /// Whether any draw is on.
     pub fn any(&self) -> bool {
@@ -167,7 +170,7 @@ impl RandomizeConfig {
     /// range is a valid task of `config` (the field named is the range's).
     fn validate(&self, config: &SimConfig) -> Result<(), ConfigError> {
         let ordered = |r: [f64; 2]| r[0].is_finite() && r[1].is_finite() && r[0] <= r[1];
-        let float_ranges: [(&'static str, Option<[f64; 2]>, fn(&mut SimConfig, f64)); 10] = [
+        let float_ranges: [(&'static str, Option<[f64; 2]>, ApplyDraw); 10] = [
             ("randomize.obstacle_radius_scale", self.obstacle_radius_scale, |c, x| {
                 c.obstacles.radius_min_m *= x;
                 c.obstacles.radius_max_m *= x;

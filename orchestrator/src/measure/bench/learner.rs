@@ -61,6 +61,8 @@ pub struct LearnerReport {
 }
 
 /// A network the benchmark can drive either way.
+// One network lives for a whole benchmark case, so the variants' sizes cost nothing.
+#[allow(clippy::large_enum_variant)]
 enum Net {
     Mlp(MlpActorCritic),
     Cnn(CnnActorCritic),
