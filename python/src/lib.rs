@@ -1,7 +1,8 @@
 //! The Rust side of the `quadtrack` Python package: [`VecCore`], a batch of the simulator's
-//! environments, stepped with numpy arrays that Python owns and hands in, so that nothing is
-//! copied between the simulator and the caller's arrays. The Gymnasium interface is Python code
-//! over it (`quadtrack/env.py`).
+//! environments, stepped into observation arrays that Python owns and hands in, so that nothing
+//! is copied between the simulator and the caller's arrays; each step also returns its rewards,
+//! end flags and infos dict, built here in Gymnasium's layout. The Gymnasium classes are Python
+//! code over it (`quadtrack/env.py`).
 
 use numpy::ndarray::ArrayView2;
 use numpy::{PyArray1, PyArray2, PyReadonlyArray2, PyReadwriteArrayDyn};
@@ -24,49 +25,43 @@ const TRAIN_SECTIONS: [&str; 6] = ["sim", "ppo", "model", "student", "run", "run
 /// Reads one reward term.
 type TermReader = fn(&RewardTerms) -> f32;
 
-/// The reward terms `step` reports, by their name in `infos["reward_terms"]` (the mask key
-/// beside it) and how each is read; they sum to the reward.
-const REWARD_TERMS: [(&str, &str, TermReader); 4] = [
-    ("visibility", "_visibility", |t| t.visibility),
-    ("safe_distance", "_safe_distance", |t| t.safe_distance),
-    ("occlusion", "_occlusion", |t| t.occlusion),
-    ("collision", "_collision", |t| t.collision),
+/// The reward terms `step` reports, by their name in `infos["reward_terms"]` and how each is
+/// read; they sum to the reward.
+const REWARD_TERMS: [(&str, TermReader); 4] = [
+    ("visibility", |t| t.visibility),
+    ("safe_distance", |t| t.safe_distance),
+    ("occlusion", |t| t.occlusion),
+    ("collision", |t| t.collision),
 ];
 
-/// How an episode can end, by its name in `infos["final_info"]` (and the mask key beside it).
-const ENDINGS: [(&str, &str, Ending); 3] = [
-    ("time_limit", "_time_limit", Ending::TimeLimit),
-    ("collision", "_collision", Ending::Collision),
-    ("lost_target", "_lost_target", Ending::DistanceBand),
-];
+/// How an episode can end, by its name in `infos["final_info"]`.
+const ENDINGS: [(&str, Ending); 3] =
+    [("time_limit", Ending::TimeLimit), ("collision", Ending::Collision), ("lost_target", Ending::DistanceBand)];
+
+/// A key of the infos dict and the key of its mask of environments: Gymnasium's "_" and the name.
+type KeyPair = (Py<PyString>, Py<PyString>);
 
 /// The infos dict's keys as Python strings, made once, where a `&str` key would be converted
 /// anew on every `set_item`.
 struct InfoKeys {
-    reward_terms: Py<PyString>,
-    reward_terms_mask: Py<PyString>,
-    final_obs: Py<PyString>,
-    final_obs_mask: Py<PyString>,
-    final_info: Py<PyString>,
-    final_info_mask: Py<PyString>,
-    /// Each reward term's name and mask key, in `REWARD_TERMS`' order.
-    terms: Vec<(Py<PyString>, Py<PyString>)>,
-    /// Each ending's name and mask key, in `ENDINGS`' order.
-    endings: Vec<(Py<PyString>, Py<PyString>)>,
+    reward_terms: KeyPair,
+    final_obs: KeyPair,
+    final_info: KeyPair,
+    /// Each reward term's keys, in `REWARD_TERMS`' order.
+    terms: Vec<KeyPair>,
+    /// Each ending's keys, in `ENDINGS`' order.
+    endings: Vec<KeyPair>,
 }
 
 impl InfoKeys {
     fn new(py: Python<'_>) -> InfoKeys {
-        let key = |name: &str| PyString::new(py, name).unbind();
+        let keys = |name: &str| (PyString::new(py, name).unbind(), PyString::new(py, &format!("_{name}")).unbind());
         InfoKeys {
-            reward_terms: key("reward_terms"),
-            reward_terms_mask: key("_reward_terms"),
-            final_obs: key("final_obs"),
-            final_obs_mask: key("_final_obs"),
-            final_info: key("final_info"),
-            final_info_mask: key("_final_info"),
-            terms: REWARD_TERMS.iter().map(|(name, mask, _)| (key(name), key(mask))).collect(),
-            endings: ENDINGS.iter().map(|(name, mask, _)| (key(name), key(mask))).collect(),
+            reward_terms: keys("reward_terms"),
+            final_obs: keys("final_obs"),
+            final_info: keys("final_info"),
+            terms: REWARD_TERMS.iter().map(|(name, _)| keys(name)).collect(),
+            endings: ENDINGS.iter().map(|(name, _)| keys(name)).collect(),
         }
     }
 }
@@ -82,8 +77,7 @@ thread_local! {
     /// The threads that step environments for calls from this thread: the thread itself and one
     /// helper per further core (`RAYON_NUM_THREADS` sets the count). The caller works on its
     /// step instead of waiting for woken workers: a worker left idle while Python runs between
-    /// two steps falls asleep after some tens of microseconds, and waking it takes as long, which
-    /// in the global pool delayed every step by that much.
+    /// two steps falls asleep, and in the global pool every step waited for the wake-up.
     static POOL: Result<ThreadPool, String> =
         ThreadPoolBuilder::new().use_current_thread().build().map_err(|error| error.to_string());
 }
@@ -348,18 +342,17 @@ impl VecCore {
     /// The infos of the step just taken, in Gymnasium's layout for a vector environment: the
     /// reward terms of every environment and, where episodes ended, their final observations
     /// and how each ended (`final_obs`, `final_info`), each beside its mask of environments.
-    /// Built here rather than in Python, where the same dict cost a third of a 64-environment
-    /// step.
+    /// Built here rather than in Python, which paid a numpy call for every array.
     fn infos<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
         let (every, keys) = (self.every.bind(py), &self.keys);
         let terms = PyDict::new(py);
-        for ((_, _, read), (name, mask)) in REWARD_TERMS.iter().zip(&keys.terms) {
+        for ((_, read), (name, mask)) in REWARD_TERMS.iter().zip(&keys.terms) {
             terms.set_item(name, array_of(py, self.terms.iter().map(read)))?;
             terms.set_item(mask, every)?;
         }
         let infos = PyDict::new(py);
-        infos.set_item(&keys.reward_terms, terms)?;
-        infos.set_item(&keys.reward_terms_mask, every)?;
+        infos.set_item(&keys.reward_terms.0, terms)?;
+        infos.set_item(&keys.reward_terms.1, every)?;
         let endings: Vec<Option<Ending>> = (self.terms.iter().zip(&self.terminated).zip(&self.truncated))
             .map(|((terms, &terminated), &truncated)| {
                 (terminated != 0 || truncated != 0).then(|| Ending::of(terms, truncated != 0))
@@ -373,14 +366,14 @@ impl VecCore {
             .map(|i| if endings[i].is_some() { self.final_observation(py, i) } else { Ok(py.None()) })
             .collect::<PyResult<_>>()?;
         let outcome = PyDict::new(py);
-        for ((_, _, ending), (name, mask)) in ENDINGS.iter().zip(&keys.endings) {
+        for ((_, ending), (name, mask)) in ENDINGS.iter().zip(&keys.endings) {
             outcome.set_item(name, array_of(py, endings.iter().map(|e| *e == Some(*ending))))?;
             outcome.set_item(mask, &ended)?;
         }
-        infos.set_item(&keys.final_obs, PyArray1::from_vec(py, final_obs))?;
-        infos.set_item(&keys.final_obs_mask, &ended)?;
-        infos.set_item(&keys.final_info, outcome)?;
-        infos.set_item(&keys.final_info_mask, &ended)?;
+        infos.set_item(&keys.final_obs.0, PyArray1::from_vec(py, final_obs))?;
+        infos.set_item(&keys.final_obs.1, &ended)?;
+        infos.set_item(&keys.final_info.0, outcome)?;
+        infos.set_item(&keys.final_info.1, &ended)?;
         Ok(infos)
     }
 
@@ -418,8 +411,8 @@ impl VecCore {
 #[pymodule]
 fn _quadtrack(module: &Bound<'_, PyModule>) -> PyResult<()> {
     module.add_class::<VecCore>()?;
-    module.add("REWARD_TERMS", PyTuple::new(module.py(), REWARD_TERMS.map(|(name, _, _)| name))?)?;
-    module.add("ENDINGS", PyTuple::new(module.py(), ENDINGS.map(|(name, _, _)| name))?)?;
+    module.add("REWARD_TERMS", PyTuple::new(module.py(), REWARD_TERMS.map(|(name, _)| name))?)?;
+    module.add("ENDINGS", PyTuple::new(module.py(), ENDINGS.map(|(name, _)| name))?)?;
     module.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())
 }
