@@ -4,7 +4,7 @@
 
 use rand::SeedableRng;
 use rand_pcg::Pcg64;
-use sim::config::{CameraConfig, DepthNoiseConfig, SimConfig};
+use sim::config::{CameraConfig, DepthNoiseConfig, MissingDepth, SimConfig};
 use sim::{DepthNoise, Env, SimModel, TomlConfig};
 
 fn camera(noise: DepthNoiseConfig) -> CameraConfig {
@@ -63,6 +63,10 @@ fn depths_come_in_steps_beyond_the_range_they_are_missing_and_the_sky_stays_the_
     let far = CameraConfig::default().max_range_m as f32;
     assert!(wall(&stepped, far, 1).iter().all(|&z| z == far));
     assert!(wall(&short, far, 1).iter().all(|&z| z == 0.0));
+    // A driver that reads a missing pixel as nothing near gives the far end instead.
+    let short_far = DepthNoiseConfig { missing_reads: MissingDepth::Far, ..short };
+    assert!(wall(&short_far, 7.0, 1).iter().all(|&z| z == far), "beyond 6 m every pixel reads the far end");
+    assert!(wall(&short_far, 5.0, 1).iter().all(|&z| z > 4.9 && z < 5.1), "within it none does");
 }
 
 #[test]
@@ -87,6 +91,44 @@ fn pixels_at_a_depth_edge_go_missing_at_the_configured_rate_and_no_others() {
     }
     let share = missing_at_edge as f64 / at_edge as f64;
     assert!((share - 0.4).abs() < 0.04, "{share} of the edge's pixels are missing, not 0.4");
+}
+
+/// The pixels missing from a `width` x `height` image of a wall 2 m away with one pixel 5 m away
+/// at `spike`, through noise that drops every pixel at an edge.
+fn missing_around_a_spike(width: u32, height: u32, spike: (usize, usize)) -> Vec<(usize, usize)> {
+    let noise = DepthNoiseConfig { sigma_m: 0.01, edge_dropout: 1.0, edge_jump_m: 0.5, ..DepthNoiseConfig::default() };
+    let camera = CameraConfig { width_px: width, height_px: height, ..camera(noise) };
+    let (w, far) = (width as usize, camera.max_range_m as f32);
+    let mut image = vec![2.0 / far; w * height as usize];
+    image[spike.1 * w + spike.0] = 5.0 / far;
+    DepthNoise::new(&camera).unwrap().apply(&mut Pcg64::seed_from_u64(7), w, &mut image);
+    image.iter().enumerate().filter(|&(_, &d)| d == 0.0).map(|(i, _)| (i % w, i / w)).collect()
+}
+
+#[test]
+fn at_every_image_size_the_pixels_beside_a_depth_edge_and_only_those_go_missing() {
+    // Widths around the noise loop's vectors of 8 pixels, and the camera's own.
+    for (width, height) in [(1, 1), (1, 3), (3, 2), (7, 2), (8, 3), (9, 2), (15, 2), (16, 2), (17, 3), (64, 2)] {
+        for y in 0..height as usize {
+            for x in 0..width as usize {
+                // A pixel is at an edge where its right or lower neighbour differs: the spike
+                // (where it has such a neighbour), and its left and upper neighbours.
+                let mut expected = Vec::new();
+                if y > 0 {
+                    expected.push((x, y - 1));
+                }
+                if x > 0 {
+                    expected.push((x - 1, y));
+                }
+                if x + 1 < width as usize || y + 1 < height as usize {
+                    expected.push((x, y));
+                }
+                expected.sort_by_key(|&(x, y)| (y, x));
+                let missing = missing_around_a_spike(width, height, (x, y));
+                assert_eq!(missing, expected, "{width} x {height} image, spike at ({x}, {y})");
+            }
+        }
+    }
 }
 
 #[test]
@@ -128,5 +170,6 @@ fn a_bad_noise_field_is_named() {
     check("[camera.noise]\nedge_dropout = 0.5\nedge_jump_m = 0.0", "camera.noise.edge_jump_m");
     check("[camera.noise]\ndropout_beyond_m = 0.05", "camera.noise.dropout_beyond_m");
     check("[camera.noise]\nsigma = 0.1", "unknown field");
+    check("[camera.noise]\nmissing_reads = \"near\"", "unknown variant `near`, expected `zero` or `far`");
     assert!(SimConfig::from_toml_str("[camera.noise]\nsigma_m = 0.01\nquantisation_m = 0.001").is_ok());
 }

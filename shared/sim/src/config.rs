@@ -425,8 +425,9 @@ impl Default for CameraConfig {
 /// A stereo depth sensor's errors: Gaussian noise whose deviation grows with the square of the
 /// depth (as a stereo pair's does, its disparity error being constant), pixels missing at depth
 /// edges and beyond the range the sensor matches, and depths in steps. A missing pixel reads 0, as
-/// a real sensor's does. Each part is off at its default; the noise of an image is a function of
-/// the episode's seed and the step, so a run stays a function of its seed.
+/// a real sensor's does, or the far end of the range (`missing_reads`). Each part is off at its
+/// default; the noise of an image is a function of the episode's seed and the step, so a run
+/// stays a function of its seed.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
 #[serde(deny_unknown_fields, default)]
 pub struct DepthNoiseConfig {
@@ -443,6 +444,30 @@ pub struct DepthNoiseConfig {
     pub edge_dropout: f64,
     /// A pixel is at an edge where its depth and its right or lower neighbour's differ by more.
     pub edge_jump_m: f64,
+    /// What a missing pixel reads: `"zero"`, as a stereo sensor reports it, or `"far"`, the far
+    /// end of the range, as a driver's filter that reads an unmatched pixel as nothing near.
+    pub missing_reads: MissingDepth,
+}
+
+/// What a missing pixel of a noisy depth image reads.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum MissingDepth {
+    /// 0, nearer than anything the camera can see, as the sensor reports it.
+    #[default]
+    Zero,
+    /// 1, the far end of the range, as the sky reads.
+    Far,
+}
+
+impl MissingDepth {
+    /// The normalised depth a missing pixel reads.
+    pub fn normalised(self) -> f32 {
+        match self {
+            MissingDepth::Zero => 0.0,
+            MissingDepth::Far => 1.0,
+        }
+    }
 }
 
 impl DepthNoiseConfig {
