@@ -160,7 +160,12 @@ def test_a_scenario_and_a_config_change_the_task():
     images = [env.reset(seed=2)[0]["depth"] for env in (plain, dense, robust)]
     assert not np.array_equal(images[0], images[1])
     assert not np.array_equal(images[0], images[2])
-    assert (images[2] == 0.0).any(), "the robust config's sensor drops pixels"
+    # The robust config's sensor gives depths in centimetres (thousandths of the 10 m range) and
+    # reads a missing pixel as the far end, not as 0.
+    steps = [image * 1000.0 for image in images]
+    assert np.allclose(steps[2], np.round(steps[2]), atol=1e-3), "the robust config's depths come in steps"
+    assert not np.allclose(steps[0], np.round(steps[0]), atol=1e-3), "exact depths do not"
+    assert not (images[2] == 0.0).any(), "the robust config's missing pixels read as far"
 
 
 @pytest.mark.parametrize(
