@@ -38,17 +38,14 @@ struct PixelNoise {
     /// The deviation is `sigma_0 + sigma_2 * d^2` at normalised depth `d`.
     sigma_0: f32,
     sigma_2: f32,
-    /// Depths are rounded to multiples of `step` (where `quantised`), `steps_per_unit` of them
+    /// Depths are rounded to multiples of `step` (where it is above 0), `steps_per_unit` of them
     /// to the range.
-    quantised: bool,
     step: f32,
     steps_per_unit: f32,
     /// The nearest depth the camera reads.
     min: f32,
     /// Exact depths beyond this are missing (infinity: none are).
     beyond: f32,
-    /// Whether the sky (no ray hit, depth 1) can show: it is not beyond `beyond`.
-    sky_shows: bool,
     /// What a missing pixel reads.
     missing: f32,
 }
@@ -71,12 +68,10 @@ impl DepthNoise {
         let pixel = PixelNoise {
             sigma_0: (c.sigma_m / range) as f32,
             sigma_2: (c.sigma_per_m * range) as f32,
-            quantised: c.quantisation_m > 0.0,
             step: (c.quantisation_m / range) as f32,
             steps_per_unit: if c.quantisation_m > 0.0 { (range / c.quantisation_m) as f32 } else { 0.0 },
             min: (camera.min_range_m / range) as f32,
             beyond: c.dropout_beyond_m.map_or(f32::INFINITY, |m| (m / range) as f32),
-            sky_shows: c.dropout_beyond_m.is_none_or(|m| m >= range),
             missing: c.missing_reads.normalised(),
         };
         Some(DepthNoise { pixel, normal, edge_threshold })
@@ -89,9 +84,10 @@ impl DepthNoise {
         let normal = &self.normal[rng.random_range(0..OFFSETS)..][..pixels];
         let threshold = &self.edge_threshold[rng.random_range(0..OFFSETS)..][..pixels];
         // The loop compiled for each combination of the two parts that cost vector instructions
-        // where they are on, so that neither costs any where it is off.
+        // where they are on, so that neither costs any where it is off: the quantisation, and
+        // keeping the sky (depth 1), which shows unless it is beyond the range.
         let p = &self.pixel;
-        match (p.quantised, p.sky_shows) {
+        match (p.step > 0.0, p.beyond >= 1.0) {
             (false, false) => p.image::<false, false>(width, image, normal, threshold),
             (false, true) => p.image::<false, true>(width, image, normal, threshold),
             (true, false) => p.image::<true, false>(width, image, normal, threshold),
@@ -111,7 +107,7 @@ fn lanes(values: &[f32], at: usize) -> f32x8 {
 
 impl PixelNoise {
     /// Lays the noise over `image`, row by row, with the draws `normal` and `threshold`;
-    /// `QUANTISED` and `SKY_SHOWS` are the fields of those names.
+    /// `QUANTISED`: `step` is above 0; `SKY_SHOWS`: the sky is not beyond `beyond`.
     fn image<const QUANTISED: bool, const SKY_SHOWS: bool>(
         &self,
         width: usize,
@@ -213,9 +209,6 @@ impl PixelNoise {
         let sigma = (exact * exact).mul_add(f32x8::splat(self.sigma_2), f32x8::splat(self.sigma_0));
         let noisy = sigma.mul_add(normal, exact);
         let stepped = if QUANTISED {
-            // Rounded to the nearest whole number of steps by adding and taking away 1.5 * 2^23,
-            // where a float has no fraction left (exact for fewer than 2^22 steps, which the
-            // config's validation ensures); two additions cost less than a rounding instruction.
             (noisy * f32x8::splat(self.steps_per_unit)).round_ties_even() * f32x8::splat(self.step)
         } else {
             noisy
