@@ -665,15 +665,22 @@ fn a_live_runs_files_are_its_owners_alone_and_another_user_cannot_join() {
     let child = train(&run, &dir, &config, "2");
     wait_for_updates(&run, &dir, 2);
     let scope = Scope::new(&run).unwrap();
-    let mode = |path: &Path| std::fs::metadata(path).unwrap().permissions().mode() & 0o777;
+    // A file may go between the listing and its check (iceoryx2 makes and removes some while a
+    // run goes): one that is gone is open to nobody, so only those still there are checked.
+    let mode = |path: &Path| match std::fs::metadata(path) {
+        Ok(metadata) => Some(metadata.permissions().mode() & 0o777),
+        Err(error) if error.kind() == std::io::ErrorKind::NotFound => None,
+        Err(error) => panic!("{}: {error}", path.display()),
+    };
     let mut files = scope.leftovers();
     files.push(scope.root().with_extension("name"));
-    assert!(files.len() > 20, "every process's files: {files:?}");
-    for file in &files {
-        assert_eq!(mode(file) & 0o077, 0, "{} is open to others: {:o}", file.display(), mode(file));
+    let checked: Vec<(&PathBuf, u32)> = files.iter().filter_map(|file| Some((file, mode(file)?))).collect();
+    assert!(checked.len() > 20, "every process's files: {files:?}");
+    for (file, mode) in checked {
+        assert_eq!(mode & 0o077, 0, "{} is open to others: {mode:o}", file.display());
     }
     for dir in [Path::new(link::ipc::SCOPES_ROOT), &scope.root()] {
-        assert_eq!(mode(dir), 0o700, "{}", dir.display());
+        assert_eq!(mode(dir), Some(0o700), "{}", dir.display());
     }
     if nix::unistd::geteuid().is_root() {
         // Another user (nobody) can neither read a file of the run nor join it as an actor.
