@@ -328,15 +328,16 @@ fn a_slow_learner_gets_no_stale_chunk() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
-/// The niceness of every thread of `pid` (field 19 of each `/proc/PID/task/TID/stat`).
+/// The niceness of every thread of `pid` (field 19 of each `/proc/PID/task/TID/stat`); a thread
+/// that ends between the listing and the reading is left out.
 fn thread_niceness(pid: u32) -> Vec<i32> {
     let tasks = std::fs::read_dir(format!("/proc/{pid}/task")).unwrap();
     tasks
-        .map(|task| {
-            let stat = std::fs::read_to_string(task.unwrap().path().join("stat")).unwrap();
+        .filter_map(|task| {
+            let stat = std::fs::read_to_string(task.unwrap().path().join("stat")).ok()?;
             // The fields after the command name, from the state (field 3) on.
             let fields: Vec<&str> = stat.rsplit_once(") ").unwrap().1.split_whitespace().collect();
-            fields[16].parse().unwrap()
+            Some(fields[16].parse().unwrap())
         })
         .collect()
 }
@@ -366,8 +367,11 @@ fn actors_run_at_the_niceness_and_threads_the_config_asks_for_and_the_learner_do
     kill(Pid::from_raw(child.pid()), Signal::SIGTERM).unwrap();
     let out = child.join(Duration::from_secs(60));
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    // The learner keeps the niceness the run was started with (this test's own, which is not 0
+    // where the suite runs under `nice`).
+    let inherited = thread_niceness(std::process::id())[0];
     for (role, threads) in &niceness {
-        let expected = if *role == Role::Actor as u32 { 7 } else { 0 };
+        let expected = if *role == Role::Actor as u32 { 7 } else { inherited };
         assert!(
             threads.iter().all(|&n| n == expected),
             "role {role}: thread niceness {threads:?}, expected {expected}"
