@@ -1,0 +1,63 @@
+#!/usr/bin/env python3
+"""How a teacher loses the target: on the nominal task and each scenario, the episodes that end
+outside the distance band, whether they ended too close or too far, when, and how fast the target
+moves there.
+
+Usage: tools/lost-target.py CHECKPOINT [EPISODES]   (needs the `quadtrack` package: docs/python.md)
+
+It flies the policy's mean action in 64 environments of the default task (every draw off, as
+`quadtrack eval` judges a teacher) from the evaluation seed, until EPISODES episodes (1024 by
+default) have ended.
+"""
+import sys
+
+import numpy as np
+import quadtrack
+
+SCENARIOS = [None, "sparse-obstacles", "dense-obstacles", "fast-target", "perturbed-dynamics"]
+# The teacher's state: the proprioception block starts after 8 obstacle slots of 4 floats.
+VELOCITY = slice(32, 35)
+TARGET_POSITION = slice(44, 47)
+TARGET_VELOCITY = slice(47, 50)
+
+
+def episodes(policy, scenario, wanted):
+    """Yields (lost, distance at the end, step at the end) per episode, and the target's speeds."""
+    options = {"config": None}
+    if scenario:
+        options["scenario"] = f"configs/scenarios/{scenario}.toml"
+    env = quadtrack.TrackingVectorEnv(64, "state", **{k: v for k, v in options.items() if v})
+    obs, _ = env.reset(seed=1_000_003)
+    steps, ended, speeds = np.zeros(64, int), [], []
+    while len(ended) < wanted:
+        # The target's velocity is its velocity relative to the tracker plus the tracker's own.
+        speeds.append(np.linalg.norm(obs[:, TARGET_VELOCITY] + obs[:, VELOCITY], axis=1))
+        obs, _, terminated, truncated, infos = env.step(policy.act(obs, deterministic=True))
+        steps += 1
+        for i in np.nonzero(terminated | truncated)[0]:
+            lost = bool(infos["final_info"]["lost_target"][i])
+            distance = float(np.linalg.norm(infos["final_obs"][i][TARGET_POSITION]))
+            ended.append((lost, distance, int(steps[i])))
+            steps[i] = 0
+    return ended[:wanted], np.concatenate(speeds)
+
+
+def main(checkpoint, wanted):
+    policy = quadtrack.Policy.load(checkpoint)
+    print("| task | episodes | lost the target | too close (< 2 m) | too far | median step lost | mean target speed |")
+    print("|---|---|---|---|---|---|---|")
+    for scenario in SCENARIOS:
+        ended, speeds = episodes(policy, scenario, wanted)
+        lost = [(distance, step) for was_lost, distance, step in ended if was_lost]
+        close = sum(1 for distance, _ in lost if distance < 2.0)
+        median = int(np.median([step for _, step in lost])) if lost else "-"
+        print(
+            f"| {scenario or 'nominal'} | {len(ended)} | {len(lost)} | {close} | {len(lost) - close} | "
+            f"{median} | {speeds.mean():.2f} m/s |"
+        )
+
+
+if __name__ == "__main__":
+    if len(sys.argv) not in (2, 3):
+        sys.exit(__doc__.strip().splitlines()[3])
+    main(sys.argv[1], int(sys.argv[2]) if len(sys.argv) == 3 else 1024)
