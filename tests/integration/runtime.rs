@@ -904,6 +904,21 @@ fn the_student_stage_runs_over_the_runtime_with_a_teacher() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
+#[test]
+fn a_student_without_a_config_takes_its_teachers_world_with_a_students_budget_and_settings() {
+    // A teacher trained with a budget, epochs, a scene and a [student] table of its own.
+    let mut teacher = TrainConfig::default();
+    (teacher.ppo.total_timesteps, teacher.ppo.update_epochs, teacher.ppo.learning_rate) = (40_000_000, 5, 1e-4);
+    teacher.sim.obstacles.count = 7;
+    teacher.student.eps_start = 0.9;
+    let student = teacher.clone().for_student();
+    assert_eq!(student.ppo.total_timesteps, nets::config::STUDENT_TOTAL_TIMESTEPS);
+    assert_eq!(student.ppo.update_epochs, nets::config::STUDENT_UPDATE_EPOCHS);
+    assert_eq!(student.student, nets::config::StudentConfig::default());
+    assert_eq!((student.ppo.learning_rate, &student.sim, &student.model), (1e-4, &teacher.sim, &teacher.model));
+    student.validate().unwrap();
+}
+
 /// Runs `quadtrack ARGS`, which must fail within a minute without a panic, and returns what it
 /// wrote to stderr.
 pub(crate) fn refused(args: &[&str]) -> String {

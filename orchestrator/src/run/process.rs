@@ -13,7 +13,6 @@ use link::ipc::{IpcActorLink, IpcLearnerLink, Scope};
 use link::joined::JoinedLearnerLink;
 use link::net::{Endpoint, NetActorLink, NetLearnerLink};
 use link::wire::{PolicyId, RolloutLayout, encode_weights};
-use nets::config::STUDENT_UPDATE_EPOCHS;
 use nets::policy::Teacher;
 use nets::snapshot::snapshot;
 use nets::{CnnActorCritic, MlpActorCritic, Stage, TrainConfig};
@@ -330,15 +329,12 @@ fn serve_over<M: Learnable, L: link::LearnerLink>(
     Ok(summary)
 }
 
-/// The config of a student without a config of its own: its teacher's world (simulator,
-/// networks, PPO), with the default student settings, since the `[student]` table a teacher was
-/// saved with played no part in its training, and the student's epochs per update
-/// ([`STUDENT_UPDATE_EPOCHS`]).
+/// The config of a student without a config of its own, from the checkpoint of its teacher
+/// ([`TrainConfig::for_student`]).
 pub fn student_config_of(teacher: &Path) -> anyhow::Result<TrainConfig> {
     let config = checkpoint::load_config(teacher)
         .with_context(|| format!("cannot read the teacher's config in {}", teacher.display()))?;
-    let ppo = nets::config::PpoConfig { update_epochs: STUDENT_UPDATE_EPOCHS, ..config.ppo };
-    Ok(TrainConfig { student: nets::config::StudentConfig::default(), ppo, ..config })
+    Ok(config.for_student())
 }
 
 /// The state saved in `resume`, or a fresh one for `config`; a fresh student takes the reward

@@ -175,6 +175,12 @@ pub struct StudentConfig {
 /// "The variant PPO's settings"; DAgger's runs in Fig. 9 used 5).
 pub const STUDENT_UPDATE_EPOCHS: usize = 3;
 
+/// Environment steps of a student that takes its teacher's config: the budget of every student
+/// of Fig. 9 and of the shipped ones (360 updates of the default rollout), well past the 0.1-0.2M
+/// steps in which DAgger comes within 0.5 of its teacher (`docs/results.md`). The teacher's own
+/// budget, 20M steps, would keep a student's run going for hours on 2 cores.
+pub const STUDENT_TOTAL_TIMESTEPS: u64 = 1_474_560;
+
 /// The defaults are the method that met the goal of a student within 0.5 of its teacher soonest
 /// (README, "Fig. 9 that decides"): DAgger on the ε-mixed rollouts, ε falling from 0.5 to 0, the
 /// distillation term (MSE) at weight 1. The variant PPO's fields keep the values that taught it
@@ -326,6 +332,16 @@ impl TomlConfig for TrainConfig {
 }
 
 impl TrainConfig {
+    /// The config of a student without a config of its own, from its teacher's: the teacher's
+    /// world (simulator, networks, PPO), with the default student settings, since the `[student]`
+    /// table a teacher was saved with played no part in its training, and the student's epochs
+    /// per update ([`STUDENT_UPDATE_EPOCHS`]) and budget ([`STUDENT_TOTAL_TIMESTEPS`]).
+    pub fn for_student(self) -> TrainConfig {
+        let ppo =
+            PpoConfig { update_epochs: STUDENT_UPDATE_EPOCHS, total_timesteps: STUDENT_TOTAL_TIMESTEPS, ..self.ppo };
+        TrainConfig { student: StudentConfig::default(), ppo, ..self }
+    }
+
     /// Checks every constraint, reporting the first broken one.
     pub fn validate(&self) -> Result<(), ConfigError> {
         self.sim.validate()?;
