@@ -21,6 +21,6 @@ def eighths(run):
 
 if __name__ == "__main__":
     if len(sys.argv) < 2:
-        sys.exit(__doc__.strip().splitlines()[2])
+        sys.exit(next(line for line in __doc__.splitlines() if line.startswith("Usage:")))
     for run in sys.argv[1:]:
         print(run, " ".join(f"{x:.2f}" for x in eighths(run)))

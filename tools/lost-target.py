@@ -22,11 +22,10 @@ TARGET_VELOCITY = slice(47, 50)
 
 
 def episodes(policy, scenario, wanted):
-    """Yields (lost, distance at the end, step at the end) per episode, and the target's speeds."""
-    options = {"config": None}
-    if scenario:
-        options["scenario"] = f"configs/scenarios/{scenario}.toml"
-    env = quadtrack.TrackingVectorEnv(64, "state", **{k: v for k, v in options.items() if v})
+    """(lost, distance at the end, step at the end) of each of the first `wanted` episodes, and
+    the target's speed at every step."""
+    options = {"scenario": f"configs/scenarios/{scenario}.toml"} if scenario else {}
+    env = quadtrack.TrackingVectorEnv(64, "state", **options)
     obs, _ = env.reset(seed=1_000_003)
     steps, ended, speeds = np.zeros(64, int), [], []
     while len(ended) < wanted:
@@ -59,5 +58,5 @@ def main(checkpoint, wanted):
 
 if __name__ == "__main__":
     if len(sys.argv) not in (2, 3):
-        sys.exit(__doc__.strip().splitlines()[3])
+        sys.exit(next(line for line in __doc__.splitlines() if line.startswith("Usage:")))
     main(sys.argv[1], int(sys.argv[2]) if len(sys.argv) == 3 else 1024)

@@ -42,5 +42,5 @@ def main(directory, arms):
 
 if __name__ == "__main__":
     if len(sys.argv) < 3:
-        sys.exit(__doc__.strip().splitlines()[2])
+        sys.exit(next(line for line in __doc__.splitlines() if line.startswith("Usage:")))
     main(sys.argv[1], sys.argv[2:])
