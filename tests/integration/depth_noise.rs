@@ -70,15 +70,35 @@ fn depths_come_in_steps_beyond_the_range_they_are_missing_and_the_sky_stays_the_
 }
 
 #[test]
+fn noisy_depths_stay_within_the_cameras_range() {
+    let camera = CameraConfig::default();
+    let (near, far) = (camera.min_range_m as f32, camera.max_range_m as f32);
+    let wide =
+        DepthNoiseConfig { sigma_m: 0.05, sigma_per_m: 0.02, quantisation_m: 0.01, ..DepthNoiseConfig::default() };
+    // With the range cut short, a noisy depth can pass the range's end only where the cut is
+    // close to it; the loop is compiled without the clamp where it cannot.
+    let cut = |m| DepthNoiseConfig { dropout_beyond_m: Some(m), ..wide.clone() };
+    for noise in [wide.clone(), cut(9.5), cut(6.0), DepthNoiseConfig { quantisation_m: 0.0, ..cut(9.5) }] {
+        for depth in [near, 0.12, 1.0, 5.5, 5.99, 9.4, 9.9, far] {
+            for z in wall(&noise, depth, 2) {
+                // (A micrometre of slack for the normalisation's rounding on the way back to metres.)
+                assert!(z == 0.0 || (near - 1e-6..=far).contains(&z), "{noise:?}: {z} m from a wall {depth} m away");
+            }
+        }
+    }
+}
+
+#[test]
 fn pixels_at_a_depth_edge_go_missing_at_the_configured_rate_and_no_others() {
     let camera = camera(DepthNoiseConfig { edge_dropout: 0.4, edge_jump_m: 0.5, ..DepthNoiseConfig::default() });
     let (width, height) = (camera.width_px as usize, camera.height_px as usize);
     let model = DepthNoise::new(&camera).unwrap();
     let (mut at_edge, mut missing_at_edge) = (0, 0);
     for seed in 0..200 {
-        // A near wall on the left half, a far one on the right: the left half's last column has a
-        // right neighbour 3 m away.
-        let mut image: Vec<f32> = (0..width * height).map(|i| if i % width < width / 2 { 0.2 } else { 0.5 }).collect();
+        // A far wall on the left half, a near one on the right: the left half's last column is
+        // 3 m further than its right neighbour, and the near wall's first column is nearer than
+        // its left one, which does not make it an edge.
+        let mut image: Vec<f32> = (0..width * height).map(|i| if i % width < width / 2 { 0.5 } else { 0.2 }).collect();
         model.apply(&mut Pcg64::seed_from_u64(seed), width, &mut image);
         for (i, &d) in image.iter().enumerate() {
             if i % width == width / 2 - 1 {
@@ -93,39 +113,40 @@ fn pixels_at_a_depth_edge_go_missing_at_the_configured_rate_and_no_others() {
     assert!((share - 0.4).abs() < 0.04, "{share} of the edge's pixels are missing, not 0.4");
 }
 
-/// The pixels missing from a `width` x `height` image of a wall 2 m away with one pixel 5 m away
-/// at `spike`, through noise that drops every pixel at an edge.
-fn missing_around_a_spike(width: u32, height: u32, spike: (usize, usize)) -> Vec<(usize, usize)> {
+/// The pixels missing from a `width` x `height` image of a wall `wall_m` away with one pixel
+/// `pixel_m` away at `at`, through noise that drops every pixel at an edge.
+fn missing_around_one_pixel(
+    width: u32,
+    height: u32,
+    at: (usize, usize),
+    wall_m: f32,
+    pixel_m: f32,
+) -> Vec<(usize, usize)> {
     let noise = DepthNoiseConfig { sigma_m: 0.01, edge_dropout: 1.0, edge_jump_m: 0.5, ..DepthNoiseConfig::default() };
     let camera = CameraConfig { width_px: width, height_px: height, ..camera(noise) };
     let (w, far) = (width as usize, camera.max_range_m as f32);
-    let mut image = vec![2.0 / far; w * height as usize];
-    image[spike.1 * w + spike.0] = 5.0 / far;
+    let mut image = vec![wall_m / far; w * height as usize];
+    image[at.1 * w + at.0] = pixel_m / far;
     DepthNoise::new(&camera).unwrap().apply(&mut Pcg64::seed_from_u64(7), w, &mut image);
     image.iter().enumerate().filter(|&(_, &d)| d == 0.0).map(|(i, _)| (i % w, i / w)).collect()
 }
 
 #[test]
-fn at_every_image_size_the_pixels_beside_a_depth_edge_and_only_those_go_missing() {
+fn at_every_image_size_the_pixels_just_left_of_a_nearer_surface_and_only_those_go_missing() {
     // Widths around the noise loop's vectors of 8 pixels, and the camera's own.
     for (width, height) in [(1, 1), (1, 3), (3, 2), (7, 2), (8, 3), (9, 2), (15, 2), (16, 2), (17, 3), (64, 2)] {
         for y in 0..height as usize {
             for x in 0..width as usize {
-                // A pixel is at an edge where its right or lower neighbour differs: the spike
-                // (where it has such a neighbour), and its left and upper neighbours.
-                let mut expected = Vec::new();
-                if y > 0 {
-                    expected.push((x, y - 1));
-                }
-                if x > 0 {
-                    expected.push((x - 1, y));
-                }
-                if x + 1 < width as usize || y + 1 < height as usize {
-                    expected.push((x, y));
-                }
-                expected.sort_by_key(|&(x, y)| (y, x));
-                let missing = missing_around_a_spike(width, height, (x, y));
-                assert_eq!(missing, expected, "{width} x {height} image, spike at ({x}, {y})");
+                // A hole 5 m deep in a wall 2 m away is further than its right neighbour, where
+                // it has one (a row's last pixel is its own right neighbour).
+                let hole = if x + 1 < width as usize { vec![(x, y)] } else { vec![] };
+                let missing = missing_around_one_pixel(width, height, (x, y), 2.0, 5.0);
+                assert_eq!(missing, hole, "{width} x {height} image, a hole at ({x}, {y})");
+                // A post 2 m away before a wall 5 m away: the wall's pixel left of it is further
+                // than its right neighbour, the post's own pixel is not.
+                let left_of_post = if x > 0 { vec![(x - 1, y)] } else { vec![] };
+                let missing = missing_around_one_pixel(width, height, (x, y), 5.0, 2.0);
+                assert_eq!(missing, left_of_post, "{width} x {height} image, a post at ({x}, {y})");
             }
         }
     }

@@ -423,8 +423,8 @@ impl Default for CameraConfig {
 }
 
 /// A stereo depth sensor's errors: Gaussian noise whose deviation grows with the square of the
-/// depth (as a stereo pair's does, its disparity error being constant), pixels missing at depth
-/// edges and beyond the range the sensor matches, and depths in steps. A missing pixel reads 0, as
+/// depth (as a stereo pair's does, its disparity error being constant), pixels missing beside
+/// nearer surfaces and beyond the range the sensor matches, and depths in steps. A missing pixel reads 0, as
 /// a real sensor's does, or the far end of the range (`missing_reads`). Each part is off at its
 /// default; the noise of an image is a function of the episode's seed and the step, so a run
 /// stays a function of its seed.
@@ -440,9 +440,11 @@ pub struct DepthNoiseConfig {
     /// Pixels whose exact depth is beyond this are missing (absent: none; the sky, which no ray
     /// hits, is at `max_range_m`).
     pub dropout_beyond_m: Option<f64>,
-    /// The chance that a pixel at a depth edge is missing.
+    /// The chance that a pixel at a depth edge (below) is missing.
     pub edge_dropout: f64,
-    /// A pixel is at an edge where its depth and its right or lower neighbour's differ by more.
+    /// A pixel is at an edge where it is further than its right neighbour by more than this: the
+    /// band beside a nearer surface that a stereo pair's right camera cannot see (its reference
+    /// camera being the left one).
     pub edge_jump_m: f64,
     /// What a missing pixel reads: `"zero"`, as a stereo sensor reports it, or `"far"`, the far
     /// end of the range, as a driver's filter that reads an unmatched pixel as nothing near.
