@@ -424,10 +424,10 @@ impl Default for CameraConfig {
 
 /// A stereo depth sensor's errors: Gaussian noise whose deviation grows with the square of the
 /// depth (as a stereo pair's does, its disparity error being constant), pixels missing beside
-/// nearer surfaces and beyond the range the sensor matches, and depths in steps. A missing pixel reads 0, as
-/// a real sensor's does, or the far end of the range (`missing_reads`). Each part is off at its
-/// default; the noise of an image is a function of the episode's seed and the step, so a run
-/// stays a function of its seed.
+/// nearer surfaces and beyond the range the sensor matches, and depths in steps. A missing pixel
+/// reads 0, as a real sensor's does, or the far end of the range (`missing_reads`). Each part is
+/// off at its default; the noise of an image is a function of the episode's seed and the step,
+/// so a run stays a function of its seed.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
 #[serde(deny_unknown_fields, default)]
 pub struct DepthNoiseConfig {

@@ -132,19 +132,11 @@ impl DepthNoise {
         // and the clamp to the range's end, which only a noisy depth near it needs (where the sky
         // shows, always).
         let p = &self.pixel;
-        match (p.quadratic, p.step > 0.0, p.far) {
-            (true, true, SKY_SHOWS) => p.image::<true, true, SKY_SHOWS>(width, image, draws),
-            (true, true, CLAMPED) => p.image::<true, true, CLAMPED>(width, image, draws),
-            (true, true, _) => p.image::<true, true, OPEN>(width, image, draws),
-            (true, false, SKY_SHOWS) => p.image::<true, false, SKY_SHOWS>(width, image, draws),
-            (true, false, CLAMPED) => p.image::<true, false, CLAMPED>(width, image, draws),
-            (true, false, _) => p.image::<true, false, OPEN>(width, image, draws),
-            (false, true, SKY_SHOWS) => p.image::<false, true, SKY_SHOWS>(width, image, draws),
-            (false, true, CLAMPED) => p.image::<false, true, CLAMPED>(width, image, draws),
-            (false, true, _) => p.image::<false, true, OPEN>(width, image, draws),
-            (false, false, SKY_SHOWS) => p.image::<false, false, SKY_SHOWS>(width, image, draws),
-            (false, false, CLAMPED) => p.image::<false, false, CLAMPED>(width, image, draws),
-            (false, false, _) => p.image::<false, false, OPEN>(width, image, draws),
+        match (p.quadratic, p.step > 0.0) {
+            (true, true) => p.image_to_far::<true, true>(width, image, draws),
+            (true, false) => p.image_to_far::<true, false>(width, image, draws),
+            (false, true) => p.image_to_far::<false, true>(width, image, draws),
+            (false, false) => p.image_to_far::<false, false>(width, image, draws),
         }
     }
 }
@@ -222,6 +214,20 @@ fn padded(values: &[f32], shift: usize) -> f32x8 {
 }
 
 impl PixelNoise {
+    /// [`Self::image`] compiled for what the range's far end needs.
+    fn image_to_far<const QUADRATIC: bool, const QUANTISED: bool>(
+        &self,
+        width: usize,
+        image: &mut [f32],
+        draws: Draws,
+    ) {
+        match self.far {
+            SKY_SHOWS => self.image::<QUADRATIC, QUANTISED, SKY_SHOWS>(width, image, draws),
+            CLAMPED => self.image::<QUADRATIC, QUANTISED, CLAMPED>(width, image, draws),
+            _ => self.image::<QUADRATIC, QUANTISED, OPEN>(width, image, draws),
+        }
+    }
+
     /// Lays the noise over `image`, row by row, with the image's `draws`; `QUADRATIC`:
     /// `quadratic`; `QUANTISED`: `step` is above 0; `FAR`: what the range's end needs.
     fn image<const QUADRATIC: bool, const QUANTISED: bool, const FAR: u8>(
