@@ -19,6 +19,9 @@ SCENARIOS = [None, "sparse-obstacles", "dense-obstacles", "fast-target", "pertur
 VELOCITY = slice(32, 35)
 TARGET_POSITION = slice(44, 47)
 TARGET_VELOCITY = slice(47, 50)
+# A lost target ended outside the reward's distance band (1 to 4 m): nearer than its middle is too
+# close (under 1 m), further too far (over 4 m).
+BAND_MIDDLE_M = 2.5
 
 
 def episodes(policy, scenario, wanted):
@@ -43,12 +46,12 @@ def episodes(policy, scenario, wanted):
 
 def main(checkpoint, wanted):
     policy = quadtrack.Policy.load(checkpoint)
-    print("| task | episodes | lost the target | too close (< 2 m) | too far | median step lost | mean target speed |")
+    print("| task | episodes | lost the target | too close (< 1 m) | too far (> 4 m) | median step lost | mean target speed |")
     print("|---|---|---|---|---|---|---|")
     for scenario in SCENARIOS:
         ended, speeds = episodes(policy, scenario, wanted)
         lost = [(distance, step) for was_lost, distance, step in ended if was_lost]
-        close = sum(1 for distance, _ in lost if distance < 2.0)
+        close = sum(1 for distance, _ in lost if distance < BAND_MIDDLE_M)
         median = int(np.median([step for _, step in lost])) if lost else "-"
         print(
             f"| {scenario or 'nominal'} | {len(ended)} | {len(lost)} | {close} | {len(lost) - close} | "
