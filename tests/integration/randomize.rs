@@ -22,6 +22,7 @@ fn randomized() -> SimConfig {
             thrust_coefficient_scale: Some([0.85, 1.15]),
             rate_gain_scale: Some([0.6, 1.5]),
             action_latency_steps: Some([0, 2]),
+            collision_radius_scale: Some([1.0, 1.5]),
         },
         ..SimConfig::default()
     };
@@ -83,6 +84,8 @@ fn each_episode_draws_its_task_within_the_ranges_and_as_its_seed_says() {
         assert!(within(tau, r.motor_time_constant_scale.unwrap()), "{q:?}");
         let thrust = q.thrust_coefficient_n_s2 / nominal.thrust_coefficient_n_s2;
         assert!(within(thrust, r.thrust_coefficient_scale.unwrap()), "{q:?}");
+        let radius = q.collision_radius_m / nominal.collision_radius_m;
+        assert!(within(radius, r.collision_radius_scale.unwrap()), "{q:?}");
         latencies.push(task.quadrotor.action_latency_steps());
         // The drawn quadrotor is the one that flies: it spawns with the motor speed at which its
         // own mass and rotors hover.
@@ -122,6 +125,9 @@ fn a_bad_range_is_named() {
     check("[randomize]\naction_latency_steps = [2, 1]", "randomize.action_latency_steps");
     check("[randomize]\naction_latency_steps = [0, 3]", "randomize.action_latency_steps");
     check("[quadrotor]\nextra_action_latency_steps = 2", "quadrotor.extra_action_latency_steps");
+    check("[randomize]\ncollision_radius_scale = [0.0, 1.5]", "randomize.collision_radius_scale");
+    // Ten times the radius reaches below the ground at the tracker's spawn height.
+    check("[randomize]\ncollision_radius_scale = [1.0, 10.0]", "randomize.collision_radius_scale");
     let ok = SimConfig::from_toml_str("[randomize]\nobstacle_count = [5, 40]\nspawn_distance_m = [2.0, 4.0]").unwrap();
     assert!(ok.randomize.any());
 }
@@ -192,6 +198,21 @@ fn a_heavier_quadrotor_sinks_on_the_nominal_hover_action_and_a_lighter_one_climb
     };
     let (heavy, nominal, light) = (climb_after_a_second(1.2), climb_after_a_second(1.0), climb_after_a_second(0.8));
     assert!(heavy < nominal - 0.1 && light > nominal + 0.1, "climb: heavy {heavy}, nominal {nominal}, light {light}");
+}
+
+#[test]
+fn a_drawn_collision_radius_is_the_one_that_collides() {
+    let collided = |scale: f64| {
+        let mut config = SimConfig::default();
+        config.randomize.collision_radius_scale = Some([scale, scale]);
+        let model = SimModel::new(config).unwrap();
+        let mut env = Env::new(&model, 5, 0);
+        // An obstacle whose surface is 0.25 m from the tracker: within a radius of 0.3 m, not 0.2 m.
+        let centre = env.quad.position + sim::math::Vec3::new(1.25, 0.0, 0.0);
+        env.obstacles = vec![sim::obstacles::Sphere { centre, radius: 1.0 }];
+        env.geometry(&model).collided
+    };
+    assert_eq!((collided(1.0), collided(1.5)), (false, true));
 }
 
 #[test]

@@ -61,6 +61,9 @@ pub struct RandomizeConfig {
     /// `[low, high]` within 0..=[`MAX_ACTION_LATENCY_STEPS`] (instead of the quadrotor's own,
     /// [`QuadrotorConfig::action_latency_steps`]).
     pub action_latency_steps: Option<[u32; 2]>,
+    /// A factor on `quadrotor.collision_radius_m`, the sphere that must not touch an obstacle (a
+    /// policy sees no radius, so that one trained with a range above 1 keeps a margin).
+    pub collision_radius_scale: Option<[f64; 2]>,
 }
 
 /// The longest delay, in control steps, between an action and the step that applies it.
@@ -163,6 +166,9 @@ impl RandomizeConfig {
         if let Some(range) = self.action_latency_steps {
             q.set_action_latency_steps(integer(range, &mut uniform));
         }
+        if let Some(range) = self.collision_radius_scale {
+            q.collision_radius_m *= uniform(range);
+        }
         task
     }
 
@@ -170,7 +176,7 @@ impl RandomizeConfig {
     /// range is a valid task of `config` (the field named is the range's).
     fn validate(&self, config: &SimConfig) -> Result<(), ConfigError> {
         let ordered = |r: [f64; 2]| r[0].is_finite() && r[1].is_finite() && r[0] <= r[1];
-        let float_ranges: [(&'static str, Option<[f64; 2]>, ApplyDraw); 10] = [
+        let float_ranges: [(&'static str, Option<[f64; 2]>, ApplyDraw); 11] = [
             ("randomize.obstacle_radius_scale", self.obstacle_radius_scale, |c, x| {
                 c.obstacles.radius_min_m *= x;
                 c.obstacles.radius_max_m *= x;
@@ -193,6 +199,9 @@ impl RandomizeConfig {
             }),
             ("randomize.rate_gain_scale", self.rate_gain_scale, |c, x| {
                 c.quadrotor.rate_gain_per_s = c.quadrotor.rate_gain_per_s.map(|k| k * x)
+            }),
+            ("randomize.collision_radius_scale", self.collision_radius_scale, |c, x| {
+                c.quadrotor.collision_radius_m *= x
             }),
         ];
         for (field, range, apply) in float_ranges {

@@ -251,6 +251,11 @@ impl Env {
         CameraPose::from_body(self.quad.position, &self.quad.rotation())
     }
 
+    /// The radius of the tracker's collision sphere: the config's, or this episode's draw.
+    fn collision_radius_m(&self, model: &SimModel) -> Real {
+        self.drawn.as_ref().map_or(&model.config.quadrotor, |drawn| &drawn.task.quadrotor).collision_radius_m
+    }
+
     /// The reward's inputs in the current state.
     pub fn geometry(&self, model: &SimModel) -> StepGeometry {
         let target = self.target_position(model);
@@ -265,7 +270,7 @@ impl Env {
                 &self.obstacles,
                 model.config.reward.occlusion_margin_m,
             ),
-            collided: obstacles::collides(&self.quad.position, model.quadrotor.collision_radius_m, &self.obstacles),
+            collided: obstacles::collides(&self.quad.position, self.collision_radius_m(model), &self.obstacles),
         }
     }
 

@@ -140,6 +140,7 @@ fn drawn_against_nominal(model: &SimModel, batch: usize, budget: Duration, one: 
         thrust_coefficient_scale: Some([1.0; 2]),
         rate_gain_scale: Some([1.0; 2]),
         action_latency_steps: Some([c.quadrotor.action_latency_steps(); 2]),
+        collision_radius_scale: Some([1.0; 2]),
     };
     let drawn = SimModel::new(drawn).expect("the config's own values are valid ranges");
     let steps = (3200 / batch).max(1);
