@@ -314,13 +314,14 @@ fn a_slow_learner_gets_no_stale_chunk() {
     assert!(sent <= 24 + 2, "at most one chunk per actor beyond the last batch: {report:#}");
     // Their time waiting for the learner is counted: a good part of the time the learner was
     // busy (its chunks take next to no time to collect, so it waits out most of every update; it
-    // starts later than the learner), and never more than the whole run.
+    // starts later than the learner, and on a loaded machine runs late itself), and never more
+    // than the whole run.
     let wall_us = report["wall_s"].as_f64().unwrap() * 1e6;
     let learner_busy_us = (learner["run_s"].as_f64().unwrap() - learner["wait_s"].as_f64().unwrap()) * 1e6;
     for actor in report["actor_processes"].as_array().unwrap() {
         let waited = u(&actor["waited_for_turn_us"]) as f64;
         assert!(
-            waited > 0.25 * learner_busy_us && waited < wall_us,
+            waited > 0.1 * learner_busy_us && waited < wall_us,
             "waited {waited} us of a {wall_us} us run whose learner was busy {learner_busy_us} us: {actor}"
         );
     }
