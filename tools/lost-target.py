@@ -15,10 +15,9 @@ import numpy as np
 import quadtrack
 
 SCENARIOS = [None, "sparse-obstacles", "dense-obstacles", "fast-target", "perturbed-dynamics"]
-# The teacher's state: the proprioception block starts after 8 obstacle slots of 4 floats.
-VELOCITY = slice(32, 35)
-TARGET_POSITION = slice(44, 47)
-TARGET_VELOCITY = slice(47, 50)
+VELOCITY, TARGET_POSITION, TARGET_VELOCITY = (
+    slice(*quadtrack.STATE_LAYOUT[part]) for part in ("velocity", "target_position", "target_velocity")
+)
 # A lost target ended outside the reward's distance band (1 to 4 m): nearer than its middle is too
 # close (under 1 m), further too far (over 4 m).
 BAND_MIDDLE_M = 2.5

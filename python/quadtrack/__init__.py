@@ -4,17 +4,19 @@
 environments (Rust, stepped without the GIL); `TrackingEnv`, one of them, is registered as
 `gymnasium.make("quadtrack/Tracking-v0")`. `Policy.load` runs a trained checkpoint's policy
 (as an ONNX graph, with onnxruntime) and `evaluate` judges it as `quadtrack eval` does.
+`STATE_LAYOUT` and `PROPRIO_LAYOUT` name the parts of the state and proprioception vectors, each
+as `(start, stop)` indices.
 """
 
 import gymnasium
 
-from ._quadtrack import VecCore, __version__
+from ._quadtrack import PROPRIO_LAYOUT, STATE_LAYOUT, VecCore, __version__
 from .env import ENDINGS, OBSERVATIONS, REWARD_TERMS, TrackingEnv, TrackingVectorEnv
 from .policy import EVAL_SEED, Policy, evaluate
 
 __all__ = [
-    "ENDINGS", "EVAL_SEED", "OBSERVATIONS", "REWARD_TERMS", "Policy", "TrackingEnv", "TrackingVectorEnv", "VecCore",
-    "__version__", "evaluate",
+    "ENDINGS", "EVAL_SEED", "OBSERVATIONS", "PROPRIO_LAYOUT", "REWARD_TERMS", "STATE_LAYOUT", "Policy", "TrackingEnv",
+    "TrackingVectorEnv", "VecCore", "__version__", "evaluate",
 ]  # fmt: skip
 
 if "quadtrack/Tracking-v0" not in gymnasium.registry:

@@ -12,7 +12,12 @@ use pyo3::types::{PyDict, PyString, PyTuple};
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64;
 use rayon::{ThreadPool, ThreadPoolBuilder};
-use sim::obs::{PROPRIO_LEN, TEACHER_LEN};
+use std::ops::Range;
+
+use sim::obs::{
+    PROPRIO_ATTITUDE, PROPRIO_LEN, PROPRIO_TARGET_POSITION, PROPRIO_TARGET_VELOCITY, PROPRIO_VELOCITY, TEACHER_LEN,
+    TEACHER_OBSTACLES, TEACHER_PROPRIO,
+};
 use sim::{
     ACTION_LEN, ConfigError, Ending, ObsBuffers, OwnedBuffers, RewardTerms, Scenario, SimConfig, SimModel, StepBuffers,
     TomlConfig, VecEnv,
@@ -37,6 +42,25 @@ const REWARD_TERMS: [(&str, TermReader); 4] = [
 /// How an episode can end, by its name in `infos["final_info"]`.
 const ENDINGS: [(&str, Ending); 3] =
     [("time_limit", Ending::TimeLimit), ("collision", Ending::Collision), ("lost_target", Ending::DistanceBand)];
+
+/// The proprioception's parts, by name: the tracker's velocity, its attitude (the rotation
+/// matrix's nine entries), the target's position and velocity relative to the tracker's, all in
+/// the world frame.
+const PROPRIO_PARTS: [(&str, Range<usize>); 4] = [
+    ("velocity", PROPRIO_VELOCITY),
+    ("attitude", PROPRIO_ATTITUDE),
+    ("target_position", PROPRIO_TARGET_POSITION),
+    ("target_velocity", PROPRIO_TARGET_VELOCITY),
+];
+
+/// A dict of `parts`' names to their `(start, stop)` indices, each moved on by `offset`.
+fn layout<'py>(py: Python<'py>, parts: &[(&str, Range<usize>)], offset: usize) -> PyResult<Bound<'py, PyDict>> {
+    let dict = PyDict::new(py);
+    for (name, range) in parts {
+        dict.set_item(name, (range.start + offset, range.end + offset))?;
+    }
+    Ok(dict)
+}
 
 /// A key of the infos dict and the key of its mask of environments: Gymnasium's "_" and the name.
 type KeyPair = (Py<PyString>, Py<PyString>);
@@ -413,6 +437,11 @@ fn _quadtrack(module: &Bound<'_, PyModule>) -> PyResult<()> {
     module.add_class::<VecCore>()?;
     module.add("REWARD_TERMS", PyTuple::new(module.py(), REWARD_TERMS.map(|(name, _)| name))?)?;
     module.add("ENDINGS", PyTuple::new(module.py(), ENDINGS.map(|(name, _)| name))?)?;
+    let py = module.py();
+    module.add("PROPRIO_LAYOUT", layout(py, &PROPRIO_PARTS, 0)?)?;
+    let state = layout(py, &PROPRIO_PARTS, TEACHER_PROPRIO.start)?;
+    state.set_item("obstacles", (TEACHER_OBSTACLES.start, TEACHER_OBSTACLES.end))?;
+    module.add("STATE_LAYOUT", state)?;
     module.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())
 }

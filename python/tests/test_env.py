@@ -35,6 +35,23 @@ def test_spaces_and_dtypes_of_every_observation():
     assert depth.shape == (2, 48, 64) and depth.dtype == np.float32 and 0.0 <= depth.min() and depth.max() <= 1.0
 
 
+def test_the_layouts_name_every_float_once_and_read_the_spawned_state():
+    env = quadtrack.TrackingVectorEnv(2, observation="both")
+    obs, _ = env.reset(seed=1)
+    for layout, vector in ((quadtrack.STATE_LAYOUT, obs["state"]), (quadtrack.PROPRIO_LAYOUT, obs["proprio"])):
+        parts = sorted(layout.values())
+        assert parts[0][0] == 0 and parts[-1][1] == vector.shape[1], layout
+        assert all(stop == start for (_, stop), (start, _) in zip(parts, parts[1:])), layout
+    state = obs["state"]
+    # Each episode spawns at rest, 2 m from the target horizontally and 0.5 m above it.
+    assert np.all(state[:, slice(*quadtrack.STATE_LAYOUT["velocity"])] == 0.0)
+    distance = np.linalg.norm(state[:, slice(*quadtrack.STATE_LAYOUT["target_position"])], axis=1)
+    np.testing.assert_allclose(distance, np.hypot(2.0, 0.5), rtol=1e-5)
+    # The state's proprioception is the student's.
+    start, stop = quadtrack.STATE_LAYOUT["velocity"][0], quadtrack.STATE_LAYOUT["target_velocity"][1]
+    np.testing.assert_array_equal(state[:, start:stop], obs["proprio"])
+
+
 def test_the_single_environment_passes_gymnasiums_checker():
     for observation in quadtrack.OBSERVATIONS:
         env = gymnasium.make("quadtrack/Tracking-v0", observation=observation)
