@@ -213,6 +213,16 @@ fn a_drawn_collision_radius_is_the_one_that_collides() {
         env.geometry(&model).collided
     };
     assert_eq!((collided(1.0), collided(1.5)), (false, true));
+    // No episode starts touching an obstacle, however large the sphere it draws.
+    let mut config = SimConfig::default();
+    config.episode.spawn_clearance_m = 0.3;
+    config.randomize.collision_radius_scale = Some([1.0, 5.0]);
+    let model = SimModel::new(config).unwrap();
+    let mut env = Env::new(&model, 5, 0);
+    for episode in 0..200 {
+        assert!(!env.geometry(&model).collided, "episode {episode} starts in a collision: {:?}", env.task(&model));
+        env.reset(&model);
+    }
 }
 
 #[test]

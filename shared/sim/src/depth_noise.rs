@@ -231,10 +231,10 @@ impl PixelNoise {
     /// Lays the noise over `image`, row by row, with the image's `draws`; `QUADRATIC`:
     /// `quadratic`; `QUANTISED`: `step` is above 0; `FAR`: what the range's end needs.
     ///
-    /// Never inlined, so that the loop's code does not depend on its caller's: inlined into a
-    /// caller that keeps many values of its own, LLVM kept the loop's constants on the stack and
-    /// read six of them for every vector beside its four reads of the images and tables, and
-    /// where `apply` was the function compiled, the loop checked its bounds twice per vector.
+    /// Never inlined, so that the loop's code does not depend on its caller's: compiled inside
+    /// `apply`, the loop checked its bounds twice per vector, and inlined further into a caller
+    /// that keeps many values of its own, it kept its constants on the stack and read six of them
+    /// for every vector beside its four reads of the image and the tables.
     #[inline(never)]
     fn image<const QUADRATIC: bool, const QUANTISED: bool, const FAR: u8>(
         &self,

@@ -36,7 +36,8 @@ impl SimModel {
             .episode
             .spawn_clearance_m
             .max(config.target.radius_m + config.target.clearance_m)
-            .max(config.quadrotor.collision_radius_m);
+            // The largest collision sphere an episode may draw, so that none starts touching.
+            .max(config.quadrotor.collision_radius_m * config.randomize.collision_radius_scale.map_or(1.0, |r| r[1]));
         Ok(SimModel {
             quadrotor: QuadrotorModel::new(&config.quadrotor),
             camera: Camera::new(&config.camera),
