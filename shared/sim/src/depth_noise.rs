@@ -179,12 +179,6 @@ struct VectorDraws {
 }
 
 impl<'a> Draws<'a> {
-    /// The draws of `len` pixels from `from` on.
-    #[inline(always)]
-    fn part(self, from: usize, len: usize) -> Draws<'a> {
-        Draws { noise: &self.noise[from..][..len], edge_threshold: &self.edge_threshold[from..][..len] }
-    }
-
     /// The draws of the vector of pixels from `at` on.
     #[inline(always)]
     fn lanes(self, at: usize) -> VectorDraws {
@@ -242,8 +236,10 @@ impl PixelNoise {
         image: &mut [f32],
         draws: Draws,
     ) {
-        for (row, current) in image.chunks_exact_mut(width).enumerate() {
-            self.row::<QUADRATIC, QUANTISED, FAR>(current, draws.part(row * width, width));
+        let rows = image.chunks_exact_mut(width);
+        let draws_of_rows = draws.noise.chunks_exact(width).zip(draws.edge_threshold.chunks_exact(width));
+        for (current, (noise, edge_threshold)) in rows.zip(draws_of_rows) {
+            self.row::<QUADRATIC, QUANTISED, FAR>(current, Draws { noise, edge_threshold });
         }
     }
 
