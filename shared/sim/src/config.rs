@@ -27,6 +27,17 @@ pub struct SimConfig {
     pub episode: EpisodeConfig,
     /// Ranges the task is drawn from anew for each episode (every draw off by default).
     pub randomize: RandomizeConfig,
+    /// What the teacher's state observation shows of the obstacles.
+    pub state: StateConfig,
+}
+
+/// The teacher's state observation.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct StateConfig {
+    /// How far the obstacle slots see, in metres: a farther obstacle's centre reads as this far
+    /// away in its own direction (unset: as far as it is).
+    pub obstacle_range_m: Option<f64>,
 }
 
 /// Per-episode draws of the task, each from the episode's own seeded generator (so a run stays a
@@ -1017,6 +1028,9 @@ impl SimConfig {
             "must be >= 0 and leave room inside the arena",
             e.target_spawn_margin_m,
         )?;
+        if let Some(range) = self.state.obstacle_range_m {
+            require(positive(range), "state.obstacle_range_m", "must be > 0", range)?;
+        }
         self.randomize.validate(self)?;
         Ok(())
     }

@@ -299,7 +299,12 @@ impl Env {
             match nearest[..filled].get(slot).or(nearest[..filled].last()) {
                 Some(&(_, index)) => {
                     let sphere = &self.obstacles[index as usize];
-                    obs::write_obstacle_slot(&rotation, &(sphere.centre - self.quad.position), sphere.radius, out);
+                    let offset = sphere.centre - self.quad.position;
+                    let seen = match model.config.state.obstacle_range_m {
+                        Some(range) if offset.norm() > range => offset * (range / offset.norm()),
+                        _ => offset,
+                    };
+                    obs::write_obstacle_slot(&rotation, &seen, sphere.radius, out);
                 }
                 None => out.fill(0.0),
             }

@@ -155,3 +155,33 @@ fn teacher_obstacle_slots_are_nearest_first_and_padded() {
         env.obstacles.iter().map(|s| (s.centre - env.quad.position).norm() - s.radius).fold(f64::INFINITY, f64::min);
     assert!((surface(slots[0]) as f64 - nearest).abs() < 1e-4);
 }
+
+#[test]
+fn an_obstacle_beyond_the_slots_range_reads_at_the_range_in_its_own_direction() {
+    let slots = |range: Option<f64>| {
+        let mut config = SimConfig::default();
+        config.obstacles.count = 3;
+        config.state.obstacle_range_m = range;
+        let envs = VecEnv::new(SimModel::new(config).unwrap(), 1, 9);
+        let mut teacher = vec![1.0; TEACHER_LEN];
+        envs.observe(ObsBuffers { teacher: &mut teacher, proprio: &mut [], depth: &mut [] }).unwrap();
+        teacher[..32].chunks(4).map(|s| s.to_vec()).collect::<Vec<_>>()
+    };
+    let (free, bounded) = (slots(None), slots(Some(4.0)));
+    let norm = |s: &[f32]| (s[0].powi(2) + s[1].powi(2) + s[2].powi(2)).sqrt();
+    assert!(free.iter().any(|s| norm(s) > 4.0), "some obstacle is beyond 4 m: {free:?}");
+    for (free, bounded) in free.iter().zip(&bounded) {
+        assert_eq!(free[3], bounded[3], "the radius is the obstacle's own");
+        if norm(free) <= 4.0 {
+            assert_eq!(free, bounded);
+        } else {
+            assert!((norm(bounded) - 4.0).abs() < 1e-5, "{bounded:?}");
+            let along = (0..3).map(|k| free[k] * bounded[k]).sum::<f32>() / (norm(free) * norm(bounded));
+            assert!((along - 1.0).abs() < 1e-5, "the same direction: {free:?} against {bounded:?}");
+        }
+    }
+    for bad in ["0.0", "-1.0", "inf"] {
+        let error = <SimConfig as crate::TomlConfig>::from_toml_str(&format!("[state]\nobstacle_range_m = {bad}"));
+        assert!(error.unwrap_err().to_string().contains("state.obstacle_range_m"), "{bad}");
+    }
+}
