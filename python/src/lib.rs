@@ -43,9 +43,9 @@ const REWARD_TERMS: [(&str, TermReader); 4] = [
 const ENDINGS: [(&str, Ending); 3] =
     [("time_limit", Ending::TimeLimit), ("collision", Ending::Collision), ("lost_target", Ending::DistanceBand)];
 
-/// The proprioception's parts, by name: the tracker's velocity, its attitude (the rotation
-/// matrix's nine entries), the target's position and velocity relative to the tracker's, all in
-/// the world frame.
+/// The proprioception's parts, by name: the tracker's velocity, its attitude (the world-from-body
+/// rotation matrix's nine entries), the target's position and velocity relative to the tracker's,
+/// the vectors in the tracker's body frame (`sim::obs`).
 const PROPRIO_PARTS: [(&str, Range<usize>); 4] = [
     ("velocity", PROPRIO_VELOCITY),
     ("attitude", PROPRIO_ATTITUDE),

@@ -301,8 +301,11 @@ impl Env {
                     let sphere = &self.obstacles[index as usize];
                     let offset = sphere.centre - self.quad.position;
                     let seen = match model.config.state.obstacle_range_m {
-                        Some(range) if offset.norm() > range => offset * (range / offset.norm()),
-                        _ => offset,
+                        Some(range) => match offset.norm() {
+                            distance if distance > range => offset * (range / distance),
+                            _ => offset,
+                        },
+                        None => offset,
                     };
                     obs::write_obstacle_slot(&rotation, &seen, sphere.radius, out);
                 }
