@@ -1,24 +1,27 @@
 //! The student's asymmetric critic (`model.student.critic = "state"`): a value head of its own
 //! on the privileged state. Its value loss trains it and nothing of the policy, the surrogate
 //! trains the policy and nothing of it, and a student with it trains end to end on the tiny
-//! task, the actors writing the state it reads into the chunks.
+//! task, the actors writing the state it reads into the chunks. The teacher's critic of its own
+//! (`model.teacher.critic_hidden`) keeps the same separation.
 
 use std::ops::ControlFlow;
 
+use actor::OnPolicy;
 use burn::module::Module;
 use burn::tensor::Device;
 use learner::RunState;
+use learner::checkpoint::{load, save};
 use learner::update::{Batch, ppo_update};
 use nets::config::StudentAlgorithm;
 use nets::model::CriticInput;
 use nets::policy::{ActorCritic, ObsRows};
-use nets::{CnnActorCritic, Stage, TrainConfig};
+use nets::{CnnActorCritic, MlpActorCritic, Stage, TrainConfig};
 use orchestrator::run::process::{behavior_for, initial_state};
 use rand::SeedableRng;
 use sim::obs::{PROPRIO_LEN, TEACHER_LEN};
 use sim::{ACTION_LEN, TomlConfig};
 
-use crate::learning::{tiny_student_config, trained_teacher};
+use crate::learning::{tiny_config, tiny_student_config, trained_teacher};
 
 /// Deterministic numbers in [-0.5, 0.5), different for each `salt`.
 fn numbers(n: usize, salt: u64) -> Vec<f32> {
@@ -148,4 +151,99 @@ fn a_student_with_a_state_critic_trains_on_the_tiny_task_and_its_critic_fits_the
     let (first, last) = (mean(&value_losses[..5]), mean(&value_losses[35..]));
     eprintln!("state critic's value loss: first 5 updates {first:.4}, last 5 {last:.4}");
     assert!(last < first, "the value loss falls as the critic learns: {first:.4} -> {last:.4}");
+}
+
+/// The means and values of a teacher on the first rows of `state`.
+fn teacher_outputs(state: &RunState<MlpActorCritic>, observations: &[f32]) -> (Vec<f32>, Vec<f32>) {
+    let rows = 4;
+    let obs = ObsRows { state: &observations[..rows * TEACHER_LEN], depth: &[], proprio: &[] };
+    let decision = state.model.valid().decide(obs, rows, &Device::flex());
+    (decision.means, decision.values)
+}
+
+/// One PPO update of a fresh teacher of `critic_hidden`, the loss `value_only` the value loss (no
+/// advantage for the surrogate to follow), else the surrogate alone; the outputs before and after.
+fn one_teacher_update(critic_hidden: Option<Vec<usize>>, value_only: bool) -> [(Vec<f32>, Vec<f32>); 2] {
+    let mut config = tiny_config();
+    config.model.teacher.critic_hidden = critic_hidden;
+    let n = 64;
+    let mut batch = Batch {
+        state: numbers(n * TEACHER_LEN, 1),
+        actions: numbers(n * ACTION_LEN, 4),
+        logp_behavior: vec![-3.0; n],
+        values_old: vec![0.0; n],
+        advantages: numbers(n, 5),
+        returns: numbers(n, 6).into_iter().map(|x| 2.0 * x + 1.0).collect(),
+        ..Default::default()
+    };
+    if value_only {
+        batch.advantages = vec![0.0; n];
+    } else {
+        config.ppo.vf_coef = 0.0;
+    }
+    let device = Device::flex().autodiff();
+    let state = RunState::<MlpActorCritic>::init(&config, &device).unwrap();
+    let before = teacher_outputs(&state, &batch.state);
+    let mut rng = rand_pcg::Pcg64::seed_from_u64(11);
+    let (state, outcome) = ppo_update(&config, state, &batch, 1e-3, &mut rng, &device);
+    assert!(outcome.is_ok(), "{:?}", outcome.err());
+    [before, teacher_outputs(&state, &batch.state)]
+}
+
+#[test]
+fn a_teachers_own_critic_trains_apart_from_its_policy_and_a_shared_one_does_not() {
+    let own = Some(vec![32, 32]);
+    let [(means_0, values_0), (means_1, values_1)] = one_teacher_update(own.clone(), true);
+    assert_eq!(means_1, means_0, "the value loss leaves the policy bit for bit");
+    assert_ne!(values_1, values_0, "and moves the critic");
+    let [(means_0, values_0), (means_1, values_1)] = one_teacher_update(own, false);
+    assert_eq!(values_1, values_0, "the surrogate leaves the critic's own trunk bit for bit");
+    assert_ne!(means_1, means_0, "and moves the policy");
+    let [(means_0, _), (means_1, _)] = one_teacher_update(None, true);
+    assert_ne!(means_1, means_0, "a shared trunk's value loss reaches the policy");
+}
+
+#[test]
+fn a_teacher_with_its_own_critic_learns_the_tiny_task_and_its_checkpoint_holds_the_critic() {
+    let mut config = tiny_config();
+    config.model.teacher.critic_hidden = Some(vec![64, 64]);
+    let device = Device::flex().autodiff();
+    let state = RunState::<MlpActorCritic>::init(&config, &device).unwrap();
+    let mut returns = Vec::new();
+    let (state, _) = orchestrator::run::serial::train(&config, state, Box::new(OnPolicy), &device, |log, _| {
+        returns.extend(log.mean_return);
+        ControlFlow::Continue(())
+    })
+    .unwrap();
+    let mean = |xs: &[f64]| xs.iter().sum::<f64>() / xs.len() as f64;
+    let (first, last) = (mean(&returns[..8]), mean(&returns[returns.len() - 8..]));
+    eprintln!("teacher with its own critic: first {first:.2} last {last:.2}");
+    assert!(last > first + 2.0, "mean return should improve clearly: first {first:.2}, last {last:.2}");
+
+    let dir = std::env::temp_dir().join(format!("quadtrack-own-critic-{}", std::process::id()));
+    save(&dir, &config, &state).unwrap();
+    let (_, loaded) = load::<MlpActorCritic>(&dir, &device).unwrap();
+    let observations = numbers(4 * TEACHER_LEN, 7);
+    assert_eq!(teacher_outputs(&loaded, &observations), teacher_outputs(&state, &observations));
+    // Weights without the critic's own trunk do not fit a config that asks for one.
+    let text = std::fs::read_to_string(dir.join("config.toml")).unwrap();
+    let shared = text.replace("critic_hidden = [64, 64]\n", "");
+    assert_ne!(shared, text, "the saved config names the critic");
+    std::fs::write(dir.join("config.toml"), shared).unwrap();
+    crate::learning::forget_sums(&dir);
+    let err = load::<MlpActorCritic>(&dir, &device).err().expect("weights of another network").to_string();
+    assert!(err.contains("model.bpk") && err.contains("do not fit"), "{err}");
+    // Nor do a shared critic's weights fit a config that asks for a critic of its own.
+    let shared_config = tiny_config();
+    save(&dir, &shared_config, &RunState::<MlpActorCritic>::init(&shared_config, &device).unwrap()).unwrap();
+    let text = std::fs::read_to_string(dir.join("config.toml")).unwrap();
+    std::fs::write(
+        dir.join("config.toml"),
+        text.replace("[model.teacher]\n", "[model.teacher]\ncritic_hidden = [64, 64]\n"),
+    )
+    .unwrap();
+    crate::learning::forget_sums(&dir);
+    let err = load::<MlpActorCritic>(&dir, &device).err().expect("weights without the critic").to_string();
+    assert!(err.contains("model.bpk") && err.contains("do not fit"), "{err}");
+    std::fs::remove_dir_all(&dir).unwrap();
 }

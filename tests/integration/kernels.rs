@@ -242,9 +242,10 @@ fn networks_on_ndarray_use_burns_own_operations_and_match_flex() {
         let proprio = Tensor::<2>::from_data(TensorData::new(proprio.clone(), [batch, 18]), device);
         policy_values(student.clone().to_device(device).forward(depth, proprio, None))
     };
-    let teacher = MlpConfig { hidden: vec![32, 32], activation: Activation::Tanh, initial_log_std: 0.0 }
-        .init(10, &[0.0; 4], &flex)
-        .expect("fits");
+    let teacher =
+        MlpConfig { hidden: vec![32, 32], activation: Activation::Tanh, initial_log_std: 0.0, critic_hidden: None }
+            .init(10, &[0.0; 4], &flex)
+            .expect("fits");
     let obs = pseudo_random(batch * 10, 16);
     let run_teacher = |device: &Device| {
         let obs = Tensor::<2>::from_data(TensorData::new(obs.clone(), [batch, 10]), device);

@@ -730,7 +730,7 @@ fn the_shipped_exports_are_their_checkpoints_with_a_probe_of_their_own_rollout()
 }
 
 /// Removes the file sums from a checkpoint's `state.json`, as checkpoints written before them.
-fn forget_sums(dir: &Path) {
+pub(crate) fn forget_sums(dir: &Path) {
     let path = dir.join("state.json");
     let mut json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
     json.as_object_mut().unwrap().remove("sums").expect("the checkpoint had sums");

@@ -33,21 +33,26 @@ impl Activation {
     }
 }
 
-/// The teacher's network: a shared MLP trunk on the state, a policy-mean head and a value head.
+/// The teacher's network: an MLP trunk on the state with a policy-mean head, and a value head on
+/// the same trunk or on an MLP of its own.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct MlpConfig {
-    /// Widths of the hidden layers of the shared trunk.
+    /// Widths of the hidden layers of the policy's trunk.
     pub hidden: Vec<usize>,
     /// Nonlinearity after each hidden layer.
     pub activation: Activation,
     /// Initial log standard deviation of every action dimension.
     pub initial_log_std: f64,
+    /// Widths of the hidden layers of a critic MLP of its own on the state, so that the value
+    /// loss shapes no feature the policy reads; unset (the default), the value head shares the
+    /// policy's trunk.
+    pub critic_hidden: Option<Vec<usize>>,
 }
 
 impl Default for MlpConfig {
     fn default() -> Self {
-        MlpConfig { hidden: vec![256, 256], activation: Activation::Relu, initial_log_std: -1.0 }
+        MlpConfig { hidden: vec![256, 256], activation: Activation::Relu, initial_log_std: -1.0, critic_hidden: None }
     }
 }
 
@@ -178,9 +183,13 @@ pub struct PolicyOutput {
 pub struct MlpActorCritic {
     trunk: Vec<Linear>,
     policy_head: Linear,
+    /// The value head, on the critic's own trunk if it has one, else on the policy's.
     value_head: Linear,
     /// State-independent log standard deviation, `[ACTION_LEN]`.
     pub log_std: Param<Tensor<1>>,
+    /// The critic's own trunk (`critic_hidden`); drawn after everything else, so that a network
+    /// without it draws the weights it did before the option existed.
+    critic_trunk: Option<Vec<Linear>>,
     #[module(skip)]
     activation: Activation,
 }
@@ -196,16 +205,24 @@ impl MlpConfig {
         if input == 0 || self.hidden.contains(&0) {
             return Err(NetConfigError::ZeroSize("mlp.hidden"));
         }
-        let sqrt2 = std::f64::consts::SQRT_2;
-        let mut widths = vec![input];
-        widths.extend(&self.hidden);
-        let trunk = widths.windows(2).map(|w| linear(w[0], w[1], sqrt2, device)).collect();
-        let last = *widths.last().expect("input width");
+        if self.critic_hidden.as_ref().is_some_and(|widths| widths.contains(&0)) {
+            return Err(NetConfigError::ZeroSize("mlp.critic_hidden"));
+        }
+        let trunk = |hidden: &[usize]| -> (Vec<Linear>, usize) {
+            let mut widths = vec![input];
+            widths.extend(hidden);
+            let layers = widths.windows(2).map(|w| linear(w[0], w[1], std::f64::consts::SQRT_2, device)).collect();
+            (layers, *widths.last().expect("input width"))
+        };
+        let (policy_trunk, policy_width) = trunk(&self.hidden);
+        let value_width =
+            self.critic_hidden.as_ref().map_or(policy_width, |hidden| hidden.last().copied().unwrap_or(input));
         Ok(MlpActorCritic {
-            trunk,
-            policy_head: policy_head(last, mean_bias, device),
-            value_head: linear(last, 1, 1.0, device),
+            trunk: policy_trunk,
+            policy_head: policy_head(policy_width, mean_bias, device),
+            value_head: linear(value_width, 1, 1.0, device),
             log_std: Param::from_tensor(Tensor::full([ACTION_LEN], self.initial_log_std, device)),
+            critic_trunk: self.critic_hidden.as_ref().map(|hidden| trunk(hidden).0),
             activation: self.activation,
         })
     }
@@ -215,11 +232,20 @@ impl MlpActorCritic {
     /// # Shapes
     /// - `obs`: `[batch, input]`
     pub fn forward(&self, obs: Tensor<2>) -> PolicyOutput {
-        let mut h = obs;
-        for layer in &self.trunk {
+        let critic_features = self.critic_trunk.as_ref().map(|trunk| self.through(trunk, obs.clone()));
+        let policy_features = self.through(&self.trunk, obs);
+        let value_features = critic_features.unwrap_or_else(|| policy_features.clone());
+        PolicyOutput {
+            mean: dense(&self.policy_head, policy_features),
+            value: dense(&self.value_head, value_features).squeeze_dim(1),
+        }
+    }
+
+    fn through(&self, trunk: &[Linear], mut h: Tensor<2>) -> Tensor<2> {
+        for layer in trunk {
             h = self.activation.apply(dense(layer, h));
         }
-        PolicyOutput { mean: dense(&self.policy_head, h.clone()), value: dense(&self.value_head, h).squeeze_dim(1) }
+        h
     }
 }
 

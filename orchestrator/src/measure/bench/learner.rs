@@ -298,8 +298,10 @@ pub struct Peer<'a> {
 /// Runs every measurement; `quick` shortens them; `peer` is the PyTorch side to compare with.
 pub fn run(quick: bool, peer: Option<Peer<'_>>) -> anyhow::Result<LearnerReport> {
     let budget = if quick { Duration::from_millis(50) } else { Duration::from_millis(700) };
-    let reference_mlp =
-        mlp(MlpConfig { hidden: vec![256, 256], activation: Activation::Tanh, initial_log_std: 0.0 }, 64);
+    let reference_mlp = mlp(
+        MlpConfig { hidden: vec![256, 256], activation: Activation::Tanh, initial_log_std: 0.0, critic_hidden: None },
+        64,
+    );
     let reference_cnn = cnn(CnnConfig { hidden: vec![], initial_log_std: 0.0, ..CnnConfig::default() }, [64, 64], 0);
     let default_mlp = mlp(MlpConfig::default(), TEACHER_LEN);
     let default_cnn = cnn(CnnConfig::default(), [48, 64], PROPRIO_LEN);
