@@ -14,7 +14,9 @@ from quadtrack.policy import OPSET, Policy
 
 MODELS = Path(__file__).resolve().parents[2] / "models"
 #: The shipped policies, each with its export.
-SHIPPED = ("teacher", "student", "teacher-robust", "student-robust")
+SHIPPED = (
+    "teacher", "student", "teacher-robust", "student-robust", "teacher-robust-g099", "student-robust-g099",
+)
 
 
 @pytest.fixture(scope="module", params=SHIPPED)

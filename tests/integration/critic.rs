@@ -34,18 +34,25 @@ fn pixels(config: &TrainConfig) -> usize {
     (config.sim.camera.width_px * config.sim.camera.height_px) as usize
 }
 
-/// A student batch of `n` samples whose returns differ from the values, so both losses pull.
-fn student_batch(config: &TrainConfig, n: usize) -> Batch {
+/// A teacher batch of `n` samples whose returns differ from the values, so both losses pull.
+fn teacher_batch(n: usize) -> Batch {
     Batch {
         state: numbers(n * TEACHER_LEN, 1),
-        depth: numbers(n * pixels(config), 2).into_iter().map(|x| x + 0.5).collect(),
-        proprio: numbers(n * PROPRIO_LEN, 3),
         actions: numbers(n * ACTION_LEN, 4),
         logp_behavior: vec![-3.0; n],
         values_old: vec![0.0; n],
         advantages: numbers(n, 5),
         returns: numbers(n, 6).into_iter().map(|x| 2.0 * x + 1.0).collect(),
         ..Default::default()
+    }
+}
+
+/// The same samples with a student's depth images and proprioception.
+fn student_batch(config: &TrainConfig, n: usize) -> Batch {
+    Batch {
+        depth: numbers(n * pixels(config), 2).into_iter().map(|x| x + 0.5).collect(),
+        proprio: numbers(n * PROPRIO_LEN, 3),
+        ..teacher_batch(n)
     }
 }
 
@@ -167,15 +174,7 @@ fn one_teacher_update(critic_hidden: Option<Vec<usize>>, value_only: bool) -> [(
     let mut config = tiny_config();
     config.model.teacher.critic_hidden = critic_hidden;
     let n = 64;
-    let mut batch = Batch {
-        state: numbers(n * TEACHER_LEN, 1),
-        actions: numbers(n * ACTION_LEN, 4),
-        logp_behavior: vec![-3.0; n],
-        values_old: vec![0.0; n],
-        advantages: numbers(n, 5),
-        returns: numbers(n, 6).into_iter().map(|x| 2.0 * x + 1.0).collect(),
-        ..Default::default()
-    };
+    let mut batch = teacher_batch(n);
     if value_only {
         batch.advantages = vec![0.0; n];
     } else {

@@ -704,7 +704,9 @@ fn the_shipped_teacher_loads_and_tracks() {
 #[test]
 fn the_shipped_exports_are_their_checkpoints_with_a_probe_of_their_own_rollout() {
     use orchestrator::report::export::{ExportArgs, run};
-    for stage in ["teacher", "student", "teacher-robust", "student-robust"] {
+    for stage in
+        ["teacher", "student", "teacher-robust", "student-robust", "teacher-robust-g099", "student-robust-g099"]
+    {
         let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../models").join(stage);
         let out =
             Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("export-{stage}-{}.safetensors", std::process::id()));

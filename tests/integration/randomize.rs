@@ -243,10 +243,12 @@ fn every_shipped_training_config_is_valid_and_the_robust_one_draws_the_task_the_
     let r = &robust.sim.randomize;
     assert!(r.draws_dynamics() && r.obstacle_count.is_some() && r.action_latency_steps.is_some(), "{r:?}");
     assert!(robust.sim.camera.noise.is_on());
-    // Apart from its ranges and its sensor, the default task.
+    // Apart from its ranges, its sensor and its longer horizon, the default task and training.
+    assert_eq!(robust.ppo.gamma, 0.995);
     let mut nominal = robust.clone();
     nominal.sim.randomize = RandomizeConfig::default();
     nominal.sim.camera.noise = Default::default();
+    nominal.ppo.gamma = nets::TrainConfig::default().ppo.gamma;
     assert_eq!(nominal, nets::TrainConfig::default());
 }
 
