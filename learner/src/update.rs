@@ -85,6 +85,9 @@ pub struct UpdateLog {
     pub clipfrac: f64,
     /// Mean global gradient norm before clipping.
     pub grad_norm: f64,
+    /// Optimiser steps taken: `ppo.update_epochs` x `ppo.num_minibatches`, fewer where
+    /// `ppo.target_kl` stopped the update early.
+    pub minibatch_steps: usize,
     /// Per-step means of the reward terms over the batch: visibility, safe distance, occlusion, collision.
     pub reward_terms: [f64; 4],
     /// The variant PPO's importance weights over the batch (None for plain PPO).
@@ -254,8 +257,9 @@ impl std::fmt::Display for NonFinite {
 /// PPO's epochs x minibatches over one batch, on `device` (with autodiff): each epoch shuffles
 /// the samples, each minibatch (samples / `ppo.num_minibatches`; a remainder is left out) gets
 /// its advantages, normalised if the config says so, its loss (with the importance weights and
-/// the dual clip when the batch has weights) and one optimiser step. The statistics are the last
-/// epoch's. An update that meets a non-finite loss or gradient, or leaves non-finite parameters,
+/// the dual clip when the batch has weights) and one optimiser step. With `ppo.target_kl`, the
+/// first minibatch whose approximate KL exceeds it ends the update before its step. The
+/// statistics are the last epoch's (of the minibatches it stepped). An update that meets a non-finite loss or gradient, or leaves non-finite parameters,
 /// is discarded whole: the state comes back with the parameters and the optimiser as they were,
 /// and the reason.
 pub fn ppo_update<M: Learnable>(
@@ -308,9 +312,11 @@ fn try_update<M: Learnable>(
     let minibatch = (samples / p.num_minibatches).max(1);
     let mut indices: Vec<usize> = (0..samples).collect();
     let mut stats = EpochStats::default();
-    for _epoch in 0..p.update_epochs {
+    let mut steps = 0;
+    'epochs: for _epoch in 0..p.update_epochs {
         indices.shuffle(rng);
-        stats = EpochStats::default();
+        // An epoch stopped before its first step keeps the previous epoch's statistics.
+        let previous = std::mem::take(&mut stats);
         for mb in indices.chunks_exact(minibatch) {
             let mut advantages = gather(&batch.advantages, 1, mb);
             if p.norm_adv {
@@ -339,6 +345,13 @@ fn try_update<M: Learnable>(
                     distill,
                 },
             );
+            if p.target_kl.is_some_and(|target| f64::from(terms.approx_kl.clone().into_scalar::<f32>()) > target) {
+                if stats.count == 0 {
+                    stats = previous;
+                }
+                break 'epochs;
+            }
+            steps += 1;
             let stepped =
                 optimise(state.model, &mut state.optimizer, terms, learning_rate, p.max_grad_norm, &mut stats);
             match stepped {
@@ -351,6 +364,7 @@ fn try_update<M: Learnable>(
         }
     }
     stats.distills = distills;
+    stats.steps = steps;
     (state, Ok(stats))
 }
 
@@ -359,6 +373,8 @@ fn try_update<M: Learnable>(
 pub struct EpochStats {
     sums: [f64; 6],
     count: usize,
+    /// Optimiser steps of the whole update.
+    steps: usize,
     /// Whether the loss had the distillation term.
     distills: bool,
 }
@@ -453,6 +469,7 @@ impl EpisodeLog {
             approx_kl: stats.mean(2),
             clipfrac: stats.mean(3),
             grad_norm: stats.mean(4),
+            minibatch_steps: stats.steps,
             reward_terms: self.term_sums.map(|x| x / self.steps.max(1) as f64),
             is_weight: None,
             discarded: None,

@@ -12,6 +12,7 @@ mod kernels;
 mod learning;
 mod link;
 mod randomize;
+mod recipe;
 mod runtime;
 mod secured;
 mod tensorboard;

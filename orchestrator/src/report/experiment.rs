@@ -99,7 +99,8 @@ pub struct Arm {
     pub stage: Stage,
     /// The training config the arm starts from.
     pub config: PathBuf,
-    /// Config values replaced (`{ student.algorithm = "ppo" }`); every key must be one of the config's.
+    /// Config values replaced (`{ student.algorithm = "ppo" }`); every key must be one of the
+    /// config's. `ppo.total_timesteps` here gives the arm a budget of its own.
     #[serde(default)]
     pub set: toml::Table,
     /// The seeds (`run.seed`) the arm is run with.
@@ -178,12 +179,13 @@ impl Experiment {
 }
 
 impl Arm {
-    /// The arm's training config for `seed`: its file with `set` applied, the experiment's budget.
+    /// The arm's training config for `seed`: its file with the experiment's budget, then `set`
+    /// applied (which may give the arm a budget of its own).
     pub fn config(&self, experiment: &Experiment, seed: u64) -> anyhow::Result<TrainConfig> {
-        let base = TrainConfig::read(&self.config)?;
+        let mut base = TrainConfig::read(&self.config)?;
+        base.ppo.total_timesteps = experiment.total_timesteps;
         let mut config = sim::config::with_overrides(&base, &self.set).context("set")?;
         config.run.seed = seed;
-        config.ppo.total_timesteps = experiment.total_timesteps;
         config.validate()?;
         Ok(config)
     }
@@ -605,16 +607,16 @@ impl Report {
         let machines: std::collections::BTreeSet<&str> =
             self.arms.iter().flat_map(|a| a.runs.iter().map(|r| r.machine.as_str())).collect();
         let mut s = format!(
-            "# {}\n\n{} environment steps per run, serial runner; final evaluation: the policy alone, mean action, {} fresh episodes per run. Machine: {}.\n\n",
+            "# {}\n\n{} environment steps per run unless an arm sets its own (the steps column), serial runner; final evaluation: the policy alone, mean action, {} fresh episodes per run. Machine: {}.\n\n",
             self.title,
             self.total_timesteps,
             self.arms.iter().find_map(|a| a.runs.first()).map_or(0, |r| r.eval.episodes),
             machines.into_iter().collect::<Vec<_>>().join("; ")
         );
-        s += "| agent | runs | final return per seed (± std over episodes) | mean [95% CI] | IQM [95% CI] | reach the time limit | wall clock per run |\n|---|---|---|---|---|---|---|\n";
+        s += "| agent | runs | steps | final return per seed (± std over episodes) | mean [95% CI] | IQM [95% CI] | reach the time limit | collide, per seed | wall clock per run |\n|---|---|---|---|---|---|---|---|---|\n";
         for arm in &self.arms {
             if arm.runs.is_empty() {
-                s += &format!("| {} | 0 | not run yet | | | | |\n", arm.label);
+                s += &format!("| {} | 0 | | not run yet | | | | | |\n", arm.label);
                 continue;
             }
             let per_seed: Vec<String> = arm
@@ -623,16 +625,20 @@ impl Report {
                 .map(|r| format!("s{}: {:.2} ± {:.2}", r.seed, r.eval.mean_return, r.eval.std_return))
                 .collect();
             let truncated = mean(&arm.runs.iter().map(|r| r.eval.truncated_fraction).collect::<Vec<_>>());
+            let collide: Vec<String> =
+                arm.runs.iter().map(|r| format!("{:.1}%", 100.0 * r.eval.collision_fraction)).collect();
             let wall = mean(&arm.runs.iter().map(|r| r.wall_s).collect::<Vec<_>>());
             let est = |e: &Estimate| format!("{:.2} [{:.2}, {:.2}]", e.value, e.low, e.high);
             s += &format!(
-                "| {} | {} | {} | {} | {} | {:.0}% | {:.0} s |\n",
+                "| {} | {} | {:.1}M | {} | {} | {} | {:.0}% | {} | {:.0} s |\n",
                 arm.label,
                 arm.runs.len(),
+                arm.runs[0].steps as f64 / 1e6,
                 per_seed.join("; "),
                 est(&arm.mean),
                 est(&arm.iqm),
                 100.0 * truncated,
+                collide.join(", "),
                 wall
             );
         }

@@ -48,7 +48,7 @@ pub enum ProgressError {
 /// The first line of `curve.csv`.
 /// `wall_s` is the learner process's own clock (from its start); `run_wall_s` the run's, which
 /// goes on over learner restarts and `--resume` (from the latest time any earlier row recorded).
-const CURVE_HEADER: &str = "update,global_step,wall_s,mean_return,mean_length,episodes,policy_loss,value_loss,entropy,approx_kl,clipfrac,r_visibility,r_safe_distance,r_occlusion,r_collision,is_weight_mean,is_weight_max,is_weight_clipped,eval_return,eval_length,discarded,learner_generation,distill_loss,run_wall_s";
+const CURVE_HEADER: &str = "update,global_step,wall_s,mean_return,mean_length,episodes,policy_loss,value_loss,entropy,approx_kl,clipfrac,r_visibility,r_safe_distance,r_occlusion,r_collision,is_weight_mean,is_weight_max,is_weight_clipped,eval_return,eval_length,discarded,learner_generation,distill_loss,minibatch_steps,run_wall_s";
 
 /// Where the rows of a curve beyond the checkpoint a run went on from are kept.
 const SUPERSEDED: &str = "curve.superseded.csv";
@@ -217,7 +217,7 @@ impl Progress {
         let (er, el) = (opt(eval.as_ref().map(|e| e.mean_return)), opt(eval.as_ref().map(|e| e.mean_length)));
         let discarded = log.discarded.map_or(String::new(), |why| format!("{why:?}").to_lowercase());
         let line = format!(
-            "{},{},{:.3},{},{},{},{},{},{},{},{},{},{},{},{},{wm},{wx},{wc},{er},{el},{discarded},{},{},{:.3}",
+            "{},{},{:.3},{},{},{},{},{},{},{},{},{},{},{},{},{wm},{wx},{wc},{er},{el},{discarded},{},{},{},{:.3}",
             log.update,
             log.global_step,
             wall,
@@ -235,6 +235,7 @@ impl Progress {
             num(rc),
             log.generation,
             opt(log.distill_loss),
+            log.minibatch_steps,
             self.run_clock_s + wall
         );
         if let Err(e) = writeln!(self.curve, "{line}") {

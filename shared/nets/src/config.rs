@@ -30,6 +30,11 @@ pub struct PpoConfig {
     pub num_minibatches: usize,
     /// Epochs over each rollout.
     pub update_epochs: usize,
+    /// Early stop: an update ends, before the step of the minibatch that shows it, once a
+    /// minibatch's approximate KL divergence from the policy that collected the batch exceeds
+    /// this (as Stable-Baselines3's `target_kl`, which stops at 1.5 times its value; here the
+    /// value is the threshold itself). Left out: every epoch runs, as CleanRL's default.
+    pub target_kl: Option<f64>,
     /// Normalise advantages within each minibatch.
     pub norm_adv: bool,
     /// Surrogate clipping coefficient ε.
@@ -62,6 +67,7 @@ impl Default for PpoConfig {
             gae_lambda: 0.95,
             num_minibatches: 4,
             update_epochs: 5,
+            target_kl: None,
             norm_adv: true,
             clip_coef: 0.2,
             clip_vloss: true,
@@ -365,6 +371,9 @@ impl TrainConfig {
         require((0.0..=1.0).contains(&p.gamma), "ppo.gamma", "must be in [0, 1]", p.gamma)?;
         require((0.0..=1.0).contains(&p.gae_lambda), "ppo.gae_lambda", "must be in [0, 1]", p.gae_lambda)?;
         require(p.clip_coef.is_finite() && p.clip_coef > 0.0, "ppo.clip_coef", "must be > 0", p.clip_coef)?;
+        if let Some(kl) = p.target_kl {
+            require(kl.is_finite() && kl > 0.0, "ppo.target_kl", "must be > 0 (leave it out for no early stop)", kl)?;
+        }
 
         for (field, value) in [("ppo.ent_coef", p.ent_coef), ("ppo.vf_coef", p.vf_coef)] {
             require(value.is_finite() && value >= 0.0, field, "must be >= 0", value)?;

@@ -104,6 +104,50 @@ pub enum CriticInput {
     State,
 }
 
+/// Multiply-adds of one sample's pass through a network's matrix products and convolutions (the
+/// work of its biases, activations and heads' elementwise operations is not counted): what
+/// `bench learner` counts FLOPs from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct ForwardMacs {
+    /// Every layer's, per sample.
+    pub total: u64,
+    /// Those of the layers that read the network's inputs, whose input gradients a training
+    /// step does not need.
+    pub input_layers: u64,
+}
+
+impl ForwardMacs {
+    /// FLOPs of one sample's forward pass: two per multiply-add.
+    pub fn inference_flops(self) -> u64 {
+        2 * self.total
+    }
+
+    /// FLOPs of one sample's training step: the forward pass, each layer's weight gradient and
+    /// every layer's input gradient but the input layers' (three matrix products per layer, as
+    /// the usual count has it, less what nobody needs).
+    pub fn training_flops(self) -> u64 {
+        2 * (3 * self.total - self.input_layers)
+    }
+}
+
+/// Multiply-adds of a linear layer per sample: its weight is `[d_input, d_output]`.
+fn linear_macs(layer: &Linear) -> u64 {
+    layer.weight.val().dims().iter().product::<usize>() as u64
+}
+
+/// A chain of linear layers: every layer's multiply-adds, and the first's.
+fn chain_macs<'a>(layers: impl IntoIterator<Item = &'a Linear>) -> ForwardMacs {
+    let mut macs = ForwardMacs::default();
+    for (i, layer) in layers.into_iter().enumerate() {
+        let m = linear_macs(layer);
+        macs.total += m;
+        if i == 0 {
+            macs.input_layers = m;
+        }
+    }
+    macs
+}
+
 /// Why a network config does not fit its input.
 #[derive(Debug, thiserror::Error)]
 pub enum NetConfigError {
@@ -241,6 +285,17 @@ impl MlpActorCritic {
         }
     }
 
+    /// Multiply-adds of one sample's pass: the policy's trunk and head, the value head, and the
+    /// critic's own trunk if it has one.
+    pub fn forward_macs(&self) -> ForwardMacs {
+        let policy = chain_macs(self.trunk.iter().chain([&self.policy_head]));
+        let critic = self.critic_trunk.as_ref().map_or(ForwardMacs::default(), |trunk| chain_macs(trunk));
+        ForwardMacs {
+            total: policy.total + critic.total + linear_macs(&self.value_head),
+            input_layers: policy.input_layers + critic.input_layers,
+        }
+    }
+
     fn through(&self, trunk: &[Linear], mut h: Tensor<2>) -> Tensor<2> {
         for layer in trunk {
             h = self.activation.apply(dense(layer, h));
@@ -370,6 +425,33 @@ impl CnnActorCritic {
     /// Whether its value head reads the state (an asymmetric critic).
     pub fn reads_state(&self) -> bool {
         self.state_critic.is_some()
+    }
+
+    /// Multiply-adds of one sample's pass: each convolution's (its weight's size times the
+    /// positions of its output), the linear layers', and the state critic's if it has one. The
+    /// first convolution is the one that reads the input.
+    pub fn forward_macs(&self) -> ForwardMacs {
+        let [mut h, mut w] = self.image;
+        let mut macs = ForwardMacs::default();
+        for (i, layer) in self.conv.iter().enumerate() {
+            let dims = layer.weight.val().dims();
+            let kernel = dims[2];
+            let stride = layer.stride[0];
+            (h, w) = ((h - kernel) / stride + 1, (w - kernel) / stride + 1);
+            let m = dims.iter().product::<usize>() as u64 * (h * w) as u64;
+            macs.total += m;
+            if i == 0 {
+                macs.input_layers = m;
+            }
+        }
+        let heads = self.hidden.iter().chain([&self.latent, &self.policy_head]).chain(self.value_head.as_ref());
+        macs.total += heads.map(linear_macs).sum::<u64>();
+        if let Some(critic) = &self.state_critic {
+            let critic = chain_macs(critic.trunk.iter().chain([&critic.head]));
+            macs.total += critic.total;
+            macs.input_layers += critic.input_layers;
+        }
+        macs
     }
 
     /// # Shapes

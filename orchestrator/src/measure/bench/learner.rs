@@ -3,7 +3,9 @@
 //! defaults, on one and two threads, on the flex backend the project uses (with its kernels) and,
 //! for the reference shapes, on burn's other CPU backend that builds here, ndarray (burn's own
 //! operations), in builds with the `ndarray` feature; with `--vs-pytorch`, the PyTorch peer in the
-//! same run.
+//! same run. Each figure is also given in GFLOP/s (from the network's own count of its
+//! multiply-adds, [`nets::model::ForwardMacs`]) and as a share of this CPU's FMA peak on as many
+//! threads, measured by [`super::peak`] in the same run.
 
 use std::hint::black_box;
 use std::path::Path;
@@ -15,8 +17,8 @@ use burn::tensor::{Device, Tensor, TensorData};
 use learner::loss::{DistillInputs, LossCoefficients, LossInputs, ppo_loss};
 use nets::config::DistillLoss;
 use nets::model::{
-    Activation, CnnActorCritic, CnnConfig, MlpActorCritic, MlpConfig, PolicyOutput, StudentInputs, gaussian_entropy,
-    gaussian_log_prob,
+    Activation, CnnActorCritic, CnnConfig, ForwardMacs, MlpActorCritic, MlpConfig, PolicyOutput, StudentInputs,
+    gaussian_entropy, gaussian_log_prob,
 };
 use nets::policy::{clip_grad_norm, sample};
 use serde::Serialize;
@@ -38,6 +40,13 @@ pub struct Figure {
     pub ndarray_samples_per_s: Option<f64>,
     /// The PyTorch peer's figure for the same shape and thread count, when it was run.
     pub pytorch_samples_per_s: Option<f64>,
+    /// FLOPs of one sample: of a training step (forward, weight and input gradients) or of a
+    /// forward pass, from the network's multiply-adds.
+    pub flops_per_sample: u64,
+    /// `samples_per_s` as GFLOP/s.
+    pub gflops: f64,
+    /// `gflops` over the FMA peak of as many threads, measured in the same run.
+    pub peak_share: f64,
 }
 
 /// The figures `quadtrack bench learner` reports.
@@ -56,6 +65,13 @@ pub struct LearnerReport {
     pub teacher_infer_per_s_batch1: f64,
     /// Batch-1 inference of the default student, with sampling, per second, 1 thread.
     pub student_infer_per_s_batch1: f64,
+    /// GFLOP/s of fused multiply-adds on the widest vectors, on 1 and on 2 threads at once:
+    /// this CPU's peak.
+    pub fma_peak_gflops: [f64; 2],
+    /// The vectors the peak was measured with.
+    pub fma_peak_vector: String,
+    /// FLOPs of one sample's training step of the default teacher.
+    pub teacher_train_flops_per_sample: u64,
     /// Every figure, reference shapes included.
     pub figures: Vec<Figure>,
 }
@@ -96,6 +112,13 @@ impl Net {
                 let proprio = Tensor::from_data(TensorData::new(proprio, [rows, shape.proprio]), device);
                 m.forward(depth, proprio, None)
             }
+        }
+    }
+
+    fn forward_macs(&self) -> ForwardMacs {
+        match self {
+            Net::Mlp(m) => m.forward_macs(),
+            Net::Cnn(m) => m.forward_macs(),
         }
     }
 
@@ -276,6 +299,22 @@ fn cnn(config: CnnConfig, image: [usize; 2], proprio: usize) -> impl Fn(&Device)
 /// A measurement on a device within a time budget, in samples per second.
 type RateOn<'a> = dyn Fn(&Device, Duration) -> f64 + 'a;
 
+/// What a figure measures of its network: a training step or a forward pass.
+#[derive(Clone, Copy)]
+enum Pass {
+    Train,
+    Infer,
+}
+
+/// FLOPs of one sample of `pass` through the network `make` builds.
+fn flops(make: &dyn Fn(&Device) -> Net, pass: Pass) -> u64 {
+    let macs = make(&Device::flex()).forward_macs();
+    match pass {
+        Pass::Train => macs.training_flops(),
+        Pass::Infer => macs.inference_flops(),
+    }
+}
+
 /// burn's ndarray backend (deprecated since burn 0.22; burn's own operations), timed as the
 /// baseline flex was chosen over, when this build has it (the `ndarray` feature).
 fn ndarray_device() -> Option<Device> {
@@ -311,33 +350,47 @@ pub fn run(quick: bool, peer: Option<Peer<'_>>) -> anyhow::Result<LearnerReport>
     let (flex, ndarray) = (Device::flex(), ndarray_device());
     let mut figures = Vec::new();
     let mut defaults = [0.0f64; 5];
-    // 6 figures on 1 and 2 threads, and the 5 of the default networks.
-    let view = crate::watch::console::View::new("bench learner", 17, "figures", 0);
+    let mut fma_peak_gflops = [0.0f64; 2];
+    // The FMA peak, 6 figures on 1 and 2 threads, and the 5 of the default networks.
+    let view = crate::watch::console::View::new("bench learner", 19, "figures", 0);
     for threads in [1, 2] {
+        let peak = super::peak::fma_flops(threads, budget) / 1e9;
+        fma_peak_gflops[threads - 1] = peak;
+        view.advance();
         let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build()?;
         pool.install(|| {
-            let mut push = |name: &str, rate: f64, ndarray_rate: Option<f64>| {
+            let mut push = |name: &str, flops_per_sample: u64, rate: f64, ndarray_rate: Option<f64>| {
+                let gflops = rate * flops_per_sample as f64 / 1e9;
                 figures.push(Figure {
                     name: name.into(),
                     threads,
                     samples_per_s: rate,
                     ndarray_samples_per_s: ndarray_rate,
                     pytorch_samples_per_s: None,
+                    flops_per_sample,
+                    gflops,
+                    peak_share: gflops / peak,
                 });
                 view.advance();
             };
             let (mlp, cnn) = (mlp_shape(64), cnn_shape([64, 64], 0));
-            let reference: [(&str, &RateOn<'_>); 6] = [
-                ("mlp train mb4096", &|on, b| train_rate(&reference_mlp, mlp, 4096, Term::Ppo, on, b)),
-                ("mlp infer bs64", &|on, b| infer_rate(&reference_mlp, mlp, 64, on, b)),
-                ("mlp infer bs1", &|on, b| infer_rate(&reference_mlp, mlp, 1, on, b)),
-                ("cnn train mb256", &|on, b| train_rate(&reference_cnn, cnn, 256, Term::Ppo, on, b)),
-                ("cnn infer bs1", &|on, b| infer_rate(&reference_cnn, cnn, 1, on, b)),
-                ("cnn infer bs16", &|on, b| infer_rate(&reference_cnn, cnn, 16, on, b)),
+            let (train, infer) = (Pass::Train, Pass::Infer);
+            let reference: [(&str, &dyn Fn(&Device) -> Net, Pass, &RateOn<'_>); 6] = [
+                ("mlp train mb4096", &reference_mlp, train, &|on, b| {
+                    train_rate(&reference_mlp, mlp, 4096, Term::Ppo, on, b)
+                }),
+                ("mlp infer bs64", &reference_mlp, infer, &|on, b| infer_rate(&reference_mlp, mlp, 64, on, b)),
+                ("mlp infer bs1", &reference_mlp, infer, &|on, b| infer_rate(&reference_mlp, mlp, 1, on, b)),
+                ("cnn train mb256", &reference_cnn, train, &|on, b| {
+                    train_rate(&reference_cnn, cnn, 256, Term::Ppo, on, b)
+                }),
+                ("cnn infer bs1", &reference_cnn, infer, &|on, b| infer_rate(&reference_cnn, cnn, 1, on, b)),
+                ("cnn infer bs16", &reference_cnn, infer, &|on, b| infer_rate(&reference_cnn, cnn, 16, on, b)),
             ];
-            for (name, rate) in reference {
+            for (name, net, pass, rate) in reference {
                 // A repetition runs at least one step: ndarray's CNN training step takes seconds.
-                push(name, rate(&flex, budget), ndarray.as_ref().map(|ndarray| rate(ndarray, budget)));
+                let ndarray_rate = ndarray.as_ref().map(|ndarray| rate(ndarray, budget));
+                push(name, flops(net, pass), rate(&flex, budget), ndarray_rate);
             }
             if threads == 1 {
                 let (teacher, student) = (mlp_shape(TEACHER_LEN), cnn_shape([48, 64], PROPRIO_LEN));
@@ -348,11 +401,12 @@ pub fn run(quick: bool, peer: Option<Peer<'_>>) -> anyhow::Result<LearnerReport>
                     infer_rate(&default_cnn, student, 1, &flex, budget),
                     train_rate(&default_cnn, student, 256, Term::Distill, &flex, budget),
                 ];
-                push("teacher (default) train mb4096", defaults[0], None);
-                push("student (default) train mb256", defaults[1], None);
-                push("student (default) train mb256 + distillation", defaults[4], None);
-                push("teacher (default) infer bs1", defaults[2], None);
-                push("student (default) infer bs1", defaults[3], None);
+                let (teacher_train, student_train) = (flops(&default_mlp, train), flops(&default_cnn, train));
+                push("teacher (default) train mb4096", teacher_train, defaults[0], None);
+                push("student (default) train mb256", student_train, defaults[1], None);
+                push("student (default) train mb256 + distillation", student_train, defaults[4], None);
+                push("teacher (default) infer bs1", flops(&default_mlp, infer), defaults[2], None);
+                push("student (default) infer bs1", flops(&default_cnn, infer), defaults[3], None);
             }
         });
     }
@@ -374,6 +428,9 @@ pub fn run(quick: bool, peer: Option<Peer<'_>>) -> anyhow::Result<LearnerReport>
         student_distill_train_samples_per_s: defaults[4],
         teacher_infer_per_s_batch1: defaults[2],
         student_infer_per_s_batch1: defaults[3],
+        fma_peak_gflops,
+        fma_peak_vector: super::peak::vector().to_string(),
+        teacher_train_flops_per_sample: flops(&default_mlp, Pass::Train),
         figures,
     })
 }
@@ -407,35 +464,57 @@ fn run_peer(peer: Peer<'_>, which: &str, threads: usize, quick: bool) -> anyhow:
 }
 
 impl LearnerReport {
+    /// Lower bounds on the wall clock of a teacher's arithmetic over `steps` environment steps
+    /// trained `epochs` times each, on 2 threads: at the FMA peak, and at the measured training
+    /// rate of one thread (minibatches of 4096) on each of two.
+    pub fn teacher_bound_s(&self, steps: u64, epochs: usize) -> (f64, f64) {
+        let passes = steps as f64 * epochs as f64;
+        let at_peak = passes * self.teacher_train_flops_per_sample as f64 / (self.fma_peak_gflops[1] * 1e9);
+        (at_peak, passes / (2.0 * self.teacher_train_samples_per_s))
+    }
+
     /// The report as a table with burn on both backends, PyTorch and the ratios side by side.
     pub fn table(&self) -> String {
         let mut out = format!(
             "quadtrack bench learner on {}\nsamples/s, best of 3; flex = burn's flex backend with the project's kernels, \
              ndarray = burn's ndarray backend;\nx torch, x ndarray = flex / PyTorch, flex / ndarray at the same thread \
-             count\n\n",
+             count; GFLOP/s from each network's multiply-adds, peak = flex's share of the FMA peak on as many threads\n\n",
             self.machine
+        );
+        out += &format!(
+            "FMA peak (f32 fused multiply-adds, {}): {:.1} GFLOP/s on 1 thread, {:.1} on 2\n\n",
+            self.fma_peak_vector, self.fma_peak_gflops[0], self.fma_peak_gflops[1]
         );
         if self.figures.iter().all(|f| f.ndarray_samples_per_s.is_none()) {
             out += "(ndarray is not in this build: build with `--features ndarray` to time it)\n\n";
         }
         out += &format!(
-            "{:<46} {:>7} {:>10} {:>10} {:>10} {:>8} {:>10}\n",
-            "figure", "threads", "flex", "ndarray", "pytorch", "x torch", "x ndarray"
+            "{:<46} {:>7} {:>10} {:>8} {:>6} {:>10} {:>10} {:>8} {:>10}\n",
+            "figure", "threads", "flex", "GFLOP/s", "peak", "ndarray", "pytorch", "x torch", "x ndarray"
         );
         let rate = |r: Option<f64>| r.map_or("-".to_string(), |r| format!("{r:.0}"));
         let ratio = |flex: f64, other: Option<f64>| other.map_or("-".to_string(), |o| format!("{:.2}", flex / o));
         for f in &self.figures {
             out += &format!(
-                "{:<46} {:>7} {:>10.0} {:>10} {:>10} {:>8} {:>10}\n",
+                "{:<46} {:>7} {:>10.0} {:>8.1} {:>5.0}% {:>10} {:>10} {:>8} {:>10}\n",
                 f.name,
                 f.threads,
                 f.samples_per_s,
+                f.gflops,
+                100.0 * f.peak_share,
                 rate(f.ndarray_samples_per_s),
                 rate(f.pytorch_samples_per_s),
                 ratio(f.samples_per_s, f.pytorch_samples_per_s),
                 ratio(f.samples_per_s, f.ndarray_samples_per_s),
             );
         }
+        let ppo = nets::config::PpoConfig::default();
+        let (at_peak, at_rate) = self.teacher_bound_s(ppo.total_timesteps, ppo.update_epochs);
+        out += &format!(
+            "\nthe default teacher's arithmetic ({} steps x {} epochs, {} FLOPs a sample) on 2 threads: \
+             at least {at_peak:.0} s at the FMA peak, {at_rate:.0} s at the measured 1-thread rate on each\n",
+            ppo.total_timesteps, ppo.update_epochs, self.teacher_train_flops_per_sample
+        );
         out
     }
 }

@@ -10,6 +10,8 @@ use crate::files::emit_report;
 
 /// The learner benchmark.
 pub mod learner;
+/// This CPU's FMA peak, which the learner benchmark's figures are given a share of.
+pub mod peak;
 /// The simulator benchmark.
 pub mod sim;
 

@@ -1,0 +1,91 @@
+#!/usr/bin/env python3
+"""Summarises teachers of the seed study, one row per run directory.
+
+Usage: tools/seed-study.py [--threshold R] LABEL=DIR [LABEL=DIR ...]
+
+Each DIR is a run of `tools/seed-study.sh` (or of `quadtrack experiment`, whose final-eval.json
+is read when DIR has no eval-nominal.json). A row gives the training's speed and wall clock, the
+runtime's policy lag and stale chunks (multi-process runs: runtime-summary.json), the first
+evaluation during training at or above R (default -1.1; curve.csv's eval_return, the run's
+`run.eval_episodes` each) in steps and seconds, and the final evaluation on 2048 episodes: the
+nominal return with its standard error and the share of episodes that collide, then the share
+that collide on each shipped scenario.
+"""
+import csv
+import json
+import math
+import os
+import sys
+
+SCENARIOS = ["sparse-obstacles", "dense-obstacles", "fast-target", "perturbed-dynamics"]
+
+
+def load(path):
+    with open(path) as file:
+        return json.load(file)
+
+
+def nominal_eval(directory):
+    path = os.path.join(directory, "eval-nominal.json")
+    if os.path.isfile(path):
+        return load(path)
+    return load(os.path.join(directory, "final-eval.json"))["eval"]
+
+
+def first_at(directory, threshold):
+    """The (steps, seconds) of the first evaluation during training at or above threshold."""
+    with open(os.path.join(directory, "curve.csv")) as file:
+        for row in csv.DictReader(file):
+            value = row.get("eval_return", "")
+            if value and float(value) >= threshold:
+                return int(row["global_step"]), float(row["run_wall_s"] or row["wall_s"])
+    return None
+
+
+def runtime(directory):
+    """Steps a second, stale chunks of those received, mean policy lag; None for serial runs."""
+    path = os.path.join(directory, "runtime-summary.json")
+    if not os.path.isfile(path):
+        return None
+    summary = load(path)
+    learner = summary["learner"]
+    lag = learner["lag_sum"] / max(learner["lag_count"], 1)
+    return summary["mean_steps_per_s"], learner["chunks_stale"], learner["chunks_received"], lag, summary["wall_s"]
+
+
+def row(label, directory, threshold):
+    report = nominal_eval(directory)
+    error = report["std_return"] / math.sqrt(report["episodes"])
+    cells = [label]
+    speed = runtime(directory)
+    if speed:
+        sps, stale, received, lag, wall = speed
+        cells += [f"{sps / 1e3:.1f}k", f"{wall:.0f} s", f"{stale} of {received}", f"{lag:.2f}"]
+    else:
+        cells += ["-", "-", "-", "-"]
+    reached = first_at(directory, threshold)
+    cells.append(f"{reached[0] / 1e6:.1f}M, {reached[1]:.0f} s" if reached else "-")
+    cells.append(f"{report['mean_return']:.2f} ± {error:.2f}, {100 * report['collision_fraction']:.1f}%")
+    for task in SCENARIOS:
+        path = os.path.join(directory, f"eval-{task}.json")
+        cells.append(f"{100 * load(path)['collision_fraction']:.1f}%" if os.path.isfile(path) else "-")
+    return "| " + " | ".join(cells) + " |"
+
+
+def main(args):
+    threshold = -1.1
+    if args[:1] == ["--threshold"]:
+        threshold, args = float(args[1]), args[2:]
+    if not args:
+        sys.exit(next(line for line in __doc__.splitlines() if line.startswith("Usage:")))
+    header = ["run", "steps/s", "wall", "stale chunks", "mean lag", f"first eval >= {threshold}",
+              "nominal (2048), collide"] + [f"{t} collide" for t in SCENARIOS]
+    print("| " + " | ".join(header) + " |")
+    print("|---" * len(header) + "|")
+    for arg in args:
+        label, directory = arg.split("=", 1)
+        print(row(label, directory, threshold))
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
