@@ -176,7 +176,8 @@ seeds = [1]
     let err = format!("{:#}", run().unwrap_err());
     assert!(err.contains("ppo.learning_rat") && err.contains("arms[1]"), "{err}");
 
-    std::fs::write(&file, experiment("ppo.learning_rate = 1e-5")).unwrap();
+    // The slow arm also sets a budget of its own.
+    std::fs::write(&file, experiment("ppo.learning_rate = 1e-5, ppo.total_timesteps = 2048")).unwrap();
     run().unwrap();
     let report: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
@@ -185,10 +186,10 @@ seeds = [1]
     let pairs = report["comparisons"][0]["pairs"].as_u64();
     assert_eq!(pairs, Some(2));
     let slow = learner::checkpoint::load_config(&out.join("slow-s1")).unwrap();
-    assert_eq!((slow.ppo.learning_rate, slow.run.seed, slow.ppo.total_timesteps), (1e-5, 1, 1024));
+    assert_eq!((slow.ppo.learning_rate, slow.run.seed, slow.ppo.total_timesteps), (1e-5, 1, 2048));
     assert_eq!(image::open(out.join("figure.png")).unwrap().width(), 1600);
     let table = std::fs::read_to_string(out.join("report.md")).unwrap();
-    assert!(table.contains("| lr 3e-4 | 2 | s1: ") && table.contains("| lr 1e-5 | 1 | s1: "), "{table}");
+    assert!(table.contains("| lr 3e-4 | 2 | 1.0k | s1: ") && table.contains("| lr 1e-5 | 1 | 2.0k | s1: "), "{table}");
 
     // The final evaluation is `quadtrack eval` of the saved weights on the experiment's task.
     let result: RunResult =
@@ -207,7 +208,9 @@ seeds = [1]
     let lines = orchestrator::report::runs::list(&out);
     let names: Vec<&str> = lines.iter().map(|l| l.name.as_str()).collect();
     assert_eq!(names, ["plain-s1", "plain-s2", "slow-s1"]);
-    assert!(lines.iter().all(|l| l.finished() && l.steps == Some(1024) && l.stage == Some(nets::Stage::Teacher)));
+    let steps: Vec<Option<u64>> = lines.iter().map(|l| l.steps).collect();
+    assert_eq!(steps, [Some(1024), Some(1024), Some(2048)]);
+    assert!(lines.iter().all(|l| l.finished() && l.stage == Some(nets::Stage::Teacher)));
     assert!(lines.iter().all(|l| l.last_eval.is_some()), "{lines:?}");
 
     // Each run's time to the thresholds: at once to a return of -1000, never to +1000.

@@ -8,6 +8,7 @@ use actor::OnPolicy;
 use burn::tensor::Device;
 use learner::{RunState, UpdateLog};
 use nets::{MlpActorCritic, TrainConfig};
+use sim::TomlConfig;
 
 use crate::learning::tiny_config;
 

@@ -630,10 +630,10 @@ impl Report {
             let wall = mean(&arm.runs.iter().map(|r| r.wall_s).collect::<Vec<_>>());
             let est = |e: &Estimate| format!("{:.2} [{:.2}, {:.2}]", e.value, e.low, e.high);
             s += &format!(
-                "| {} | {} | {:.1}M | {} | {} | {} | {:.0}% | {} | {:.0} s |\n",
+                "| {} | {} | {} | {} | {} | {} | {:.0}% | {} | {:.0} s |\n",
                 arm.label,
                 arm.runs.len(),
-                arm.runs[0].steps as f64 / 1e6,
+                steps_words(arm.runs[0].steps),
                 per_seed.join("; "),
                 est(&arm.mean),
                 est(&arm.iqm),
@@ -689,6 +689,15 @@ impl Report {
             }
         }
         s
+    }
+}
+
+/// A step count as the report writes it: 20.0M, 1.0k.
+fn steps_words(steps: u64) -> String {
+    match steps {
+        s if s >= 1_000_000 => format!("{:.1}M", s as f64 / 1e6),
+        s if s >= 1_000 => format!("{:.1}k", s as f64 / 1e3),
+        s => s.to_string(),
     }
 }
 
