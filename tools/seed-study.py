@@ -5,7 +5,8 @@ Usage: tools/seed-study.py [--threshold R] LABEL=DIR [LABEL=DIR ...]
 
 Each DIR is a run of `tools/seed-study.sh` (or of `quadtrack experiment`, whose final-eval.json
 is read when DIR has no eval-nominal.json). A row gives the training's speed and wall clock, the
-runtime's policy lag and stale chunks (multi-process runs: runtime-summary.json), the first
+runtime's policy lag and stale chunks (multi-process runs: runtime-summary.json; a serial run's
+lag is 0), the first
 evaluation during training at or above R (default -1.1; curve.csv's eval_return, the run's
 `run.eval_episodes` each) in steps and seconds, and the final evaluation on 2048 episodes: the
 nominal return with its standard error and the share of episodes that collide, then the share
@@ -62,7 +63,8 @@ def row(label, directory, threshold):
         sps, stale, received, lag, wall = speed
         cells += [f"{sps / 1e3:.1f}k", f"{wall:.0f} s", f"{stale} of {received}", f"{lag:.2f}"]
     else:
-        cells += ["-", "-", "-", "-"]
+        result = load(os.path.join(directory, "final-eval.json"))
+        cells += [f"{result['steps'] / result['wall_s'] / 1e3:.1f}k", f"{result['wall_s']:.0f} s", "-", "0 (serial)"]
     reached = first_at(directory, threshold)
     cells.append(f"{reached[0] / 1e6:.1f}M, {reached[1]:.0f} s" if reached else "-")
     cells.append(f"{report['mean_return']:.2f} ± {error:.2f}, {100 * report['collision_fraction']:.1f}%")
