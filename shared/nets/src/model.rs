@@ -289,7 +289,7 @@ impl MlpActorCritic {
     /// critic's own trunk if it has one.
     pub fn forward_macs(&self) -> ForwardMacs {
         let policy = chain_macs(self.trunk.iter().chain([&self.policy_head]));
-        let critic = self.critic_trunk.as_ref().map_or(ForwardMacs::default(), |trunk| chain_macs(trunk));
+        let critic = self.critic_trunk.as_ref().map_or(ForwardMacs::default(), chain_macs);
         ForwardMacs {
             total: policy.total + critic.total + linear_macs(&self.value_head),
             input_layers: policy.input_layers + critic.input_layers,

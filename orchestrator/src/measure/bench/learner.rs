@@ -299,6 +299,9 @@ fn cnn(config: CnnConfig, image: [usize; 2], proprio: usize) -> impl Fn(&Device)
 /// A measurement on a device within a time budget, in samples per second.
 type RateOn<'a> = dyn Fn(&Device, Duration) -> f64 + 'a;
 
+/// A reference figure: its name, the network it builds, what it measures of it, and how.
+type Case<'a> = (&'a str, &'a dyn Fn(&Device) -> Net, Pass, &'a RateOn<'a>);
+
 /// What a figure measures of its network: a training step or a forward pass.
 #[derive(Clone, Copy)]
 enum Pass {
@@ -375,7 +378,7 @@ pub fn run(quick: bool, peer: Option<Peer<'_>>) -> anyhow::Result<LearnerReport>
             };
             let (mlp, cnn) = (mlp_shape(64), cnn_shape([64, 64], 0));
             let (train, infer) = (Pass::Train, Pass::Infer);
-            let reference: [(&str, &dyn Fn(&Device) -> Net, Pass, &RateOn<'_>); 6] = [
+            let reference: [Case<'_>; 6] = [
                 ("mlp train mb4096", &reference_mlp, train, &|on, b| {
                     train_rate(&reference_mlp, mlp, 4096, Term::Ppo, on, b)
                 }),
