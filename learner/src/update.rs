@@ -259,9 +259,9 @@ impl std::fmt::Display for NonFinite {
 /// its advantages, normalised if the config says so, its loss (with the importance weights and
 /// the dual clip when the batch has weights) and one optimiser step. With `ppo.target_kl`, the
 /// first minibatch whose approximate KL exceeds it ends the update before its step. The
-/// statistics are the last epoch's (of the minibatches it stepped). An update that meets a non-finite loss or gradient, or leaves non-finite parameters,
-/// is discarded whole: the state comes back with the parameters and the optimiser as they were,
-/// and the reason.
+/// statistics are the last epoch's (of the minibatches it stepped). An update that meets a
+/// non-finite loss or gradient, or leaves non-finite parameters, is discarded whole: the state
+/// comes back with the parameters and the optimiser as they were, and the reason.
 pub fn ppo_update<M: Learnable>(
     config: &TrainConfig,
     state: RunState<M>,
@@ -312,11 +312,10 @@ fn try_update<M: Learnable>(
     let minibatch = (samples / p.num_minibatches).max(1);
     let mut indices: Vec<usize> = (0..samples).collect();
     let mut stats = EpochStats::default();
-    let mut steps = 0;
-    'epochs: for _epoch in 0..p.update_epochs {
+    let (mut steps, mut stopped) = (0, false);
+    for _epoch in 0..p.update_epochs {
         indices.shuffle(rng);
-        // An epoch stopped before its first step keeps the previous epoch's statistics.
-        let previous = std::mem::take(&mut stats);
+        let mut epoch = EpochStats::default();
         for mb in indices.chunks_exact(minibatch) {
             let mut advantages = gather(&batch.advantages, 1, mb);
             if p.norm_adv {
@@ -345,15 +344,14 @@ fn try_update<M: Learnable>(
                     distill,
                 },
             );
-            if p.target_kl.is_some_and(|target| f64::from(terms.approx_kl.clone().into_scalar::<f32>()) > target) {
-                if stats.count == 0 {
-                    stats = previous;
-                }
-                break 'epochs;
+            stopped =
+                p.target_kl.is_some_and(|target| f64::from(terms.approx_kl.clone().into_scalar::<f32>()) > target);
+            if stopped {
+                break;
             }
             steps += 1;
             let stepped =
-                optimise(state.model, &mut state.optimizer, terms, learning_rate, p.max_grad_norm, &mut stats);
+                optimise(state.model, &mut state.optimizer, terms, learning_rate, p.max_grad_norm, &mut epoch);
             match stepped {
                 Ok(model) => state.model = model,
                 Err((model, why)) => {
@@ -361,6 +359,13 @@ fn try_update<M: Learnable>(
                     return (state, Err(why));
                 }
             }
+        }
+        // An epoch stopped before its first step leaves the previous epoch's statistics.
+        if epoch.count > 0 {
+            stats = epoch;
+        }
+        if stopped {
+            break;
         }
     }
     stats.distills = distills;

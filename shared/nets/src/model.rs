@@ -130,6 +130,11 @@ impl ForwardMacs {
     }
 }
 
+/// The output size of a valid-padding convolution along one axis of `size` pixels.
+fn conv_output(size: usize, kernel: usize, stride: usize) -> usize {
+    (size - kernel) / stride + 1
+}
+
 /// Multiply-adds of a linear layer per sample: its weight is `[d_input, d_output]`.
 fn linear_macs(layer: &Linear) -> u64 {
     layer.weight.val().dims().iter().product::<usize>() as u64
@@ -395,7 +400,7 @@ impl CnnConfig {
                 .init(device);
             layer.bias = Some(Param::from_tensor(Tensor::zeros([out], device)));
             conv.push(layer);
-            (h, w, channels) = ((h - kernel) / stride + 1, (w - kernel) / stride + 1, out);
+            (h, w, channels) = (conv_output(h, kernel, stride), conv_output(w, kernel, stride), out);
         }
         let flat = h * w * channels;
         let mut widths = vec![self.latent + proprio];
@@ -437,7 +442,7 @@ impl CnnActorCritic {
             let dims = layer.weight.val().dims();
             let kernel = dims[2];
             let stride = layer.stride[0];
-            (h, w) = ((h - kernel) / stride + 1, (w - kernel) / stride + 1);
+            (h, w) = (conv_output(h, kernel, stride), conv_output(w, kernel, stride));
             let m = dims.iter().product::<usize>() as u64 * (h * w) as u64;
             macs.total += m;
             if i == 0 {
