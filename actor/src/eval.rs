@@ -169,13 +169,15 @@ fn evaluate_with(
             sample(&means, &log_std, &mut rng, &mut actions, &mut logp);
         }
         batch.step(&actions, out.step_buffers())?;
-        let (reward, terms, terminated, truncated) = (&out.reward, &out.reward_terms, &out.terminated, &out.truncated);
+        let (terms, terminated, truncated) = (&out.reward_terms, &out.terminated, &out.truncated);
         for e in 0..envs {
             // An environment that has run its share steps on, unrecorded.
             if counted[e] == quota[e] {
                 continue;
             }
-            returns[e] += reward[e] as f64;
+            // The paper's R, without the learning-only shaping, so that runs trained with and
+            // without it are scored alike.
+            returns[e] += terms[e].total() as f64;
             lengths[e] += 1;
             steps += 1;
             occluded += (terms[e].occlusion < 0.0) as usize;

@@ -16,10 +16,19 @@ ENDINGS: tuple[str, ...]
 class VecCore:
     """A batch of tracking environments with one model; episodes reset on their own when they end."""
 
-    def __init__(self, num_envs: int, config_toml: str | None = None, scenario_toml: str | None = None) -> None:
+    def __init__(
+        self,
+        num_envs: int,
+        config_toml: str | None = None,
+        scenario_toml: str | None = None,
+        state: bool = True,
+        depth: bool = True,
+    ) -> None:
         """`num_envs` environments of the task of `config_toml` (a training config's text, or its
-        `[sim]` table's; None: the defaults) changed by `scenario_toml`. Raises ValueError naming
-        a bad field."""
+        `[sim]` table's; None: the defaults) changed by `scenario_toml`, for a caller that holds
+        the state (`state`) and depth (`depth`) observations besides. Raises ValueError naming a
+        bad field, or naming `num_envs` with the bytes it needs where that is more memory than is
+        available, before allocating."""
     @property
     def num_envs(self) -> int:
         """Environments in the batch."""

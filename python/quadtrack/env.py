@@ -57,7 +57,8 @@ class TrackingVectorEnv(VectorEnv):
             raise ValueError(f"observation: must be one of {', '.join(OBSERVATIONS)}, not {observation!r}")
         if not isinstance(num_envs, int) or num_envs < 1:
             raise ValueError(f"num_envs: must be a positive integer, not {num_envs!r}")
-        self._core = VecCore(num_envs, _text(config, "config"), _text(scenario, "scenario"))
+        wants_state, wants_depth = observation in ("state", "both"), observation in ("depth", "both")
+        self._core = VecCore(num_envs, _text(config, "config"), _text(scenario, "scenario"), wants_state, wants_depth)
         self.num_envs = num_envs
         self.observation = observation
         self.copy = copy
@@ -72,7 +73,6 @@ class TrackingVectorEnv(VectorEnv):
             "both": spaces.Dict({"state": state, "proprio": proprio, "depth": depth}),
         }[observation]
         self.observation_space = batch_space(self.single_observation_space, num_envs)
-        wants_state, wants_depth = observation in ("state", "both"), observation in ("depth", "both")
         n = num_envs
 
         def buffer(wanted: bool, shape: tuple[int, ...]) -> np.ndarray:

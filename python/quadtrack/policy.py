@@ -257,9 +257,13 @@ def evaluate(
     rng = np.random.default_rng(seed)
     obs, _ = env.reset(seed=seed)
     while len(done) < episodes:
-        obs, reward, terminated, truncated, infos = env.step(policy.act(obs, deterministic, rng))
+        obs, _, terminated, truncated, infos = env.step(policy.act(obs, deterministic, rng))
         live = counted < quota
-        returns[live] += reward[live]
+        # The paper's R (Eq. 8), summed in float32 in the simulator's order: the learning-only
+        # shaping that `reward` may carry is left out, as `quadtrack eval` leaves it out.
+        terms = infos["reward_terms"]
+        paper = terms["visibility"] + terms["safe_distance"] + terms["occlusion"] + terms["collision"]
+        returns[live] += paper[live]
         lengths[live] += 1
         steps += int(live.sum())
         occluded += int((live & (infos["reward_terms"]["occlusion"] < 0)).sum())

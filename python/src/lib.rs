@@ -18,6 +18,7 @@ use sim::obs::{
     PROPRIO_ATTITUDE, PROPRIO_LEN, PROPRIO_TARGET_POSITION, PROPRIO_TARGET_VELOCITY, PROPRIO_VELOCITY, TEACHER_LEN,
     TEACHER_OBSTACLES, TEACHER_PROPRIO,
 };
+use sim::footprint;
 use sim::{
     ACTION_LEN, ConfigError, Ending, ObsBuffers, OwnedBuffers, RewardTerms, Scenario, SimConfig, SimModel, StepBuffers,
     TomlConfig, VecEnv,
@@ -32,11 +33,12 @@ type TermReader = fn(&RewardTerms) -> f32;
 
 /// The reward terms `step` reports, by their name in `infos["reward_terms"]` and how each is
 /// read; they sum to the reward.
-const REWARD_TERMS: [(&str, TermReader); 4] = [
+const REWARD_TERMS: [(&str, TermReader); 5] = [
     ("visibility", |t| t.visibility),
     ("safe_distance", |t| t.safe_distance),
     ("occlusion", |t| t.occlusion),
     ("collision", |t| t.collision),
+    ("shaping", |t| t.shaping),
 ];
 
 /// How an episode can end, by its name in `infos["final_info"]`.
@@ -114,6 +116,15 @@ fn on_pool<R: Send>(work: impl FnOnce() -> R + Send) -> Result<R, String> {
     })
 }
 
+/// Bytes of memory this process can take: the kernel's estimate of what is available, within the
+/// free memory of the cgroup it runs in where that is limited.
+fn available_bytes() -> u64 {
+    let mut system = sysinfo::System::new();
+    system.refresh_memory();
+    let cgroup_free = system.cgroup_limits().map_or(u64::MAX, |limits| limits.free_memory);
+    system.available_memory().min(cgroup_free)
+}
+
 fn refused(error: impl std::fmt::Display) -> PyErr {
     PyValueError::new_err(error.to_string())
 }
@@ -188,14 +199,26 @@ struct VecCore {
 #[pymethods]
 impl VecCore {
     /// `num_envs` environments of the task of `config_toml` (the text of a training config or
-    /// of its `[sim]` table; None: the defaults) with the changes of `scenario_toml`.
+    /// of its `[sim]` table; None: the defaults) with the changes of `scenario_toml`, for a caller
+    /// that holds the state observations (`state`) and the depth ones (`depth`) besides: refused
+    /// before anything is allocated where that needs more memory than is available.
     #[new]
-    #[pyo3(signature = (num_envs, config_toml=None, scenario_toml=None))]
-    fn new(py: Python<'_>, num_envs: usize, config_toml: Option<&str>, scenario_toml: Option<&str>) -> PyResult<Self> {
+    #[pyo3(signature = (num_envs, config_toml=None, scenario_toml=None, state=true, depth=true))]
+    fn new(
+        py: Python<'_>,
+        num_envs: usize,
+        config_toml: Option<&str>,
+        scenario_toml: Option<&str>,
+        state: bool,
+        depth: bool,
+    ) -> PyResult<Self> {
         if num_envs == 0 {
             return Err(refused("num_envs: must be at least 1"));
         }
-        let model = SimModel::new(sim_config(config_toml, scenario_toml)?).map_err(refused)?;
+        let config = sim_config(config_toml, scenario_toml)?;
+        let needed = footprint::batch_bytes(&config, num_envs as u64, footprint::Observed { state, depth });
+        footprint::check_fits("num_envs", num_envs, needed, available_bytes()).map_err(refused)?;
+        let model = SimModel::new(config).map_err(refused)?;
         let every = PyArray1::from_vec(py, vec![true; num_envs]);
         every.call_method1("setflags", (false,))?;
         Ok(VecCore {

@@ -191,6 +191,9 @@ def test_a_scenario_and_a_config_change_the_task():
         (lambda: quadtrack.TrackingVectorEnv(0), ValueError, "num_envs"),
         (lambda: quadtrack.TrackingVectorEnv(1, observation="rgb"), ValueError, "observation"),
         (lambda: quadtrack.TrackingVectorEnv(1, config="/nonexistent.toml"), ValueError, "cannot read config"),
+        # Refused before allocating: a billion environments need far more than any test machine has.
+        (lambda: quadtrack.TrackingVectorEnv(10**9, "state"), ValueError, "`num_envs` = 1000000000 needs"),
+        (lambda: quadtrack.TrackingVectorEnv(10**7, "depth"), ValueError, "available"),
     ],
 )
 def test_bad_construction_raises_with_one_line(make, error, needle):

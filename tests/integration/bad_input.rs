@@ -303,3 +303,48 @@ fn copy_dir(from: &Path, to: &Path) {
         std::fs::copy(entry.path(), to.join(entry.file_name())).unwrap();
     }
 }
+
+/// `quadtrack train` with `toml` as its config: its status and stderr, and whether it wrote its
+/// output directory.
+fn train_with_config(name: &str, toml: &str, in_process: bool) -> (bool, String, bool) {
+    let dir = std::env::temp_dir().join(format!("quadtrack-huge-{name}-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let config = dir.join("config.toml");
+    std::fs::write(&config, toml).unwrap();
+    let out = dir.join("run");
+    let mut command = std::process::Command::new(crate::runtime::quadtrack());
+    command.args(["train", "--config"]).arg(&config).arg("--out").arg(&out);
+    if in_process {
+        command.arg("--in-process");
+    }
+    let result = command.output().unwrap();
+    let wrote = out.exists();
+    std::fs::remove_dir_all(&dir).unwrap();
+    (result.status.success(), String::from_utf8_lossy(&result.stderr).trim().to_string(), wrote)
+}
+
+#[test]
+fn a_run_too_large_for_the_memory_is_refused_with_the_bytes_before_it_allocates() {
+    // (name, config, serial runner?, what the error names)
+    let cases = [
+        (
+            "envs",
+            "[ppo]\nnum_envs = 1000000000\n",
+            false,
+            "`ppo.num_envs` = 1000000000 (with ppo.num_steps = 64) needs",
+        ),
+        (
+            "steps",
+            "[ppo]\nnum_steps = 1000000000\n",
+            true,
+            "`ppo.num_envs` = 64 (with ppo.num_steps = 1000000000) needs",
+        ),
+    ];
+    for (name, toml, in_process, needle) in cases {
+        let (ok, stderr, wrote) = train_with_config(name, toml, in_process);
+        assert!(!ok, "{name}: a run of {toml:?} was accepted");
+        assert!(stderr.contains(needle) && stderr.contains("available"), "{name}: {stderr}");
+        assert_eq!(stderr.lines().count(), 1, "{name}: one line, not {stderr:?}");
+        assert!(!wrote, "{name}: the refused run wrote its directory");
+    }
+}

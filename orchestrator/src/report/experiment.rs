@@ -305,6 +305,7 @@ fn train_and_evaluate(
         std::fs::remove_dir_all(dir).with_context(|| format!("cannot clear {}", dir.display()))?;
     }
     let config = arm.config(experiment, seed)?;
+    crate::run::footprint::check_run_fits(&config, arm.stage, 1)?;
     let display = display.display(config.run.log_every);
     match arm.stage {
         Stage::Teacher => train_one::<MlpActorCritic>(experiment, arm, &config, seed, dir, display),

@@ -5,6 +5,7 @@
 
 pub mod bookkeeping;
 pub mod clean;
+pub mod footprint;
 pub mod launch;
 pub mod process;
 pub mod remote;

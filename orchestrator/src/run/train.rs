@@ -80,6 +80,8 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
         config.ppo.total_timesteps = steps;
     }
     config.validate()?;
+    let actors = if args.in_process { 1 } else { args.actors as usize };
+    crate::run::footprint::check_run_fits(&config, args.stage, actors)?;
     // Fail here, with the path named, rather than in every actor.
     let behavior = crate::run::process::behavior_for(&config, args.stage, args.teacher.as_deref())?;
     let addr = args

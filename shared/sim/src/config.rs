@@ -555,6 +555,15 @@ pub struct RewardConfig {
     pub occlusion_penalty: f64,
     /// Margin added to obstacle radii for the occlusion test (paper Fig. 4).
     pub occlusion_margin_m: f64,
+    /// Shaping beyond the paper's R, for learning only: within this distance of an obstacle's
+    /// surface or the ground (from the tracker's collision sphere), each step costs up to
+    /// `clearance_penalty`; 0 leaves the term out.
+    pub clearance_m: f64,
+    /// The clearance term's cost per step at contact; it falls linearly to 0 at `clearance_m`.
+    pub clearance_penalty: f64,
+    /// Shaping beyond the paper's R, for learning only: added to `collision_penalty` in the
+    /// reward the learner trains on, while evaluations score collisions as the paper does.
+    pub extra_collision_penalty: f64,
 }
 
 impl Default for RewardConfig {
@@ -568,6 +577,9 @@ impl Default for RewardConfig {
             collision_penalty: 10.0,
             occlusion_penalty: 0.5,
             occlusion_margin_m: 0.3,
+            clearance_m: 0.0,
+            clearance_penalty: 0.0,
+            extra_collision_penalty: 0.0,
         }
     }
 }
@@ -615,6 +627,22 @@ pub enum ConfigError {
         constraint: &'static str,
         /// The offending value, formatted.
         value: String,
+    },
+    /// A size would allocate more memory than the machine has available ([`crate::footprint`]).
+    #[error(
+        "`{field}` = {value} needs {} of memory, more than the {} available",
+        crate::footprint::bytes_words(*.needed),
+        crate::footprint::bytes_words(*.available)
+    )]
+    Memory {
+        /// Dotted path of the size, as written in TOML (or the argument's name).
+        field: &'static str,
+        /// The size asked for, formatted (with the sizes it is multiplied by, where there are).
+        value: String,
+        /// Bytes it would allocate.
+        needed: u64,
+        /// Bytes of memory available.
+        available: u64,
     },
     /// An override names a key the config does not have, or gives a value of the wrong type.
     #[error("invalid config: `{field}` {problem}")]
@@ -988,6 +1016,9 @@ impl SimConfig {
             ("reward.collision_penalty", r.collision_penalty),
             ("reward.occlusion_penalty", r.occlusion_penalty),
             ("reward.occlusion_margin_m", r.occlusion_margin_m),
+            ("reward.clearance_m", r.clearance_m),
+            ("reward.clearance_penalty", r.clearance_penalty),
+            ("reward.extra_collision_penalty", r.extra_collision_penalty),
         ] {
             require(value.is_finite() && value >= 0.0, field, "must be >= 0", value)?;
         }

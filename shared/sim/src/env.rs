@@ -272,6 +272,11 @@ impl Env {
                 model.config.reward.occlusion_margin_m,
             ),
             collided: obstacles::collides(&self.quad.position, self.collision_radius_m(model), &self.obstacles),
+            clearance_m: if model.config.reward.clearance_m > 0.0 {
+                obstacles::clearance(&self.quad.position, self.collision_radius_m(model), &self.obstacles)
+            } else {
+                Real::INFINITY
+            },
         }
     }
 

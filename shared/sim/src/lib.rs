@@ -14,6 +14,7 @@ pub mod camera;
 pub mod config;
 pub mod depth_noise;
 pub mod env;
+pub mod footprint;
 pub mod math;
 pub mod obs;
 pub mod obstacles;

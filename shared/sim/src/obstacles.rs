@@ -66,6 +66,12 @@ pub fn collides(position: &Vec3, radius: Real, obstacles: &[Sphere]) -> bool {
         })
 }
 
+/// Distance from a sphere of `radius` at `position` to the nearest obstacle surface or the ground
+/// (z = 0); negative once it touches one.
+pub fn clearance(position: &Vec3, radius: Real, obstacles: &[Sphere]) -> Real {
+    obstacles.iter().map(|s| (position - s.centre).norm() - s.radius - radius).fold(position.z - radius, Real::min)
+}
+
 /// True when an obstacle, its radius grown by `margin_m`, occludes the line of sight from `camera`
 /// to `target`: it intersects the segment between them and the point of the line closest to its
 /// centre lies in front of the camera, on the target's side (paper Fig. 4).

@@ -19,12 +19,20 @@ pub struct RewardTerms {
     pub occlusion: f32,
     /// R_collision of Eq. 13.
     pub collision: f32,
+    /// Shaping beyond the paper's R (the clearance term and the extra collision penalty of
+    /// [`RewardConfig`]), part of the learning signal only; 0 with the defaults.
+    pub shaping: f32,
 }
 
 impl RewardTerms {
     /// R of Eq. 8: the sum of the visibility, safe-distance, occlusion and collision terms.
     pub fn total(&self) -> f32 {
         self.visibility + self.safe_distance + self.occlusion + self.collision
+    }
+
+    /// The reward the learner trains on: R of Eq. 8 plus the shaping, which evaluations leave out.
+    pub fn learning_signal(&self) -> f32 {
+        self.total() + self.shaping
     }
 }
 
@@ -41,6 +49,9 @@ pub struct StepGeometry {
     pub occluded: bool,
     /// Whether the tracker touches an obstacle or the ground.
     pub collided: bool,
+    /// Distance from the tracker's collision sphere to the nearest obstacle surface or the
+    /// ground; only measured while the clearance term is on (infinite otherwise).
+    pub clearance_m: Real,
 }
 
 /// Eq. 10: -s (e^{|γ| - α/2} - e^{-α/2}); zero with the target on the optical axis.
@@ -65,7 +76,20 @@ pub fn reward(config: &RewardConfig, hfov_rad: Real, vfov_rad: Real, g: &StepGeo
         safe_distance: if in_band { 0.0 } else { -config.safe_distance_penalty as f32 },
         occlusion: if g.occluded { -config.occlusion_penalty as f32 } else { 0.0 },
         collision: if g.collided { -config.collision_penalty as f32 } else { 0.0 },
+        shaping: shaping(config, g) as f32,
     }
+}
+
+/// The learning-only terms: the clearance cost, linear from `clearance_penalty` at contact to 0
+/// at `clearance_m`, and the extra collision penalty.
+fn shaping(config: &RewardConfig, g: &StepGeometry) -> Real {
+    let clearance = if config.clearance_m > 0.0 {
+        -config.clearance_penalty * (1.0 - g.clearance_m.max(0.0) / config.clearance_m).max(0.0)
+    } else {
+        0.0
+    };
+    let collision = if g.collided { -config.extra_collision_penalty } else { 0.0 };
+    clearance + collision
 }
 
 /// Whether a step ends the episode: a collision or leaving the safe distance band.

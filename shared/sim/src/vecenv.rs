@@ -171,7 +171,7 @@ fn step_one(
 ) {
     let action: &[f32; ACTION_LEN] = action.try_into().expect("actions are chunked by ACTION_LEN");
     let StepOutcome { terms: step_terms, terminated: ended, truncated: timed_out } = env.step(model, action);
-    *reward = step_terms.total();
+    *reward = step_terms.learning_signal();
     *terms = step_terms;
     *terminated = ended as u8;
     *truncated = timed_out as u8;

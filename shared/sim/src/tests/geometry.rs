@@ -45,6 +45,20 @@ fn collision_cases() {
 }
 
 #[test]
+fn clearance_is_the_gap_to_the_nearest_surface_and_negative_on_contact() {
+    let obstacles = [sphere(0.0, 0.0, 2.0, 1.0), sphere(10.0, 0.0, 5.0, 0.5)];
+    let check = |position: Vec3, expected: f64| {
+        let got = obstacles::clearance(&position, 0.2, &obstacles);
+        assert!((got - expected).abs() < 1e-12, "{position:?}: {got} != {expected}");
+        assert_eq!(got < 0.0, obstacles::collides(&position, 0.2, &obstacles), "{position:?}");
+    };
+    check(Vec3::new(0.0, 0.0, 3.5), 0.3); // above the first sphere
+    check(Vec3::new(0.0, 0.0, 3.1), -0.1); // inside its reach
+    check(Vec3::new(5.0, 0.0, 0.7), 0.5); // the ground is nearest
+    check(Vec3::new(10.0, 0.0, 6.0), 0.3); // the second sphere, above the first's reach
+}
+
+#[test]
 fn obstacles_respect_the_config_and_keep_spawns_clear() {
     let model = default_model();
     let c = &model.config;

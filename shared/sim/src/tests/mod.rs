@@ -5,6 +5,7 @@ mod config;
 mod depth;
 mod determinism;
 mod flightmare;
+mod footprint;
 mod geometry;
 mod physics;
 mod reward;

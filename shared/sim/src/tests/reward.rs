@@ -1,6 +1,7 @@
 //! The reward, Eq. 8-13, on hand-computed cases.
 
 use crate::config::RewardConfig;
+use crate::math::Real;
 use crate::reward::{self, StepGeometry};
 use std::f64::consts::{FRAC_PI_2, FRAC_PI_4, PI};
 
@@ -35,7 +36,14 @@ fn vertical_term_eq_11() {
 }
 
 fn geometry() -> StepGeometry {
-    StepGeometry { gamma_rad: 0.0, psi_rad: 0.0, distance_m: 2.0, occluded: false, collided: false }
+    StepGeometry {
+        gamma_rad: 0.0,
+        psi_rad: 0.0,
+        distance_m: 2.0,
+        occluded: false,
+        collided: false,
+        clearance_m: Real::INFINITY,
+    }
 }
 
 #[test]
@@ -68,4 +76,26 @@ fn visibility_weight_scales_only_visibility() {
     assert!((terms.horizontal as f64 - h).abs() < 1e-6);
     assert!((terms.visibility as f64 - 0.1 * h).abs() < 1e-6);
     assert!((terms.total() - (0.1 * h as f32 - 0.5)).abs() < 1e-5);
+}
+
+#[test]
+fn shaping_is_learning_only_and_off_by_default() {
+    let shaped = RewardConfig {
+        clearance_m: 0.5,
+        clearance_penalty: 0.2,
+        extra_collision_penalty: 20.0,
+        ..RewardConfig::default()
+    };
+    // (clearance, collided) -> the shaping term: linear from -0.2 at contact to 0 at 0.5 m.
+    let cases: [(Real, bool, f32); 5] =
+        [(Real::INFINITY, false, 0.0), (0.5, false, 0.0), (0.25, false, -0.1), (0.0, false, -0.2), (-0.1, true, -20.2)];
+    for (clearance_m, collided, want) in cases {
+        let g = StepGeometry { clearance_m, collided, ..geometry() };
+        let plain = reward::reward(&RewardConfig::default(), FRAC_PI_2, 1.2, &g);
+        let terms = reward::reward(&shaped, FRAC_PI_2, 1.2, &g);
+        assert_eq!(plain.shaping, 0.0, "the defaults shape nothing");
+        assert!((terms.shaping - want).abs() < 1e-6, "clearance {clearance_m}: shaping {} != {want}", terms.shaping);
+        assert_eq!(terms.total(), plain.total(), "R of Eq. 8 does not see the shaping");
+        assert!((terms.learning_signal() - (plain.total() + want)).abs() < 1e-5);
+    }
 }
