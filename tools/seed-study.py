@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Summarises teachers of the seed study, one row per run directory.
 
-Usage: tools/seed-study.py [--threshold R] LABEL=DIR [LABEL=DIR ...]
+Usage: tools/seed-study.py [--threshold R] [--returns] LABEL=DIR [LABEL=DIR ...]
 
 Each DIR is a run of `tools/seed-study.sh` (or of `quadtrack experiment`, whose final-eval.json
 is read when DIR has no eval-nominal.json). A row gives the training's speed and wall clock, the
@@ -10,7 +10,8 @@ lag is 0), the first
 evaluation during training at or above R (default -1.1; curve.csv's eval_return, the run's
 `run.eval_episodes` each) in steps and seconds, and the final evaluation on 2048 episodes: the
 nominal return with its standard error and the share of episodes that collide, then the share
-that collide on each shipped scenario.
+that collide on each shipped scenario. With --returns the scenarios' cells give the return too,
+and a last row gives the mean over the runs of every task's return and collision share.
 """
 import csv
 import json
@@ -54,7 +55,30 @@ def runtime(directory):
     return summary["mean_steps_per_s"], learner["chunks_stale"], learner["chunks_received"], lag, summary["wall_s"]
 
 
-def row(label, directory, threshold):
+def task_evals(directory):
+    """The final evaluations (nominal first, then each shipped scenario; None where missing)."""
+    evals = [nominal_eval(directory)]
+    for task in SCENARIOS:
+        path = os.path.join(directory, f"eval-{task}.json")
+        evals.append(load(path) if os.path.isfile(path) else None)
+    return evals
+
+
+def mean_row(directories):
+    """Each task's mean return and collision share over the runs that have its evaluation."""
+    cells = [f"mean of {len(directories)}"] + ["-"] * 5
+    for index in range(1 + len(SCENARIOS)):
+        reports = [evals[index] for evals in map(task_evals, directories) if evals[index]]
+        if not reports:
+            cells.append("-")
+            continue
+        mean_return = sum(r["mean_return"] for r in reports) / len(reports)
+        collide = sum(r["collision_fraction"] for r in reports) / len(reports)
+        cells.append(f"{mean_return:.2f}, {100 * collide:.1f}%")
+    return "| " + " | ".join(cells) + " |"
+
+
+def row(label, directory, threshold, returns):
     report = nominal_eval(directory)
     error = report["std_return"] / math.sqrt(report["episodes"])
     cells = [label]
@@ -68,9 +92,13 @@ def row(label, directory, threshold):
     reached = first_at(directory, threshold)
     cells.append(f"{reached[0] / 1e6:.1f}M, {reached[1]:.0f} s" if reached else "-")
     cells.append(f"{report['mean_return']:.2f} ± {error:.2f}, {100 * report['collision_fraction']:.1f}%")
-    for task in SCENARIOS:
-        path = os.path.join(directory, f"eval-{task}.json")
-        cells.append(f"{100 * load(path)['collision_fraction']:.1f}%" if os.path.isfile(path) else "-")
+    for report in task_evals(directory)[1:]:
+        if report is None:
+            cells.append("-")
+        elif returns:
+            cells.append(f"{report['mean_return']:.2f}, {100 * report['collision_fraction']:.1f}%")
+        else:
+            cells.append(f"{100 * report['collision_fraction']:.1f}%")
     return "| " + " | ".join(cells) + " |"
 
 
@@ -78,15 +106,21 @@ def main(args):
     threshold = -1.1
     if args[:1] == ["--threshold"]:
         threshold, args = float(args[1]), args[2:]
+    returns = args[:1] == ["--returns"]
+    if returns:
+        args = args[1:]
     if not args:
         sys.exit(next(line for line in __doc__.splitlines() if line.startswith("Usage:")))
+    cell = "{}, collide" if returns else "{} collide"
     header = ["run", "steps/s", "wall", "stale chunks", "mean lag", f"first eval >= {threshold}",
-              "nominal (2048), collide"] + [f"{t} collide" for t in SCENARIOS]
+              "nominal (2048), collide"] + [cell.format(t) for t in SCENARIOS]
     print("| " + " | ".join(header) + " |")
     print("|---" * len(header) + "|")
-    for arg in args:
-        label, directory = arg.split("=", 1)
-        print(row(label, directory, threshold))
+    runs = [arg.split("=", 1) for arg in args]
+    for label, directory in runs:
+        print(row(label, directory, threshold, returns))
+    if returns:
+        print(mean_row([directory for _, directory in runs]))
 
 
 if __name__ == "__main__":

@@ -3,7 +3,7 @@
 # processes) and evaluates it on 2048 episodes of the nominal task and of every shipped scenario.
 #
 # Usage: tools/seed-study.sh CONFIG SEED OUT
-#   CONFIG  a training config with a [run] table (configs/teacher-seeds.toml)
+#   CONFIG  a training config with a [run] table (configs/teacher-seeds.toml, configs/teacher-seeds-previous.toml)
 #   SEED    run.seed
 #   OUT     the run directory (its evaluations: OUT/eval-TASK.json)
 # The machine's load beside the run is the caller's to arrange and to record.

@@ -15,7 +15,7 @@ from quadtrack.policy import OPSET, Policy
 MODELS = Path(__file__).resolve().parents[2] / "models"
 #: The shipped policies, each with its export.
 SHIPPED = (
-    "teacher", "student", "teacher-robust", "student-robust", "teacher-robust-g099", "student-robust-g099",
+    "teacher", "student", "teacher-fig9", "student-fig9", "teacher-robust", "student-robust", "teacher-robust-g099", "student-robust-g099",
 )
 
 

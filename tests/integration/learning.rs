@@ -178,6 +178,10 @@ fn gae_stops_at_episode_ends() {
 /// A small task a test can learn: no obstacles, a slow target, short episodes.
 pub(crate) fn tiny_config() -> TrainConfig {
     let mut config = TrainConfig::default();
+    // The tiny task's thresholds were set with the previous recipe's 5 epochs an update and the
+    // paper's collision penalty alone; it keeps them, so that each test measures what it names.
+    config.ppo.update_epochs = 5;
+    config.sim.reward.extra_collision_penalty = 0.0;
     config.sim.obstacles.count = 0;
     config.sim.target.speed_max_m_s = 0.5;
     config.sim.episode.max_steps = 100;
@@ -704,9 +708,16 @@ fn the_shipped_teacher_loads_and_tracks() {
 #[test]
 fn the_shipped_exports_are_their_checkpoints_with_a_probe_of_their_own_rollout() {
     use orchestrator::report::export::{ExportArgs, run};
-    for stage in
-        ["teacher", "student", "teacher-robust", "student-robust", "teacher-robust-g099", "student-robust-g099"]
-    {
+    for stage in [
+        "teacher",
+        "student",
+        "teacher-fig9",
+        "student-fig9",
+        "teacher-robust",
+        "student-robust",
+        "teacher-robust-g099",
+        "student-robust-g099",
+    ] {
         let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../models").join(stage);
         let out =
             Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("export-{stage}-{}.safetensors", std::process::id()));

@@ -243,13 +243,20 @@ fn every_shipped_training_config_is_valid_and_the_robust_one_draws_the_task_the_
     let r = &robust.sim.randomize;
     assert!(r.draws_dynamics() && r.obstacle_count.is_some() && r.action_latency_steps.is_some(), "{r:?}");
     assert!(robust.sim.camera.noise.is_on());
-    // Apart from its ranges, its sensor and its longer horizon, the default task and training.
+    // Apart from its ranges, its sensor, its longer horizon and the previous recipe's schedule
+    // and collision penalty, which it keeps, the default task and training.
     assert_eq!(robust.ppo.gamma, 0.995);
+    assert_eq!((robust.ppo.update_epochs, robust.ppo.total_timesteps), (5, 20_000_000));
+    assert_eq!(robust.sim.reward.extra_collision_penalty, 0.0);
+    let defaults = nets::TrainConfig::default();
     let mut nominal = robust.clone();
     nominal.sim.randomize = RandomizeConfig::default();
     nominal.sim.camera.noise = Default::default();
-    nominal.ppo.gamma = nets::TrainConfig::default().ppo.gamma;
-    assert_eq!(nominal, nets::TrainConfig::default());
+    nominal.ppo.gamma = defaults.ppo.gamma;
+    (nominal.ppo.update_epochs, nominal.ppo.total_timesteps) =
+        (defaults.ppo.update_epochs, defaults.ppo.total_timesteps);
+    nominal.sim.reward.extra_collision_penalty = defaults.sim.reward.extra_collision_penalty;
+    assert_eq!(nominal, defaults);
 }
 
 #[test]
@@ -261,6 +268,8 @@ fn a_policy_trained_with_randomisation_is_evaluated_on_the_nominal_task_with_its
     assert_eq!(nominal.camera.noise, robust.sim.camera.noise, "the policy's own sensor");
     let mut exact = nominal.clone();
     exact.camera.noise = Default::default();
+    // The robust recipe learns from the paper's collision penalty alone.
+    exact.reward.extra_collision_penalty = SimConfig::default().reward.extra_collision_penalty;
     assert_eq!(exact, SimConfig::default());
     let perturbed = configs.join("scenarios/perturbed-dynamics.toml");
     let task = orchestrator::report::eval::scenario_task(&robust, Some(&perturbed)).unwrap();

@@ -55,18 +55,23 @@ pub struct PpoConfig {
     pub adam_epsilon: f64,
 }
 
+/// The defaults are CleanRL's, but for the recipe's two changes (`docs/teacher-recipe.md`): 2
+/// epochs over each rollout instead of 5, over 16M steps instead of 20M. The learner is the
+/// bottleneck, so fewer passes buy more samples in the same wall clock, and over 5 seeds that
+/// trained better teachers than 5 epochs over 20M on every seed (with the reward's extra
+/// collision penalty, [`sim::config::RewardConfig`], every seed at -0.95 or above).
 impl Default for PpoConfig {
     fn default() -> Self {
         PpoConfig {
             num_envs: 64,
             num_steps: 64,
-            total_timesteps: 20_000_000,
+            total_timesteps: 16_000_000,
             learning_rate: 3e-4,
             anneal_lr: true,
             gamma: 0.99,
             gae_lambda: 0.95,
             num_minibatches: 4,
-            update_epochs: 5,
+            update_epochs: 2,
             target_kl: None,
             norm_adv: true,
             clip_coef: 0.2,
@@ -176,15 +181,15 @@ pub struct StudentConfig {
 
 /// Epochs over each rollout of a student that takes its teacher's config (`quadtrack train
 /// --stage student` without `--config`). The CNN's update is the student pipeline's
-/// bottleneck, and 3 epochs instead of the teacher's 5 trained a student as good in two thirds
-/// of the wall time for the variant PPO (`configs/experiments/student-defaults.toml`, README
-/// "The variant PPO's settings"; DAgger's runs in Fig. 9 used 5).
+/// bottleneck, and 3 epochs instead of 5 trained a student as good in two thirds of the wall
+/// time for the variant PPO (`configs/experiments/student-defaults.toml`, README "The variant
+/// PPO's settings"; DAgger's runs in Fig. 9 used 5). The teacher's own default is 2.
 pub const STUDENT_UPDATE_EPOCHS: usize = 3;
 
 /// Environment steps of a student that takes its teacher's config: the budget of every student
 /// of Fig. 9 and of the shipped ones (360 updates of the default rollout), well past the 0.1-0.2M
 /// steps in which DAgger comes within 0.5 of its teacher (`docs/results.md`). The teacher's own
-/// budget, 20M steps, would keep a student's run going for hours on 2 cores.
+/// budget, 16M steps, would keep a student's run going for hours on 2 cores.
 pub const STUDENT_TOTAL_TIMESTEPS: u64 = 1_474_560;
 
 /// The defaults are the method that met the goal of a student within 0.5 of its teacher soonest

@@ -562,7 +562,9 @@ pub struct RewardConfig {
     /// The clearance term's cost per step at contact; it falls linearly to 0 at `clearance_m`.
     pub clearance_penalty: f64,
     /// Shaping beyond the paper's R, for learning only: added to `collision_penalty` in the
-    /// reward the learner trains on, while evaluations score collisions as the paper does.
+    /// reward the learner trains on, while evaluations score collisions as the paper does. The
+    /// default, 20, is the teacher recipe's: it halved the collisions of 2-epoch teachers on
+    /// each of 5 seeds (`docs/teacher-recipe.md`).
     pub extra_collision_penalty: f64,
 }
 
@@ -579,7 +581,7 @@ impl Default for RewardConfig {
             occlusion_margin_m: 0.3,
             clearance_m: 0.0,
             clearance_penalty: 0.0,
-            extra_collision_penalty: 0.0,
+            extra_collision_penalty: 20.0,
         }
     }
 }

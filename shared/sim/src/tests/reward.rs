@@ -79,21 +79,18 @@ fn visibility_weight_scales_only_visibility() {
 }
 
 #[test]
-fn shaping_is_learning_only_and_off_by_default() {
-    let shaped = RewardConfig {
-        clearance_m: 0.5,
-        clearance_penalty: 0.2,
-        extra_collision_penalty: 20.0,
-        ..RewardConfig::default()
-    };
-    // (clearance, collided) -> the shaping term: linear from -0.2 at contact to 0 at 0.5 m.
+fn shaping_is_learning_only() {
+    let unshaped = RewardConfig { extra_collision_penalty: 0.0, ..RewardConfig::default() };
+    let shaped = RewardConfig { clearance_m: 0.5, clearance_penalty: 0.2, ..RewardConfig::default() };
+    // (clearance, collided) -> the shaping term: the clearance cost, linear from -0.2 at contact
+    // to 0 at 0.5 m, and the default extra collision penalty of 20.
     let cases: [(Real, bool, f32); 5] =
         [(Real::INFINITY, false, 0.0), (0.5, false, 0.0), (0.25, false, -0.1), (0.0, false, -0.2), (-0.1, true, -20.2)];
     for (clearance_m, collided, want) in cases {
         let g = StepGeometry { clearance_m, collided, ..geometry() };
-        let plain = reward::reward(&RewardConfig::default(), FRAC_PI_2, 1.2, &g);
+        let plain = reward::reward(&unshaped, FRAC_PI_2, 1.2, &g);
         let terms = reward::reward(&shaped, FRAC_PI_2, 1.2, &g);
-        assert_eq!(plain.shaping, 0.0, "the defaults shape nothing");
+        assert_eq!(plain.shaping, 0.0, "without the shaping's fields nothing is shaped");
         assert!((terms.shaping - want).abs() < 1e-6, "clearance {clearance_m}: shaping {} != {want}", terms.shaping);
         assert_eq!(terms.total(), plain.total(), "R of Eq. 8 does not see the shaping");
         assert!((terms.learning_signal() - (plain.total() + want)).abs() < 1e-5);
