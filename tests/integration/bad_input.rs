@@ -304,9 +304,9 @@ fn copy_dir(from: &Path, to: &Path) {
     }
 }
 
-/// `quadtrack train` with `toml` as its config: its status and stderr, and whether it wrote its
-/// output directory.
-fn train_with_config(name: &str, toml: &str, in_process: bool) -> (bool, String, bool) {
+/// `quadtrack train` with `toml` as its config (`--stage student` from the shipped teacher where
+/// `student`): its status and stderr, and whether it wrote its output directory.
+fn train_with_config(name: &str, toml: &str, in_process: bool, student: bool) -> (bool, String, bool) {
     let dir = std::env::temp_dir().join(format!("quadtrack-huge-{name}-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let config = dir.join("config.toml");
@@ -317,6 +317,10 @@ fn train_with_config(name: &str, toml: &str, in_process: bool) -> (bool, String,
     if in_process {
         command.arg("--in-process");
     }
+    if student {
+        let teacher = Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/teacher");
+        command.args(["--stage", "student", "--teacher"]).arg(teacher);
+    }
     let result = command.output().unwrap();
     let wrote = out.exists();
     std::fs::remove_dir_all(&dir).unwrap();
@@ -325,11 +329,12 @@ fn train_with_config(name: &str, toml: &str, in_process: bool) -> (bool, String,
 
 #[test]
 fn a_run_too_large_for_the_memory_is_refused_with_the_bytes_before_it_allocates() {
-    // (name, config, serial runner?, what the error names)
+    // (name, config, serial runner?, student?, what the error names)
     let cases = [
         (
             "envs",
             "[ppo]\nnum_envs = 1000000000\n",
+            false,
             false,
             "`ppo.num_envs` = 1000000000 (with ppo.num_steps = 64) needs",
         ),
@@ -337,11 +342,19 @@ fn a_run_too_large_for_the_memory_is_refused_with_the_bytes_before_it_allocates(
             "steps",
             "[ppo]\nnum_steps = 1000000000\n",
             true,
+            false,
             "`ppo.num_envs` = 64 (with ppo.num_steps = 1000000000) needs",
         ),
+        (
+            "images",
+            "[sim.camera]\nwidth_px = 4096\nheight_px = 4096\n",
+            false,
+            true,
+            "`ppo.num_envs` = 64 (with ppo.num_steps = 64, 4096 x 4096 depth images) needs",
+        ),
     ];
-    for (name, toml, in_process, needle) in cases {
-        let (ok, stderr, wrote) = train_with_config(name, toml, in_process);
+    for (name, toml, in_process, student, needle) in cases {
+        let (ok, stderr, wrote) = train_with_config(name, toml, in_process, student);
         assert!(!ok, "{name}: a run of {toml:?} was accepted");
         assert!(stderr.contains(needle) && stderr.contains("available"), "{name}: {stderr}");
         assert_eq!(stderr.lines().count(), 1, "{name}: one line, not {stderr:?}");

@@ -31,7 +31,13 @@ pub fn run_bytes(config: &TrainConfig, stage: Stage, actors: usize) -> u64 {
 
 /// Refuses a run that needs more memory than this machine has available.
 pub fn check_run_fits(config: &TrainConfig, stage: Stage, actors: usize) -> Result<(), sim::ConfigError> {
-    let value = format!("{} (with ppo.num_steps = {})", config.ppo.num_envs, config.ppo.num_steps);
+    let camera = &config.sim.camera;
+    // A student's images multiply every sample, so its camera is named beside the counts.
+    let image = match stage {
+        Stage::Student => format!(", {} x {} depth images", camera.width_px, camera.height_px),
+        Stage::Teacher => String::new(),
+    };
+    let value = format!("{} (with ppo.num_steps = {}{image})", config.ppo.num_envs, config.ppo.num_steps);
     footprint::check_fits("ppo.num_envs", value, run_bytes(config, stage, actors), available_bytes()).map(drop)
 }
 
