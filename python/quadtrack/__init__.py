@@ -2,7 +2,8 @@
 
 `TrackingVectorEnv` is a `gymnasium.vector.VectorEnv` over the simulator's own batch of
 environments (Rust, stepped without the GIL); `TrackingEnv`, one of them, is registered as
-`gymnasium.make("quadtrack/Tracking-v0")`. `Policy.load` runs a trained checkpoint's policy
+`gymnasium.make("quadtrack/Tracking-v0")`; both render "rgb_array" (the scene from above) and
+"depth_array" (the student's depth image) frames. `Policy.load` runs a trained checkpoint's policy
 (as an ONNX graph, with onnxruntime) and `evaluate` judges it as `quadtrack eval` does.
 `STATE_LAYOUT` and `PROPRIO_LAYOUT` name the parts of the state and proprioception vectors, each
 as `(start, stop)` indices.
@@ -11,11 +12,12 @@ as `(start, stop)` indices.
 import gymnasium
 
 from ._quadtrack import PROPRIO_LAYOUT, STATE_LAYOUT, VecCore, __version__
-from .env import ENDINGS, OBSERVATIONS, REWARD_TERMS, TrackingEnv, TrackingVectorEnv
+from .env import ENDINGS, OBSERVATIONS, RENDER_MODES, REWARD_TERMS, TrackingEnv, TrackingVectorEnv
 from .policy import EVAL_SEED, Policy, evaluate
 
 __all__ = [
-    "ENDINGS", "EVAL_SEED", "OBSERVATIONS", "PROPRIO_LAYOUT", "REWARD_TERMS", "STATE_LAYOUT", "Policy", "TrackingEnv",
+    "ENDINGS", "EVAL_SEED", "OBSERVATIONS", "PROPRIO_LAYOUT", "RENDER_MODES", "REWARD_TERMS", "STATE_LAYOUT", "Policy",
+    "TrackingEnv",
     "TrackingVectorEnv", "VecCore", "__version__", "evaluate",
 ]  # fmt: skip
 

@@ -52,6 +52,13 @@ class VecCore:
         """Seconds of one control step."""
     def reset(self, seed: int) -> None:
         """Starts every environment's first episode of a run seeded with `seed`."""
+    def enable_render(self, height: int, width: int) -> None:
+        """Keeps each environment's recent trail from now on, for `render_rgb` frames of
+        `height x width` pixels (each side 16 to 4096). Raises ValueError naming `render_size`
+        for another size, or with the bytes needed where the frames do not fit in memory."""
+    def render_rgb(self, frames: npt.NDArray[np.uint8]) -> None:
+        """Draws every environment's view from above, centred on its quadrotor, into `frames`
+        (num_envs x height x width x 3, uint8, C-contiguous)."""
     def observe(
         self, state: npt.NDArray[np.float32], proprio: npt.NDArray[np.float32], depth: npt.NDArray[np.float32]
     ) -> None:

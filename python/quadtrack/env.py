@@ -17,6 +17,26 @@ from ._quadtrack import ENDINGS, REWARD_TERMS, VecCore
 #: The observations an environment can give.
 OBSERVATIONS = ("state", "depth", "both")
 
+#: Gymnasium's render modes the environments support: the scene from above, centred on the
+#: quadrotor ("rgb_array", uint8 frames drawn in Rust from the simulator's state), and the depth
+#: image the student sees ("depth_array", float32 in [0, 1]).
+RENDER_MODES = ("rgb_array", "depth_array")
+
+#: The (height, width) of an "rgb_array" frame unless `render_size` says otherwise.
+RENDER_SIZE = (240, 320)
+
+
+def _render_mode(render_mode: str | None) -> str | None:
+    if render_mode is not None and render_mode not in RENDER_MODES:
+        raise ValueError(f"render_mode: must be None or one of {', '.join(RENDER_MODES)}, not {render_mode!r}")
+    return render_mode
+
+
+def _render_size(render_size: Any) -> tuple[int, int]:
+    if not (isinstance(render_size, tuple) and len(render_size) == 2 and all(isinstance(s, int) for s in render_size)):
+        raise ValueError(f"render_size: must be a (height, width) tuple of two ints, not {render_size!r}")
+    return render_size
+
 
 def _text(path: str | os.PathLike[str] | None, what: str) -> str | None:
     if path is None:
@@ -41,9 +61,15 @@ class TrackingVectorEnv(VectorEnv):
 
     With `copy=False` the observation arrays returned are the environment's own buffers, which
     the next `step` overwrites; with `copy=True` (the default) each step returns fresh arrays.
+
+    `render_mode` "rgb_array" makes `render()` return every environment's view from above,
+    centred on its quadrotor (num_envs x height x width x 3, uint8; `render_size` is (height,
+    width), each side 16 to 4096): the obstacles, the target and its distance band, the recent
+    trails of both and the quadrotor's heading. "depth_array" returns the depth images the student
+    sees (num_envs x height x width, float32 in [0, 1]). Without a render mode nothing is kept.
     """
 
-    metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": []}
+    metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": list(RENDER_MODES), "render_fps": 50}
 
     def __init__(
         self,
@@ -52,7 +78,11 @@ class TrackingVectorEnv(VectorEnv):
         config: str | os.PathLike[str] | None = None,
         scenario: str | os.PathLike[str] | None = None,
         copy: bool = True,
+        render_mode: str | None = None,
+        render_size: tuple[int, int] = RENDER_SIZE,
     ) -> None:
+        self.render_mode = _render_mode(render_mode)
+        render_size = _render_size(render_size)
         if observation not in OBSERVATIONS:
             raise ValueError(f"observation: must be one of {', '.join(OBSERVATIONS)}, not {observation!r}")
         if not isinstance(num_envs, int) or num_envs < 1:
@@ -88,6 +118,11 @@ class TrackingVectorEnv(VectorEnv):
         self._action_shape = (num_envs, self._core.action_len)
         self._keys = {"state": ("state",), "depth": ("proprio", "depth"), "both": ("state", "proprio", "depth")}[observation]
         self._started = False
+        self.metadata = {**self.metadata, "render_fps": round(1.0 / self._core.control_dt_s)}
+        self._frames = None
+        if self.render_mode == "rgb_array":
+            self._core.enable_render(*render_size)
+            self._frames = np.zeros((num_envs, *render_size, 3), np.uint8)
 
     def _observation(self) -> Any:
         """Every environment's current observation: the buffers themselves, or copies."""
@@ -130,6 +165,21 @@ class TrackingVectorEnv(VectorEnv):
         rewards, terminated, truncated, infos = self._core.step(self._actions(actions), *self._buffers)
         return self._observation(), rewards, terminated, truncated, infos
 
+    def render(self) -> np.ndarray | None:
+        """Every environment's frame of the render mode (a new array), or None without one."""
+        if self.render_mode is None:
+            return None
+        if not self._started:
+            raise RuntimeError("render before reset: call reset() first")
+        if self.render_mode == "rgb_array":
+            self._core.render_rgb(self._frames)
+            return self._frames.copy()
+        if self.observation != "state":
+            return self._obs["depth"].copy()
+        depth = np.zeros((self.num_envs, *self._core.depth_shape), np.float32)
+        self._core.observe(np.zeros((0,), np.float32), np.zeros((0,), np.float32), depth)
+        return depth
+
     def close_extras(self, **kwargs: Any) -> None:
         """Nothing to release beyond the batch itself."""
 
@@ -138,15 +188,19 @@ class TrackingEnv(gymnasium.Env):
     """One tracking environment (`gymnasium.make("quadtrack/Tracking-v0")`): the vector
     environment of one, its episode's end reported, and the next started, at `reset`."""
 
-    metadata = {"render_modes": []}
+    metadata = {"render_modes": list(RENDER_MODES), "render_fps": 50}
 
     def __init__(
         self,
         observation: str = "state",
         config: str | os.PathLike[str] | None = None,
         scenario: str | os.PathLike[str] | None = None,
+        render_mode: str | None = None,
+        render_size: tuple[int, int] = RENDER_SIZE,
     ) -> None:
-        self._vector = TrackingVectorEnv(1, observation, config, scenario)
+        self._vector = TrackingVectorEnv(1, observation, config, scenario, render_mode=render_mode, render_size=render_size)
+        self.render_mode = render_mode
+        self.metadata = {**self.metadata, "render_fps": self._vector.metadata["render_fps"]}
         self.observation_space = self._vector.single_observation_space
         self.action_space = self._vector.single_action_space
         self._pending: tuple[Any, dict[str, Any]] | None = None
@@ -162,6 +216,13 @@ class TrackingEnv(gymnasium.Env):
             seed = int(self.np_random.integers(0, 2**63))
         obs, info = self._vector.reset(seed=seed, options=options)
         return self._first(obs), info
+
+    def render(self) -> np.ndarray | None:
+        """The frame of the render mode (height x width x 3 uint8, or height x width float32
+        depths), or None without one. After an episode's last step, until `reset`, it shows the
+        next episode's start, which the vector environment has already begun."""
+        frames = self._vector.render()
+        return None if frames is None else frames[0]
 
     def _first(self, batch: Any) -> Any:
         return batch[0] if not isinstance(batch, dict) else {key: value[0] for key, value in batch.items()}

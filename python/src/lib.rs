@@ -18,6 +18,8 @@ use sim::obs::{
     PROPRIO_ATTITUDE, PROPRIO_LEN, PROPRIO_TARGET_POSITION, PROPRIO_TARGET_VELOCITY, PROPRIO_VELOCITY, TEACHER_LEN,
     TEACHER_OBSTACLES, TEACHER_PROPRIO,
 };
+mod render;
+
 use sim::footprint;
 use sim::{
     ACTION_LEN, ConfigError, Ending, ObsBuffers, OwnedBuffers, RewardTerms, Scenario, SimConfig, SimModel, StepBuffers,
@@ -194,6 +196,10 @@ struct VecCore {
     /// reward terms.
     every: Py<PyArray1<bool>>,
     keys: InfoKeys,
+    /// The (height, width) of the `rgb_array` frames once a render mode asked for them, and each
+    /// environment's recent trail; None and empty otherwise, so that stepping pays nothing.
+    frame: Option<(usize, usize)>,
+    trails: Vec<render::Trail>,
 }
 
 #[pymethods]
@@ -234,6 +240,8 @@ impl VecCore {
             final_depth: Vec::new(),
             every: every.unbind(),
             keys: InfoKeys::new(py),
+            frame: None,
+            trails: Vec::new(),
         })
     }
 
@@ -282,7 +290,50 @@ impl VecCore {
     /// Starts every environment's first episode of a run seeded with `seed` (the episodes of
     /// `quadtrack`'s own vector environment of that seed).
     fn reset(&mut self, seed: u64) {
-        self.envs = Some(VecEnv::new(self.model.clone(), self.num_envs, seed));
+        let envs = VecEnv::new(self.model.clone(), self.num_envs, seed);
+        for (trail, env) in self.trails.iter_mut().zip(envs.envs()) {
+            trail.clear();
+            trail.push(&self.model, env);
+        }
+        self.envs = Some(envs);
+    }
+
+    /// Keeps what `render_rgb` draws from (each environment's trail) from now on, for frames of
+    /// `height x width` pixels, each side in 16..=4096; refused before anything is allocated
+    /// where the frames need more memory than is available.
+    fn enable_render(&mut self, height: usize, width: usize) -> PyResult<()> {
+        if !render::SIDE_PX.contains(&height) || !render::SIDE_PX.contains(&width) {
+            return Err(refused(format!(
+                "render_size: (height, width) must each be in 16..=4096, not ({height}, {width})"
+            )));
+        }
+        let needed = (self.num_envs as u64).saturating_mul((height * width * 3) as u64);
+        footprint::check_fits("render_size", format!("({height}, {width})"), needed, available_bytes())
+            .map_err(refused)?;
+        self.frame = Some((height, width));
+        self.trails = vec![render::Trail::default(); self.num_envs];
+        if let Some(envs) = &self.envs {
+            for (trail, env) in self.trails.iter_mut().zip(envs.envs()) {
+                trail.push(&self.model, env);
+            }
+        }
+        Ok(())
+    }
+
+    /// Draws every environment's current `rgb_array` frame into `frames` (num_envs x height x
+    /// width x 3, uint8, C-contiguous).
+    fn render_rgb(&self, mut frames: PyReadwriteArrayDyn<'_, u8>) -> PyResult<()> {
+        let envs = self.started()?;
+        let (height, width) = self.frame.ok_or_else(|| PyRuntimeError::new_err("render_rgb before enable_render"))?;
+        let per_frame = height * width * 3;
+        let pixels = slice_of(&mut frames, "frames", self.num_envs * per_frame)?;
+        if pixels.is_empty() {
+            return Err(refused(format!("frames: expected shape ({}, {height}, {width}, 3)", self.num_envs)));
+        }
+        for ((frame, env), trail) in pixels.chunks_exact_mut(per_frame).zip(envs.envs()).zip(&self.trails) {
+            render::draw(&self.model, env, trail, height, width, frame);
+        }
+        Ok(())
     }
 
     /// Writes every environment's current observation into the arrays given (an empty array:
@@ -356,6 +407,12 @@ impl VecCore {
         py.detach(|| on_pool(|| envs.step(actions, buffers).map_err(|error| error.to_string())))
             .and_then(|stepped| stepped)
             .map_err(refused)?;
+        for (e, (trail, env)) in self.trails.iter_mut().zip(envs.envs()).enumerate() {
+            if self.terminated[e] != 0 || self.truncated[e] != 0 {
+                trail.clear();
+            }
+            trail.push(&self.model, env);
+        }
         let rewards = array_of(py, self.reward.iter().map(|&r| f64::from(r)));
         let terminated = array_of(py, self.terminated.iter().map(|&t| t != 0));
         let truncated = array_of(py, self.truncated.iter().map(|&t| t != 0));

@@ -3,6 +3,7 @@ terms, a released GIL and bad input."""
 
 import threading
 import time
+import warnings
 from pathlib import Path
 
 import gymnasium
@@ -237,3 +238,46 @@ def test_bad_actions_and_a_step_before_reset_raise_with_one_line():
         assert needle in str(raised.value) and "\n" not in str(raised.value)
     # Nothing was stepped by the refused calls, and float64 actions are taken.
     env.step(np.zeros((2, 4), np.float64))
+
+
+def test_render_modes_give_frames_of_their_shape_and_the_checker_passes():
+    for mode, shape, dtype in [("rgb_array", (60, 80, 3), np.uint8), ("depth_array", (48, 64), np.float32)]:
+        env = quadtrack.TrackingVectorEnv(2, render_mode=mode, render_size=(60, 80))
+        env.reset(seed=3)
+        frames = env.render()
+        assert frames.shape == (2, *shape) and frames.dtype == dtype, (mode, frames.shape, frames.dtype)
+        single = gymnasium.make("quadtrack/Tracking-v0", render_mode=mode)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            check_env(single.unwrapped)
+        # The checker's other warnings are about the observation's infinite bounds.
+        rendering = [str(w.message) for w in caught if "render" in str(w.message).lower()]
+        assert not rendering, (mode, rendering)
+    assert quadtrack.TrackingVectorEnv(1).render() is None, "no render mode, no frame"
+
+
+def test_a_frame_changes_as_the_quadrotor_moves_and_shows_the_target_ahead_of_it():
+    env = quadtrack.TrackingVectorEnv(1, render_mode="rgb_array", render_size=(120, 160))
+    env.reset(seed=1)
+    first = env.render()[0]
+    # The target starts 2 m from the tracker, which faces it: its blue disc is in the frame.
+    target_blue = (first[..., 2] > 180) & (first[..., 0] < 80) & (first[..., 1] < 120)
+    assert target_blue.sum() > 10, "the target is drawn"
+    tracker_red = (first[..., 0] > 180) & (first[..., 1] < 80) & (first[..., 2] < 80)
+    assert tracker_red.sum() > 5, "the tracker is drawn"
+    rng = np.random.default_rng(0)
+    for _ in range(25):
+        env.step(hover_actions(env, rng))
+    assert (env.render()[0] != first).any(), "the view follows the flight"
+
+
+@pytest.mark.parametrize("size", [(8, 80), (80, 5000), (60.0, 80), (60,)])
+def test_a_bad_render_size_is_refused_with_one_line(size):
+    with pytest.raises(ValueError) as raised:
+        quadtrack.TrackingVectorEnv(1, render_mode="rgb_array", render_size=size)
+    assert "render_size" in str(raised.value) and "\n" not in str(raised.value)
+
+
+def test_a_bad_render_mode_is_refused_with_one_line():
+    with pytest.raises(ValueError, match="render_mode: must be None or one of rgb_array, depth_array"):
+        quadtrack.TrackingVectorEnv(1, render_mode="human")
