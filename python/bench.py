@@ -4,7 +4,9 @@ uniform random actions drawn there), for the state and the depth observation, 1 
 environments. The Python loop is timed twice: with its random actions drawn by numpy in each
 step, as a user's loop would, and with them drawn in advance (64 batches, cycled), which leaves
 the API alone. The three are alternated, best of `--rounds` each, in one run, and the machine
-is printed.
+is printed. Then the render modes' cost: the step rate of an environment made with
+`render_mode="rgb_array"` (which keeps every environment's trail) against one without, and the
+frames a second `render()` draws, alternated the same way.
 
     python python/bench.py [--json docs/bench_python.json]
 """
@@ -93,9 +95,49 @@ def main() -> None:
                 f"{best_python:9,.0f} ({row['python_over_rust']:.2f}); actions drawn in advance: {best_api:9,.0f} "
                 f"({row['python_api_over_rust']:.2f})"
             )
+    render = [render_row(num_envs, args.rounds, args.seconds) for num_envs in (1, 64)]
     if args.json:
         with open(args.json, "w", encoding="utf-8") as file:
-            json.dump({"machine": machine(), "rows": rows}, file, indent=2)
+            json.dump({"machine": machine(), "rows": rows, "render": render}, file, indent=2)
+
+
+def frame_rate(env: quadtrack.TrackingVectorEnv, frames: int) -> float:
+    """Frames per second through `render` (each environment's frame counted)."""
+    start = time.perf_counter()
+    for _ in range(frames):
+        env.render()
+    return frames * env.num_envs / (time.perf_counter() - start)
+
+
+def render_row(num_envs: int, rounds: int, seconds: float) -> dict[str, float]:
+    """The step rate with and without the "rgb_array" mode, and its frames a second."""
+    plain = quadtrack.TrackingVectorEnv(num_envs, copy=False)
+    rendering = quadtrack.TrackingVectorEnv(num_envs, copy=False, render_mode="rgb_array")
+    rng = np.random.default_rng(1)
+    drawn = [rng.uniform(-1.0, 1.0, (num_envs, 4)).astype(np.float32) for _ in range(64)]
+    for env in (plain, rendering):
+        env.reset(seed=1)
+    steps = max(10, int(seconds * api_rate(plain, 20, drawn) / num_envs))
+    frames = max(2, int(seconds * frame_rate(rendering, 2) / num_envs))
+    best_plain = best_rendering = best_frames = 0.0
+    for _ in range(rounds):
+        best_plain = max(best_plain, api_rate(plain, steps, drawn))
+        best_rendering = max(best_rendering, api_rate(rendering, steps, drawn))
+        best_frames = max(best_frames, frame_rate(rendering, frames))
+    row = {
+        "num_envs": num_envs,
+        "steps_per_s": best_plain,
+        "steps_per_s_rgb_array": best_rendering,
+        "rgb_array_over_plain": best_rendering / best_plain,
+        "frames_per_s": best_frames,
+        "steps_per_frame": best_plain / best_frames,
+    }
+    print(
+        f"render {num_envs:3} envs: steps/s {best_plain:9,.0f} without a render mode, {best_rendering:9,.0f} with "
+        f"rgb_array ({row['rgb_array_over_plain']:.2f}); {best_frames:7,.0f} frames/s of {rendering._frames.shape[1]} x "
+        f"{rendering._frames.shape[2]} (a frame costs {row['steps_per_frame']:.0f} steps)"
+    )
+    return row
 
 
 if __name__ == "__main__":

@@ -5,7 +5,7 @@
 //! code over it (`quadtrack/env.py`).
 
 use numpy::ndarray::ArrayView2;
-use numpy::{PyArray1, PyArray2, PyReadonlyArray2, PyReadwriteArrayDyn};
+use numpy::{PyArray1, PyArray2, PyArrayDyn, PyArrayMethods, PyReadwriteArrayDyn};
 use pyo3::exceptions::{PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyString, PyTuple};
@@ -160,6 +160,20 @@ fn sim_config(config_toml: Option<&str>, scenario_toml: Option<&str>) -> PyResul
 }
 
 /// A mutable C-contiguous view of `array`, which must hold `want` elements or none.
+/// The error for an array that another argument of the same call already holds (rust-numpy's
+/// own extraction would panic on it).
+fn in_use(name: &str) -> PyErr {
+    refused(format!("{name}: the same array is passed for another argument; pass a separate array for each"))
+}
+
+/// `array` borrowed for writing, refused with [`in_use`] where another argument holds it.
+fn writable<'py, T: numpy::Element>(
+    array: &Bound<'py, PyArrayDyn<T>>,
+    name: &str,
+) -> PyResult<PyReadwriteArrayDyn<'py, T>> {
+    array.try_readwrite().map_err(|_| in_use(name))
+}
+
 fn slice_of<'a, T: numpy::Element>(
     array: &'a mut PyReadwriteArrayDyn<'_, T>,
     name: &str,
@@ -322,7 +336,8 @@ impl VecCore {
 
     /// Draws every environment's current `rgb_array` frame into `frames` (num_envs x height x
     /// width x 3, uint8, C-contiguous).
-    fn render_rgb(&self, mut frames: PyReadwriteArrayDyn<'_, u8>) -> PyResult<()> {
+    fn render_rgb(&self, frames: Bound<'_, PyArrayDyn<u8>>) -> PyResult<()> {
+        let mut frames = writable(&frames, "frames")?;
         let envs = self.started()?;
         let (height, width) = self.frame.ok_or_else(|| PyRuntimeError::new_err("render_rgb before enable_render"))?;
         let per_frame = height * width * 3;
@@ -340,10 +355,12 @@ impl VecCore {
     /// that observation is not wanted).
     fn observe(
         &self,
-        mut state: PyReadwriteArrayDyn<'_, f32>,
-        mut proprio: PyReadwriteArrayDyn<'_, f32>,
-        mut depth: PyReadwriteArrayDyn<'_, f32>,
+        state: Bound<'_, PyArrayDyn<f32>>,
+        proprio: Bound<'_, PyArrayDyn<f32>>,
+        depth: Bound<'_, PyArrayDyn<f32>>,
     ) -> PyResult<()> {
+        let (mut state, mut proprio, mut depth) =
+            (writable(&state, "state")?, writable(&proprio, "proprio")?, writable(&depth, "depth")?);
         let envs = self.started()?;
         let n = self.num_envs;
         let obs = ObsBuffers {
@@ -362,11 +379,14 @@ impl VecCore {
     fn step<'py>(
         &mut self,
         py: Python<'py>,
-        actions: PyReadonlyArray2<'_, f32>,
-        mut state: PyReadwriteArrayDyn<'_, f32>,
-        mut proprio: PyReadwriteArrayDyn<'_, f32>,
-        mut depth: PyReadwriteArrayDyn<'_, f32>,
+        actions: Bound<'_, PyArray2<f32>>,
+        state: Bound<'_, PyArrayDyn<f32>>,
+        proprio: Bound<'_, PyArrayDyn<f32>>,
+        depth: Bound<'_, PyArrayDyn<f32>>,
     ) -> PyResult<Bound<'py, PyTuple>> {
+        let actions = actions.try_readonly().map_err(|_| in_use("actions"))?;
+        let (mut state, mut proprio, mut depth) =
+            (writable(&state, "state")?, writable(&proprio, "proprio")?, writable(&depth, "depth")?);
         let n = self.num_envs;
         let pixels = self.model.camera.pixels();
         let Some(envs) = self.envs.as_mut() else {

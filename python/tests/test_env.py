@@ -281,3 +281,15 @@ def test_a_bad_render_size_is_refused_with_one_line(size):
 def test_a_bad_render_mode_is_refused_with_one_line():
     with pytest.raises(ValueError, match="render_mode: must be None or one of rgb_array, depth_array"):
         quadtrack.TrackingVectorEnv(1, render_mode="human")
+
+
+def test_one_array_passed_for_two_arguments_is_refused_not_a_panic():
+    core = quadtrack.VecCore(2)
+    core.reset(1)
+    shared = np.zeros((2, core.state_len), np.float32)
+    empty = np.zeros((0,), np.float32)
+    with pytest.raises(ValueError, match="the same array is passed for another argument") as raised:
+        core.observe(shared, empty, empty)
+    assert "\n" not in str(raised.value)
+    with pytest.raises(ValueError, match="the same array"):
+        core.step(np.zeros((2, 4), np.float32), shared, shared, empty)
