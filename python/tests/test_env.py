@@ -293,3 +293,24 @@ def test_one_array_passed_for_two_arguments_is_refused_not_a_panic():
     assert "\n" not in str(raised.value)
     with pytest.raises(ValueError, match="the same array"):
         core.step(np.zeros((2, 4), np.float32), shared, shared, empty)
+
+
+def test_record_video_writes_a_frame_for_the_reset_and_each_step(tmp_path):
+    moviepy = pytest.importorskip("moviepy")
+    from gymnasium.wrappers import RecordVideo
+
+    scenario = tmp_path / "short.toml"
+    scenario.write_text("[episode]\nmax_steps = 30\n")
+    single = gymnasium.make("quadtrack/Tracking-v0", scenario=scenario, render_mode="rgb_array", render_size=(64, 96))
+    env = RecordVideo(single, str(tmp_path / "videos"), episode_trigger=lambda _: True, disable_logger=True)
+    env.reset(seed=1)
+    steps, done = 0, False
+    while not done:
+        _, _, terminated, truncated, _ = env.step(np.array([-0.7, 0.0, 0.0, 0.0], np.float32))
+        steps, done = steps + 1, terminated or truncated
+    env.close()
+    (video,) = (tmp_path / "videos").glob("*.mp4")
+    clip = moviepy.VideoFileClip(str(video))
+    frames = sum(1 for _ in clip.iter_frames())
+    clip.close()
+    assert frames == steps + 1, (frames, steps)
