@@ -63,10 +63,10 @@ class TrackingVectorEnv(VectorEnv):
     the next `step` overwrites; with `copy=True` (the default) each step returns fresh arrays.
 
     `render_mode` "rgb_array" makes `render()` return every environment's view from above,
-    centred on its quadrotor (num_envs x height x width x 3, uint8; `render_size` is (height,
-    width), each side 16 to 4096): the obstacles, the target and its distance band, the recent
-    trails of both and the quadrotor's heading. "depth_array" returns the depth images the student
-    sees (num_envs x height x width, float32 in [0, 1]). Without a render mode nothing is kept.
+    centred on its quadrotor (a tuple of height x width x 3 uint8 frames; `render_size` is
+    (height, width), each side 16 to 4096): the obstacles, the target and its distance band, the
+    recent trails of both and the quadrotor's heading. "depth_array" returns the depth images the
+    student sees (height x width, float32 in [0, 1]). Without a render mode nothing is kept.
     """
 
     metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": list(RENDER_MODES), "render_fps": 50}
@@ -165,20 +165,21 @@ class TrackingVectorEnv(VectorEnv):
         rewards, terminated, truncated, infos = self._core.step(self._actions(actions), *self._buffers)
         return self._observation(), rewards, terminated, truncated, infos
 
-    def render(self) -> np.ndarray | None:
-        """Every environment's frame of the render mode (a new array), or None without one."""
+    def render(self) -> tuple[np.ndarray, ...] | None:
+        """Every environment's frame of the render mode, a tuple of new arrays as Gymnasium's
+        vector environments give them, or None without a render mode."""
         if self.render_mode is None:
             return None
         if not self._started:
             raise RuntimeError("render before reset: call reset() first")
         if self.render_mode == "rgb_array":
             self._core.render_rgb(self._frames)
-            return self._frames.copy()
+            return tuple(self._frames.copy())
         if self.observation != "state":
-            return self._obs["depth"].copy()
+            return tuple(self._obs["depth"].copy())
         depth = np.zeros((self.num_envs, *self._core.depth_shape), np.float32)
         self._core.observe(np.zeros((0,), np.float32), np.zeros((0,), np.float32), depth)
-        return depth
+        return tuple(depth)
 
     def close_extras(self, **kwargs: Any) -> None:
         """Nothing to release beyond the batch itself."""

@@ -245,7 +245,8 @@ def test_render_modes_give_frames_of_their_shape_and_the_checker_passes():
         env = quadtrack.TrackingVectorEnv(2, render_mode=mode, render_size=(60, 80))
         env.reset(seed=3)
         frames = env.render()
-        assert frames.shape == (2, *shape) and frames.dtype == dtype, (mode, frames.shape, frames.dtype)
+        assert isinstance(frames, tuple) and len(frames) == 2, "a frame per environment, as Gymnasium's vector envs"
+        assert all(f.shape == shape and f.dtype == dtype for f in frames), (mode, frames[0].shape, frames[0].dtype)
         single = gymnasium.make("quadtrack/Tracking-v0", render_mode=mode)
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
@@ -314,3 +315,22 @@ def test_record_video_writes_a_frame_for_the_reset_and_each_step(tmp_path):
     frames = sum(1 for _ in clip.iter_frames())
     clip.close()
     assert frames == steps + 1, (frames, steps)
+
+
+def test_the_vector_record_video_tiles_every_environment_into_one_video(tmp_path):
+    moviepy = pytest.importorskip("moviepy")
+    from gymnasium.wrappers.vector import RecordVideo
+
+    env = quadtrack.TrackingVectorEnv(4, render_mode="rgb_array", render_size=(48, 64))
+    env = RecordVideo(env, str(tmp_path / "videos"), step_trigger=lambda step: step == 0, video_length=20)
+    env.reset(seed=2)
+    rng = np.random.default_rng(0)
+    for _ in range(30):
+        env.step(hover_actions(env, rng))
+    env.close()
+    (video,) = (tmp_path / "videos").glob("*.mp4")
+    clip = moviepy.VideoFileClip(str(video))
+    frames = [frame for frame in clip.iter_frames()]
+    clip.close()
+    assert len(frames) == 21, "the reset's frame and one for each of the 20 steps recorded"
+    assert frames[0].shape == (96, 128, 3), "the four environments tiled two by two"
