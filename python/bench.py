@@ -8,7 +8,7 @@ is printed. Then the render modes' cost: the step rate of an environment made wi
 `render_mode="rgb_array"` (which keeps every environment's trail) against one without, and the
 frames a second `render()` draws, alternated the same way.
 
-    python python/bench.py [--json docs/bench_python.json]
+    python -P python/bench.py [--json docs/bench_python.json]   # -P: the installed package, not python/quadtrack
 """
 
 from __future__ import annotations

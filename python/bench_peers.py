@@ -15,7 +15,7 @@ instead, each on its own vectorised CPU path, in one run on one machine (printed
 Rates are per process (pinned to one core where the OS allows), random actions, best of
 `--rounds`. A simulator that is not installed is reported as not measured.
 
-    python python/bench_peers.py [--json FILE]      # needs: pip install l2f crazyflow rotorpy
+    python -P python/bench_peers.py [--json FILE]   # needs: pip install l2f crazyflow rotorpy; -P: the installed package
 """
 
 from __future__ import annotations

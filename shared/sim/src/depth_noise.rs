@@ -29,7 +29,7 @@ use wide::f32x8;
 use crate::config::CameraConfig;
 
 /// Numbers in each table beyond an image's length: the offsets an image may start from.
-const OFFSETS: usize = 1 << 14;
+pub(crate) const OFFSETS: usize = 1 << 14;
 
 /// The seed the tables are drawn from (any fixed number: the tables are part of the model).
 const TABLE_SEED: u64 = 0xdec0_de5e_ed00_0001;

@@ -27,8 +27,9 @@ pub struct Observed {
 /// observations of `observed`. Saturates at `u64::MAX` rather than overflowing.
 pub fn batch_bytes(config: &SimConfig, num_envs: u64, observed: Observed) -> u64 {
     let pixels = u128::from(config.camera.width_px) * u128::from(config.camera.height_px);
-    // The camera's ray table (f32) and the depth noise's draws (f64 while drawn, two f32 tables).
-    let model = pixels * 24 + (1 << 14) * 16;
+    // The camera's ray table (f32) and the depth noise's tables of an image and its offsets
+    // (f64 while drawn, then two of f32).
+    let model = pixels * 24 + crate::depth_noise::OFFSETS as u128 * 16;
     let obstacles = u128::from(config.randomize.obstacle_count.map_or(config.obstacles.count, |r| r[1]));
     let per_obstacle = (size_of::<Sphere>() + size_of::<Blocker>()) as u128;
     let floats = |wanted: bool, len: u128| if wanted { len } else { 0 };
