@@ -50,6 +50,17 @@ class VecCore:
     @property
     def control_dt_s(self) -> float:
         """Seconds of one control step."""
+    @property
+    def camera(self) -> dict[str, Any]:
+        """The depth camera: `width`, `height`, `focal_px`, `min_range_m`, `max_range_m` and
+        `body_from_camera` (3 x 3, camera frame x right, y down, z forward, to body frame)."""
+    @property
+    def distance_band_m(self) -> tuple[float, float]:
+        """The reward's distance band (metres)."""
+    def scene(self, i: int) -> dict[str, Any]:
+        """Environment `i`'s scene now in the world frame: `episode`, `step`, `tracker_position`,
+        `tracker_attitude_wxyz`, `tracker_radius_m`, `target_position`, `target_radius_m`,
+        `obstacle_centres` (k x 3), `obstacle_radii` (k) and `arena_size_m`."""
     def reset(self, seed: int) -> None:
         """Starts every environment's first episode of a run seeded with `seed`."""
     def enable_render(self, height: int, width: int) -> None:

@@ -14,6 +14,10 @@ from gymnasium.vector.utils import batch_space
 
 from ._quadtrack import ENDINGS, REWARD_TERMS, VecCore
 
+#: The reward terms that make the paper's reward R (Eq. 8), in the simulator's order; the rest of
+#: `REWARD_TERMS` is learning-only shaping, which every evaluation leaves out.
+PAPER_TERMS = tuple(term for term in REWARD_TERMS if term != "shaping")
+
 #: The observations an environment can give.
 OBSERVATIONS = ("state", "depth", "both")
 
@@ -175,11 +179,47 @@ class TrackingVectorEnv(VectorEnv):
         if self.render_mode == "rgb_array":
             self._core.render_rgb(self._frames)
             return tuple(self._frames.copy())
+        return tuple(self.depth_images())
+
+    def depth_images(self) -> np.ndarray:
+        """Every environment's depth image now (num_envs x height x width, float32 in [0, 1], a
+        new array), whatever the observation."""
+        if not self._started:
+            raise RuntimeError("depth_images before reset: call reset() first")
         if self.observation != "state":
-            return tuple(self._obs["depth"].copy())
+            return self._obs["depth"].copy()
         depth = np.zeros((self.num_envs, *self._core.depth_shape), np.float32)
         self._core.observe(np.zeros((0,), np.float32), np.zeros((0,), np.float32), depth)
-        return tuple(depth)
+        return depth
+
+    def scene(self, index: int = 0) -> dict[str, Any]:
+        """Environment `index`'s scene now, in the world frame (metres, z up), as a viewer draws
+        it (`quadtrack.viz`): its `episode` and `step`, the tracker's `tracker_position`,
+        `tracker_attitude_wxyz` and `tracker_radius_m`, the target's `target_position` and
+        `target_radius_m`, the `obstacle_centres` (k x 3) and `obstacle_radii`, and the
+        `arena_size_m`. After a step that ends an episode it shows the next one's start."""
+        if not self._started:
+            raise RuntimeError("scene before reset: call reset() first")
+        if not isinstance(index, (int, np.integer)) or not 0 <= int(index) < self.num_envs:
+            raise ValueError(f"index: must be an environment of the batch (0 to {self.num_envs - 1}), not {index!r}")
+        return self._core.scene(int(index))
+
+    @property
+    def camera(self) -> dict[str, Any]:
+        """The depth camera: `width`, `height`, `focal_px`, `min_range_m`, `max_range_m` (a
+        normalised depth of 1) and `body_from_camera` (the rotation from the camera frame, x right
+        and y down and z along the optical axis, to the body frame; it sits at the body's origin)."""
+        return self._core.camera
+
+    @property
+    def distance_band_m(self) -> tuple[float, float]:
+        """The reward's distance band: the tracker keeps the target between these (metres)."""
+        return self._core.distance_band_m
+
+    @property
+    def control_dt_s(self) -> float:
+        """Seconds of simulated flight per step."""
+        return self._core.control_dt_s
 
     def close_extras(self, **kwargs: Any) -> None:
         """Nothing to release beyond the batch itself."""
@@ -224,6 +264,30 @@ class TrackingEnv(gymnasium.Env):
         next episode's start, which the vector environment has already begun."""
         frames = self._vector.render()
         return None if frames is None else frames[0]
+
+    def scene(self) -> dict[str, Any]:
+        """The scene now, in the world frame (`TrackingVectorEnv.scene`)."""
+        return self._vector.scene(0)
+
+    @property
+    def camera(self) -> dict[str, Any]:
+        """The depth camera (`TrackingVectorEnv.camera`)."""
+        return self._vector.camera
+
+    @property
+    def distance_band_m(self) -> tuple[float, float]:
+        """The reward's distance band (`TrackingVectorEnv.distance_band_m`)."""
+        return self._vector.distance_band_m
+
+    @property
+    def control_dt_s(self) -> float:
+        """Seconds of simulated flight per step."""
+        return self._vector.control_dt_s
+
+    def depth_image(self) -> np.ndarray:
+        """The depth image the student sees now (height x width, float32 in [0, 1]), whatever the
+        observation and render mode."""
+        return self._vector.depth_images()[0]
 
     def _first(self, batch: Any) -> Any:
         return batch[0] if not isinstance(batch, dict) else {key: value[0] for key, value in batch.items()}

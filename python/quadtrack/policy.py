@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from .env import ENDINGS, TrackingVectorEnv
+from .env import ENDINGS, PAPER_TERMS, TrackingVectorEnv
 
 #: The ONNX operator set the exported graphs use.
 OPSET = 17
@@ -262,7 +262,7 @@ def evaluate(
         # The paper's R (Eq. 8), summed in float32 in the simulator's order: the learning-only
         # shaping that `reward` may carry is left out, as `quadtrack eval` leaves it out.
         terms = infos["reward_terms"]
-        paper = terms["visibility"] + terms["safe_distance"] + terms["occlusion"] + terms["collision"]
+        paper = sum((terms[term] for term in PAPER_TERMS[1:]), terms[PAPER_TERMS[0]])
         returns[live] += paper[live]
         lengths[live] += 1
         steps += int(live.sum())

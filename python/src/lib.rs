@@ -301,6 +301,65 @@ impl VecCore {
         self.model.control_dt_s()
     }
 
+    /// The depth camera, for a viewer that draws its frustum: the image's `width` and `height`,
+    /// the focal length `focal_px` (square pixels), the depth range (`min_range_m`,
+    /// `max_range_m`; a normalised depth of 1 is `max_range_m`), and `body_from_camera`, the
+    /// rotation (3 x 3) from the camera frame (x right, y down, z along the optical axis) to the
+    /// body frame. The camera sits at the body's origin.
+    #[getter]
+    fn camera<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let camera = &self.model.camera;
+        let dict = PyDict::new(py);
+        dict.set_item("width", camera.width)?;
+        dict.set_item("height", camera.height)?;
+        dict.set_item("focal_px", camera.focal_px)?;
+        dict.set_item("min_range_m", camera.min_range_m)?;
+        dict.set_item("max_range_m", camera.max_range_m)?;
+        let rotation = sim::camera::body_from_camera();
+        let rows: Vec<Vec<f64>> = (0..3).map(|r| (0..3).map(|c| rotation[(r, c)]).collect()).collect();
+        dict.set_item("body_from_camera", PyArray2::from_vec2(py, &rows)?)?;
+        Ok(dict)
+    }
+
+    /// The reward's distance band (metres): the tracker keeps the target between these.
+    #[getter]
+    fn distance_band_m(&self) -> (f64, f64) {
+        let reward = &self.model.config.reward;
+        (reward.distance_min_m, reward.distance_max_m)
+    }
+
+    /// Environment `i`'s scene now, in the world frame (metres, z up), for a viewer: its
+    /// `episode` and `step` in it; the tracker's `tracker_position`, `tracker_attitude_wxyz`
+    /// (body to world) and collision sphere `tracker_radius_m`; the target's `target_position`
+    /// and `target_radius_m`; the episode's `obstacle_centres` (k x 3) and `obstacle_radii` (k);
+    /// and the `arena_size_m` (x, y) they fill, centred on the origin. After the step that ends
+    /// an episode it shows the next episode's start, which the batch has already begun.
+    fn scene<'py>(&self, py: Python<'py>, i: usize) -> PyResult<Bound<'py, PyDict>> {
+        let envs = self.started()?;
+        let env = envs
+            .envs()
+            .get(i)
+            .ok_or_else(|| refused(format!("i: must be below num_envs ({}), not {i}", self.num_envs)))?;
+        let task = env.task(&self.model);
+        let point = |v: sim::math::Vec3| [v.x, v.y, v.z];
+        let dict = PyDict::new(py);
+        dict.set_item("episode", env.episode)?;
+        dict.set_item("step", env.step_count)?;
+        dict.set_item("tracker_position", PyArray1::from_slice(py, &point(env.quad.position)))?;
+        let q = env.quad.attitude;
+        dict.set_item("tracker_attitude_wxyz", PyArray1::from_slice(py, &[q.w, q.i, q.j, q.k]))?;
+        dict.set_item("tracker_radius_m", task.quadrotor.collision_radius_m)?;
+        dict.set_item("target_position", PyArray1::from_slice(py, &point(env.target_position(&self.model))))?;
+        dict.set_item("target_radius_m", task.target.radius_m)?;
+        let centres: Vec<Vec<f64>> = env.obstacles.iter().map(|o| point(o.centre).to_vec()).collect();
+        let centres =
+            if centres.is_empty() { PyArray2::zeros(py, [0, 3], false) } else { PyArray2::from_vec2(py, &centres)? };
+        dict.set_item("obstacle_centres", centres)?;
+        dict.set_item("obstacle_radii", array_of(py, env.obstacles.iter().map(|o| o.radius)))?;
+        dict.set_item("arena_size_m", PyArray1::from_slice(py, &task.obstacles.arena_size_m))?;
+        Ok(dict)
+    }
+
     /// Starts every environment's first episode of a run seeded with `seed` (the episodes of
     /// `quadtrack`'s own vector environment of that seed).
     fn reset(&mut self, seed: u64) {
