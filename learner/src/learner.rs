@@ -27,7 +27,7 @@ use rand::SeedableRng;
 use rand_pcg::Pcg64;
 
 use crate::gae::gae;
-use crate::update::{Batch, EpisodeLog, EpochStats, Learnable, RunState, UpdateLog, WeightStats, ppo_update};
+use crate::update::{Batch, EpisodeLog, EpochStats, Learnable, RunState, Schedule, UpdateLog, WeightStats, ppo_update};
 
 /// Why the learner stopped with an error.
 #[derive(Debug, thiserror::Error)]
@@ -148,7 +148,9 @@ pub struct Learner<M, C> {
     expected: RolloutLayout,
     /// Which learner process of the run this is: the first of a run's policy names.
     generation: u32,
-    variant: bool,
+    /// A fine-tuning student's policy at the hand-over, which the anchor holds it near: taken at
+    /// the hand-over, or by a learner restarted after it from the policy it restarts with.
+    anchor: Option<M>,
     /// Whether it keeps the teacher's action distributions for the distillation term.
     distills: bool,
     rng: Pcg64,
@@ -195,7 +197,7 @@ impl<M: Learnable, C: ChunkRef> Learner<M, C> {
             config: config.clone(),
             expected: RolloutLayout::new(M::STAGE, config.ppo.num_steps, 1, pixels),
             generation,
-            variant: M::STAGE == Stage::Student && config.student.algorithm == StudentAlgorithm::VariantPpo,
+            anchor: None,
             distills: M::STAGE == Stage::Student && config.student.distills(),
             rng: Pcg64::seed_from_u64(config.run.seed ^ 0x2545_f491_4f6c_dd1d ^ state.updates_done as u64),
             state: Some(state),
@@ -311,10 +313,15 @@ impl<M: Learnable, C: ChunkRef> Learner<M, C> {
         let frac = 1.0 - update as f64 / self.config.num_updates() as f64;
         let learning_rate = if p.anneal_lr { p.learning_rate * frac } else { p.learning_rate };
         let (mut stats, mut discarded) = (EpochStats::default(), None);
+        let student = M::STAGE == Stage::Student;
+        if student && self.anchor.is_none() && self.config.handover_update().is_some_and(|h| update >= h) {
+            self.anchor = Some(self.state().model.clone());
+        }
         if self.mode == Mode::Train {
             let state = self.state.take().expect("an update gives the state back");
+            let anchor = self.anchor.as_ref();
             let (state, outcome) =
-                ppo_update(&self.config, state, &self.batch, learning_rate, &mut self.rng, &self.device);
+                ppo_update(&self.config, state, &self.batch, anchor, learning_rate, &mut self.rng, &self.device);
             self.state = Some(state);
             match outcome {
                 Ok(epoch_stats) => stats = epoch_stats,
@@ -345,6 +352,7 @@ impl<M: Learnable, C: ChunkRef> Learner<M, C> {
         self.publish(link, if self.done() { WEIGHTS_FINAL } else { 0 })?;
         let mut log = self.episodes.update_log(self.state(), learning_rate, &stats);
         (log.is_weight, log.discarded, log.generation) = (weights, discarded, self.generation);
+        log.schedule = student.then(|| Schedule::at(&self.config, update));
         self.summary.metrics.mean_return = log.mean_return.unwrap_or(f64::NAN);
         self.episodes = EpisodeLog::default();
         Ok(on_update(&log, self.state()))
@@ -419,8 +427,11 @@ impl<M: Learnable, C: ChunkRef> Learner<M, C> {
         metrics.lag_count += 1;
         metrics.chunks_received += 1;
         metrics.bytes_received += std::mem::size_of_val(payload) as u64;
-        // The ε of the update that collected the chunk, for the mixture density.
-        let eps = self.variant.then(|| self.config.eps_at(header.policy_version as usize));
+        // A variant PPO's batch has importance weights; each chunk's come from the ε of the
+        // update that collected it (the mixture density's).
+        let variant = M::STAGE == Stage::Student
+            && self.config.algorithm_at(updates_done as usize) == StudentAlgorithm::VariantPpo;
+        let eps = variant.then(|| self.config.eps_at(header.policy_version as usize));
         let sample = SampleFields { eps, teacher_actions: self.distills };
         add_chunk(&self.config, layout, payload, header.reward_term_sums, sample, &mut self.batch, &mut self.episodes);
         let normalize = self.config.ppo.normalize_obs;

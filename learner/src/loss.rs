@@ -1,5 +1,6 @@
-//! The PPO objective, its variant with importance weights (paper Eq. 6), and the distillation
-//! term that pulls the student's action distribution toward its teacher's, on burn tensors.
+//! The PPO objective, its variant with importance weights (paper Eq. 6), the distillation term
+//! that pulls the student's action distribution toward its teacher's, and the anchor that holds a
+//! fine-tuning student near its policy at the hand-over, on burn tensors.
 
 use burn::tensor::Tensor;
 use nets::config::DistillLoss;
@@ -17,9 +18,21 @@ pub struct LossCoefficients {
     pub ent_coef: f64,
     /// Value loss coefficient.
     pub vf_coef: f64,
-    /// Whether the clipped surrogate (and the entropy bonus) is in the loss: false for pure
-    /// imitation, whose policy learns from the distillation term alone.
-    pub policy_gradient: bool,
+    /// The weight of the clipped surrogate and the entropy bonus in the loss: 1 for PPO, 0 for
+    /// pure imitation (whose policy learns from the distillation term alone; the two terms are
+    /// then left out), in between while a fine-tuning student's policy gradient ramps up.
+    pub policy_gradient: f64,
+}
+
+/// The student's means and those of its policy at the hand-over, at each sample of a minibatch.
+#[derive(Debug, Clone)]
+pub struct AnchorInputs {
+    /// The anchor's weight in the loss (> 0).
+    pub weight: f64,
+    /// The student's means under the parameters being optimised, `[batch, ACTION_LEN]`.
+    pub means: Tensor<2>,
+    /// The hand-over policy's means, `[batch, ACTION_LEN]`, held constant.
+    pub anchor_means: Tensor<2>,
 }
 
 /// The student's and the teacher's action distributions at each sample of a minibatch, and how
@@ -61,13 +74,16 @@ pub struct LossInputs {
     pub is_weight: Option<Tensor<1>>,
     /// The distillation term's inputs; `None` for no term.
     pub distill: Option<DistillInputs>,
+    /// The anchor's inputs; `None` for no anchor.
+    pub anchor: Option<AnchorInputs>,
 }
 
 /// The loss and what is logged about it.
 #[derive(Debug, Clone)]
 pub struct LossTerms {
-    /// What is minimised: policy loss - ent_coef * entropy + vf_coef * value loss (the first
-    /// two only with a policy gradient) + the distillation weight * the distillation loss, `[1]`.
+    /// What is minimised: the policy gradient's coefficient * (policy loss - ent_coef *
+    /// entropy) + vf_coef * value loss + the distillation weight * the distillation loss + the
+    /// anchor's weight * the anchor loss, `[1]`.
     pub total: Tensor<1>,
     /// The (weighted) clipped surrogate, negated, `[1]`.
     pub policy: Tensor<1>,
@@ -79,6 +95,8 @@ pub struct LossTerms {
     pub clipfrac: Tensor<1>,
     /// The distillation loss, unweighted, `[1]` (0 without the term).
     pub distill: Tensor<1>,
+    /// The anchor loss, unweighted, `[1]` (0 without the anchor).
+    pub anchor: Tensor<1>,
 }
 
 /// Largest log-ratio the loss exponentiates: e^20 = 4.9e8 is far past any clip, and f32's exp
@@ -115,8 +133,8 @@ pub fn ppo_loss(c: &LossCoefficients, x: LossInputs) -> LossTerms {
     } else {
         (x.values - x.returns).powf_scalar(2.0).mean() * 0.5
     };
-    let mut total = if c.policy_gradient {
-        policy.clone() - x.entropy * c.ent_coef + value.clone() * c.vf_coef
+    let mut total = if c.policy_gradient > 0.0 {
+        (policy.clone() - x.entropy * c.ent_coef) * c.policy_gradient + value.clone() * c.vf_coef
     } else {
         value.clone() * c.vf_coef
     };
@@ -129,9 +147,17 @@ pub fn ppo_loss(c: &LossCoefficients, x: LossInputs) -> LossTerms {
         }
         None => value.zeros_like(),
     };
+    let anchor = match x.anchor {
+        Some(a) => {
+            let anchor = (a.means - a.anchor_means.detach()).powf_scalar(2.0).sum_dim(1).mean();
+            total = total + anchor.clone() * a.weight;
+            anchor
+        }
+        None => value.zeros_like(),
+    };
     let approx_kl = ((ratio.clone() - 1.0) - log_ratio).mean().detach();
     let clipfrac = (ratio - 1.0).abs().greater_elem(c.clip_coef).float().mean().detach();
-    LossTerms { total, policy, value, approx_kl, clipfrac, distill }
+    LossTerms { total, policy, value, approx_kl, clipfrac, distill, anchor }
 }
 
 /// The distance of the student's action distribution from the teacher's, summed over the action

@@ -5,8 +5,7 @@
 use burn::module::Module;
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::tensor::{Device, Tensor, TensorData};
-use nets::config::StudentAlgorithm;
-use nets::model::{PolicyOutput, gaussian_entropy, gaussian_log_prob};
+use nets::model::{NetConfigError, PolicyOutput, gaussian_entropy, gaussian_log_prob};
 use nets::normalize::RunningMeanStd;
 use nets::policy::{ActorCritic, clip_grad_norm};
 use nets::{CnnActorCritic, MlpActorCritic, Stage, TrainConfig};
@@ -15,7 +14,7 @@ use rand_pcg::Pcg64;
 use sim::ACTION_LEN;
 use sim::obs::{PROPRIO_LEN, TEACHER_LEN};
 
-use crate::loss::{DistillInputs, LossCoefficients, LossInputs, LossTerms, ppo_loss};
+use crate::loss::{AnchorInputs, DistillInputs, LossCoefficients, LossInputs, LossTerms, ppo_loss};
 
 /// Everything a run carries from update to update, and what a checkpoint holds.
 pub struct RunState<M> {
@@ -77,6 +76,12 @@ pub struct UpdateLog {
     /// Mean distillation loss (unweighted) over the minibatches of the last epoch; None without
     /// the term.
     pub distill_loss: Option<f64>,
+    /// Mean anchor loss (unweighted) over the minibatches of the last epoch; None without the
+    /// anchor.
+    pub anchor_loss: Option<f64>,
+    /// The student's schedule at this update: ε of the chunks collected for it, the weights of
+    /// the distillation term, of the policy gradient and of the anchor (None for a teacher).
+    pub schedule: Option<Schedule>,
     /// Policy entropy.
     pub entropy: f64,
     /// Mean approximate KL over the last epoch.
@@ -96,6 +101,34 @@ pub struct UpdateLog {
     pub discarded: Option<NonFinite>,
     /// The learner process that made it: 0 for a run's first, one more for each restart.
     pub generation: u32,
+}
+
+/// A student's schedule at one update ([`TrainConfig::eps_at`] and the rest).
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+pub struct Schedule {
+    /// Whether the update is past the hand-over to reinforcement learning.
+    pub fine_tuning: bool,
+    /// ε of the actors collecting for it.
+    pub eps: f64,
+    /// The distillation term's weight.
+    pub distill_weight: f64,
+    /// The policy gradient's coefficient.
+    pub policy_gradient: f64,
+    /// The anchor's weight.
+    pub anchor_weight: f64,
+}
+
+impl Schedule {
+    /// The schedule of `config`'s student at update `update`.
+    pub fn at(config: &TrainConfig, update: usize) -> Schedule {
+        Schedule {
+            fine_tuning: config.handover_update().is_some_and(|handover| update >= handover),
+            eps: config.eps_at(update),
+            distill_weight: config.distill_weight_at(update),
+            policy_gradient: config.policy_gradient_at(update),
+            anchor_weight: config.anchor_weight_at(update),
+        }
+    }
 }
 
 /// Statistics of a batch's clipped importance weights.
@@ -198,6 +231,10 @@ pub trait Learnable: ActorCritic {
 
     /// Its state-independent log standard deviation.
     fn log_std(&self) -> Tensor<1>;
+
+    /// A fresh network made ready to learn from `teacher`: a student's state critic becomes a
+    /// copy of the teacher's value function where `config` says so; anything else stays.
+    fn start_from_teacher(self, teacher: &MlpActorCritic, config: &TrainConfig) -> Result<Self, NetConfigError>;
 }
 
 impl Learnable for MlpActorCritic {
@@ -208,6 +245,10 @@ impl Learnable for MlpActorCritic {
 
     fn log_std(&self) -> Tensor<1> {
         self.log_std.val()
+    }
+
+    fn start_from_teacher(self, _teacher: &MlpActorCritic, _config: &TrainConfig) -> Result<Self, NetConfigError> {
+        Ok(self)
     }
 }
 
@@ -223,6 +264,10 @@ impl Learnable for CnnActorCritic {
 
     fn log_std(&self) -> Tensor<1> {
         self.log_std.val()
+    }
+
+    fn start_from_teacher(self, teacher: &MlpActorCritic, config: &TrainConfig) -> Result<Self, NetConfigError> {
+        if config.model.student.critic_from_teacher { self.with_teacher_critic(teacher) } else { Ok(self) }
     }
 }
 
@@ -261,18 +306,23 @@ impl std::fmt::Display for NonFinite {
 /// first minibatch whose approximate KL exceeds it ends the update before its step. The
 /// statistics are the last epoch's (of the minibatches it stepped). An update that meets a
 /// non-finite loss or gradient, or leaves non-finite parameters, is discarded whole: the state
-/// comes back with the parameters and the optimiser as they were, and the reason.
+/// comes back with the parameters and the optimiser as they were, and the reason. A fine-tuning
+/// student's `anchor` (its policy at the hand-over) gives the anchor term its means, one forward
+/// pass over the batch per update.
 pub fn ppo_update<M: Learnable>(
     config: &TrainConfig,
     state: RunState<M>,
     batch: &Batch,
+    anchor: Option<&M>,
     learning_rate: f64,
     rng: &mut Pcg64,
     device: &Device,
 ) -> (RunState<M>, Result<EpochStats, NonFinite>) {
+    let anchored = anchor.filter(|_| config.anchor_weight_at(state.updates_done) > 0.0);
+    let anchor_means = anchored.map_or_else(Vec::new, |anchor| anchor_means(config, anchor, batch, device));
     // Parameters and optimiser state are reference-counted tensors: keeping them is cheap.
     let (model, optimizer) = (state.model.clone(), state.optimizer.clone());
-    let (mut state, outcome) = try_update(config, state, batch, learning_rate, rng, device);
+    let (mut state, outcome) = try_update(config, state, batch, &anchor_means, learning_rate, rng, device);
     let outcome = outcome.and_then(|stats| {
         let finite = nets::snapshot::is_finite(&state.model, &state.obs_rms, &state.return_rms);
         if finite { Ok(stats) } else { Err(NonFinite::Parameters) }
@@ -283,10 +333,26 @@ pub fn ppo_update<M: Learnable>(
     (state, outcome)
 }
 
+/// `anchor`'s mean actions at every sample of `batch`, a minibatch's worth at a time, outside the
+/// autodiff graph.
+fn anchor_means<M: Learnable>(config: &TrainConfig, anchor: &M, batch: &Batch, device: &Device) -> Vec<f32> {
+    let rows: Vec<usize> = (0..batch.samples()).collect();
+    let minibatch = (batch.samples() / config.ppo.num_minibatches).max(1);
+    rows.chunks(minibatch)
+        .flat_map(|mb| {
+            let means = anchor.evaluate(batch, mb, device).means.detach();
+            means.into_data().try_into_vec::<f32>().expect("float tensors hold f32")
+        })
+        .collect()
+}
+
+/// The update itself; `anchor_means` are the hand-over policy's means at every sample of the
+/// batch (`[samples, ACTION_LEN]`), or empty for no anchor.
 fn try_update<M: Learnable>(
     config: &TrainConfig,
     mut state: RunState<M>,
     batch: &Batch,
+    anchor_means: &[f32],
     learning_rate: f64,
     rng: &mut Pcg64,
     device: &Device,
@@ -302,8 +368,9 @@ fn try_update<M: Learnable>(
         clip_vloss: p.clip_vloss,
         ent_coef: p.ent_coef,
         vf_coef: p.vf_coef,
-        policy_gradient: !(student && config.student.algorithm == StudentAlgorithm::Dagger),
+        policy_gradient: if student { config.policy_gradient_at(state.updates_done) } else { 1.0 },
     };
+    let anchor_weight = config.anchor_weight_at(state.updates_done);
     // A batch with the teacher's actions is a distilling student's; a weight of 0 (at this
     // update of its schedule) leaves the term out, and the loss as without it.
     let distill_weight = config.distill_weight_at(state.updates_done);
@@ -322,6 +389,11 @@ fn try_update<M: Learnable>(
                 normalise_in_place(&mut advantages);
             }
             let Evaluated { logp, values, means } = state.model.evaluate(batch, mb, device);
+            let anchor = (!anchor_means.is_empty()).then(|| AnchorInputs {
+                weight: anchor_weight,
+                means: means.clone(),
+                anchor_means: tensor2(gather(anchor_means, ACTION_LEN, mb), ACTION_LEN, device),
+            });
             let distill = distills.then(|| DistillInputs {
                 kind: config.student.distill_loss,
                 weight: distill_weight,
@@ -342,6 +414,7 @@ fn try_update<M: Learnable>(
                     entropy: gaussian_entropy(state.model.log_std()),
                     is_weight: (!batch.is_weight.is_empty()).then(|| tensor1(gather(&batch.is_weight, 1, mb), device)),
                     distill,
+                    anchor,
                 },
             );
             stopped =
@@ -369,6 +442,7 @@ fn try_update<M: Learnable>(
         }
     }
     stats.distills = distills;
+    stats.anchored = !anchor_means.is_empty();
     stats.steps = steps;
     (state, Ok(stats))
 }
@@ -376,12 +450,14 @@ fn try_update<M: Learnable>(
 /// Loss statistics summed over the minibatches of an epoch.
 #[derive(Default)]
 pub struct EpochStats {
-    sums: [f64; 6],
+    sums: [f64; 7],
     count: usize,
     /// Optimiser steps of the whole update.
     steps: usize,
     /// Whether the loss had the distillation term.
     distills: bool,
+    /// Whether the loss had the anchor.
+    anchored: bool,
 }
 
 impl EpochStats {
@@ -394,6 +470,7 @@ impl EpochStats {
             terms.clipfrac.into_scalar::<f32>() as f64,
             grad_norm,
             terms.distill.into_scalar::<f32>() as f64,
+            terms.anchor.into_scalar::<f32>() as f64,
         ];
         if !values.iter().all(|x| x.is_finite()) {
             return false;
@@ -470,6 +547,8 @@ impl EpisodeLog {
             policy_loss: stats.mean(0),
             value_loss: stats.mean(1),
             distill_loss: stats.distills.then(|| stats.mean(5)),
+            anchor_loss: stats.anchored.then(|| stats.mean(6)),
+            schedule: None,
             entropy: gaussian_entropy(state.model.log_std()).into_scalar::<f32>() as f64,
             approx_kl: stats.mean(2),
             clipfrac: stats.mean(3),

@@ -86,7 +86,7 @@ fn one_update(critic: CriticInput, value_only: bool) -> [(Vec<f32>, Vec<f32>); 2
     let batch = student_batch(&config, 64);
     let before = outputs(&state, &batch, &config);
     let mut rng = rand_pcg::Pcg64::seed_from_u64(11);
-    let (state, outcome) = ppo_update(&config, state, &batch, 1e-3, &mut rng, &device);
+    let (state, outcome) = ppo_update(&config, state, &batch, None, 1e-3, &mut rng, &device);
     assert!(outcome.is_ok(), "{:?}", outcome.err());
     [before, outputs(&state, &batch, &config)]
 }
@@ -141,6 +141,9 @@ fn a_student_with_a_state_critic_trains_on_the_tiny_task_and_its_critic_fits_the
     let teacher = trained_teacher(true);
     let mut config = tiny_student_config();
     config.model.student.critic = CriticInput::State;
+    // A critic drawn fresh, which has the returns to learn (the tiny teacher's value function,
+    // of other widths, is not copied: `fine_tune.rs` tests the warm start).
+    config.model.student.critic_from_teacher = false;
     (config.student.distill_weight_start, config.student.distill_weight_end) = (1.0, 1.0);
     config.ppo.total_timesteps = 40 * config.batch_size() as u64;
     let device = Device::flex().autodiff();
@@ -184,7 +187,7 @@ fn one_teacher_update(critic_hidden: Option<Vec<usize>>, value_only: bool) -> [(
     let state = RunState::<MlpActorCritic>::init(&config, &device).unwrap();
     let before = teacher_outputs(&state, &batch.state);
     let mut rng = rand_pcg::Pcg64::seed_from_u64(11);
-    let (state, outcome) = ppo_update(&config, state, &batch, 1e-3, &mut rng, &device);
+    let (state, outcome) = ppo_update(&config, state, &batch, None, 1e-3, &mut rng, &device);
     assert!(outcome.is_ok(), "{:?}", outcome.err());
     [before, teacher_outputs(&state, &batch.state)]
 }

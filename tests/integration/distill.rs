@@ -117,7 +117,7 @@ fn the_weighted_term_adds_to_the_ppo_loss_and_imitation_drops_the_policy_gradien
     let zero = ppo_loss(&coefficients, inputs(Some(term(0.0))));
     assert_eq!(scalar(zero.total).to_bits(), plain_total.to_bits(), "a weight of 0 adds nothing, bit for bit");
     // Pure imitation: the value loss and the distillation term, no surrogate, no entropy bonus.
-    let imitation = ppo_loss(&LossCoefficients { policy_gradient: false, ..coefficients }, inputs(Some(term(1.0))));
+    let imitation = ppo_loss(&LossCoefficients { policy_gradient: 0.0, ..coefficients }, inputs(Some(term(1.0))));
     let want = 0.5 * scalar(plain.value) + distill;
     assert!((scalar(imitation.total) - want).abs() < 1e-5);
 }
@@ -149,7 +149,7 @@ fn a_distillation_weight_of_0_leaves_the_update_bit_for_bit_and_a_weight_moves_i
     with_teacher.teacher_log_std = vec![-1.5; n * ACTION_LEN];
     let update = |config: &TrainConfig, batch| {
         let mut rng = rand_pcg::Pcg64::seed_from_u64(7);
-        let (state, outcome) = ppo_update(config, copy(&state, config), batch, 1e-3, &mut rng, &device);
+        let (state, outcome) = ppo_update(config, copy(&state, config), batch, None, 1e-3, &mut rng, &device);
         assert!(outcome.is_ok());
         fingerprint(&state)
     };

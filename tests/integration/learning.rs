@@ -33,7 +33,7 @@ fn close(got: f64, want: f64, what: &str) {
 }
 
 pub(crate) fn coefficients(clip_vloss: bool) -> LossCoefficients {
-    LossCoefficients { clip_coef: 0.2, dual_clip: 0.0, clip_vloss, ent_coef: 0.01, vf_coef: 0.5, policy_gradient: true }
+    LossCoefficients { clip_coef: 0.2, dual_clip: 0.0, clip_vloss, ent_coef: 0.01, vf_coef: 0.5, policy_gradient: 1.0 }
 }
 
 /// Two samples: ratio e^0.5 = 1.6487 with A = +1 (clipped to 1.2), ratio e^-0.5 = 0.6065 with
@@ -49,6 +49,7 @@ pub(crate) fn inputs(is_weight: Option<&[f32]>) -> LossInputs {
         entropy: t1(&[3.0]),
         is_weight: is_weight.map(t1),
         distill: None,
+        anchor: None,
     }
 }
 
@@ -95,6 +96,7 @@ fn policy_gradient(dual_clip: f64, logp: f32, logp_behavior: f32) -> f64 {
         entropy: one(0.0),
         is_weight: Some(one(1.0)),
         distill: None,
+        anchor: None,
     };
     let terms = ppo_loss(&LossCoefficients { dual_clip, ..coefficients(false) }, inputs);
     let grads = terms.policy.backward();
@@ -844,14 +846,14 @@ fn an_update_with_a_non_finite_gradient_is_discarded_whole() {
     };
 
     // An infinite return makes the value loss, and every gradient, non-finite.
-    let (state, outcome) = ppo_update(&config, state, &flat_batch(64, f32::INFINITY), 1e-3, &mut rng, &device);
+    let (state, outcome) = ppo_update(&config, state, &flat_batch(64, f32::INFINITY), None, 1e-3, &mut rng, &device);
     assert!(matches!(outcome, Err(NonFinite::Gradient | NonFinite::Loss)), "{:?}", outcome.err());
     assert_eq!(fingerprint(&state), before, "the parameters are as they were");
     assert!(nets::snapshot::is_finite(&state.model, &state.obs_rms, &state.return_rms));
 
     // The same state then trains on a finite batch, and the optimiser took up nothing of the
     // discarded update: the result equals one from a state that never saw it.
-    let (state, outcome) = ppo_update(&config, state, &flat_batch(64, 0.1), 1e-3, &mut rng, &device);
+    let (state, outcome) = ppo_update(&config, state, &flat_batch(64, 0.1), None, 1e-3, &mut rng, &device);
     assert!(outcome.is_ok());
     let after = fingerprint(&state);
     assert_ne!(after, before, "a finite update moves the parameters");
@@ -860,7 +862,7 @@ fn an_update_with_a_non_finite_gradient_is_discarded_whole() {
     use rand::seq::SliceRandom;
     let mut indices: Vec<usize> = (0..64).collect();
     indices.shuffle(&mut rng);
-    let (fresh, _) = ppo_update(&config, fresh, &flat_batch(64, 0.1), 1e-3, &mut rng, &device);
+    let (fresh, _) = ppo_update(&config, fresh, &flat_batch(64, 0.1), None, 1e-3, &mut rng, &device);
     assert_eq!(fingerprint(&fresh), after, "Adam's moments kept nothing of the discarded update");
 }
 

@@ -7,6 +7,7 @@ mod dashboard;
 mod depth_noise;
 mod distill;
 mod episodes;
+mod fine_tune;
 mod hosts;
 mod kernels;
 mod learning;

@@ -338,7 +338,8 @@ pub fn student_config_of(teacher: &Path) -> anyhow::Result<TrainConfig> {
 }
 
 /// The state saved in `resume`, or a fresh one for `config`; a fresh student takes the reward
-/// scale of its `teacher` (required), frozen, so that V_ξ and its rewards share one scale.
+/// scale of its `teacher` (required), frozen, so that V_ξ and its rewards share one scale, and a
+/// state critic starts as the teacher's value function (`model.student.critic_from_teacher`).
 pub fn initial_state<M: Learnable>(
     config: &TrainConfig,
     resume: Option<&PathBuf>,
@@ -355,15 +356,18 @@ pub fn initial_state<M: Learnable>(
         let Some(dir) = teacher else {
             anyhow::bail!("the student stage needs --teacher DIR: its rewards are scaled as its teacher's were");
         };
-        state.return_rms = teacher_reward_scale(config, dir)?;
+        let teacher = student_teacher(config, dir, device)?;
+        state.return_rms = teacher.return_rms;
+        state.model = state.model.start_from_teacher(&teacher.model, config)?;
     }
     Ok(state)
 }
 
-/// The return statistics of the teacher saved in `dir`, which a student's rewards are divided
-/// by; the student must scale rewards if and only if its teacher did.
-pub fn teacher_reward_scale(config: &TrainConfig, dir: &Path) -> anyhow::Result<nets::normalize::RunningMeanStd> {
-    let (teacher_config, teacher) = checkpoint::load::<MlpActorCritic>(dir, &Device::flex())
+/// The teacher saved in `dir`, on `device`, checked fit to teach a student of `config`: the
+/// student must scale rewards if and only if its teacher did, since it divides its rewards by the
+/// teacher's return statistics.
+fn student_teacher(config: &TrainConfig, dir: &Path, device: &Device) -> anyhow::Result<RunState<MlpActorCritic>> {
+    let (teacher_config, teacher) = checkpoint::load::<MlpActorCritic>(dir, device)
         .with_context(|| format!("cannot load the teacher {}", dir.display()))?;
     anyhow::ensure!(
         teacher_config.ppo.scale_rewards == config.ppo.scale_rewards,
@@ -372,5 +376,5 @@ pub fn teacher_reward_scale(config: &TrainConfig, dir: &Path) -> anyhow::Result<
         dir.display(),
         teacher_config.ppo.scale_rewards
     );
-    Ok(teacher.return_rms)
+    Ok(teacher)
 }

@@ -48,7 +48,7 @@ pub enum ProgressError {
 /// The first line of `curve.csv`.
 /// `wall_s` is the learner process's own clock (from its start); `run_wall_s` the run's, which
 /// goes on over learner restarts and `--resume` (from the latest time any earlier row recorded).
-const CURVE_HEADER: &str = "update,global_step,wall_s,mean_return,mean_length,episodes,policy_loss,value_loss,entropy,approx_kl,clipfrac,r_visibility,r_safe_distance,r_occlusion,r_collision,is_weight_mean,is_weight_max,is_weight_clipped,eval_return,eval_length,discarded,learner_generation,distill_loss,minibatch_steps,run_wall_s";
+const CURVE_HEADER: &str = "update,global_step,wall_s,mean_return,mean_length,episodes,policy_loss,value_loss,entropy,approx_kl,clipfrac,r_visibility,r_safe_distance,r_occlusion,r_collision,is_weight_mean,is_weight_max,is_weight_clipped,eval_return,eval_length,discarded,learner_generation,distill_loss,minibatch_steps,run_wall_s,fine_tuning,eps,distill_weight,policy_gradient,anchor_weight,anchor_loss";
 
 /// Where the rows of a curve beyond the checkpoint a run went on from are kept.
 const SUPERSEDED: &str = "curve.superseded.csv";
@@ -216,8 +216,23 @@ impl Progress {
         let (wm, wx, wc) = (opt(w.map(|w| w.mean)), opt(w.map(|w| w.max)), opt(w.map(|w| w.clipped)));
         let (er, el) = (opt(eval.as_ref().map(|e| e.mean_return)), opt(eval.as_ref().map(|e| e.mean_length)));
         let discarded = log.discarded.map_or(String::new(), |why| format!("{why:?}").to_lowercase());
+        // A student's schedule; a teacher's columns stay empty.
+        let schedule = log.schedule.map_or_else(
+            || ",,,,".to_string(),
+            |s| {
+                let phase = if s.fine_tuning { 1 } else { 0 };
+                format!(
+                    "{phase},{},{},{},{}",
+                    num(s.eps),
+                    num(s.distill_weight),
+                    num(s.policy_gradient),
+                    num(s.anchor_weight)
+                )
+            },
+        );
+        let anchor_loss = opt(log.anchor_loss);
         let line = format!(
-            "{},{},{:.3},{},{},{},{},{},{},{},{},{},{},{},{},{wm},{wx},{wc},{er},{el},{discarded},{},{},{},{:.3}",
+            "{},{},{:.3},{},{},{},{},{},{},{},{},{},{},{},{},{wm},{wx},{wc},{er},{el},{discarded},{},{},{},{:.3},{schedule},{anchor_loss}",
             log.update,
             log.global_step,
             wall,
@@ -263,6 +278,11 @@ impl Progress {
             ("losses/policy_loss", Some(log.policy_loss)),
             ("losses/value_loss", Some(log.value_loss)),
             ("losses/distill_loss", log.distill_loss),
+            ("losses/anchor_loss", log.anchor_loss),
+            ("schedule/eps", log.schedule.map(|s| s.eps)),
+            ("schedule/distill_weight", log.schedule.map(|s| s.distill_weight)),
+            ("schedule/policy_gradient", log.schedule.map(|s| s.policy_gradient)),
+            ("schedule/anchor_weight", log.schedule.map(|s| s.anchor_weight)),
             ("losses/entropy", Some(log.entropy)),
             ("losses/approx_kl", Some(log.approx_kl)),
             ("losses/clipfrac", Some(log.clipfrac)),

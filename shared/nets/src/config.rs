@@ -177,6 +177,26 @@ pub struct StudentConfig {
     pub distill_weight_end: f64,
     /// How the distillation term compares the two distributions.
     pub distill_loss: DistillLoss,
+    /// Reinforcement learning after DAgger: the objective from the hand-over on, `"variant_ppo"`
+    /// (teacher actions at `fine_tune_eps`, importance-weighted) or `"ppo"` (the student's own
+    /// actions alone), with `algorithm = "dagger"` before it. Left out: `algorithm` for the
+    /// whole run. Through the whole run the actors keep recording the teacher's actions, which
+    /// the distillation term, annealed after the hand-over, reads.
+    pub fine_tune: Option<StudentAlgorithm>,
+    /// Environment steps of DAgger before the hand-over to `fine_tune` (below
+    /// `ppo.total_timesteps`); ε falls from `eps_start` to `eps_end` over them, and the
+    /// distillation term weighs `distill_weight_start` until the hand-over, then falls linearly to
+    /// `distill_weight_end` at the end of the run.
+    pub handover_steps: u64,
+    /// ε of the fine-tuning variant PPO (plain PPO executes no teacher action).
+    pub fine_tune_eps: f64,
+    /// Updates after the hand-over over which the policy gradient's coefficient rises linearly
+    /// from 0 to 1 (rl_games' `ppo_coef` schedule); 0 turns it on whole at the hand-over.
+    pub policy_gradient_ramp_updates: usize,
+    /// Weight of the anchor against forgetting: the squared distance of the student's mean
+    /// actions from those of its own policy at the hand-over (summed over the action dimensions,
+    /// averaged over the samples), in every fine-tuning update; 0: none.
+    pub anchor_weight: f64,
 }
 
 /// Epochs over each rollout of a student that takes its teacher's config (`quadtrack train
@@ -211,6 +231,11 @@ impl Default for StudentConfig {
             distill_weight_start: 1.0,
             distill_weight_end: 1.0,
             distill_loss: DistillLoss::Mse,
+            fine_tune: None,
+            handover_steps: 0,
+            fine_tune_eps: 0.1,
+            policy_gradient_ramp_updates: 0,
+            anchor_weight: 0.0,
         }
     }
 }
@@ -410,7 +435,9 @@ impl TrainConfig {
             ("student.distill_weight_end", st.distill_weight_end),
         ] {
             require(value.is_finite() && value >= 0.0, field, "must be >= 0", value)?;
-            if st.algorithm == StudentAlgorithm::Dagger {
+            // After a hand-over the policy gradient trains too, so the term may fall to 0 there.
+            let dagger_reads_it = field == "student.distill_weight_start" || st.fine_tune.is_none();
+            if st.algorithm == StudentAlgorithm::Dagger && dagger_reads_it {
                 require(
                     value > 0.0,
                     field,
@@ -419,6 +446,38 @@ impl TrainConfig {
                 )?;
             }
         }
+        if let Some(fine_tune) = st.fine_tune {
+            require(
+                st.algorithm == StudentAlgorithm::Dagger,
+                "student.fine_tune",
+                "needs student.algorithm = \"dagger\", the phase before the hand-over",
+                fine_tune,
+            )?;
+            require(
+                fine_tune != StudentAlgorithm::Dagger,
+                "student.fine_tune",
+                "must be \"variant_ppo\" or \"ppo\" (reinforcement learning after DAgger)",
+                fine_tune,
+            )?;
+            require(
+                st.handover_steps >= self.batch_size() as u64 && st.handover_steps < p.total_timesteps,
+                "student.handover_steps",
+                "must be at least one update (ppo.num_envs x ppo.num_steps) and below ppo.total_timesteps",
+                st.handover_steps,
+            )?;
+        }
+        require(
+            (0.0..=1.0).contains(&st.fine_tune_eps),
+            "student.fine_tune_eps",
+            "must be in [0, 1]",
+            st.fine_tune_eps,
+        )?;
+        require(
+            st.anchor_weight.is_finite() && st.anchor_weight >= 0.0,
+            "student.anchor_weight",
+            "must be >= 0",
+            st.anchor_weight,
+        )?;
         // The state critic reads the state normalised as the teacher normalises it, which only
         // actors that mix in the teacher have.
         if self.model.student.critic == CriticInput::State {
@@ -462,21 +521,64 @@ impl TrainConfig {
         (self.ppo.total_timesteps < UNLIMITED_STEPS).then(|| (self.num_updates() * self.batch_size()) as u64)
     }
 
-    /// ε at update `update` of the run: linear from `eps_start` to `eps_end`.
+    /// The update from which `student.fine_tune` trains, or None for a run of one objective.
+    pub fn handover_update(&self) -> Option<usize> {
+        let st = &self.student;
+        st.fine_tune.map(|_| (st.handover_steps as usize / self.batch_size()).clamp(1, self.num_updates() - 1))
+    }
+
+    /// The student's objective at update `update`: `fine_tune` from the hand-over on, else
+    /// `algorithm`.
+    pub fn algorithm_at(&self, update: usize) -> StudentAlgorithm {
+        match (self.student.fine_tune, self.handover_update()) {
+            (Some(fine_tune), Some(handover)) if update >= handover => fine_tune,
+            _ => self.student.algorithm,
+        }
+    }
+
+    /// ε at update `update` of the run: linear from `eps_start` to `eps_end` over the run, or
+    /// over its DAgger phase and then `fine_tune_eps` (the variant PPO) or 0 (plain PPO).
     pub fn eps_at(&self, update: usize) -> f64 {
-        self.linear_schedule(self.student.eps_start, self.student.eps_end, update)
+        let st = &self.student;
+        match self.handover_update() {
+            None => linear(st.eps_start, st.eps_end, update, self.num_updates()),
+            Some(handover) if update < handover => linear(st.eps_start, st.eps_end, update, handover),
+            Some(_) if self.algorithm_at(update) == StudentAlgorithm::VariantPpo => st.fine_tune_eps,
+            Some(_) => 0.0,
+        }
     }
 
     /// The distillation term's weight at update `update` of the run: linear from
-    /// `distill_weight_start` to `distill_weight_end`.
+    /// `distill_weight_start` to `distill_weight_end` over the run, or `distill_weight_start`
+    /// until the hand-over and linear to `distill_weight_end` after it.
     pub fn distill_weight_at(&self, update: usize) -> f64 {
-        self.linear_schedule(self.student.distill_weight_start, self.student.distill_weight_end, update)
+        let (start, end) = (self.student.distill_weight_start, self.student.distill_weight_end);
+        match self.handover_update() {
+            None => linear(start, end, update, self.num_updates()),
+            Some(handover) if update < handover => start,
+            Some(handover) => linear(start, end, update - handover, self.num_updates() - handover),
+        }
     }
 
-    /// `start` at the first update, `end` at the last, linear in between (and after).
-    fn linear_schedule(&self, start: f64, end: f64, update: usize) -> f64 {
-        let frac = update as f64 / (self.num_updates().max(2) - 1) as f64;
-        start + (end - start) * frac.min(1.0)
+    /// The policy gradient's coefficient at update `update`: 0 in a DAgger phase, rising to 1
+    /// over `policy_gradient_ramp_updates` after a hand-over, 1 otherwise.
+    pub fn policy_gradient_at(&self, update: usize) -> f64 {
+        match (self.algorithm_at(update), self.handover_update()) {
+            (StudentAlgorithm::Dagger, _) => 0.0,
+            (_, Some(handover)) => {
+                let ramp = self.student.policy_gradient_ramp_updates;
+                ((update - handover + 1) as f64 / ramp.max(1) as f64).min(1.0)
+            }
+            (_, None) => 1.0,
+        }
+    }
+
+    /// The anchor's weight at update `update`: `anchor_weight` after a hand-over, else 0.
+    pub fn anchor_weight_at(&self, update: usize) -> f64 {
+        match self.handover_update() {
+            Some(handover) if update >= handover => self.student.anchor_weight,
+            _ => 0.0,
+        }
     }
 
     /// Rollout-and-update iterations the run takes.
@@ -488,4 +590,11 @@ impl TrainConfig {
     pub fn sim_model(&self) -> Result<SimModel, ConfigError> {
         SimModel::new(self.sim.clone())
     }
+}
+
+/// `start` at update 0 of `updates`, `end` at the last, linear in between (and `end` after).
+fn linear(start: f64, end: f64, update: usize, updates: usize) -> f64 {
+    let frac = update as f64 / (updates.max(2) - 1) as f64;
+    // `end` itself from the last update on, which `start + (end - start)` can miss by a rounding.
+    if frac >= 1.0 { end } else { start + (end - start) * frac }
 }

@@ -76,6 +76,10 @@ pub struct CnnConfig {
     pub critic: CriticInput,
     /// Widths of the hidden layers of the state critic's own MLP (unused with `critic = "depth"`).
     pub critic_hidden: Vec<usize>,
+    /// Start a fresh run's state critic as a copy of the teacher's value function (its trunk
+    /// and value head), so that it starts at V_ξ; the widths and activation must be the
+    /// teacher's. Unused with `critic = "depth"`.
+    pub critic_from_teacher: bool,
 }
 
 impl Default for CnnConfig {
@@ -88,6 +92,7 @@ impl Default for CnnConfig {
             initial_log_std: -1.0,
             critic: CriticInput::Depth,
             critic_hidden: vec![256, 256],
+            critic_from_teacher: true,
         }
     }
 }
@@ -172,6 +177,16 @@ pub enum NetConfigError {
     /// The simulator config the network is built for is invalid.
     #[error(transparent)]
     Sim(sim::ConfigError),
+    /// The teacher's value function cannot be copied into the student's state critic.
+    #[error(
+        "model.student.critic_from_teacher: the student's state critic ({student}) is not the teacher's value function ({teacher}); set model.student.critic_hidden and activation to the teacher's, or critic_from_teacher = false"
+    )]
+    CriticMismatch {
+        /// The state critic's layer shapes and activation.
+        student: String,
+        /// The teacher's.
+        teacher: String,
+    },
 }
 
 /// Runs `init`, which draws initial weights from burn's random number generator, right after
@@ -288,6 +303,12 @@ impl MlpActorCritic {
             mean: dense(&self.policy_head, policy_features),
             value: dense(&self.value_head, value_features).squeeze_dim(1),
         }
+    }
+
+    /// The value function's layers: the critic's own trunk (or the policy's, which it then
+    /// shares) and the value head, with the trunk's activation.
+    pub fn value_layers(&self) -> (&[Linear], &Linear, Activation) {
+        (self.critic_trunk.as_deref().unwrap_or(&self.trunk), &self.value_head, self.activation)
     }
 
     /// Multiply-adds of one sample's pass: the policy's trunk and head, the value head, and the
@@ -425,6 +446,25 @@ impl CnnActorCritic {
     /// The depth image's `[height, width]`.
     pub fn image(&self) -> [usize; 2] {
         self.image
+    }
+
+    /// This network with its state critic made a copy of `teacher`'s value function (trunk and
+    /// head, bit for bit), so that it starts as V_ξ; refused where the shapes or the activation
+    /// differ. A network without a state critic comes back as it was.
+    pub fn with_teacher_critic(mut self, teacher: &MlpActorCritic) -> Result<CnnActorCritic, NetConfigError> {
+        let Some(critic) = &self.state_critic else { return Ok(self) };
+        let (trunk, head, activation) = teacher.value_layers();
+        let shapes = |layers: &mut dyn Iterator<Item = &Linear>, activation: Activation| {
+            let dims: Vec<String> = layers.map(|l| format!("{:?}", l.weight.dims())).collect();
+            format!("{} {activation:?}", dims.join(" "))
+        };
+        let student = shapes(&mut critic.trunk.iter().chain([&critic.head]), critic.activation);
+        let teacher = shapes(&mut trunk.iter().chain([head]), activation);
+        if student != teacher {
+            return Err(NetConfigError::CriticMismatch { student, teacher });
+        }
+        self.state_critic = Some(StateCritic { trunk: trunk.to_vec(), head: head.clone(), activation });
+        Ok(self)
     }
 
     /// Whether its value head reads the state (an asymmetric critic).

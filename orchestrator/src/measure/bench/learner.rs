@@ -207,7 +207,7 @@ fn train_rate(
         clip_vloss: false,
         ent_coef: 0.0,
         vf_coef: 0.5,
-        policy_gradient: true,
+        policy_gradient: 1.0,
     };
     best_rate(budget, minibatch as u64, || {
         let current = net.take().expect("the network is put back after every step");
@@ -237,6 +237,7 @@ fn train_rate(
                 entropy: gaussian_entropy(log_std),
                 is_weight: None,
                 distill,
+                anchor: None,
             },
         );
         let grads = terms.total.backward();
