@@ -431,7 +431,9 @@ fn run_killing_actor_1(name: &str, actor_restarts: u32) -> (Value, String) {
     let child = train(&run, &dir, &config, "2");
     let victim = actor_1_once_updated(&run, &dir);
     kill(Pid::from_raw(victim), Signal::SIGKILL).unwrap();
-    let out = child.join(Duration::from_secs(120));
+    // A limit against a hang, not a claim of speed: with both cores busy beside the test, the
+    // one actor left takes minutes over the run's 3000 updates.
+    let out = child.join(Duration::from_secs(600));
     let stderr = String::from_utf8_lossy(&out.stderr).to_string();
     assert!(out.status.success(), "the run fails when an actor dies:\n{stderr}");
     let report = json(&dir.join("out/runtime-summary.json"));

@@ -534,7 +534,11 @@ impl<'a> Supervisor<'a> {
         if let Some(hosts) = self.remote.as_deref_mut() {
             hosts.poll(&mut self.heard.beats, &mut self.heard.actors)?;
         }
-        for m in poll.learner_metrics {
+        // A dead learner's last reports can still be in the queue after its successor started
+        // (a loaded machine delivers them late): they are its predecessor's, already counted in
+        // `dead_learners`, and taken for the new learner's they would count twice.
+        let generation = u64::from(self.report.learner_restarts);
+        for m in poll.learner_metrics.into_iter().filter(|m| m.generation == generation) {
             self.interval.add_lag(&m);
             self.origin.get_or_insert((Instant::now(), m.global_step));
             self.heard.learner = m;
