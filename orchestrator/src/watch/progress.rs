@@ -74,7 +74,8 @@ fn cut_curve(path: &Path, start_step: u64) -> Result<f64, ProgressError> {
         Some(header) if header != CURVE_HEADER => return Err(ProgressError::CurveColumns { path: path.to_path_buf() }),
         Some(_) => {}
     }
-    let run_wall_of = |line: &str| line.rsplit(',').next().and_then(|s| s.parse::<f64>().ok());
+    let run_wall = CURVE_HEADER.split(',').position(|c| c == "run_wall_s").expect("the curve has a run clock");
+    let run_wall_of = |line: &str| line.split(',').nth(run_wall).and_then(|s| s.parse::<f64>().ok());
     let clock = lines.clone().filter_map(run_wall_of).fold(0.0, f64::max);
     let step_of = |line: &str| line.split(',').nth(1).and_then(|s| s.parse::<u64>().ok());
     let (kept, cut): (Vec<&str>, Vec<&str>) = lines.partition(|line| step_of(line).is_some_and(|s| s <= start_step));
