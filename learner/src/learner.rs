@@ -314,7 +314,7 @@ impl<M: Learnable, C: ChunkRef> Learner<M, C> {
         let learning_rate = if p.anneal_lr { p.learning_rate * frac } else { p.learning_rate };
         let (mut stats, mut discarded) = (EpochStats::default(), None);
         let student = M::STAGE == Stage::Student;
-        if student && self.anchor.is_none() && self.config.handover_update().is_some_and(|h| update >= h) {
+        if student && self.anchor.is_none() && self.config.fine_tuning_at(update) {
             self.anchor = Some(self.state().model.clone());
         }
         if self.mode == Mode::Train {

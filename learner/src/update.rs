@@ -122,7 +122,7 @@ impl Schedule {
     /// The schedule of `config`'s student at update `update`.
     pub fn at(config: &TrainConfig, update: usize) -> Schedule {
         Schedule {
-            fine_tuning: config.handover_update().is_some_and(|handover| update >= handover),
+            fine_tuning: config.fine_tuning_at(update),
             eps: config.eps_at(update),
             distill_weight: config.distill_weight_at(update),
             policy_gradient: config.policy_gradient_at(update),

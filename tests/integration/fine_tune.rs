@@ -76,6 +76,8 @@ fn a_bad_schedule_is_refused_with_the_field_named() {
     };
     check(&|c| c.student.handover_steps = c.ppo.total_timesteps, "student.handover_steps");
     check(&|c| c.student.handover_steps = 10, "student.handover_steps");
+    // A budget that is not a whole number of updates leaves no update after a late hand-over.
+    check(&|c| c.ppo.total_timesteps = c.student.handover_steps + 10, "student.handover_steps");
     check(&|c| c.student.anchor_weight = -1.0, "student.anchor_weight");
     check(&|c| c.student.fine_tune_eps = 1.5, "student.fine_tune_eps");
     check(&|c| c.student.distill_weight_end = -0.1, "student.distill_weight_end");

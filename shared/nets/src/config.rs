@@ -459,10 +459,12 @@ impl TrainConfig {
                 "must be \"variant_ppo\" or \"ppo\" (reinforcement learning after DAgger)",
                 fine_tune,
             )?;
+            // The hand-over's update must be one of the run's, and not its first.
+            let handover = st.handover_steps / self.batch_size() as u64;
             require(
-                st.handover_steps >= self.batch_size() as u64 && st.handover_steps < p.total_timesteps,
+                handover >= 1 && handover < self.num_updates() as u64,
                 "student.handover_steps",
-                "must be at least one update (ppo.num_envs x ppo.num_steps) and below ppo.total_timesteps",
+                "must be at least one update (ppo.num_envs x ppo.num_steps) and leave one of ppo.total_timesteps' updates after it",
                 st.handover_steps,
             )?;
         }
@@ -524,14 +526,19 @@ impl TrainConfig {
     /// The update from which `student.fine_tune` trains, or None for a run of one objective.
     pub fn handover_update(&self) -> Option<usize> {
         let st = &self.student;
-        st.fine_tune.map(|_| (st.handover_steps as usize / self.batch_size()).clamp(1, self.num_updates() - 1))
+        st.fine_tune.map(|_| st.handover_steps as usize / self.batch_size())
+    }
+
+    /// Whether update `update` is past a hand-over to `student.fine_tune`.
+    pub fn fine_tuning_at(&self, update: usize) -> bool {
+        self.handover_update().is_some_and(|handover| update >= handover)
     }
 
     /// The student's objective at update `update`: `fine_tune` from the hand-over on, else
     /// `algorithm`.
     pub fn algorithm_at(&self, update: usize) -> StudentAlgorithm {
-        match (self.student.fine_tune, self.handover_update()) {
-            (Some(fine_tune), Some(handover)) if update >= handover => fine_tune,
+        match self.student.fine_tune {
+            Some(fine_tune) if self.fine_tuning_at(update) => fine_tune,
             _ => self.student.algorithm,
         }
     }
@@ -575,10 +582,7 @@ impl TrainConfig {
 
     /// The anchor's weight at update `update`: `anchor_weight` after a hand-over, else 0.
     pub fn anchor_weight_at(&self, update: usize) -> f64 {
-        match self.handover_update() {
-            Some(handover) if update >= handover => self.student.anchor_weight,
-            _ => 0.0,
-        }
+        if self.fine_tuning_at(update) { self.student.anchor_weight } else { 0.0 }
     }
 
     /// Rollout-and-update iterations the run takes.
